@@ -1,0 +1,21 @@
+"""Hardware faults. Any of these ends a run in the safe state (exit code 3)."""
+
+
+class HardwareFault(RuntimeError):
+    """A camera or robot fault. The message is one line a person can act on."""
+
+
+class CameraTimeout(HardwareFault):
+    """No frame arrived within the configured timeout."""
+
+
+class ProtectiveStop(HardwareFault):
+    """The robot stopped itself (contact force or safety limit)."""
+
+
+class EmergencyStop(HardwareFault):
+    """An emergency stop is engaged."""
+
+
+class RobotDisconnected(HardwareFault):
+    """The connection to the robot controller was lost or could not be made."""
