@@ -1,0 +1,134 @@
+"""TwinCamera: RGB-D frames of the twin rendered offscreen, with a D415's size and intrinsics.
+
+MuJoCo renders with square pixels and the principal point at the image centre, from a
+vertical field of view; the reported intrinsics are the ones actually rendered (fx = fy from
+fovy, cx = (W-1)/2, cy = (H-1)/2 in OpenCV's pixel-centre convention).
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+import numpy as np
+
+from hardware.errors import CameraTimeout, HardwareFault
+from hardware.types import Intrinsics, RGBDFrame
+
+# MuJoCo camera frame (x right, y up, looking along -z) -> OpenCV (x right, y down, z forward).
+_MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
+
+
+def camera_pose(model: mujoco.MjModel, data: mujoco.MjData, cam_id: int) -> np.ndarray:
+    """T_world_camera in the OpenCV convention."""
+    T = np.eye(4)
+    T[:3, :3] = data.cam_xmat[cam_id].reshape(3, 3) @ _MJ_TO_CV
+    T[:3, 3] = data.cam_xpos[cam_id]
+    return T
+
+
+def rendered_intrinsics(model: mujoco.MjModel, cam_id: int, width: int, height: int) -> Intrinsics:
+    fovy = np.deg2rad(model.cam_fovy[cam_id])
+    f = (height / 2) / np.tan(fovy / 2)
+    return Intrinsics(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
+
+
+class TwinCamera:
+    """Implements hardware.Camera on a TwinWorld (the world may be swapped between episodes).
+
+    `faults` lets tests exercise the app's fault handling with a real camera object:
+    {"timeout_after": n} raises CameraTimeout from the (n+1)-th capture on;
+    {"hole_fraction": f} blanks that fraction of depth readings; {"hide_target": True}
+    paints the target like an obstacle.
+    """
+
+    def __init__(self, source, camera: str = "wrist_camera", width: int = 1280, height: int = 720,
+                 depth_noise: float = 0.0, seed: int = 0, faults: dict | None = None,
+                 show_robot: bool = False):
+        # `source` is a TwinWorld or anything with a `.world` (a Twin whose world is rebuilt
+        # for every scene); the camera follows the current world.
+        self._source = source
+        self.camera = camera
+        self.width, self.height = width, height
+        self.depth_noise = depth_noise
+        self.show_robot = show_robot
+        self.faults = dict(faults or {})
+        self._rng = np.random.default_rng(seed)
+        self._renderer: mujoco.Renderer | None = None
+        self._model_id = None
+        self.captures = 0
+
+    @property
+    def world(self):
+        return getattr(self._source, "world", self._source)
+
+    def start(self) -> None:
+        self._ensure_renderer()
+
+    def _ensure_renderer(self) -> None:
+        m = self.world.model
+        if self._renderer is not None and self._model_id == id(m):
+            return
+        self.stop()
+        cam_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
+        if cam_id < 0:
+            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(m.ncam)]
+            raise HardwareFault(f"twin camera {self.camera!r} not in the model; cameras: {', '.join(names)}")
+        try:
+            self._renderer = mujoco.Renderer(m, self.height, self.width)
+        except Exception as e:  # GL context creation failures come as various types
+            raise HardwareFault(
+                f"twin camera: no OpenGL backend could start ({type(e).__name__}: {e}); "
+                "set MUJOCO_GL=egl (or osmesa) and install libegl1/libosmesa6"
+            ) from None
+        self._cam_id = cam_id
+        self._model_id = id(m)
+        flags = self._renderer.scene.flags
+        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+        self._opt = mujoco.MjvOption()
+        # Scene objects and the table only: the tool is out of the real camera's view when it
+        # observes, so the twin does not render the robot's group either (unless asked).
+        self._opt.geomgroup[:] = [1, 1, 1, int(self.show_robot), 0, 0]
+        self._opt.sitegroup[:] = 0  # sites are markers for code, not things a camera sees
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        self._ensure_renderer()
+        return rendered_intrinsics(self.world.model, self._cam_id, self.width, self.height)
+
+    def capture(self, timeout_s: float = 2.0) -> RGBDFrame:
+        self._ensure_renderer()
+        limit = self.faults.get("timeout_after")
+        if limit is not None and self.captures >= limit:
+            raise CameraTimeout(f"twin camera: no frame within {timeout_s:.1f} s (injected fault)")
+        self.captures += 1
+        m, d, r = self.world.model, self.world.data, self._renderer
+        saved_rgba = None
+        if self.faults.get("hide_target"):
+            g = self.world.target_geom
+            saved_rgba = m.geom_rgba[g].copy()
+            m.geom_rgba[g] = (0.2, 0.4, 0.85, 1.0)
+        r.update_scene(d, camera=self._cam_id, scene_option=self._opt)
+        color = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(d, camera=self._cam_id, scene_option=self._opt)
+        depth = r.render().astype(np.float32)
+        r.disable_depth_rendering()
+        if saved_rgba is not None:
+            m.geom_rgba[self.world.target_geom] = saved_rgba
+        depth[depth >= m.vis.map.zfar * m.stat.extent * 0.99] = 0.0
+        if self.depth_noise > 0:
+            depth = depth + self._rng.normal(0, self.depth_noise, depth.shape).astype(np.float32) * (depth > 0)
+        hole = float(self.faults.get("hole_fraction", 0.0))
+        if hole > 0:
+            depth[self._rng.random(depth.shape) < hole] = 0.0
+        T = camera_pose(m, d, self._cam_id)
+        return RGBDFrame(color, depth, self.intrinsics, time.time(), T)
+
+    def stop(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+            self._model_id = None

@@ -1,0 +1,54 @@
+"""Plain description of a twin scene: the objects on the table, in the table frame.
+
+A scene is data, not a MuJoCo model: the generators produce one, the world builds a model
+from it, and `scene.json` serialises it, so a scene can be inspected, stored and rebuilt.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+TARGET_RGBA = (0.9, 0.1, 0.1, 1.0)  # the target's distinct colour (red; HSV H ~ 0)
+
+
+@dataclass
+class ObjectSpec:
+    name: str
+    half_size: tuple[float, float, float]
+    pos: tuple[float, float, float]  # table frame, centre of the box
+    quat: tuple[float, float, float, float]  # table frame, (w, x, y, z)
+    is_target: bool = False
+    rgba: tuple[float, float, float, float] = (0.3, 0.5, 0.8, 1.0)
+    mass: float = 0.05
+
+
+@dataclass
+class SceneSpec:
+    env: str
+    seed: int
+    objects: list[ObjectSpec]
+    walls: bool = False
+    info: dict = field(default_factory=dict)
+
+    @property
+    def target(self) -> ObjectSpec:
+        return next(o for o in self.objects if o.is_target)
+
+    @property
+    def obstacles(self) -> list[ObjectSpec]:
+        return [o for o in self.objects if not o.is_target]
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SceneSpec":
+        objs = [ObjectSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in o.items()}) for o in data["objects"]]
+        return cls(env=data["env"], seed=data["seed"], objects=objs, walls=data.get("walls", False), info=data.get("info", {}))
+
+
+def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
