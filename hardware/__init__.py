@@ -9,6 +9,7 @@ from hardware.errors import (
     ProtectiveStop,
     RobotDisconnected,
     EmergencyStop,
+    DriverUnavailable,
 )
 from hardware.interfaces import Camera, Robot
 from hardware.types import Intrinsics, JointTrajectory, RGBDFrame, RobotMode, RobotStatus
@@ -26,4 +27,5 @@ __all__ = [
     "ProtectiveStop",
     "EmergencyStop",
     "RobotDisconnected",
+    "DriverUnavailable",
 ]

@@ -19,3 +19,7 @@ class EmergencyStop(HardwareFault):
 
 class RobotDisconnected(HardwareFault):
     """The connection to the robot controller was lost or could not be made."""
+
+
+class DriverUnavailable(ValueError):
+    """The configured driver does not exist or cannot be used here (bad input, exit code 2)."""
