@@ -1,0 +1,122 @@
+"""Target mask M by colour (paper, Section III-A3) and the target's geometry from it.
+
+The target has a distinct colour (red in the twin). Detection on the orthographic colour image:
+HSV thresholds (two ranges, since red wraps around hue 0), a morphological opening against
+speckle, the largest connected component, then filled to its convex hull. The target position
+is the centroid of that hull; its height a high percentile of H inside it (robust to edge
+pixels and depth noise); its size b the half of the longer side of the hull's minimum-area
+rectangle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from policies.grid import TableGrid
+
+__all__ = [
+    "TargetNotVisible",
+    "TargetGeometry",
+    "color_mask",
+    "detect_target_mask",
+    "largest_component",
+    "fill_convex_hull",
+    "target_geometry",
+]
+
+
+class TargetNotVisible(ValueError):
+    """The target's mask has fewer pixels than spec.min_target_pixels (occluded, fallen off the
+    table, out of view, or the colour thresholds do not match the lighting)."""
+
+
+def color_mask(color_rgb: np.ndarray, spec) -> np.ndarray:
+    """Raw HSV threshold mask (bool) of an RGB uint8 image, both hue ranges of the spec."""
+    hsv = cv2.cvtColor(np.ascontiguousarray(color_rgb, dtype=np.uint8), cv2.COLOR_RGB2HSV)
+    m1 = cv2.inRange(hsv, np.array(spec.target_hsv_low, np.uint8), np.array(spec.target_hsv_high, np.uint8))
+    m2 = cv2.inRange(hsv, np.array(spec.target_hsv_low2, np.uint8), np.array(spec.target_hsv_high2, np.uint8))
+    return (m1 | m2) > 0
+
+
+def largest_component(mask: np.ndarray) -> np.ndarray:
+    """The largest 8-connected component of a bool mask (empty mask stays empty)."""
+    m = mask.astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == k
+
+
+def fill_convex_hull(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mask filled to the convex hull of its pixels, hull vertices as N x 2 (row, col))."""
+    pts = cv2.findNonZero(mask.astype(np.uint8))
+    if pts is None:
+        return np.zeros(mask.shape, bool), np.zeros((0, 2), np.int64)
+    hull = cv2.convexHull(pts)  # N x 1 x 2, (x=col, y=row)
+    out = np.zeros(mask.shape, np.uint8)
+    cv2.fillConvexPoly(out, hull, 1)
+    out = out.astype(bool) | mask  # fillConvexPoly's edge rounding never drops a mask pixel
+    hull_rc = hull.reshape(-1, 2)[:, ::-1].astype(np.int64)
+    return out, hull_rc
+
+
+def _check_pixels(n: int, spec) -> None:
+    if n < spec.min_target_pixels:
+        raise TargetNotVisible(
+            f"target mask has {n} pixels, fewer than min_target_pixels={spec.min_target_pixels}"
+        )
+
+
+def detect_target_mask(color_rgb: np.ndarray, spec, valid: np.ndarray | None = None) -> np.ndarray:
+    """Target mask M (bool) from an orthographic RGB image: thresholds, opening, largest
+    component, convex hull. ``valid`` (bool, same size) limits the search, e.g. to the table.
+    Raises TargetNotVisible when the component has fewer than spec.min_target_pixels pixels."""
+    m = color_mask(color_rgb, spec)
+    if valid is not None:
+        m &= valid
+    k = int(spec.mask_open_px)
+    if k > 1:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
+    m = largest_component(m)
+    _check_pixels(int(m.sum()), spec)
+    return fill_convex_hull(m)[0]
+
+
+@dataclass(frozen=True)
+class TargetGeometry:
+    mask: np.ndarray  # bool, largest component filled to its convex hull
+    xy: np.ndarray  # (2,) hull centroid, table frame
+    height: float  # target top above the table
+    half_size: float  # b: half of the longer side of the minimum-area rectangle
+    hull_xy: np.ndarray  # N x 2 hull vertices (cell centres), table frame
+    pixels: int  # visible pixels of the component before the hull fill
+
+
+def target_geometry(M: np.ndarray, H: np.ndarray | None, grid: TableGrid, spec) -> TargetGeometry:
+    """Geometry of the target from any mask on ``grid`` (raw or already hull-filled)."""
+    comp = largest_component(np.asarray(M, bool))
+    n = int(comp.sum())
+    _check_pixels(n, spec)
+    filled, hull_rc = fill_convex_hull(comp)
+    mom = cv2.moments(filled.astype(np.uint8), binaryImage=True)
+    rc = np.array([mom["m01"] / mom["m00"], mom["m10"] / mom["m00"]])
+    xy = grid.rc_to_xy(rc)
+    if H is not None:
+        height = float(np.percentile(np.asarray(H)[filled], spec.target_height_percentile))
+    else:
+        height = 0.0
+    (_, _), (w, h), _ = cv2.minAreaRect(hull_rc[:, ::-1].astype(np.float32).reshape(-1, 1, 2))
+    half = 0.5 * (max(w, h) + 1.0) * grid.pixel_size  # +1: hull runs through pixel centres
+    return TargetGeometry(
+        mask=filled,
+        xy=xy,
+        height=max(height, 0.0),
+        half_size=float(half),
+        hull_xy=grid.rc_to_xy(hull_rc),
+        pixels=n,
+    )
