@@ -20,7 +20,7 @@ from hardware.sim.world import FINGER_PARK_HEIGHT, TwinWorld
 class FingertipResult:
     start_collision: bool = False
     stopped_by_force: bool = False
-    max_static_force: float = 0.0  # N, finger on table / walls
+    max_force: float = 0.0  # N, largest total contact force on the finger during the push
     tracked: list[np.ndarray] = field(default_factory=list)  # measured fingertip path (table frame)
     sim_time: float = 0.0
 
@@ -53,23 +53,19 @@ class FingertipPusher:
         b = w.model.geom_bodyid[w.fingertip_geom]
         return w.T_table_base[:3, :3] @ w.data.xpos[b] + w.T_table_base[:3, 3]
 
-    def _finger_contacts(self) -> tuple[bool, float]:
-        """(touches an object, total normal force on static geoms: table, walls)."""
+    def _finger_force(self) -> float:
+        """Total normal force on the finger (N). Pushing a free 50 g box takes a fraction of
+        a newton, so a large force means the finger is blocked: by the table, a wall, or a
+        box jammed against a wall."""
         w = self.world
         m, d = w.model, w.data
         f = 0.0
-        touches = False
         for i in range(d.ncon):
             c = d.contact[i]
-            if w.fingertip_geom not in (c.geom1, c.geom2):
-                continue
-            other = c.geom2 if c.geom1 == w.fingertip_geom else c.geom1
-            if m.body_weldid[m.geom_bodyid[other]] == 0 or other == w.table_geom:  # static
+            if w.fingertip_geom in (c.geom1, c.geom2):
                 mujoco.mj_contactForce(m, d, i, self._force)
                 f += abs(self._force[0])
-            else:
-                touches = True
-        return touches, f
+        return f
 
     def execute(self, segments) -> FingertipResult:
         w = self.world
@@ -100,8 +96,8 @@ class FingertipPusher:
                 t_sim += dt
                 if k % self.record_every == 0:
                     res.tracked.append(self.finger_position())
-                    _, f = self._finger_contacts()
-                    res.max_static_force = max(res.max_static_force, f)
+                    f = self._finger_force()
+                    res.max_force = max(res.max_force, f)
                     if f > self.force_limit:
                         res.stopped_by_force = True
                         break

@@ -89,8 +89,11 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     # MuJoCo cameras look along their -z with +y up; this one has image up = table +y.
     if opts.overhead_camera:
         wb.append(f'<camera name="overhead" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="{opts.paper_camera_fovy_deg}"/>')
-    wb.append(f'<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0"/>')
+    wb.append(f'<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0" group="5"/>')
     wb.append("</body>")
+    # A view of the whole cell for people (scene export, records); not used by the app.
+    view = table_pos + T[:3, :3] @ np.array([0.75, -0.85, 0.75])
+    wb.append(f'<camera name="cell_view" pos="{_fmt(view)}" mode="targetbody" target="table" fovy="50"/>')
     # Light from above without shadows (shadows are off in the renderer too).
     wb.append(f'<light name="top" pos="{_fmt(table_pos + [0, 0, 1.5])}" dir="0 0 -1" directional="true" castshadow="false" diffuse="0.35 0.35 0.35" specular="0 0 0"/>')
     for o in scene.objects:
@@ -115,7 +118,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
             f'<geom name="fingertip" type="sphere" size="{opts.fingertip_radius}" mass="0.5" '
             f'rgba="0.2 0.8 0.2 1" group="{ROBOT_GROUP}" condim="3"/>'
         )
-        wb.append('<site name="fingertip" pos="0 0 0" size="0.002"/>')
+        wb.append('<site name="fingertip" pos="0 0 0" size="0.002" group="5"/>')
         wb.append("</body>")
         for name in ("finger_x", "finger_y", "finger_z"):
             actuators.append(f'<position name="{name}" joint="{name}" kp="4000" kv="90" ctrlrange="-2 2"/>')
