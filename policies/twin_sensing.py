@@ -1,0 +1,56 @@
+"""Observations from the twin without a camera: H and the target mask by ray casting.
+
+Used in fingertip mode (training, large evaluations). The ray-cast heightmap lands directly
+on the features' TableGrid, so `observe()` runs on it exactly as on a camera's heightmap; the
+agreement of the two is measured by `tso-app bench`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hardware.sim.raycast import RayGrid, raycast_heightmap
+from policies.features import FeatureSpec, Observation, observe
+from policies.grid import TableGrid
+
+
+def raycast_table_images(world, grid: TableGrid, center_xy, window_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H, raw target mask) on `grid`, cast only in a window of window_px around center_xy
+    (cells outside it are left as bare table: the features never look that far)."""
+    rows, cols = grid.shape
+    rc = grid.xy_to_rc(np.asarray(center_xy, dtype=float))
+    half = window_px // 2
+    r0, c0 = max(0, int(rc[0]) - half), max(0, int(rc[1]) - half)
+    r1, c1 = min(rows, r0 + window_px), min(cols, c0 + window_px)
+    x0 = grid.x_min + (c0 + 0.5) * grid.pixel_size
+    y0 = grid.y_max - (r0 + 0.5) * grid.pixel_size
+    sub = RayGrid(x0, y0, grid.pixel_size, r1 - r0, c1 - c0)
+    h, gid = raycast_heightmap(world, sub)
+    H = np.zeros(grid.shape, np.float32)
+    M = np.zeros(grid.shape, bool)
+    H[r0:r1, c0:c1] = h
+    M[r0:r1, c0:c1] = gid == world.target_geom
+    table = grid.table_mask()
+    H[~table] = 0.0  # as from a camera: nothing but the table surface counts (walls neither)
+    M &= table
+    return H, M
+
+
+class TwinRaycastSensor:
+    """observe() -> Observation of the twin's current scene, centred on the true target."""
+
+    def __init__(self, twin, spec: FeatureSpec, window_px: int | None = None):
+        self.twin = twin
+        self.spec = spec
+        self.grid = spec.grid()
+        # The V crop plus the finger patch and margin for the push-target start search.
+        self.window_px = window_px or spec.crop_px + 64
+
+    def images(self) -> tuple[np.ndarray, np.ndarray]:
+        w = self.twin.world
+        center = w.object_pose(w.target_name)[:2, 3]
+        return raycast_table_images(w, self.grid, center, self.window_px)
+
+    def observe(self) -> Observation:
+        H, M = self.images()
+        return observe(H, M, self.grid, self.spec, walls=self.twin.scene.walls)
