@@ -1,0 +1,190 @@
+from __future__ import annotations
+
+import json
+import os
+import sys
+import types
+import warnings
+
+import pytest
+
+from hardware.errors import CameraTimeout, DriverUnavailable
+from tso_app import cli, glsetup
+from tso_app.config import AppConfig
+
+NOT_BUILT = ["run", "calibrate", "check", "eval", "train", "bench"]
+
+
+def test_help_lists_every_command(capsys):
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in ["run", "calibrate", "check", "eval", "train", "bench", "sim"]:
+        assert f"\n    {name}" in out, name
+
+
+def test_every_command_module_builds_its_parser():
+    parser = cli.build_parser()  # imports every command module
+    for name in cli.COMMANDS:
+        args = parser.parse_args([name, "--config", "x.toml"])
+        assert args.command == name and args.config == "x.toml"
+
+
+@pytest.mark.parametrize("name", NOT_BUILT)
+def test_not_built_commands_exit_2(name, capsys):
+    argv = [name, "--fake"] if name == "run" else [name]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"tso-app {name}: not built yet (see the issues)\n"
+
+
+@pytest.mark.parametrize("name", list(cli.COMMANDS))
+def test_every_command_takes_config(name, tmp_path, capsys):
+    missing = tmp_path / "missing.toml"
+    assert cli.main([name, "--config", str(missing)]) == 2
+    assert capsys.readouterr().err == f"{missing}: config file not found\n"
+
+
+def test_usage_error_exits_2(capsys):
+    assert cli.main(["nope"]) == 2
+    assert cli.main([]) == 2
+    assert "usage:" in capsys.readouterr().err
+
+
+def test_bad_override_exits_2(capsys):
+    assert cli.main(["check", "--set", "episode.max_steps=0"]) == 2
+    assert capsys.readouterr().err == "--set episode.max_steps: [episode] max_steps = 0: must be >= 1\n"
+
+
+def test_hardware_fault_exits_3_with_one_line(monkeypatch, capsys):
+    from tso_app.commands import check
+
+    def boom(args, cfg):
+        raise CameraTimeout("no frame from the D415 within 2.0 s\n(check the USB cable)")
+
+    monkeypatch.setattr(check, "run", boom)
+    assert cli.main(["check"]) == 3
+    err = capsys.readouterr().err
+    assert err.splitlines() == [
+        "tso-app check: hardware fault: CameraTimeout: no frame from the D415 within 2.0 s (check the USB cable)"
+    ]
+
+
+def test_driver_unavailable_is_bad_input(monkeypatch, capsys):
+    from tso_app.commands import check
+
+    def boom(args, cfg):
+        raise DriverUnavailable("driver 'ur5e' is not built yet; use the twin")
+
+    monkeypatch.setattr(check, "run", boom)
+    assert cli.main(["check"]) == 2
+    assert capsys.readouterr().err == "tso-app check: driver 'ur5e' is not built yet; use the twin\n"
+
+
+def test_internal_error_exits_1_with_traceback(monkeypatch, capsys):
+    from tso_app.commands import check
+
+    def boom(args, cfg):
+        e = ZeroDivisionError("bug")
+        e.run_dir = "runs/2026-01-01-000000"
+        raise e
+
+    monkeypatch.setattr(check, "run", boom)
+    assert cli.main(["check"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "ZeroDivisionError: bug" in err
+    assert err.splitlines()[-1] == "tso-app check: internal error; run record: runs/2026-01-01-000000"
+
+
+# ----------------------------------------------------------------------------- sim
+
+
+@pytest.fixture
+def fake_twin(monkeypatch):
+    """A stand-in hardware.sim whose export_scene records its call and writes scene.json."""
+    calls = []
+
+    def export_scene(*, env, seed, out_dir, cfg):
+        calls.append(dict(env=env, seed=seed, out_dir=out_dir, cfg=cfg))
+        (out_dir / "scene.json").write_text(json.dumps({"env": env, "seed": seed}))
+        return out_dir / "scene.json"
+
+    module = types.ModuleType("hardware.sim")
+    module.export_scene = export_scene
+    monkeypatch.setitem(sys.modules, "hardware.sim", module)
+    return calls
+
+
+def test_sim_exports_a_scene(fake_twin, tmp_path, capsys):
+    out = tmp_path / "scenes" / "a"
+    assert cli.main(["sim", "--env", "env2", "--seed", "7", "--out", str(out)]) == 0
+    (call,) = fake_twin
+    assert call["env"] == "env2" and call["seed"] == 7 and call["out_dir"] == out
+    assert isinstance(call["cfg"], AppConfig)
+    assert str(out / "scene.json") in capsys.readouterr().out
+
+
+def test_sim_env_defaults_to_the_config(fake_twin, tmp_path):
+    assert cli.main(["sim", "--set", "episode.env=env3", "--out", str(tmp_path / "o")]) == 0
+    assert fake_twin[0]["env"] == "env3" and fake_twin[0]["seed"] == 0
+
+
+def test_sim_never_overwrites_a_scene(fake_twin, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "scene.json").write_text("{}")
+    assert cli.main(["sim", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "scene.json" in err and str(out) in err
+    assert (out / "scene.json").read_text() == "{}" and fake_twin == []
+
+
+def test_sim_rejects_bad_arguments(fake_twin, tmp_path):
+    assert cli.main(["sim", "--env", "env9"]) == 2
+    assert cli.main(["sim", "--seed", "-1"]) == 2
+    assert cli.main(["sim", "--seed", "x"]) == 2
+    assert fake_twin == []
+
+
+def test_sim_without_export_scene_is_not_built(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "hardware.sim", types.ModuleType("hardware.sim"))
+    assert cli.main(["sim", "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.startswith("tso-app sim: not built yet")
+    assert not (tmp_path / "o").exists()
+
+
+# ----------------------------------------------------------------------------- GL backend
+
+
+@pytest.fixture
+def clean_gl_env(monkeypatch):
+    for var in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.delitem(sys.modules, "mujoco", raising=False)
+    return monkeypatch
+
+
+def test_gl_auto_is_egl_without_a_screen(clean_gl_env):
+    assert glsetup.choose_gl_backend("auto") == "egl"
+    assert os.environ["MUJOCO_GL"] == "egl" and os.environ["PYOPENGL_PLATFORM"] == "egl"
+
+
+def test_gl_auto_is_glfw_with_a_screen(clean_gl_env):
+    clean_gl_env.setenv("DISPLAY", ":0")
+    assert glsetup.choose_gl_backend() == "glfw"
+    assert "PYOPENGL_PLATFORM" not in os.environ
+
+
+def test_gl_explicit_choice_and_environment_wins(clean_gl_env):
+    assert glsetup.choose_gl_backend("osmesa") == "osmesa"
+    assert os.environ["PYOPENGL_PLATFORM"] == "osmesa"
+    assert glsetup.choose_gl_backend("egl") == "osmesa"  # already set: kept
+    with pytest.raises(ValueError, match="must be one of"):
+        glsetup.choose_gl_backend("vulkan")
+
+
+def test_gl_warns_when_mujoco_came_first(clean_gl_env):
+    clean_gl_env.setitem(sys.modules, "mujoco", types.ModuleType("mujoco"))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        glsetup.choose_gl_backend("egl")
+    assert any("imported before" in str(w.message) for w in caught)

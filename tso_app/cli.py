@@ -1,0 +1,126 @@
+"""``tso-app``: the command line.
+
+Each command is a module under ``tso_app/commands/`` (``add_arguments(parser)`` and
+``run(args, cfg) -> int``), listed once in ``COMMANDS`` below. Only the module of the command
+being run is imported, so one command's heavy or broken imports never block another.
+
+Exit codes (DESIGN.md): 0 done; 2 bad input, one line on stderr, no traceback; 3 a hardware
+fault (the command has already brought the robot to the safe state); 1 an internal error,
+with the traceback and, where the command set one, the run record's folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import traceback
+from types import ModuleType
+from typing import Iterable, Sequence
+
+from hardware.errors import DriverUnavailable, HardwareFault
+from tso_app import __version__
+from tso_app.config import apply_overrides, load_config, parse_override
+from tso_app.errors import EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_INTERNAL, BadInput
+from tso_app.glsetup import choose_gl_backend
+
+# Bad-input errors of the layers below, which cannot import tso_app (DESIGN.md: arrows point
+# one way): shown like BadInput, one line, exit 2.
+LOWER_BAD_INPUT: tuple[type[Exception], ...] = (DriverUnavailable,)
+
+# name -> (module, one-line help). The order here is the order in --help.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("tso_app.commands.run", "run singulation episodes on the UR5e + D415 (--fake: on the twin)"),
+    "sim": ("tso_app.commands.sim", "build a twin scene (env1/env2/env3, seed) and export it"),
+    "calibrate": ("tso_app.commands.calibrate", "camera-to-table calibration with a ChArUco board"),
+    "check": ("tso_app.commands.check", "check the config, calibration, policy bundle and devices"),
+    "eval": ("tso_app.commands.eval", "evaluate a policy bundle or a baseline on the twin"),
+    "train": ("tso_app.commands.train", "train the modular agent on the twin"),
+    "bench": ("tso_app.commands.bench", "time the stages of one step"),
+}
+
+
+def _module(name: str) -> ModuleType:
+    return importlib.import_module(COMMANDS[name][0])
+
+
+def _common_options() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--config",
+        metavar="PATH",
+        default=None,
+        help="config file (default: the packaged config.toml; copy it and edit)",
+    )
+    common.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        dest="overrides",
+        action="append",
+        default=[],
+        help="override one config value, e.g. --set episode.max_steps=5 (repeatable)",
+    )
+    return common
+
+
+def build_parser(load: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """The full parser. ``load`` names the commands whose own arguments to add (None: all)."""
+    wanted = set(COMMANDS if load is None else load)
+    parser = argparse.ArgumentParser(
+        prog="tso-app",
+        description="Total singulation of a target object by pushing, on a UR5e + RealSense "
+        "D415 or its MuJoCo twin.",
+    )
+    parser.add_argument("--version", action="version", version=f"tso-app {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    common = _common_options()
+    for name, (_, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, parents=[common], help=help_text, description=help_text)
+        if name in wanted:
+            _module(name).add_arguments(p)
+    return parser
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # Import only the chosen command's module (the first word that is not an option).
+    command = next((a for a in argv if not a.startswith("-")), None)
+    label = f"tso-app {command}" if command in COMMANDS else "tso-app"
+    try:
+        parser = build_parser([command] if command in COMMANDS else [])
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # --help, --version, usage errors (argparse exits 2)
+            return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_BAD_INPUT)
+        cfg = load_config(args.config)
+        for text in args.overrides:
+            cfg = apply_overrides(cfg, *parse_override(text))
+        # Before any command can import mujoco: it reads MUJOCO_GL once, on import.
+        choose_gl_backend(cfg.sim.gl_backend)
+        return int(_module(args.command).run(args, cfg) or 0)
+    except BadInput as e:
+        print(_one_line(e), file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except LOWER_BAD_INPUT as e:
+        print(f"{label}: {_one_line(e)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except HardwareFault as e:
+        print(f"{label}: hardware fault: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)
+        return EXIT_HARDWARE
+    except KeyboardInterrupt:
+        print(f"{label}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        traceback.print_exc()
+        run_dir = getattr(e, "run_dir", None)  # a command may attach its run record folder
+        where = f"; run record: {run_dir}" if run_dir else ""
+        print(f"{label}: internal error{where}", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,24 @@
+"""One module per ``tso-app`` command, registered in ``tso_app.cli.COMMANDS``.
+
+A command module provides::
+
+    def add_arguments(parser: argparse.ArgumentParser) -> None: ...
+    def run(args: argparse.Namespace, cfg: tso_app.config.AppConfig) -> int: ...
+
+``--config`` and ``--set`` are added by the CLI for every command, and ``cfg`` arrives loaded,
+validated and with the overrides applied. Keep module-level imports light (no mujoco, torch
+or drivers): the CLI imports the module to build its parser, before the GL backend is chosen.
+Refuse bad input by raising ``tso_app.errors.BadInput`` (exit 2); let ``hardware.HardwareFault``
+propagate (exit 3) once the robot is in the safe state.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def not_built(command: str, detail: str = "") -> int:
+    """The answer of a command whose implementation has not landed yet (exit 2)."""
+    extra = f"; {detail}" if detail else ""
+    print(f"tso-app {command}: not built yet (see the issues){extra}", file=sys.stderr)
+    return 2

@@ -1,0 +1,612 @@
+"""The app's configuration: a pydantic schema that mirrors ``config.toml`` key for key.
+
+One model per ``[section]``; every key is required (``config.toml`` at the repository root is
+the one place default values live), unknown keys are refused, TOML types are taken strictly
+(``width = "1280"`` or ``crop_px = 256.0`` is an error, ``x = 0`` for a float is fine).
+
+Angles are in degrees in the file and in the fields (``*_deg``); the properties without the
+suffix return radians, and arrays come back as numpy. Models are frozen: to change a value,
+use :func:`apply_overrides`, which validates the result.
+
+Any problem becomes :class:`tso_app.errors.BadInput` with a one-line message naming the file
+and the key (see :func:`load_config`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal, Sequence
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
+
+from hardware.types import Intrinsics
+from tso_app.errors import BadInput
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+__all__ = [
+    "AppConfig",
+    "RobotConfig",
+    "CameraConfig",
+    "TableConfig",
+    "CalibrationConfig",
+    "FeaturesConfig",
+    "PolicyConfig",
+    "EpisodeConfig",
+    "SafetyConfig",
+    "MotionConfig",
+    "SimConfig",
+    "RunConfig",
+    "default_config_path",
+    "load_config",
+    "apply_overrides",
+    "parse_override",
+    "validation_error_to_bad_input",
+]
+
+
+# --------------------------------------------------------------------------- value types
+
+
+def _exact_length(n: int):
+    def check(v: tuple) -> tuple:
+        if len(v) != n:
+            raise PydanticCustomError(
+                "tso_length", "must have exactly {n} values (got {got})", {"n": n, "got": len(v)}
+            )
+        return v
+
+    return AfterValidator(check)
+
+
+def _vector(n: int, item: Any = float):
+    """A TOML array of exactly n items (held as a tuple, since the models are frozen)."""
+    return Annotated[tuple[item, ...], _exact_length(n)]
+
+
+Hue = Annotated[int, Field(ge=0, le=179)]  # OpenCV HSV: H is 0-179
+Sat = Annotated[int, Field(ge=0, le=255)]
+Val = Annotated[int, Field(ge=0, le=255)]
+HSV = Annotated[tuple[Hue, Sat, Val], _exact_length(3)]
+JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]  # UR5e joint range
+
+
+def _custom(msg: str, **ctx: Any) -> PydanticCustomError:
+    return PydanticCustomError("tso_value", msg, ctx)
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _arrays_as_tuples(cls, data: Any) -> Any:
+        # TOML arrays load as lists; the frozen models hold tuples, and strict mode wants
+        # the exact type, so convert here rather than loosen every field.
+        if isinstance(data, dict):
+            return {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+        return data
+
+
+# --------------------------------------------------------------------------- sections
+
+
+class RobotConfig(_Section):
+    driver: Literal["twin", "ur5e"]
+    host: str
+    connect_timeout_s: float = Field(gt=0, le=120)
+    rtde_frequency_hz: float = Field(gt=0, le=500)  # UR e-Series RTDE runs at up to 500 Hz
+    home_joints_deg: _vector(6, JointDeg)
+    tool_rod_length: float = Field(gt=0, le=1.0)
+    fingertip_radius: float = Field(gt=0, le=0.05)
+
+    @field_validator("host")
+    @classmethod
+    def _host_needed(cls, v: str, info: ValidationInfo) -> str:
+        if info.data.get("driver") == "ur5e" and not v.strip():
+            raise _custom('must name the UR5e controller when driver = "ur5e"')
+        return v
+
+    @property
+    def home_joints(self) -> np.ndarray:
+        """Home / observation pose, (6,) radians."""
+        return np.deg2rad(np.asarray(self.home_joints_deg, dtype=float))
+
+
+class CameraConfig(_Section):
+    driver: Literal["twin", "realsense"]
+    mount: Literal["wrist", "fixed"]
+    serial: str
+    width: int = Field(gt=0, le=4096)
+    height: int = Field(gt=0, le=4096)
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float = Field(ge=0)
+    cy: float = Field(ge=0)
+    depth_min: float = Field(ge=0)
+    depth_max: float = Field(gt=0, le=20)
+    timeout_s: float = Field(gt=0, le=60)
+
+    @field_validator("cx")
+    @classmethod
+    def _cx_in_image(cls, v: float, info: ValidationInfo) -> float:
+        w = info.data.get("width")
+        if w is not None and v > w:
+            raise _custom("must be inside the image (<= width = {w})", w=w)
+        return v
+
+    @field_validator("cy")
+    @classmethod
+    def _cy_in_image(cls, v: float, info: ValidationInfo) -> float:
+        h = info.data.get("height")
+        if h is not None and v > h:
+            raise _custom("must be inside the image (<= height = {h})", h=h)
+        return v
+
+    @field_validator("depth_max")
+    @classmethod
+    def _depth_range(cls, v: float, info: ValidationInfo) -> float:
+        lo = info.data.get("depth_min")
+        if lo is not None and v <= lo:
+            raise _custom("must be > depth_min = {lo}", lo=lo)
+        return v
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return Intrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+
+class TableConfig(_Section):
+    size_x: float = Field(gt=0, le=5)
+    size_y: float = Field(gt=0, le=5)
+    x: float
+    y: float
+    z: float
+    yaw_deg: float = Field(ge=-360, le=360)
+
+    @property
+    def yaw(self) -> float:
+        """Yaw of the table frame about the base z axis, radians."""
+        return math.radians(self.yaw_deg)
+
+    @property
+    def T_base_table(self) -> np.ndarray:
+        """4x4 pose of the table frame in the base frame (translation x, y, z; yaw about z)."""
+        T = np.eye(4)
+        T[:3, :3] = _rz(self.yaw)
+        T[:3, 3] = (self.x, self.y, self.z)
+        return T
+
+
+class CalibrationConfig(_Section):
+    file: str
+
+    @property
+    def path(self) -> Path | None:
+        """The calibration file, or None for the twin's ground truth."""
+        return Path(self.file) if self.file.strip() else None
+
+
+class FeaturesConfig(_Section):
+    pixel_size: float = Field(gt=0, le=0.05)
+    crop_px: int = Field(gt=0, le=4096)
+    pooled_px: int = Field(gt=0, le=4096)
+    obstacle_min_height: float = Field(ge=0)
+    finger_margin: float = Field(ge=0)
+    target_hsv_low: HSV
+    target_hsv_high: HSV
+    target_hsv_low2: HSV
+    target_hsv_high2: HSV
+    min_target_pixels: int = Field(ge=1)
+
+    @field_validator("pooled_px")
+    @classmethod
+    def _pooling_divides(cls, v: int, info: ValidationInfo) -> int:
+        crop = info.data.get("crop_px")
+        if crop is not None and crop % v != 0:
+            raise _custom("must divide crop_px = {crop} (V is crop_px pooled down)", crop=crop)
+        return v
+
+    @field_validator("target_hsv_high", "target_hsv_high2")
+    @classmethod
+    def _high_above_low(cls, v: tuple, info: ValidationInfo) -> tuple:
+        low_key = "target_hsv_low" + info.field_name.removeprefix("target_hsv_high")
+        low = info.data.get(low_key)
+        if low is not None and any(h < lo for h, lo in zip(v, low)):
+            raise _custom("must be >= {k} = {low} in every channel", k=low_key, low=list(low))
+        return v
+
+    @property
+    def target_hsv_ranges(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The two (low, high) uint8 HSV ranges for cv2.inRange; red wraps around H = 0."""
+        pairs = [(self.target_hsv_low, self.target_hsv_high), (self.target_hsv_low2, self.target_hsv_high2)]
+        return [(np.array(lo, np.uint8), np.array(hi, np.uint8)) for lo, hi in pairs]
+
+
+class PolicyConfig(_Section):
+    dir: str
+    baseline: Literal["", "random", "heuristic"]
+
+    @property
+    def path(self) -> Path | None:
+        """The policy bundle folder, or None when it is left empty."""
+        return Path(self.dir) if self.dir.strip() else None
+
+
+class EpisodeConfig(_Section):
+    env: Literal["env1", "env2", "env3"]
+    max_steps: int = Field(ge=1, le=1000)
+    d_sing: float = Field(gt=0, le=0.5)
+    push_target_distance: _vector(2, Annotated[float, Field(gt=0, le=1.0)])
+    push_obstacle_distance: float = Field(gt=0, le=1.0)
+    slide_distance: float = Field(gt=0, le=1.0)
+    slide_push_distance: float = Field(gt=0, le=1.0)
+    wall_near_distance: float = Field(ge=0, le=1.0)
+
+    @field_validator("push_target_distance")
+    @classmethod
+    def _min_max(cls, v: tuple) -> tuple:
+        if v[0] > v[1]:
+            raise _custom("must be [min, max] with min <= max")
+        return v
+
+
+class SafetyConfig(_Section):
+    workspace_min: _vector(3)
+    workspace_max: _vector(3)
+    table_clearance: float = Field(ge=0)
+    max_joint_speed_deg_s: float = Field(gt=0, le=180)  # UR5e joint speed limit
+    max_joint_acc_deg_s2: float = Field(gt=0)
+    contact_force_limit: float = Field(gt=0)
+    max_joint_step_deg: float = Field(gt=0, le=180)
+
+    @field_validator("workspace_max")
+    @classmethod
+    def _box_not_empty(cls, v: tuple, info: ValidationInfo) -> tuple:
+        lo = info.data.get("workspace_min")
+        if lo is not None and any(hi <= l for hi, l in zip(v, lo)):
+            raise _custom("must be > workspace_min = {lo} on every axis", lo=list(lo))
+        return v
+
+    @property
+    def workspace_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min, max) corners of the workspace box in the table frame, metres."""
+        return np.asarray(self.workspace_min, float), np.asarray(self.workspace_max, float)
+
+    @property
+    def max_joint_speed(self) -> float:
+        """rad/s"""
+        return math.radians(self.max_joint_speed_deg_s)
+
+    @property
+    def max_joint_acc(self) -> float:
+        """rad/s^2"""
+        return math.radians(self.max_joint_acc_deg_s2)
+
+    @property
+    def max_joint_step(self) -> float:
+        """rad, between consecutive IK waypoints"""
+        return math.radians(self.max_joint_step_deg)
+
+
+class MotionConfig(_Section):
+    push_speed: float = Field(gt=0, le=1.0)
+    transfer_speed: float = Field(gt=0, le=1.0)
+    approach_height: float = Field(gt=0, le=1.0)
+    waypoint_spacing: float = Field(gt=0, le=0.1)
+    ik_position_tolerance: float = Field(gt=0, le=0.05)
+    ik_orientation_tolerance_deg: float = Field(gt=0, le=45)
+    tool_yaw_deg: float = Field(ge=-360, le=360)
+
+    @property
+    def ik_orientation_tolerance(self) -> float:
+        """rad"""
+        return math.radians(self.ik_orientation_tolerance_deg)
+
+    @property
+    def tool_yaw(self) -> float:
+        """rad, about the table's vertical"""
+        return math.radians(self.tool_yaw_deg)
+
+
+class SimConfig(_Section):
+    timestep: float = Field(gt=0, le=0.05)
+    mode: Literal["arm", "fingertip"]
+    fingertip_camera: Literal["raycast", "render"]
+    settle_time: float = Field(ge=0, le=10)
+    hug_probability: float = Field(ge=0, le=1)
+    gl_backend: Literal["auto", "egl", "osmesa", "glfw"]
+    overhead_camera: bool
+
+
+class RunConfig(_Section):
+    data_dir: str
+    save_images: bool
+    save_animation: bool
+
+    @field_validator("data_dir")
+    @classmethod
+    def _not_empty(cls, v: str) -> str:
+        if not v.strip():
+            raise _custom("must name a folder for the run records")
+        return v
+
+    @property
+    def path(self) -> Path:
+        return Path(self.data_dir)
+
+
+class AppConfig(BaseModel):
+    """The whole file. ``source`` is the file it was loaded from (None if built in code)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+    robot: RobotConfig
+    camera: CameraConfig
+    table: TableConfig
+    calibration: CalibrationConfig
+    features: FeaturesConfig
+    policy: PolicyConfig
+    episode: EpisodeConfig
+    safety: SafetyConfig
+    motion: MotionConfig
+    sim: SimConfig
+    run: RunConfig
+
+    _source: Path | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _across_sections(self) -> "AppConfig":
+        # The move to the push start runs at approach_height and must pass the safety gate.
+        if self.motion.approach_height < self.safety.table_clearance:
+            raise _custom(
+                "[motion] approach_height = {a}: must be >= [safety] table_clearance = {c}",
+                a=self.motion.approach_height,
+                c=self.safety.table_clearance,
+            )
+        return self
+
+    @property
+    def source(self) -> Path | None:
+        return self._source
+
+    def to_toml(self) -> str:
+        """The config as TOML text (no comments), e.g. for the run record; loads back equal."""
+        lines = [f"# tso-app config{'' if self.source is None else f' (from {self.source})'}"]
+        for section in type(self).model_fields:
+            lines.append(f"\n[{section}]")
+            for key, value in getattr(self, section).model_dump().items():
+                lines.append(f"{key} = {_toml_value(value)}")
+        return "\n".join(lines) + "\n"
+
+
+SECTIONS: tuple[str, ...] = tuple(AppConfig.model_fields)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def default_config_path() -> Path:
+    """The packaged default config.
+
+    One source of truth: the top-level ``config.toml`` (the commented file users copy).
+    ``tso_app/default_config.toml`` is a symlink to it in the source tree, and a real copy
+    inside a built wheel (package data), so both an editable and a normal install find it.
+    """
+    here = Path(__file__).resolve().parent
+    packaged = here / "default_config.toml"
+    if packaged.is_file():
+        return packaged
+    top = here.parent / "config.toml"
+    if top.is_file() and (here.parent / "pyproject.toml").is_file():
+        return top
+    raise BadInput(
+        "the packaged default config is missing from this install; pass --config PATH",
+        file=packaged,
+    )
+
+
+def load_config(path: str | Path | None = None) -> AppConfig:
+    """Read and validate a config file (None: the packaged default).
+
+    Raises BadInput (one line naming the file and the key) for a missing or unreadable
+    file, a TOML syntax error, an unknown key, a wrong type or a value out of range.
+    """
+    p = default_config_path() if path is None else Path(path)
+    label = str(p if path is None else path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise BadInput("config file not found", file=label) from None
+    except IsADirectoryError:
+        raise BadInput("is a folder; expected a TOML config file", file=label) from None
+    except OSError as e:
+        raise BadInput(f"cannot read the config file: {e.strerror or e}", file=label) from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BadInput(f"not UTF-8 text (bad byte at offset {e.start})", file=label) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise _toml_syntax_error(e, label) from None
+    cfg = validate_config(data, label)
+    cfg._source = p.resolve()
+    return cfg
+
+
+def validate_config(data: dict[str, Any], label: str) -> AppConfig:
+    """Validate an already parsed config; ``label`` names its origin in error messages."""
+    try:
+        return AppConfig.model_validate(data)
+    except ValidationError as e:
+        raise validation_error_to_bad_input(e, label) from None
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"section.key=VALUE"`` -> (dotted key, value). VALUE is read as a TOML value
+    (``5``, ``0.1``, ``true``, ``[0, 1]``, ``"x"``); anything else is taken as a bare string."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not re.fullmatch(r"[A-Za-z_][\w]*\.[A-Za-z_][\w]*", key):
+        raise BadInput("expected SECTION.KEY=VALUE, e.g. episode.max_steps=5", field=f"--set {text}")
+    value = value.strip()
+    try:
+        return key, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key, value
+
+
+def apply_overrides(cfg: AppConfig, dotted_key: str, value: Any) -> AppConfig:
+    """A new, validated config with ``section.key`` set to ``value`` (cfg is unchanged)."""
+    section, _, key = dotted_key.partition(".")
+    data = cfg.model_dump()
+    label = f"--set {dotted_key}"
+    if not key or section not in data:
+        allowed = ", ".join(SECTIONS)
+        raise BadInput(f"unknown section {section!r}; allowed: {allowed}", field=label)
+    data[section][key] = list(value) if isinstance(value, tuple) else value
+    new = validate_config(data, label)
+    new._source = cfg.source
+    return new
+
+
+# --------------------------------------------------------------------------- messages
+
+
+def _toml_syntax_error(e: Exception, label: str) -> BadInput:
+    msg = str(e)
+    line = getattr(e, "lineno", None)
+    col = getattr(e, "colno", None)
+    m = re.search(r"\s*\(at line (\d+), column (\d+)\)\s*$", msg)
+    if m:
+        line, col = line or int(m.group(1)), col or int(m.group(2))
+        msg = msg[: m.start()]
+    msg = re.sub(r"\s*\(at end of document\)\s*$", " (at end of file)", msg)
+    where = f"{label}:{line}:{col}" if line else label
+    return BadInput(f"TOML syntax error: {msg}", file=where)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ ... }"
+    return repr(v)
+
+
+def _number(x: Any) -> str:
+    """0.0 -> '0', 0.25 -> '0.25' (limits read as the user would write them)."""
+    if isinstance(x, float) and x.is_integer():
+        return str(int(x))
+    return str(x)
+
+
+def _model_at(loc: Sequence[Any]) -> type[BaseModel] | None:
+    """The model whose fields the error at ``loc`` belongs to (for listing allowed keys)."""
+    model: type[BaseModel] = AppConfig
+    for part in loc[:-1]:
+        field = model.model_fields.get(part) if isinstance(part, str) else None
+        ann = getattr(field, "annotation", None)
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return None
+        model = ann
+    return model
+
+
+_TYPE_WORDS = {
+    "float_type": "must be a number",
+    "int_type": "must be a whole number",
+    "int_from_float": "must be a whole number",
+    "bool_type": "must be true or false",
+    "string_type": 'must be a string in quotes, e.g. "..."',
+    "tuple_type": "must be an array, e.g. [1, 2, 3]",
+    "list_type": "must be an array, e.g. [1, 2, 3]",
+}
+
+
+def _field_name(loc: Sequence[Any]) -> str:
+    """('safety', 'workspace_min', 2) -> '[safety] workspace_min[2]'"""
+    if not loc:
+        return ""
+    head = f"[{loc[0]}]"
+    rest = ""
+    for part in loc[1:]:
+        rest += f"[{part}]" if isinstance(part, int) else (f" {part}" if not rest else f".{part}")
+    return head + rest
+
+
+def _describe(err: dict[str, Any]) -> tuple[str, str | None, str]:
+    """(field, value shown or None, problem) for one pydantic error."""
+    kind, loc, ctx = err["type"], tuple(err["loc"]), err.get("ctx") or {}
+    value: str | None = _toml_value(err["input"])
+    if kind == "extra_forbidden":
+        model = _model_at(loc)
+        allowed = ", ".join(model.model_fields) if model else "?"
+        if len(loc) == 1:
+            if isinstance(err["input"], dict):
+                return f"[{loc[0]}]", None, f"unknown section; allowed: {allowed}"
+            return str(loc[0]), None, f"unknown key outside any section; sections: {allowed}"
+        return _field_name(loc), None, f"unknown key; allowed: {allowed}"
+    if kind == "missing":
+        what = "section" if len(loc) == 1 else "key"
+        return _field_name(loc), None, f"missing {what} (every key of the default config.toml is required)"
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
+        return _field_name(loc), value, f"must be a table, i.e. a [{loc[0]}] section"
+    if kind in _TYPE_WORDS:
+        problem = _TYPE_WORDS[kind]
+        if kind in ("float_type", "int_type", "bool_type") and isinstance(err["input"], str):
+            problem += ", not a string (no quotes)"
+        elif kind == "int_type" and isinstance(err["input"], float):
+            problem += " (no decimal point)"
+        return _field_name(loc), value, problem
+    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
+    if kind in bounds:
+        return _field_name(loc), value, f"must be {bounds[kind]} {_number(next(iter(ctx.values())))}"
+    if kind == "literal_error":
+        expected = str(ctx.get("expected", "?")).replace(" or ", ", ").replace("'", '"')
+        return _field_name(loc), value, f"must be one of {expected}"
+    msg = str(err["msg"])
+    msg = msg.removeprefix("Value error, ")
+    if not loc:
+        return "", None, msg
+    return _field_name(loc), value, msg[:1].lower() + msg[1:]
+
+
+def validation_error_to_bad_input(e: ValidationError, label: str) -> BadInput:
+    """The first error as a one-line BadInput, with a count of the others."""
+    # An unknown key first: a typo shows up as both "unknown widht" and "missing width", and
+    # the unknown one points at the line to fix.
+    errors = sorted(e.errors(include_url=False), key=lambda err: err["type"] != "extra_forbidden")
+    field, value, problem = _describe(errors[0])
+    if len(errors) > 1:
+        n = len(errors) - 1
+        problem += f" (and {n} more problem{'s' if n > 1 else ''})"
+    return BadInput(problem, file=label, field=field or None, value=value)
