@@ -1,17 +1,17 @@
 """``tso-app sim``: build one twin scene (Env-1/2/3 for a seed) and export it to a folder.
 
-The scene itself comes from ``hardware.sim.export_scene``; this command checks the arguments,
-refuses to overwrite an earlier export, and reports where it wrote.
+Writes what the twin's camera sees at the observation pose (rgb.png, depth.png in uint16
+millimetres, depth.npy in metres), a view of the whole cell (cell.png) and scene.json with the
+ground truth (each object's pose and half-sizes, which is the target). An earlier export is
+never overwritten.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tso_app.commands import not_built
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -40,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="folder to write scene.json and its files into (default: out/scene-ENV-seedSEED); "
         "must not already hold a scene.json",
     )
+    parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
+                        help="twin mode (default: [sim] mode); arm renders the wrist camera at the home pose, "
+                        "fingertip the paper's overhead camera")
 
 
 def out_dir_for(args: argparse.Namespace, env: str) -> Path:
@@ -56,19 +59,24 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             "already holds a scene.json; choose another --out or move it away (never overwritten)",
             field=f"--out {out}",
         )
+    import time
 
-    try:
-        # Lazy: pulls in mujoco, so only now, after the CLI chose the GL backend.
-        twin = importlib.import_module("hardware.sim")
-    except ModuleNotFoundError as e:
-        if e.name != "hardware.sim":
-            raise
-        twin = None
-    export_scene = getattr(twin, "export_scene", None)
-    if export_scene is None:
-        return not_built("sim", "hardware.sim.export_scene is missing")
+    from hardware.sim.export import export_scene
+    from tso_app.cell import make_twin
 
-    out.mkdir(parents=True, exist_ok=True)
-    written = export_scene(env=env, seed=args.seed, out_dir=out, cfg=cfg)
-    print(f"tso-app sim: {env} seed {args.seed} -> {written if written is not None else out}")
+    mode = args.mode or cfg.sim.mode
+    twin = make_twin(cfg, mode)
+    t0 = time.perf_counter()
+    twin.new_scene(env, args.seed)
+    gen_ms = (time.perf_counter() - t0) * 1e3
+    if mode == "arm":
+        camera, w, h = "wrist_camera", cfg.camera.width, cfg.camera.height
+    else:
+        camera, w, h = "overhead", 640, 480
+    written = export_scene(twin, out, camera, w, h, cfg.episode.d_sing)
+    scene = twin.scene
+    print(f"tso-app sim: {env} seed {args.seed}: {len(scene.objects)} objects "
+          f"(target + {len(scene.objects) - 1} obstacles), generated in {gen_ms:.0f} ms")
+    for p in written:
+        print(f"  {p}")
     return 0

@@ -1,0 +1,96 @@
+"""Everything the app builds from its config: the twin, the drivers, the feature spec.
+
+This is where config sections become the plain settings objects of hardware/ and policies/,
+so those packages never see the app's config schema.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tso_app.config import AppConfig
+
+
+def feature_spec(cfg: AppConfig, env: str | None = None):
+    from policies.features import FeatureSpec
+
+    episode = cfg.episode.model_dump()
+    if env is not None:
+        episode["env"] = env
+    return FeatureSpec.from_mapping({
+        "features": cfg.features.model_dump(),
+        "episode": episode,
+        "table": cfg.table.model_dump(),
+        "robot": cfg.robot.model_dump(),
+    })
+
+
+def arm_spec(cfg: AppConfig):
+    from hardware.ur5e.model import ArmSpec, fovy_from_intrinsics
+
+    return ArmSpec(
+        rod_length=cfg.robot.tool_rod_length,
+        fingertip_radius=cfg.robot.fingertip_radius,
+        camera_fovy_deg=fovy_from_intrinsics(cfg.camera.height, cfg.camera.fy),
+    )
+
+
+def cell_spec(cfg: AppConfig):
+    from hardware.sim.cell import CellSpec
+
+    return CellSpec(cfg.table.T_base_table, cfg.table.size_x, cfg.table.size_y)
+
+
+def twin_settings(cfg: AppConfig, mode: str | None = None):
+    from hardware.sim.scenes import GeneratorSettings
+    from hardware.sim.twin import TwinSettings
+
+    mode = mode or cfg.sim.mode
+    return TwinSettings(
+        cell=cell_spec(cfg),
+        mode=mode,
+        timestep=cfg.sim.timestep,
+        fingertip_radius=cfg.robot.fingertip_radius,
+        arm_spec=arm_spec(cfg) if mode == "arm" else None,
+        home_joints=cfg.robot.home_joints,
+        overhead_camera=cfg.sim.overhead_camera,
+        offscreen_size=(max(cfg.camera.width, 960), max(cfg.camera.height, 720)),
+        generator=GeneratorSettings(
+            timestep=cfg.sim.timestep,
+            hug_probability=cfg.sim.hug_probability,
+            min_target_pixels=cfg.features.min_target_pixels,
+        ),
+    )
+
+
+def make_twin(cfg: AppConfig, mode: str | None = None):
+    from hardware.sim.twin import Twin
+
+    return Twin(twin_settings(cfg, mode))
+
+
+@dataclass(frozen=True)
+class TrueCalibration:
+    """Where the camera and the table are. In the twin these are the model's true values;
+    on the real cell they come from the calibration file (tso-app calibrate)."""
+
+    T_base_table: np.ndarray
+    T_flange_camera: np.ndarray | None  # eye-in-hand
+    T_base_camera: np.ndarray | None  # fixed camera
+    source: str
+
+    def to_dict(self) -> dict:
+        return {
+            "source": self.source,
+            "T_base_table": self.T_base_table.tolist(),
+            "T_flange_camera": None if self.T_flange_camera is None else self.T_flange_camera.tolist(),
+            "T_base_camera": None if self.T_base_camera is None else self.T_base_camera.tolist(),
+        }
+
+
+def twin_calibration(cfg: AppConfig) -> TrueCalibration:
+    from hardware.ur5e.model import T_flange_camera
+
+    return TrueCalibration(cfg.table.T_base_table, T_flange_camera(arm_spec(cfg)), None, "twin ground truth")
