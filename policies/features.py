@@ -73,6 +73,7 @@ class FeatureSpec:
     mask_open_px: int = 3  # morphological opening of the colour mask (kernel side, px)
     push_obstacle_min_pixels: int = 4  # pooled V_push_obstacle pixels > 0.75 to be valid
     max_point_height: float = 0.30  # points higher above the table are ignored (arm, tool)
+    carve_tolerance: float = 0.003  # hole filling: depth seen this far past a guess refutes it
 
     def __post_init__(self) -> None:
         for name in ("target_hsv_low", "target_hsv_high", "target_hsv_low2", "target_hsv_high2"):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -108,9 +109,9 @@ class TableGrid:
         return np.meshgrid(xs, ys)
 
     def table_mask(self) -> np.ndarray:
-        """Bool image of ``shape``: True for cells whose centre lies on the table surface."""
-        X, Y = self.cell_centres()
-        return (np.abs(X) <= 0.5 * self.size_x) & (np.abs(Y) <= 0.5 * self.size_y)
+        """Bool image of ``shape``: True for cells whose centre lies on the table surface
+        (cached, read-only)."""
+        return _table_mask(self)
 
     def metres_to_px(self, distance: float) -> float:
         return distance / self.pixel_size
@@ -118,3 +119,11 @@ class TableGrid:
     def direction_rc(self, theta: float) -> np.ndarray:
         """Unit step (d_row, d_col) in the image for the table-frame direction theta."""
         return np.array([-math.sin(theta), math.cos(theta)])
+
+
+@lru_cache(maxsize=16)
+def _table_mask(grid: TableGrid) -> np.ndarray:
+    X, Y = grid.cell_centres()
+    m = (np.abs(X) <= 0.5 * grid.size_x) & (np.abs(Y) <= 0.5 * grid.size_y)
+    m.setflags(write=False)
+    return m

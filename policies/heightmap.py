@@ -5,11 +5,18 @@ moved to the table frame with T_table_camera, and splatted into a ``TableGrid`` 
 the highest point per cell (the top surface, as a downward camera sees it). The colour of that
 highest point becomes the cell's colour.
 
-Missing data: a cell that received no point (missing depth, occlusion behind a tall object, or
-a sparse pixel footprint) takes the height and colour of the nearest cell that did receive one.
-So a hole never turns into table inside an object nor into an obstacle on bare table: it
-repeats whatever was measured around it. ``project_rgbd`` also returns which cells were
-measured, for callers that want to know.
+Missing data: a cell that received no point (missing depth, a sparse pixel footprint, or an
+occlusion shadow behind a tall object seen at a slant) first takes the height and colour of the
+nearest cell that did receive one, so a hole inside an object stays object and a hole in bare
+table stays table. That guess is then checked against the depth image (free-space carving):
+the guessed surface point is projected into the camera; if the camera saw clearly past it
+(measured depth more than ``spec.carve_tolerance`` beyond it), nothing is there at that height,
+and the cell takes the height of the nearest measured table-level cell instead, and black for
+colour (unknown: never seen). This removes the fake
+obstacle band that nearest filling would put into an occlusion shadow (e.g. right behind the
+target, where it would spoil singulation), while dropouts inside objects, where the camera has
+no reading or sees the object itself, keep the object's height. ``project_rgbd`` also returns
+which cells were measured and how many were carved.
 
 Cells whose centre is off the table surface are 0 (height) and black (colour): the features see
 the table surface only. Heights below the table are clipped to 0; points more than
@@ -36,6 +43,7 @@ class HeightmapResult:
     observed: np.ndarray  # rows x cols bool: table cell that received at least one depth point
     points: int  # depth points that landed in the grid
     table_cells: int  # cells on the table surface
+    carved: int = 0  # hole cells lowered to table level by the free-space check
 
     @property
     def hole_fraction(self) -> float:
@@ -57,20 +65,26 @@ def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: fl
 
 def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.ndarray, ...]:
     """Copy into every unobserved cell the value of the nearest observed cell (L2), for each
-    image (2-D or 3-D with the same rows x cols). Images are returned filled (copies)."""
+    image (2-D, or rows x cols x 3 uint8). Images are returned filled (copies)."""
     if observed.all() or not observed.any():
         return tuple(np.array(im, copy=True) for im in images)
-    holes = (~observed).astype(np.uint8)
-    _, labels = cv2.distanceTransformWithLabels(holes, cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
-    flat_obs = np.flatnonzero(observed.ravel())
+    holes = ~observed
+    _, labels = cv2.distanceTransformWithLabels(holes.view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    flat_obs = np.flatnonzero(observed)
     lut = np.zeros(int(labels.max()) + 1, dtype=np.int64)
-    lut[labels.ravel()[flat_obs]] = flat_obs
-    src = lut[labels.ravel()]
+    lut[labels.reshape(-1)[flat_obs]] = flat_obs
+    hole_idx = np.flatnonzero(holes)
+    src = lut[labels.reshape(-1)[hole_idx]]
     out = []
     for im in images:
-        rows_cols = observed.size
-        flat = im.reshape(rows_cols, -1)
-        out.append(flat[src].reshape(im.shape))
+        im = np.array(im, copy=True)
+        if im.ndim == 3 and im.dtype == np.uint8 and im.shape[2] == 3:
+            flat = im.reshape(-1, 3).view("V3").reshape(-1)
+        else:
+            flat = im.reshape(observed.size, -1) if im.ndim == 3 else im.reshape(-1)
+        flat[hole_idx] = flat[src]
+        out.append(im)
     return tuple(out)
 
 
@@ -87,45 +101,86 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> He
         raise ValueError(f"T_table_camera must be 4x4, got {T.shape}")
     xr, yr = _pixel_rays(w, h, float(K.fx), float(K.fy), float(K.cx), float(K.cy))
 
-    d_all = depth.ravel()
-    # d > 0 is False for NaN; the < inf check drops +inf.
-    idx = np.flatnonzero((d_all > 0) & (d_all < np.inf))
-    d = d_all[idx]
-    xi, yi = xr[idx], yr[idx]
-    R = T[:3, :3].astype(np.float32)
-    t = T[:3, 3].astype(np.float32)
-    # p_table = R @ (d * [x, y, 1]) + t
-    X = (R[0, 0] * xi + R[0, 1] * yi + R[0, 2]) * d + t[0]
-    Y = (R[1, 0] * xi + R[1, 1] * yi + R[1, 2]) * d + t[1]
-    Z = (R[2, 0] * xi + R[2, 1] * yi + R[2, 2]) * d + t[2]
-
-    ps = np.float32(grid.pixel_size)
-    col = np.floor((X - np.float32(grid.x_min)) / ps).astype(np.int32)
-    row = np.floor((np.float32(grid.y_max) - Y) / ps).astype(np.int32)
-    keep = (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows) & (Z <= spec.max_point_height)
-    lin = row[keep] * grid.cols + col[keep]
-    Z = Z[keep]
-    src = idx[keep]
+    # Camera-frame points d * (x, y, 1), then one affine map straight to
+    # (continuous column, continuous row, height) on the grid (cv2.transform is SIMD C++).
+    d = depth.reshape(-1)
+    if d.dtype != np.float32:
+        d = d.astype(np.float32)
+    P = np.empty((d.size, 3), np.float32)
+    np.multiply(xr, d, out=P[:, 0])
+    np.multiply(yr, d, out=P[:, 1])
+    P[:, 2] = d
+    ps = grid.pixel_size
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.empty((3, 4))
+    A[0, :3], A[0, 3] = R[0] / ps, (t[0] - grid.x_min) / ps
+    A[1, :3], A[1, 3] = -R[1] / ps, (grid.y_max - t[1]) / ps
+    A[2, :3], A[2, 3] = R[2], t[2]
+    Q = cv2.transform(P.reshape(-1, 1, 3), A).reshape(-1, 3)
+    cf, rf, Z = Q[:, 0], Q[:, 1], Q[:, 2]
+    # d > 0 is False for NaN (and for 0 = no reading); d < inf drops +inf.
+    keep = (d > 0) & (d < np.inf) & (Z <= spec.max_point_height)
+    keep &= (cf >= 0) & (cf < grid.cols) & (rf >= 0) & (rf < grid.rows)
+    src = np.flatnonzero(keep)
+    lin = rf[src].astype(np.int32) * grid.cols + cf[src].astype(np.int32)
+    Z = Z[src]
 
     n_cells = grid.rows * grid.cols
     hmax = np.full(n_cells, -np.inf, dtype=np.float32)
     np.maximum.at(hmax, lin, Z)
     # colour of the highest point of each cell (ties: any of them)
     top = Z >= hmax[lin]
-    col_flat = np.zeros((n_cells, 3), dtype=np.uint8)
-    col_flat[lin[top]] = color.reshape(-1, 3)[src[top]]
+    # one 3-byte item per pixel: 1-D fancy indexing is several times faster than row indexing
+    rgb = np.ascontiguousarray(color, dtype=np.uint8).reshape(-1, 3).view("V3").reshape(-1)
+    col_flat = np.zeros(n_cells, dtype="V3")
+    col_flat[lin[top]] = rgb[src[top]]
+    col_flat = col_flat.view(np.uint8).reshape(n_cells, 3)
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
     C = col_flat.reshape(grid.rows, grid.cols, 3)
-    H, C = fill_holes_nearest(observed, H, C)
-
     table = grid.table_mask()
+    Hn, Cn = fill_holes_nearest(observed, H, C)
+
+    carved = _seen_through(Hn, ~observed & table, depth, K, T, grid, spec)
+    n_carved = int(carved.sum())
+    if n_carved:
+        low = observed & (H <= spec.obstacle_min_height)
+        Hn[carved] = fill_holes_nearest(low, H)[0][carved] if low.any() else 0.0
+        # The camera never saw these cells: their colour is unknown. Black matches no target
+        # colour, so a target's colour cannot leak into its own shadow.
+        Cn[carved] = 0
+    H, C = Hn, Cn
+
     np.maximum(H, 0.0, out=H)
     H[~table] = 0.0
     C[~table] = 0
     return HeightmapResult(H=H, color=C, observed=observed & table, points=int(lin.size),
-                           table_cells=int(table.sum()))
+                           table_cells=int(table.sum()), carved=n_carved)
+
+
+def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
+    """Hole cells whose filled-in surface point the camera demonstrably saw past."""
+    rr, cc = np.nonzero(holes & (Hn > spec.obstacle_min_height))
+    out = np.zeros(holes.shape, bool)
+    if rr.size == 0:
+        return out
+    xy = grid.rc_to_xy(np.stack([rr, cc], axis=1))
+    P = np.column_stack([xy, Hn[rr, cc]])
+    T_ct = np.linalg.inv(T_table_camera)
+    Pc = P @ T_ct[:3, :3].T + T_ct[:3, 3]
+    z = Pc[:, 2]
+    ok = z > 1e-6
+    u = np.rint(K.fx * Pc[:, 0] / np.where(ok, z, 1.0) + K.cx).astype(np.int64)
+    v = np.rint(K.fy * Pc[:, 1] / np.where(ok, z, 1.0) + K.cy).astype(np.int64)
+    h, w = depth.shape
+    ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.zeros_like(z)
+    d[ok] = depth[v[ok], u[ok]]
+    ok &= (d > 0) & (d < np.inf)
+    through = ok & (d > z + spec.carve_tolerance)
+    out[rr[through], cc[through]] = True
+    return out
 
 
 def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> tuple[np.ndarray, np.ndarray]:
