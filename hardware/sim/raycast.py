@@ -2,8 +2,9 @@
 
 Rays start from one point high above the grid (mj_multiRay casts from a single point), so
 the view is almost orthographic: at 3 m a 2 cm tall box at the table's edge is displaced by
-under 2 mm. Only geom groups 0 (table, walls, floor) and 2 (objects) are seen; the finger
-and the arm are invisible to it, as they are out of the real camera's view when it observes.
+under 2 mm. Only the objects (geom group 2) are cast against: a ray that misses them all is
+table (height 0). The finger and the arm are invisible to it, as they are out of the real
+camera's view when it observes.
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ def raycast_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
     vec = vec_t @ T[:3, :3].T
     gid = np.zeros(n, dtype=np.int32)
     dist = np.zeros(n)
-    groups = np.array([1, 0, 1, 0, 0, 0], dtype=np.uint8)
+    # Objects only: a ray that hits none of them lands on the table (height 0); the table,
+    # floor and walls would only cost time (cells off the table are cleared by the features).
+    groups = np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8)
     mujoco.mj_multiRay(world.model, world.data, src, np.ascontiguousarray(vec).ravel(), groups, True, -1,
                        gid, dist, None, n, 10.0)
     z = RAY_SOURCE_HEIGHT + dist * vec_t[:, 2]

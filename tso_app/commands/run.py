@@ -1,22 +1,142 @@
-"""``tso-app run``: run episodes on the UR5e and RealSense (or on the twin with --fake).
+"""``tso-app run``: singulation episodes on the cell — the real UR5e + D415, or the twin (--fake).
 
-Not built yet; replace ``run`` (and extend ``add_arguments``) when it lands.
+Each step: observe (RGB-D -> heightmap, mask, V), decide (policy bundle or baseline), plan
+(push -> mink IK -> joint trajectory through the safety gate), optionally confirm, execute,
+check. A record folder is written step by step; Ctrl-C stops the robot and flushes it.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import sys
 from typing import TYPE_CHECKING
 
-from tso_app.commands import not_built
+from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
 
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 0")
+    return v
+
+
+def add_common(parser: argparse.ArgumentParser) -> None:
+    """Options shared by run and eval."""
+    parser.add_argument("--episodes", type=_positive, default=None, help="number of episodes")
+    parser.add_argument("--seed", type=_seed, default=0, help="episode k uses scene seed SEED + k (default 0)")
+    parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None, help="twin scenes (default: [episode] env)")
+    parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
+    parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="use a baseline instead of a policy")
+    parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of results")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fake", action="store_true", help="use the MuJoCo twin instead of the real cell")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--fake", action="store_true", help="use the MuJoCo twin instead of the real cell")
+    where.add_argument("--robot", choices=("ur5e",), default=None, help="use the real robot (drivers from the config)")
+    add_common(parser)
+    parser.add_argument("--out", metavar="DIR", default=None, help="record folder (default: a new folder under [run] data_dir)")
+    parser.add_argument("--dry-run", action="store_true", help="observe, decide and plan; never move")
+    parser.add_argument("--confirm", action="store_true", help="before each motion: Enter goes, s skips, q stops")
+    parser.add_argument("--viewer", action="store_true", help="show the twin in MuJoCo's viewer (needs a display)")
+    parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
+                        help="twin mode (default: arm for run; fingertip is the paper's floating finger)")
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    return not_built("run")
+    from tso_app.app import App, RunOptions
+    from tso_app.agent_setup import make_agent
+    from tso_app.record import RunRecord, claim_out_dir, new_run_dir
+    from tso_app.session import build_session
+
+    if args.viewer and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise BadInput("needs a display (DISPLAY is not set); run without --viewer or under a desktop", field="--viewer")
+    if args.confirm and not sys.stdin.isatty():
+        raise BadInput("needs a terminal to answer the prompts (stdin is not a TTY)", field="--confirm")
+    env = args.env or cfg.episode.env
+    episodes = args.episodes or 1
+    fake = args.fake or args.robot is None and cfg.robot.driver == "twin"
+    session = build_session(cfg, fake=fake, mode=args.mode or "arm", env=env)
+    agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
+    path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
+    record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
+    record.write_text("config.toml", cfg.to_toml())
+    record.write_json("calibration.json", session.calibration_record())
+    record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
+                                   "episodes": episodes, "seed": args.seed, "mode": session.mode,
+                                   "dry_run": args.dry_run})
+    out = sys.stderr if args.json else sys.stdout
+    print(f"tso-app run: {episodes} episode(s) of {env} on the {'twin (' + session.mode + ' mode)' if fake else 'real cell'}, "
+          f"agent {agent_desc}", file=out)
+    opts = RunOptions(episodes=episodes, seed=args.seed, env=env, max_steps=cfg.episode.max_steps,
+                      dry_run=args.dry_run, confirm=args.confirm, success="visual")
+    app = App(session, agent, opts, record, out=out)
+    if args.viewer:
+        _attach_viewer(app, session)
+    try:
+        result = app.run()
+    finally:
+        session.close()
+    s = result.summary()
+    from tso_app.console import table
+
+    table([{"policy": agent_desc.split(" (")[0], "env": env, **s}], stream=out)
+    if result.fault:
+        print(f"tso-app run: {result.fault}", file=sys.stderr)
+    print(f"tso-app run: record in {record.path}", file=out)
+    if args.json:
+        keys = ("episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir")
+        print(json.dumps({k: s[k] for k in keys}))
+    return result.exit_code
+
+
+def _attach_viewer(app, session) -> None:
+    """MuJoCo's passive viewer follows the twin: relaunched for each new scene, synced after
+    every state."""
+    import mujoco.viewer
+
+    state = {"viewer": None, "model": None}
+    inner = app.run
+
+    def sync():
+        w = session.twin.world
+        if state["model"] is not w.model:
+            if state["viewer"] is not None:
+                state["viewer"].close()
+            state["viewer"] = mujoco.viewer.launch_passive(w.model, w.data)
+            state["model"] = w.model
+        state["viewer"].sync()
+
+    orig_execute = app.execute
+    orig_observe = app.observe
+
+    def execute():
+        ev = orig_execute()
+        sync()
+        return ev
+
+    def observe():
+        sync()
+        return orig_observe()
+
+    app.execute, app.observe = execute, observe
+    app.run = inner

@@ -1,0 +1,82 @@
+"""OBSERVE: from the sensors to an Observation (the paper's features).
+
+Two sources behind one method:
+- CameraPerception: a Camera (RealSense or the twin's rendered D415) plus the calibration;
+  used on the real cell and in the arm-mode twin.
+- RaycastPerception: the twin's ray-cast heightmap (fingertip mode, training, evaluation).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hardware.errors import HardwareFault
+from hardware.types import RGBDFrame
+
+
+class DepthFault(HardwareFault):
+    """The depth image is mostly missing: the camera, not the scene, is at fault."""
+
+
+@dataclass
+class Observed:
+    obs: object  # policies.features.Observation
+    frame: RGBDFrame | None
+    T_table_camera: np.ndarray | None
+    timings_ms: dict = field(default_factory=dict)
+
+
+class CameraPerception:
+    def __init__(self, camera, robot, calibration, spec, mount: str = "wrist", timeout_s: float = 2.0,
+                 max_hole_fraction: float = 0.5):
+        self.camera = camera
+        self.robot = robot
+        self.calibration = calibration
+        self.spec = spec
+        self.grid = spec.grid()
+        self.mount = mount
+        self.timeout_s = timeout_s
+        self.max_hole_fraction = max_hole_fraction
+        self.T_table_base = np.linalg.inv(calibration.T_base_table)
+
+    def camera_pose_in_table(self) -> np.ndarray:
+        if self.mount == "wrist":
+            T_base_camera = self.robot.flange_pose() @ self.calibration.T_flange_camera
+        else:
+            T_base_camera = self.calibration.T_base_camera
+        return self.T_table_base @ T_base_camera
+
+    def observe(self) -> Observed:
+        from policies.features import observe_rgbd
+
+        t0 = time.perf_counter()
+        frame = self.camera.capture(self.timeout_s)
+        t1 = time.perf_counter()
+        holes = float((frame.depth <= 0).mean())
+        if holes > self.max_hole_fraction:
+            raise DepthFault(f"camera: {holes:.0%} of the depth image is missing "
+                             f"(limit {self.max_hole_fraction:.0%}); check the lens and the lighting")
+        T_table_camera = self.camera_pose_in_table()
+        obs = observe_rgbd(frame, T_table_camera, self.grid, self.spec)
+        t2 = time.perf_counter()
+        return Observed(obs, frame, T_table_camera, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})
+
+
+class RaycastPerception:
+    def __init__(self, twin, spec):
+        from policies.twin_sensing import TwinRaycastSensor
+
+        self.sensor = TwinRaycastSensor(twin, spec)
+
+    def observe(self) -> Observed:
+        t0 = time.perf_counter()
+        H, M = self.sensor.images()
+        t1 = time.perf_counter()
+        from policies.features import observe
+
+        obs = observe(H, M, self.sensor.grid, self.sensor.spec, walls=self.sensor.twin.scene.walls)
+        t2 = time.perf_counter()
+        return Observed(obs, None, None, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})

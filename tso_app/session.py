@@ -1,0 +1,187 @@
+"""A Session is the app's view of one cell: perception, execution, scenes and ground truth.
+
+`build_session(cfg, ...)` is the one place that turns the config into drivers (through
+hardware.factory) and the pieces the state machine calls. Three kinds:
+- twin, arm mode: the UR5e twin with its rendered wrist D415 (what `run --fake` uses);
+- twin, fingertip mode: the paper's floating finger and a ray-cast heightmap (evaluation,
+  training);
+- real: the RealSense and UR5e drivers (their drivers are not built yet: bad input, exit 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hardware.errors import DriverUnavailable
+from tso_app.config import AppConfig
+
+
+# ---- plans ---------------------------------------------------------------------------------
+@dataclass
+class FingertipPlan:
+    ok: bool
+    reason: str
+    segments: tuple
+
+    def summary(self) -> dict:
+        return {"ok": self.ok, "reason": self.reason, "mode": "fingertip",
+                "segments": [np.asarray(s).round(4).tolist() for s in self.segments]}
+
+
+class FingertipExecution:
+    """Fingertip mode: the push path goes to the floating finger as it is."""
+
+    def __init__(self, pusher, workspace_min, workspace_max, fingertip_radius: float):
+        self.pusher = pusher
+        self.lo = np.asarray(workspace_min, dtype=float)
+        self.hi = np.asarray(workspace_max, dtype=float)
+        self.radius = fingertip_radius
+
+    def plan(self, push) -> FingertipPlan:
+        for seg in push.segments:
+            if np.any(seg[:, 2] < self.radius - 1e-6):
+                return FingertipPlan(False, f"push height {seg[:, 2].min() * 1000:.1f} mm is below the fingertip radius "
+                                     f"({self.radius * 1000:.1f} mm): the finger would hit the table", push.segments)
+            out = np.any((seg < self.lo) | (seg > self.hi), axis=1)
+            if out.any():
+                p = seg[int(np.argmax(out))]
+                return FingertipPlan(False, f"point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m leaves the workspace box",
+                                     push.segments)
+        return FingertipPlan(True, "", push.segments)
+
+    def execute(self, plan: FingertipPlan) -> dict:
+        r = self.pusher.execute(plan.segments)
+        return {"start_collision": r.start_collision, "stopped_by_force": r.stopped_by_force,
+                "max_force": r.max_force, "sim_time": r.sim_time}
+
+
+class ArmExecution:
+    """Arm mode: push -> waypoints -> mink IK -> timed joint trajectory -> safety gate -> robot."""
+
+    def __init__(self, robot, planner):
+        self.robot = robot
+        self.planner = planner
+
+    def plan(self, push):
+        return self.planner.plan_push(push, self.robot.joint_positions())
+
+    def execute(self, plan) -> dict:
+        robot = self.robot
+        q_end = robot.execute(plan.trajectory)
+        out = {"duration": plan.trajectory.duration, "final_joint_error_deg":
+               float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))}
+        tracking = getattr(robot, "last_tracking", None)
+        if tracking:
+            out["fingertip_tracking"] = plan.tracking_error(tracking)
+        return out
+
+    def go_home(self, q_home: np.ndarray) -> None:
+        q = self.robot.joint_positions()
+        if np.abs(q - q_home).max() < np.radians(0.05):
+            return
+        plan = self.planner.plan_joint_move(q, q_home)
+        if not plan.ok:
+            from hardware.errors import HardwareFault
+
+            raise HardwareFault(f"cannot move to the home pose: {plan.reason}")
+        self.robot.execute(plan.trajectory)
+
+
+# ---- sessions ------------------------------------------------------------------------------
+class TwinSession:
+    def __init__(self, cfg: AppConfig, mode: str, env: str, camera_faults: dict | None = None,
+                 robot_faults: dict | None = None):
+        from hardware.factory import DriverOptions, make_drivers
+        from hardware.sim.fingertip import FingertipPusher
+        from tso_app.cell import feature_spec, make_twin, twin_calibration
+
+        self.cfg = cfg
+        self.mode = mode
+        self.spec = feature_spec(cfg, env)
+        self.twin = make_twin(cfg, mode)
+        self.d_sing = cfg.episode.d_sing
+        self.home_joints = cfg.robot.home_joints
+        if mode == "arm":
+            opts = DriverOptions(
+                camera={"name": "wrist_camera", "width": cfg.camera.width, "height": cfg.camera.height},
+                robot={"force_limit": cfg.safety.contact_force_limit, "settle_time": cfg.sim.settle_time},
+                camera_faults=camera_faults or {}, robot_faults=robot_faults or {},
+            )
+            drivers = make_drivers("twin", "twin", opts, twin=self.twin)
+            self.camera, self.robot = drivers.camera, drivers.robot
+            self.calibration = twin_calibration(cfg)
+            from tso_app.motion_setup import make_planner
+            from tso_app.perception import CameraPerception
+
+            self.perception = CameraPerception(self.camera, self.robot, self.calibration, self.spec,
+                                               cfg.camera.mount, cfg.camera.timeout_s)
+            self.execution = ArmExecution(self.robot, make_planner(cfg))
+        else:
+            from tso_app.perception import RaycastPerception
+
+            self.camera = self.robot = None
+            self.calibration = None
+            self.perception = RaycastPerception(self.twin, self.spec)
+            pusher = FingertipPusher(self.twin, push_speed=cfg.motion.push_speed, settle_time=cfg.sim.settle_time,
+                                     force_limit=cfg.safety.contact_force_limit)
+            self.execution = FingertipExecution(pusher, cfg.safety.workspace_min, cfg.safety.workspace_max,
+                                                cfg.robot.fingertip_radius)
+
+    def connect(self) -> None:
+        if self.robot is not None:
+            self.robot.connect()
+            self.camera.start()
+
+    def begin_episode(self, env: str, seed: int) -> dict:
+        scene = self.twin.new_scene(env, seed)
+        if self.robot is not None:
+            self.robot.connect() if not self.robot.status().connected else None
+        return {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects), **scene.info}}
+
+    def go_home(self) -> None:
+        if self.robot is not None:
+            self.execution.go_home(self.home_joints)
+
+    def ground_truth(self):
+        if self.twin.scene is None:
+            return None
+        return self.twin.ground_truth(self.d_sing)
+
+    def robot_status(self):
+        return None if self.robot is None else self.robot.status()
+
+    def stop_robot(self) -> None:
+        if self.robot is not None:
+            self.robot.stop()
+
+    def calibration_record(self) -> dict:
+        if self.calibration is None:
+            return {"source": "twin fingertip mode: no camera, ray-cast heightmap in the table frame",
+                    "T_base_table": self.twin.settings.cell.T_base_table.tolist()}
+        return self.calibration.to_dict()
+
+    def close(self) -> None:
+        if self.camera is not None:
+            self.camera.stop()
+
+
+def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
+                  camera_faults: dict | None = None, robot_faults: dict | None = None):
+    """--fake replaces both drivers by the twin; otherwise the config's drivers are used."""
+    from hardware.factory import DriverOptions, make_drivers
+
+    env = env or cfg.episode.env
+    robot_driver = "twin" if fake else cfg.robot.driver
+    camera_driver = "twin" if fake else cfg.camera.driver
+    if robot_driver == "twin" and camera_driver == "twin":
+        return TwinSession(cfg, mode or cfg.sim.mode, env, camera_faults, robot_faults)
+    if "twin" in (robot_driver, camera_driver):
+        raise DriverUnavailable(
+            f"robot driver {robot_driver!r} with camera driver {camera_driver!r}: the twin camera needs the twin "
+            "robot and the other way round; set both to \"twin\" or neither"
+        )
+    # Real drivers: the factory refuses those not built yet with a one-line reason (exit 2).
+    make_drivers(robot_driver, camera_driver, DriverOptions())
+    raise DriverUnavailable("the real cell session is not built yet; use --fake for the twin")
