@@ -185,9 +185,16 @@ class App:
         self._save_observation(observed)
         if gt is not None and gt.target_fell or not obs.grid.on_table(obs.target_xy):
             return self._end_episode("fell", "target off the table")
-        done = gt.singulated if (self.opt.success == "ground_truth" and gt is not None) else vis.singulated
+        if self.opt.success == "ground_truth" and gt is not None:
+            done, how = gt.singulated, f"nearest obstacle {gt.nearest_obstacle_distance * 100:.1f} cm (ground truth)"
+        else:
+            done, how = vis.singulated, f"nearest obstacle {vis.min_distance * 100:.1f} cm (visual)"
         if done:
-            return self._end_episode("singulated", f"nearest obstacle {vis.min_distance * 100:.1f} cm (visual)")
+            return self._end_episode("singulated", how)
+        # The last allowed action is judged by the observation after it, so the step limit
+        # is checked here, not right after the motion.
+        if ep.steps >= self.opt.max_steps:
+            return self._end_episode("timeout", f"not singulated after {ep.steps} actions")
         return Event.OK
 
     def decide(self) -> Event:
@@ -257,8 +264,6 @@ class App:
         gt = self.session.ground_truth()
         if gt is not None and gt.target_fell:
             return self._end_episode("fell", "target off the table (ground truth)")
-        if ep.steps >= self.opt.max_steps:
-            return self._end_episode("timeout", f"{ep.steps} steps")
         return Event.OK
 
     def done(self) -> Event:

@@ -50,6 +50,7 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.OBSERVE, E.SINGULATED): S.DONE,
     (S.OBSERVE, E.FELL): S.DONE,
     (S.OBSERVE, E.LOST): S.DONE,
+    (S.OBSERVE, E.TIMEOUT): S.DONE,  # max steps reached and still not singulated
     (S.DECIDE, E.OK): S.PLAN,
     (S.DECIDE, E.REFUSED): S.CHECK,  # the chosen primitive is invalid: a failed step
     (S.PLAN, E.OK): S.CONFIRM,
@@ -60,7 +61,6 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.EXECUTE, E.OK): S.CHECK,
     (S.CHECK, E.OK): S.OBSERVE,
     (S.CHECK, E.FELL): S.DONE,
-    (S.CHECK, E.TIMEOUT): S.DONE,
     (S.CHECK, E.REFUSED): S.DONE,
     (S.DONE, E.NEXT_EPISODE): S.HOME,
     (S.DONE, E.FINISHED): S.SAFE_STOP,

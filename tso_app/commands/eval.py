@@ -1,22 +1,72 @@
-"""``tso-app eval``: evaluate a policy bundle or a baseline on the twin.
+"""``tso-app eval``: N seeded episodes on the twin, headless; prints the Table-I row.
 
-Not built yet; replace ``run`` (and extend ``add_arguments``) when it lands.
+Fingertip mode (the paper's floating finger) by default; --mode arm runs the UR5e twin with
+the rendered wrist camera, the full motion planner and the safety gate. Success is the twin's
+ground truth (singulated within max_steps), as in the paper's simulations.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import sys
 from typing import TYPE_CHECKING
 
-from tso_app.commands import not_built
+from tso_app.commands.run import _positive, add_common
+from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """No options of its own yet."""
+    add_common(parser)
+    parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip", help="twin mode (default fingertip)")
+    parser.add_argument("--workers", type=_positive, default=None, help="parallel worker processes (default: all cores)")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="also write episodes.jsonl (one line per episode) and row.json into DIR (must be new or empty)")
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    return not_built("eval")
+    from tso_app.console import Progress, table
+    from tso_app.evaluate import EvalJob, evaluate, row
+    from tso_app.record import claim_out_dir, dumps
+
+    env = args.env or cfg.episode.env
+    episodes = args.episodes or 100
+    workers = min(args.workers or os.cpu_count() or 1, episodes)
+    out_dir = claim_out_dir(args.out) if args.out else None
+    job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps)
+    progress = Progress(episodes, enabled=True)
+    lines = []
+
+    def on_episode(e):
+        progress.update(e["outcome"] == "singulated")
+        if out_dir is not None:
+            lines.append(e)
+            with open(out_dir / "episodes.jsonl", "a") as f:
+                f.write(dumps(_episode_line(e)) + "\n")
+
+    try:
+        entries, desc, wall = evaluate(job, episodes, workers, on_episode)
+    except BadInput:
+        raise
+    policy = desc.split(" (")[0]
+    r = row(entries, env, policy)
+    out = sys.stderr if args.json else sys.stdout
+    table([r], stream=out)
+    print(f"tso-app eval: {episodes} episodes in {wall:.0f} s with {workers} worker(s) "
+          f"({wall / episodes:.2f} s per episode, {args.mode} mode)", file=out)
+    if out_dir is not None:
+        (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "mode": args.mode}, indent=2))
+        print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
+    if args.json:
+        keys = ("env", "policy", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
+        print(json.dumps({k: r[k] for k in keys}))
+    return 0
+
+
+def _episode_line(e: dict) -> dict:
+    return {"episode": e["episode"], "scene_seed": e["seed"], "actions": e["actions"], "outcome": e["outcome"],
+            "final_nearest_obstacle_distance": e.get("ground_truth_nearest_obstacle"), "reason": e.get("reason", "")}

@@ -1,0 +1,99 @@
+"""Headless evaluation on the twin: N seeded episodes, the Table-I row, optionally in parallel.
+
+Episode k of seed S is always scene seed S + k (and the agent is reseeded with it), so rows of
+different policies compare like for like and a split over workers gives the same episodes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+
+from tso_app.app import App, RunOptions, summarize
+
+_WORKER: dict = {}
+
+
+@dataclass(frozen=True)
+class EvalJob:
+    cfg: object
+    env: str
+    seed: int
+    mode: str
+    policy: str | None
+    baseline: str | None
+    max_steps: int
+
+
+def _setup(job: EvalJob):
+    from tso_app.agent_setup import make_agent
+    from tso_app.session import build_session
+
+    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env)
+    agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed)
+    return session, agent, desc
+
+
+def _options(job: EvalJob, k: int) -> RunOptions:
+    return RunOptions(episodes=1, seed=job.seed, env=job.env, max_steps=job.max_steps, success="ground_truth",
+                      fault_outcomes=(), verbose=False, indices=(k,))
+
+
+def run_episode(session, agent, job: EvalJob, k: int) -> dict:
+    app = App(session, agent, _options(job, k))
+    result = app.run()
+    entry = dict(result.episodes[0]) if result.episodes else {"episode": k, "seed": job.seed + k, "actions": 0,
+                                                               "outcome": "fault", "reason": result.fault}
+    if result.fault and entry.get("outcome") == "fault":
+        entry["reason"] = result.fault
+    return entry
+
+
+def _init_worker(job: EvalJob) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER["job"] = job
+    _WORKER["session"], _WORKER["agent"], _ = _setup(job)
+
+
+def _work(k: int) -> dict:
+    return run_episode(_WORKER["session"], _WORKER["agent"], _WORKER["job"], k)
+
+
+def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> tuple[list[dict], str, float]:
+    """(per-episode entries sorted by episode, agent description, wall seconds)."""
+    t0 = time.perf_counter()
+    _, _, desc = _setup_desc(job)
+    entries: list[dict] = []
+    if workers <= 1:
+        session, agent, _ = _setup(job)
+        for k in range(episodes):
+            e = run_episode(session, agent, job, k)
+            entries.append(e)
+            if on_episode:
+                on_episode(e)
+        session.close()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
+            for e in pool.imap_unordered(_work, range(episodes)):
+                entries.append(e)
+                if on_episode:
+                    on_episode(e)
+    entries.sort(key=lambda e: e["episode"])
+    return entries, desc, time.perf_counter() - t0
+
+
+def _setup_desc(job: EvalJob):
+    """Checks the agent choice up front (bad input fails before any worker starts)."""
+    from tso_app.agent_setup import make_agent
+    from tso_app.cell import feature_spec
+
+    agent, desc = make_agent(job.cfg, feature_spec(job.cfg, job.env), job.policy, job.baseline, job.seed)
+    return None, agent, desc
+
+
+def row(entries: list[dict], env: str, policy: str) -> dict:
+    return {"env": env, "policy": policy} | summarize(entries)
