@@ -269,7 +269,7 @@ class App:
     def done(self) -> Event:
         ep = self.episode
         if ep.outcome in self.opt.fault_outcomes:
-            self.fault_message = f"episode {ep.index}: {ep.outcome}: {ep.reason}"
+            self.fault_message = f"episode {ep.index + 1}: {ep.outcome}: {ep.reason}"
             return Event.FAULT
         return Event.NEXT_EPISODE if self._next_index < len(self._indices) else Event.FINISHED
 

@@ -92,7 +92,7 @@ class ArmExecution:
 # ---- sessions ------------------------------------------------------------------------------
 class TwinSession:
     def __init__(self, cfg: AppConfig, mode: str, env: str, camera_faults: dict | None = None,
-                 robot_faults: dict | None = None):
+                 robot_faults: dict | None = None, planner_offset: float = 0.0):
         from hardware.factory import DriverOptions, make_drivers
         from hardware.sim.fingertip import FingertipPusher
         from tso_app.cell import feature_spec, make_twin, twin_calibration
@@ -117,7 +117,9 @@ class TwinSession:
 
             self.perception = CameraPerception(self.camera, self.robot, self.calibration, self.spec,
                                                cfg.camera.mount, cfg.camera.timeout_s)
-            self.execution = ArmExecution(self.robot, make_planner(cfg))
+            T_plan = cfg.table.T_base_table.copy()
+            T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
+            self.execution = ArmExecution(self.robot, make_planner(cfg, T_plan))
         else:
             from tso_app.perception import RaycastPerception
 
@@ -131,8 +133,7 @@ class TwinSession:
 
     def connect(self) -> None:
         if self.robot is not None:
-            self.robot.connect()
-            self.camera.start()
+            self.robot.connect()  # the twin camera opens its renderer with the first scene
 
     def begin_episode(self, env: str, seed: int) -> dict:
         scene = self.twin.new_scene(env, seed)
@@ -168,7 +169,8 @@ class TwinSession:
 
 
 def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
-                  camera_faults: dict | None = None, robot_faults: dict | None = None):
+                  camera_faults: dict | None = None, robot_faults: dict | None = None,
+                  planner_offset: float = 0.0):
     """--fake replaces both drivers by the twin; otherwise the config's drivers are used."""
     from hardware.factory import DriverOptions, make_drivers
 
@@ -176,7 +178,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     robot_driver = "twin" if fake else cfg.robot.driver
     camera_driver = "twin" if fake else cfg.camera.driver
     if robot_driver == "twin" and camera_driver == "twin":
-        return TwinSession(cfg, mode or cfg.sim.mode, env, camera_faults, robot_faults)
+        return TwinSession(cfg, mode or cfg.sim.mode, env, camera_faults, robot_faults, planner_offset)
     if "twin" in (robot_driver, camera_driver):
         raise DriverUnavailable(
             f"robot driver {robot_driver!r} with camera driver {camera_driver!r}: the twin camera needs the twin "

@@ -60,6 +60,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--viewer", action="store_true", help="show the twin in MuJoCo's viewer (needs a display)")
     parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
                         help="twin mode (default: arm for run; fingertip is the paper's floating finger)")
+    parser.add_argument("--fault", choices=sorted(FAULT_DRILLS), default=None,
+                        help="twin only: rehearse a fault (the run must end in the safe state, exit 3)")
+
+
+# Fault drills on the twin: (camera faults, robot faults, planner table offset in metres).
+FAULT_DRILLS = {
+    "camera_timeout": ({"timeout_after": 1}, {}, 0.0),
+    "depth_holes": ({"hole_fraction": 0.8}, {}, 0.0),
+    "target_hidden": ({"hide_target": True}, {}, 0.0),
+    "ik_refusal": ({}, {}, 1.5),  # a calibration 1.5 m off puts every push out of reach
+    "protective_stop": ({}, {"protective_stop_after": 0}, 0.0),
+    "disconnect": ({}, {"disconnect_after": 0}, 0.0),
+}
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
@@ -75,7 +88,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     env = args.env or cfg.episode.env
     episodes = args.episodes or 1
     fake = args.fake or args.robot is None and cfg.robot.driver == "twin"
-    session = build_session(cfg, fake=fake, mode=args.mode or "arm", env=env)
+    if args.fault and not fake:
+        raise BadInput("fault drills run on the twin only; add --fake", field="--fault")
+    cam_f, rob_f, offset = FAULT_DRILLS.get(args.fault, ({}, {}, 0.0))
+    session = build_session(cfg, fake=fake, mode=args.mode or "arm", env=env, camera_faults=cam_f, robot_faults=rob_f,
+                            planner_offset=offset)
     agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
     path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
     record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
@@ -83,7 +100,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     record.write_json("calibration.json", session.calibration_record())
     record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
                                    "episodes": episodes, "seed": args.seed, "mode": session.mode,
-                                   "dry_run": args.dry_run})
+                                   "dry_run": args.dry_run, "fault_drill": args.fault})
     out = sys.stderr if args.json else sys.stdout
     print(f"tso-app run: {episodes} episode(s) of {env} on the {'twin (' + session.mode + ' mode)' if fake else 'real cell'}, "
           f"agent {agent_desc}", file=out)
