@@ -71,7 +71,9 @@ class FeatureSpec:
     slide_press_depth: float = 0.002  # slide: fingertip pressed this far into the target top
     target_height_percentile: float = 90.0
     mask_open_px: int = 3  # morphological opening of the colour mask (kernel side, px)
+    mask_grow_px: int = 2  # grow M this far into the heightmap rim at the target's height
     push_obstacle_min_pixels: int = 4  # pooled V_push_obstacle pixels > 0.75 to be valid
+    singulation_min_obstacle_pixels: int = 5  # smaller obstacle specks are noise
     max_point_height: float = 0.30  # points higher above the table are ignored (arm, tool)
     carve_tolerance: float = 0.003  # hole filling: depth seen this far past a guess refutes it
 
@@ -167,6 +169,7 @@ class Observation:
 
     H:               float32 heights above the table (m), 0 outside the table
     M:               bool target mask, the largest colour component filled to its convex hull
+                     (and grown up to mask_grow_px cells into the rim at the target's height)
     target_xy:       (2,) centroid of the mask's convex hull, table frame (m)
     target_height:   height of the target top above the table (a high percentile of H in M)
     target_half_size: b, the half of the longer side of the mask's minimum-area rectangle (m)
@@ -303,5 +306,7 @@ def observe_rgbd(
     from policies.mask import detect_target_mask
 
     H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec)
-    M = detect_target_mask(color, spec, valid=grid.table_mask())
+    # The target stands on the table (it is at least a centimetre tall), so target-coloured
+    # cells at table level are colour bleeding from its edges (mixed pixels), not target.
+    M = detect_target_mask(color, spec, valid=grid.table_mask() & (H > spec.obstacle_min_height))
     return observe(H, M, grid, spec, walls=walls, color=color)

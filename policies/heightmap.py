@@ -10,7 +10,8 @@ occlusion shadow behind a tall object seen at a slant) first takes the height an
 nearest cell that did receive one, so a hole inside an object stays object and a hole in bare
 table stays table. That guess is then checked against the depth image (free-space carving):
 the guessed surface point is projected into the camera; if the camera saw clearly past it
-(measured depth more than ``spec.carve_tolerance`` beyond it), nothing is there at that height,
+(every reading within a pixel of it more than ``spec.carve_tolerance`` beyond it), nothing is
+there at that height,
 and the cell takes the height of the nearest measured table-level cell instead, and black for
 colour (unknown: never seen). This removes the fake
 obstacle band that nearest filling would put into an occlusion shadow (e.g. right behind the
@@ -175,9 +176,15 @@ def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) ->
     v = np.rint(K.fy * Pc[:, 1] / np.where(ok, z, 1.0) + K.cy).astype(np.int64)
     h, w = depth.shape
     ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    d = np.zeros_like(z)
-    d[ok] = depth[v[ok], u[ok]]
-    ok &= (d > 0) & (d < np.inf)
+    # The nearest reading within +-1 pixel must lie beyond the guess: a single pixel is not
+    # enough at an object's edge, where rounding can land just past it. Missing readings
+    # neither refute nor confirm (treated as infinitely far, and all-missing is no evidence).
+    far = np.float32(1e6)
+    dz = np.where((depth > 0) & (depth < np.inf), depth, far).astype(np.float32)
+    dmin = cv2.erode(dz, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    d = np.full_like(z, far)
+    d[ok] = dmin[v[ok], u[ok]]
+    ok &= d < far
     through = ok & (d > z + spec.carve_tolerance)
     out[rr[through], cc[through]] = True
     return out

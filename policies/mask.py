@@ -5,7 +5,8 @@ HSV thresholds (two ranges, since red wraps around hue 0), a morphological openi
 speckle, the largest connected component, then filled to its convex hull. The target position
 is the centroid of that hull; its height a high percentile of H inside it (robust to edge
 pixels and depth noise); its size b the half of the longer side of the hull's minimum-area
-rectangle.
+rectangle. Finally the mask grows by a cell or two into the heightmap rim at the target's
+height (see ``grow_into_rim``), so the target's own edge never reads as a touching obstacle.
 """
 
 from __future__ import annotations
@@ -75,22 +76,52 @@ def detect_target_mask(color_rgb: np.ndarray, spec, valid: np.ndarray | None = N
     """Target mask M (bool) from an orthographic RGB image: thresholds, opening, largest
     component, convex hull. ``valid`` (bool, same size) limits the search, e.g. to the table.
     Raises TargetNotVisible when the component has fewer than spec.min_target_pixels pixels."""
-    m = color_mask(color_rgb, spec)
+    raw = color_mask(color_rgb, spec)
     if valid is not None:
-        m &= valid
+        raw &= valid
     k = int(spec.mask_open_px)
     if k > 1:
+        # The opening only picks the component (speckle and thin bridges go); the pixels kept
+        # are the raw ones near it, so the opening does not round off the target's corners.
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-        m = cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, kernel).astype(bool)
-    m = largest_component(m)
+        opened = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, kernel)
+        comp = largest_component(opened.astype(bool))
+        m = largest_component(raw & cv2.dilate(comp.astype(np.uint8), kernel).astype(bool))
+    else:
+        m = largest_component(raw)
     _check_pixels(int(m.sum()), spec)
     return fill_convex_hull(m)[0]
 
 
+def grow_into_rim(mask: np.ndarray, H: np.ndarray, target_height: float, spec) -> np.ndarray:
+    """Grow the mask by up to spec.mask_grow_px cells into adjacent elevated cells no taller
+    than the target (obstacle_min_height < H <= target_height + finger_margin).
+
+    The heightmap's footprint of an object is about half a cell wider than its colour mask
+    (a cell takes the highest point that falls in it, while a rim cell's colour is often a
+    blend that fails the thresholds). Left alone, that rim reads as an obstacle touching the
+    target, and the target would never count as singulated.
+    """
+    n = int(spec.mask_grow_px)
+    if n <= 0 or target_height <= spec.obstacle_min_height:
+        return mask
+    # any elevated cell up to the target's top: rim cells often hold only a side-face point
+    allowed = (H > spec.obstacle_min_height) & (H <= target_height + spec.finger_margin)
+    kernel = np.ones((3, 3), np.uint8)
+    out = mask.copy()
+    for _ in range(n):
+        grown = cv2.dilate(out.view(np.uint8), kernel).view(bool) & allowed
+        grown |= out
+        if np.array_equal(grown, out):
+            break
+        out = grown
+    return out
+
+
 @dataclass(frozen=True)
 class TargetGeometry:
-    mask: np.ndarray  # bool, largest component filled to its convex hull
-    xy: np.ndarray  # (2,) hull centroid, table frame
+    mask: np.ndarray  # bool, largest component filled to its convex hull, grown into the rim
+    xy: np.ndarray  # (2,) hull centroid (before the rim growth), table frame
     height: float  # target top above the table
     half_size: float  # b: half of the longer side of the minimum-area rectangle
     hull_xy: np.ndarray  # N x 2 hull vertices (cell centres), table frame
@@ -107,7 +138,9 @@ def target_geometry(M: np.ndarray, H: np.ndarray | None, grid: TableGrid, spec) 
     rc = np.array([mom["m01"] / mom["m00"], mom["m10"] / mom["m00"]])
     xy = grid.rc_to_xy(rc)
     if H is not None:
-        height = float(np.percentile(np.asarray(H)[filled], spec.target_height_percentile))
+        H = np.asarray(H)
+        height = float(np.percentile(H[filled], spec.target_height_percentile))
+        filled = grow_into_rim(filled, H, height, spec)
     else:
         height = 0.0
     (_, _), (w, h), _ = cv2.minAreaRect(hull_rc[:, ::-1].astype(np.float32).reshape(-1, 1, 2))

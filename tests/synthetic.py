@@ -126,6 +126,7 @@ def scene_xml(boxes, camera: CameraSpec, walls: bool = False) -> str:
             geoms.append(f'    <geom name="wall{j}" type="box" size="{_fmt((*s, 0.03))}" pos="{_fmt((*p, 0.03))}" material="m_table"/>')
     w, h = max(camera.width, 640), max(camera.height, 480)
     return f"""<mujoco model="synthetic">
+  <compiler angle="radian"/>
   <visual>
     <global offwidth="{w}" offheight="{h}"/>
     <headlight ambient="0.45 0.45 0.45" diffuse="0.4 0.4 0.4" specular="0 0 0"/>

@@ -1,0 +1,240 @@
+"""Primitives (push-target, push-obstacle, slide) and the visual singulation check."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from policies.features import FeatureSpec, observe, observe_rgbd
+from policies.primitives import (
+    action_spaces,
+    push_obstacle,
+    push_obstacle_valid,
+    push_target,
+    slide,
+    slide_valid,
+)
+from policies.push import Invalid, Push
+from policies.singulation import visual_singulated
+from tests.synthetic import Box, CameraSpec, obstacle, random_scene, rasterize, render_rgbd
+
+SPEC = FeatureSpec()
+GRID = SPEC.grid()
+THETAS = np.linspace(-math.pi, math.pi, 36, endpoint=False)
+
+
+def obs_of(boxes, spec=SPEC, walls=None):
+    H, M = rasterize(boxes, GRID)
+    return observe(H, M, GRID, spec, walls=walls)
+
+
+def patch_is_table(H, M, xy, half: float) -> bool:
+    """Every cell whose centre lies in the square of half-side ``half`` around xy is table."""
+    X, Y = GRID.cell_centres()
+    sq = (np.abs(X - xy[0]) <= half) & (np.abs(Y - xy[1]) <= half)
+    return not np.any(sq & ((H > SPEC.obstacle_min_height) | M))
+
+
+def check_push_target(obs, H_true, M_true, theta, d):
+    p = push_target(obs, theta, d, SPEC)
+    if isinstance(p, Invalid):
+        assert "off the table" in p.reason or "no free start" in p.reason, p.reason
+        return False
+    half = SPEC.fingertip_radius + SPEC.finger_clearance
+    assert patch_is_table(H_true, M_true, p.p1, half), f"finger patch at p1 {p.p1} touches an object (theta={theta:.2f})"
+    u = np.array([math.cos(theta), math.sin(theta)])
+    rel = p.p1 - obs.target_xy
+    assert rel @ u < 0, "p1 must lie behind the target"
+    assert abs(rel[0] * u[1] - rel[1] * u[0]) < 1e-9, "p1 must lie on the push line"
+    assert np.allclose(p.p2, obs.target_xy + d * u)
+    assert p.height == pytest.approx(max(obs.target_height / 2, SPEC.fingertip_radius))
+    assert p.primitive == "push_target" and p.action == (theta, d) and len(p.segments) == 1
+    return True
+
+
+# -- push-target --------------------------------------------------------------------------------
+def test_push_target_start_never_on_an_obstacle_random_scenes():
+    rng = np.random.default_rng(7)
+    n_valid = n_total = 0
+    for k in range(25):
+        boxes = random_scene(rng, n_obstacles=int(rng.integers(8, 14)), gap=0.001, same_height=k % 5 == 0)
+        H, M = rasterize(boxes, GRID)
+        obs = observe(H, M, GRID, SPEC)
+        for theta in THETAS + rng.uniform(0, 0.17):
+            n_total += 1
+            n_valid += check_push_target(obs, H, M, float(theta), float(rng.uniform(0.02, 0.10)))
+    assert n_valid > 0.9 * n_total
+
+
+def test_push_target_start_rendered_scenes():
+    pytest.importorskip("mujoco")
+    rng = np.random.default_rng(11)
+    cams = [CameraSpec(), CameraSpec(pos=(0.12, -0.1, 0.62), lookat=(0.0, 0.0, 0.0))]
+    for k, cam in enumerate(cams):
+        boxes = random_scene(rng, n_obstacles=10, gap=0.003)
+        try:
+            frame, T = render_rgbd(boxes, cam)
+        except Exception as e:  # noqa: BLE001
+            pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
+        obs = observe_rgbd(frame, T, GRID, SPEC)
+        H, M = rasterize(boxes, GRID)
+        for theta in THETAS:
+            check_push_target(obs, H, M, float(theta), 0.05)
+
+
+def test_push_target_first_free_point_and_beside_a_lone_target():
+    obs = obs_of([Box((0.0, 0.0), (0.02, 0.01, 0.01))])
+    # push along +x: the finger starts on -x, just clear of the target's -x face
+    p = push_target(obs, 0.0, 0.05, SPEC)
+    clear = SPEC.fingertip_radius + SPEC.finger_clearance
+    assert -0.02 - clear - 0.003 < p.p1[0] < -0.02 - clear + 0.0006
+    assert abs(p.p1[1]) < 1e-9
+
+
+def test_push_target_off_table_and_edge_margin():
+    near_edge = obs_of([Box((0.235, 0.0), (0.01, 0.01, 0.01))])
+    p = push_target(near_edge, math.pi, 0.05, SPEC)  # finger would start beyond x = 0.25
+    assert isinstance(p, Invalid) and "off the table" in p.reason
+    assert isinstance(push_target(near_edge, 0.0, 0.05, SPEC), Push)  # may push it off: allowed
+    o = obs_of([Box((0.21, 0.0), (0.01, 0.01, 0.01))])  # p1 near x = 0.228, 0.022 from the edge
+    assert isinstance(push_target(o, math.pi, 0.05, SPEC), Push)
+    strict = replace(SPEC, p1_edge_margin=0.03)
+    p = push_target(o, math.pi, 0.05, strict)
+    assert isinstance(p, Invalid) and "within 0.03 m" in p.reason
+
+
+def test_push_target_height_and_action_checks():
+    tall = obs_of([Box((0.0, 0.0), (0.02, 0.02, 0.015))])
+    assert push_target(tall, 1.0, 0.05, SPEC).height == pytest.approx(0.015, abs=1e-6)
+    flat = obs_of([Box((0.0, 0.0), (0.02, 0.02, 0.003))])
+    assert push_target(flat, 1.0, 0.05, SPEC).height == SPEC.fingertip_radius
+    with pytest.raises(ValueError):
+        push_target(tall, 0.0, 0.2, SPEC)
+    with pytest.raises(ValueError):
+        push_target(tall, float("nan"), 0.05, SPEC)
+
+
+# -- push-obstacle ------------------------------------------------------------------------------
+def ring(t, h, r=0.05, n=6, half=(0.012, 0.012)):
+    return [obstacle((t[0] + r * math.cos(a), t[1] + r * math.sin(a)), (*half, h / 2), a, i)
+            for i, a in enumerate(np.linspace(0, 2 * math.pi, n, endpoint=False))]
+
+
+def test_push_obstacle_invalid_with_only_shorter_neighbours():
+    t = (0.0, 0.02)
+    obs = obs_of([Box(t, (0.015, 0.015, 0.01))] + ring(t, 0.012))
+    assert not push_obstacle_valid(obs, SPEC)
+    p = push_obstacle(obs, 0.3, SPEC)
+    assert isinstance(p, Invalid) and "no obstacle taller" in p.reason
+    # only slightly taller than the target: the finger (top + finger_margin) passes over it
+    obs = obs_of([Box(t, (0.015, 0.015, 0.01))] + ring(t, 0.023))
+    assert not push_obstacle_valid(obs, SPEC)
+
+
+def test_push_obstacle_valid_with_a_taller_neighbour():
+    t = (0.03, -0.02)
+    target = Box(t, (0.015, 0.015, 0.01))
+    tall = obstacle((t[0] - 0.05, t[1] + 0.02), (0.015, 0.01, 0.02), 0.4)
+    obs = obs_of([target, tall] + ring(t, 0.01, r=0.06, n=4))
+    assert push_obstacle_valid(obs, SPEC)
+    p = push_obstacle(obs, 2.7, SPEC)
+    assert isinstance(p, Push) and p.primitive == "push_obstacle" and p.action == (2.7,)
+    assert np.allclose(p.p1, obs.target_xy)
+    assert p.height == pytest.approx(obs.target_height + SPEC.finger_margin)
+    assert np.linalg.norm(p.p2 - p.p1) == pytest.approx(SPEC.push_obstacle_distance + obs.target_half_size)
+    assert np.allclose(p.segments[0][:, 2], p.height)
+    # the same tall obstacle far away is not accessible
+    far = obstacle((t[0] - 0.15, t[1]), (0.015, 0.01, 0.02))
+    assert not push_obstacle_valid(obs_of([target, far]), SPEC)
+
+
+# -- slide --------------------------------------------------------------------------------------
+def test_slide_only_near_a_wall():
+    centre = [Box((0.0, 0.0), (0.015, 0.015, 0.01))]
+    at_wall = [Box((0.22, 0.05), (0.015, 0.015, 0.01))]  # 0.015 m from the +x wall
+    assert isinstance(slide(obs_of(at_wall), SPEC, walls=False), Invalid)
+    assert "walls" in slide(obs_of(at_wall), SPEC, walls=False).reason
+    p = slide(obs_of(centre, walls=True), SPEC, walls=True)
+    assert isinstance(p, Invalid) and "from the nearest wall" in p.reason
+    ok, _ = slide_valid(obs_of(at_wall, walls=True), SPEC)
+    assert ok
+    # walls from the spec when not given
+    assert isinstance(slide(obs_of(at_wall, spec=replace(SPEC, walls=True)), SPEC), Push)
+
+
+def test_slide_geometry():
+    obs = obs_of([Box((0.22, 0.05), (0.015, 0.015, 0.01))], walls=True)
+    p = slide(obs, SPEC, walls=True)
+    assert isinstance(p, Push) and p.primitive == "slide" and p.action == () and len(p.segments) == 2
+    c = obs.target_xy
+    u = -c / np.linalg.norm(c)
+    s1, s2 = p.segments
+    assert np.allclose(s1[0, :2], c)
+    assert np.allclose(s1[-1, :2], c + SPEC.slide_distance * u)
+    assert s1[0, 2] == pytest.approx(obs.target_height + SPEC.fingertip_radius - SPEC.slide_press_depth)
+    c2 = c + SPEC.slide_distance * u
+    back = (s2[0, :2] - c2) @ u
+    assert back < -(0.015 + SPEC.fingertip_radius) and back > -(0.015 * math.sqrt(2) + 0.02)
+    assert np.allclose(s2[-1, :2], c2 + SPEC.slide_push_distance * u)
+    assert np.allclose(s2[:, 2], max(obs.target_height / 2, SPEC.fingertip_radius))
+
+
+# -- singulation --------------------------------------------------------------------------------
+@pytest.mark.parametrize("gap,expected", [(0.05, True), (0.01, False), (0.035, True), (0.025, False)])
+def test_visual_singulated_gap(gap, expected):
+    target = Box((0.0, 0.0), (0.015, 0.015, 0.01))
+    near = obstacle((0.015 + gap + 0.02, 0.0), (0.02, 0.02, 0.01))
+    far = obstacle((-0.15, 0.1), (0.02, 0.02, 0.01))
+    s = visual_singulated(obs_of([target, near, far]), SPEC.d_sing)
+    assert s.singulated is expected
+    assert s.min_distance == pytest.approx(gap, abs=0.0015)
+    singulated, dmin = s  # unpacks as a pair
+    assert singulated is expected
+
+
+def test_visual_singulated_no_obstacles_and_rendered():
+    s = visual_singulated(obs_of([Box((0.0, 0.0), (0.015, 0.015, 0.01))]))
+    assert s.singulated and math.isinf(s.min_distance)
+    H, M = rasterize([Box((0.0, 0.0), (0.015, 0.015, 0.01))], GRID)
+    r, c = GRID.xy_to_rc([0.02, 0.0])
+    H[r, c : c + 2] = 0.01  # a two-cell depth speck next to the target is not an obstacle
+    assert visual_singulated(observe(H, M, GRID, SPEC)).singulated
+    H[r - 2 : r + 3, c : c + 3] = 0.01  # a 15-cell one is
+    assert not visual_singulated(observe(H, M, GRID, SPEC)).singulated
+    pytest.importorskip("mujoco")
+    target = Box((0.02, -0.01), (0.015, 0.012, 0.01), 0.3)
+    left = target.corners()[:, 0].min()  # the yawed target's -x extent
+    for gap, expected in [(0.05, True), (0.01, False)]:
+        other = obstacle((left - gap - 0.02, -0.01), (0.02, 0.02, 0.015))
+        try:
+            frame, T = render_rgbd([target, other], CameraSpec(pos=(0.1, 0.05, 0.66)))
+        except Exception as e:  # noqa: BLE001
+            pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
+        s = visual_singulated(observe_rgbd(frame, T, GRID, SPEC))
+        assert s.singulated is expected, s
+        assert s.min_distance == pytest.approx(gap, abs=0.003)
+
+
+# -- action spaces and Push ---------------------------------------------------------------------
+def test_action_spaces():
+    a = action_spaces(SPEC)
+    pt, po, sl = a["push_target"], a["push_obstacle"], a["slide"]
+    assert pt.names == ("theta", "d") and np.allclose(pt.low, [-math.pi, 0.02]) and np.allclose(pt.high, [math.pi, 0.10])
+    assert po.names == ("theta",) and np.allclose(po.low, [-math.pi]) and np.allclose(po.high, [math.pi])
+    assert sl.dim == 0
+    assert np.allclose(pt.from_unit([-1, 1]), [-math.pi, 0.10])
+    assert np.allclose(pt.to_unit(pt.from_unit([0.3, -0.2])), [0.3, -0.2])
+
+
+def test_push_dataclass():
+    seg = np.array([[0.0, 0.0, 0.01], [0.05, 0.0, 0.01]])
+    p = Push("push_target", (0.0, 0.05), (seg,))
+    assert np.allclose(p.p1, [0, 0]) and np.allclose(p.p2, [0.05, 0]) and p.height == 0.01
+    with pytest.raises(ValueError):
+        p.segments[0][0, 0] = 1.0
+    with pytest.raises(ValueError):
+        Push("slide", (), (np.zeros((1, 3)),))
+    assert not Invalid("slide", "no walls")
