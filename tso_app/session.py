@@ -170,13 +170,16 @@ class TwinSession:
 
 def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
-                  planner_offset: float = 0.0):
-    """--fake replaces both drivers by the twin; otherwise the config's drivers are used."""
+                  planner_offset: float = 0.0, robot: str | None = None):
+    """--fake replaces both drivers by the twin; otherwise the config's drivers are used, and
+    --robot ur5e picks the real arm (with the real D415 unless the config names a camera)."""
     from hardware.factory import DriverOptions, make_drivers
 
     env = env or cfg.episode.env
-    robot_driver = "twin" if fake else cfg.robot.driver
+    robot_driver = "twin" if fake else (robot or cfg.robot.driver)
     camera_driver = "twin" if fake else cfg.camera.driver
+    if robot_driver != "twin" and camera_driver == "twin":
+        camera_driver = "realsense"
     if robot_driver == "twin" and camera_driver == "twin":
         return TwinSession(cfg, mode or cfg.sim.mode, env, camera_faults, robot_faults, planner_offset)
     if "twin" in (robot_driver, camera_driver):

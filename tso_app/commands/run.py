@@ -92,7 +92,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         raise BadInput("fault drills run on the twin only; add --fake", field="--fault")
     cam_f, rob_f, offset = FAULT_DRILLS.get(args.fault, ({}, {}, 0.0))
     session = build_session(cfg, fake=fake, mode=args.mode or "arm", env=env, camera_faults=cam_f, robot_faults=rob_f,
-                            planner_offset=offset)
+                            planner_offset=offset, robot=args.robot)
     agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
     path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
     record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
