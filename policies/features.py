@@ -19,7 +19,8 @@ import cv2
 import numpy as np
 
 from policies.grid import TableGrid
-from policies.mask import TargetNotVisible, target_geometry
+from policies.heightmap import heightmap_from_rgbd
+from policies.mask import TargetNotVisible, detect_target_mask, target_geometry
 from policies.visual_state import push_obstacle_state, push_target_state
 
 __all__ = ["FeatureSpec", "Observation", "observe", "observe_rgbd", "TargetNotVisible"]
@@ -253,14 +254,16 @@ def observe(
     """Features from a heightmap and a target mask on ``grid``.
 
     M may be a raw mask (the colour detector's, or the twin's ray-cast target pixels): it is
-    reduced to its largest component and filled to its convex hull here. Raises
-    TargetNotVisible when the mask has fewer than ``spec.min_target_pixels`` pixels.
-    ``walls`` defaults to ``spec.walls``.
+    reduced to its largest component, filled to its convex hull and grown into the heightmap
+    rim here (policies.mask.target_geometry). Raises TargetNotVisible when the component has
+    fewer than ``spec.min_target_pixels`` pixels. ``walls`` defaults to ``spec.walls``.
     """
     H = np.asarray(H, dtype=np.float32)
     M = np.asarray(M).astype(bool)
     if H.shape != grid.shape or M.shape != grid.shape:
         raise ValueError(f"H {H.shape} and M {M.shape} must have the grid's shape {grid.shape}")
+    if abs(grid.pixel_size - spec.pixel_size) > 1e-12:
+        raise ValueError(f"grid pixel_size {grid.pixel_size} differs from the spec's {spec.pixel_size}")
     walls = spec.walls if walls is None else bool(walls)
 
     geo = target_geometry(M, H, grid, spec)
@@ -301,10 +304,8 @@ def observe_rgbd(
     *,
     walls: bool | None = None,
 ) -> Observation:
-    """Features from an RGB-D frame whose camera pose in the table frame is T_table_camera."""
-    from policies.heightmap import heightmap_from_rgbd
-    from policies.mask import detect_target_mask
-
+    """Features from an RGB-D frame (hardware.types.RGBDFrame) whose camera pose in the table
+    frame is T_table_camera (4x4, OpenCV camera axes). Raises TargetNotVisible."""
     H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec)
     # The target stands on the table (it is at least a centimetre tall), so target-coloured
     # cells at table level are colour bleeding from its edges (mixed pixels), not target.

@@ -9,15 +9,14 @@ Missing data: a cell that received no point (missing depth, a sparse pixel footp
 occlusion shadow behind a tall object seen at a slant) first takes the height and colour of the
 nearest cell that did receive one, so a hole inside an object stays object and a hole in bare
 table stays table. That guess is then checked against the depth image (free-space carving):
-the guessed surface point is projected into the camera; if the camera saw clearly past it
-(every reading within a pixel of it more than ``spec.carve_tolerance`` beyond it), nothing is
-there at that height,
-and the cell takes the height of the nearest measured table-level cell instead, and black for
-colour (unknown: never seen). This removes the fake
-obstacle band that nearest filling would put into an occlusion shadow (e.g. right behind the
-target, where it would spoil singulation), while dropouts inside objects, where the camera has
-no reading or sees the object itself, keep the object's height. ``project_rgbd`` also returns
-which cells were measured and how many were carved.
+the guessed surface point is projected into the camera, and if every reading within a pixel of
+it lies more than ``spec.carve_tolerance`` beyond it, the camera saw past it and nothing is
+there at that height; the cell then takes the height of the nearest measured table-level cell
+and black for colour (never seen). This removes the fake obstacle band that nearest filling
+would put into an occlusion shadow (e.g. right behind the target, where it would spoil
+singulation), while dropouts inside objects, where the camera has no reading or sees the
+object itself, keep the object's height. ``project_rgbd`` also returns which cells were
+measured and how many were carved.
 
 Cells whose centre is off the table surface are 0 (height) and black (colour): the features see
 the table surface only. Heights below the table are clipped to 0; points more than

@@ -241,3 +241,16 @@ def test_walls_give_wall_distances():
     obs = observe(H, M, GRID, SPEC, walls=True)
     assert obs.walls and np.allclose(obs.wall_distances, obs.edge_distances)
     assert obs.edge_gaps[0] == pytest.approx(0.03, abs=0.0015)
+
+
+def test_observe_takes_raw_masks_and_checks_the_grid():
+    box = Box((0.04, -0.06), (0.02, 0.015, 0.01), 0.5)
+    H, M = rasterize([box], GRID)
+    holey = M & (np.random.default_rng(1).random(M.shape) > 0.3)  # e.g. a sparse ray cast
+    holey[GRID.xy_to_rc([-0.1, 0.1])[0], GRID.xy_to_rc([-0.1, 0.1])[1]] = True  # a stray pixel
+    obs = observe(H, holey, GRID, SPEC)
+    assert np.linalg.norm(obs.target_xy - np.asarray(box.xy)) < 0.001
+    assert obs.M.sum() >= 0.97 * M.sum() and not obs.M[GRID.xy_to_rc([-0.1, 0.1])[0], GRID.xy_to_rc([-0.1, 0.1])[1]]
+    assert abs(obs.target_height - box.height) < 1e-6
+    with pytest.raises(ValueError, match="pixel_size"):
+        observe(H, M, GRID, FeatureSpec(pixel_size=0.0012 * 1.0001))
