@@ -1,22 +1,62 @@
-"""``tso-app bench``: time the stages of one step (capture, features, decide, plan).
+"""``tso-app bench``: speed and quality figures of the twin, features and motion.
 
-Not built yet; replace ``run`` (and extend ``add_arguments``) when it lands.
+Suites: scenes (generation time), physics (steps/s), render (RGB+depth frame time),
+fingertip (push time), features (heightmap/observation time), plan (IK/plan time and arm
+fingertip tracking error), singulation (visual vs ground-truth agreement). The numbers
+depend on the machine; run on an idle machine to compare.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+import time
 from typing import TYPE_CHECKING
 
-from tso_app.commands import not_built
+from tso_app.commands.run import _positive
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
+SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "singulation")
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """No options of its own yet."""
+    parser.add_argument("suites", nargs="*", choices=SUITE_NAMES, metavar="SUITE",
+                        help=f"which to run (default: all but singulation): {', '.join(SUITE_NAMES)}")
+    parser.add_argument("--scenes", type=_positive, default=200, help="scenes for the singulation suite (default 200)")
+    parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of all figures")
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    return not_built("bench")
+    from tso_app import bench
+
+    suites = args.suites or [s for s in SUITE_NAMES if s != "singulation"]
+    results = {}
+    out = sys.stderr if args.json else sys.stdout
+    for name in suites:
+        t0 = time.perf_counter()
+        fn = bench.SUITES[name]
+        res = fn(cfg, scenes=args.scenes) if name == "singulation" else fn(cfg)
+        results[name] = res
+        print(f"{name} ({time.perf_counter() - t0:.0f} s):", file=out)
+        for k, v in _flat(res):
+            print(f"  {k:<48s} {_fmt(v)}", file=out)
+    if args.json:
+        print(json.dumps(results))
+    return 0
+
+
+def _flat(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)

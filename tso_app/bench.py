@@ -1,0 +1,242 @@
+"""Benchmarks of the twin, the features and the motion: the speed and quality figures that the
+notes report. Each returns plain dicts; `tso-app bench` prints them and can write JSON."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def _ms(fn, n: int = 1):
+    t0 = time.perf_counter()
+    out = None
+    for _ in range(n):
+        out = fn()
+    return (time.perf_counter() - t0) * 1e3 / n, out
+
+
+def scene_generation(cfg, seeds: int = 10) -> dict:
+    from tso_app.cell import make_twin
+
+    tw = make_twin(cfg, "fingertip")
+    out = {}
+    for env in ("env1", "env2", "env3"):
+        times, objects = [], []
+        for s in range(seeds):
+            t, scene = _ms(lambda: tw.new_scene(env, s))
+            times.append(t)
+            objects.append(len(scene.objects))
+        out[env] = {"mean_ms": float(np.mean(times)), "max_ms": float(np.max(times)),
+                    "mean_objects": float(np.mean(objects))}
+    return out
+
+
+def physics(cfg, seconds: float = 2.0) -> dict:
+    """Steps per second of the settled Env-1 scene (14-ish boxes) in both modes, with a push
+    in flight for the fingertip mode so contacts are active."""
+    from tso_app.cell import make_twin
+
+    out = {}
+    for mode in ("fingertip", "arm"):
+        tw = make_twin(cfg, mode)
+        tw.new_scene("env1", 0)
+        w = tw.world
+        n = int(seconds / w.model.opt.timestep)
+        t, _ = _ms(lambda: w.step(n))
+        out[mode] = {"steps_per_s": n / (t / 1e3), "timestep_s": w.model.opt.timestep, "contacts": int(w.data.ncon)}
+    return out
+
+
+def rendering(cfg, repeats: int = 5) -> dict:
+    from hardware.sim.camera import TwinCamera
+    from tso_app.cell import make_twin
+
+    out = {}
+    tw = make_twin(cfg, "arm")
+    tw.new_scene("env1", 0)
+    cam = TwinCamera(tw, "wrist_camera", cfg.camera.width, cfg.camera.height)
+    cam.capture()
+    out[f"wrist_{cfg.camera.width}x{cfg.camera.height}_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
+    cam.stop()
+    tf = make_twin(cfg, "fingertip")
+    tf.new_scene("env1", 0)
+    cam = TwinCamera(tf, "overhead", 640, 480)
+    cam.capture()
+    out["overhead_640x480_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
+    cam.stop()
+    return out
+
+
+def fingertip_push(cfg, pushes: int = 10) -> dict:
+    """Wall time of one fingertip-mode push (the push itself at 0.1 m/s plus settling)."""
+    from policies.agents import HeuristicAgent
+    from tso_app.session import build_session
+
+    s = build_session(cfg, fake=True, mode="fingertip", env="env1")
+    agent = HeuristicAgent(s.spec)
+    times, sim, obs_t = [], [], []
+    k = 0
+    while len(times) < pushes:
+        s.begin_episode("env1", k)
+        k += 1
+        for _ in range(3):
+            t, o = _ms(s.perception.observe)
+            obs_t.append(t)
+            d = agent.decide(o.obs)
+            if not hasattr(d.push, "segments"):
+                break
+            plan = s.execution.plan(d.push)
+            if not plan.ok:
+                break
+            t, r = _ms(lambda: s.execution.execute(plan))
+            times.append(t)
+            sim.append(r["sim_time"])
+    return {"push_wall_ms": float(np.mean(times)), "push_sim_s": float(np.mean(sim)),
+            "raycast_observation_ms": float(np.mean(obs_t)), "pushes": len(times)}
+
+
+def features(cfg, repeats: int = 5) -> dict:
+    """Heightmap + mask + V from a rendered 1280x720 wrist frame, and from 640x480."""
+    from hardware.sim.camera import TwinCamera
+    from policies.features import observe_rgbd
+    from policies.heightmap import heightmap_from_rgbd
+    from tso_app.cell import feature_spec, make_twin
+
+    spec = feature_spec(cfg)
+    grid = spec.grid()
+    tw = make_twin(cfg, "arm")
+    tw.new_scene("env1", 0)
+    out = {}
+    for w, h in ((cfg.camera.width, cfg.camera.height), (640, 360)):
+        cam = TwinCamera(tw, "wrist_camera", w, h)
+        f = cam.capture()
+        cam.stop()
+        T = tw.world.T_table_base @ f.T_base_camera
+        out[f"heightmap_{w}x{h}_ms"] = _ms(lambda: heightmap_from_rgbd(f, T, grid, spec), repeats)[0]
+        out[f"observe_rgbd_{w}x{h}_ms"] = _ms(lambda: observe_rgbd(f, T, grid, spec), repeats)[0]
+    return out
+
+
+def planning(cfg, pushes: int = 10) -> dict:
+    """IK/plan time per push and the arm-mode fingertip tracking error along the pushes."""
+    from policies.agents import HeuristicAgent
+    from tso_app.session import build_session
+
+    s = build_session(cfg, fake=True, mode="arm", env="env1")
+    s.connect()
+    agent = HeuristicAgent(s.spec)
+    plan_ms, exec_ms, mean_err, max_err, ik_err, refused = [], [], [], [], [], 0
+    k = 0
+    while len(exec_ms) < pushes and k < 4 * pushes:
+        s.begin_episode("env1", 100 + k)
+        k += 1
+        for _ in range(2):
+            o = s.perception.observe()
+            d = agent.decide(o.obs)
+            if not hasattr(d.push, "segments"):
+                break
+            t, plan = _ms(lambda: s.execution.plan(d.push))
+            plan_ms.append(t)
+            if not plan.ok:
+                refused += 1
+                break
+            ik_err.append(plan.info["ik_max_position_error_m"])
+            t, r = _ms(lambda: s.execution.execute(plan))
+            exec_ms.append(t)
+            tr = r.get("fingertip_tracking") or {}
+            if tr:
+                mean_err.append(tr["mean_m"])
+                max_err.append(tr["max_m"])
+    s.close()
+    return {"plan_ms_mean": float(np.mean(plan_ms)), "plan_ms_max": float(np.max(plan_ms)),
+            "ik_max_position_error_m": float(np.max(ik_err)) if ik_err else None,
+            "execute_ms_mean": float(np.mean(exec_ms)), "refused": refused, "plans": len(plan_ms),
+            "tracking_mean_m": float(np.mean(mean_err)) if mean_err else None,
+            "tracking_max_m": float(np.max(max_err)) if max_err else None}
+
+
+def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
+    """Visual singulation check (wrist camera, 1280x720, at the observation pose) against the
+    twin's ground truth, on scenes pushed 0-4 times by the heuristic so both answers occur.
+    Also compares the camera's features with the ray-cast ones used in fingertip mode."""
+    from hardware.sim.camera import TwinCamera
+    from hardware.sim.scene import ObjectSpec, SceneSpec
+    from hardware.sim.twin import Twin
+    from policies.agents import HeuristicAgent
+    from policies.features import observe_rgbd
+    from policies.mask import TargetNotVisible
+    from policies.singulation import visual_singulated
+    from tso_app.cell import cell_spec, feature_spec, make_twin, twin_settings
+    from tso_app.session import build_session
+
+    spec = feature_spec(cfg)
+    grid = spec.grid()
+    s = build_session(cfg, fake=True, mode="fingertip", env="env1")
+    agent = HeuristicAgent(spec)
+    arm = Twin(twin_settings(cfg, "arm"))
+    rng = np.random.default_rng(seed0)
+    tp = fp = tn = fn = lost = 0
+    v_diff, xy_diff = [], []
+    cam = None
+    for i in range(scenes):
+        s.begin_episode("env1", seed0 + i)
+        for _ in range(int(rng.integers(0, 5))):
+            d = agent.decide(s.perception.observe().obs)
+            if not hasattr(d.push, "segments"):
+                break
+            s.execution.execute(s.execution.plan(d.push))
+            if s.ground_truth().target_fell:
+                break
+        gt = s.ground_truth()
+        if gt.target_fell:
+            continue
+        w = s.twin.world
+        objs = [ObjectSpec(o.name, o.half_size, tuple(w.object_pose(o.name)[:3, 3]),
+                           _quat(w.object_pose(o.name)[:3, :3]), o.is_target, o.rgba, o.mass)
+                for o in s.twin.scene.objects if w.object_pose(o.name)[2, 3] > -0.01]
+        arm.load(SceneSpec("env1", seed0 + i, objs))
+        if cam is None:
+            cam = TwinCamera(arm, "wrist_camera", cfg.camera.width, cfg.camera.height)
+        f = cam.capture()
+        try:
+            obs = observe_rgbd(f, arm.world.T_table_base @ f.T_base_camera, grid, spec)
+        except TargetNotVisible:
+            lost += 1
+            continue
+        vis = visual_singulated(obs).singulated
+        truth = arm.ground_truth(spec.d_sing).singulated
+        tp += vis and truth
+        tn += (not vis) and (not truth)
+        fp += vis and not truth
+        fn += (not vis) and truth
+        try:
+            ray = s.perception.observe().obs
+            v_diff.append(float(np.abs(ray.V_push_target - obs.V_push_target).mean()))
+            xy_diff.append(float(np.linalg.norm(ray.target_xy - obs.target_xy)))
+        except TargetNotVisible:
+            pass
+    if cam is not None:
+        cam.stop()
+    n = tp + tn + fp + fn
+    return {"scenes": n, "agreement": (tp + tn) / n if n else None, "true_singulated": tp + fn,
+            "visual_says_singulated_wrongly": fp, "visual_misses_singulated": fn, "target_not_visible": lost,
+            "raycast_vs_camera_V_mean_abs_diff": float(np.mean(v_diff)) if v_diff else None,
+            "raycast_vs_camera_target_xy_diff_m": float(np.mean(xy_diff)) if xy_diff else None}
+
+
+def _quat(R):
+    from hardware.sim.cell import matrix_quat
+
+    return matrix_quat(R)
+
+
+SUITES = {
+    "scenes": scene_generation,
+    "physics": physics,
+    "render": rendering,
+    "fingertip": fingertip_push,
+    "features": features,
+    "plan": planning,
+    "singulation": singulation_agreement,
+}
