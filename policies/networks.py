@@ -1,0 +1,170 @@
+"""The networks of the modular agent (paper, Appendix A; REFERENCE.md "Features", "Learning").
+
+- ``Autoencoder``: encoder of 4 conv layers (4x4 kernels, stride 2, padding 1, ReLU; channels
+  1 -> 16 -> 32 -> 64 -> 128, 128 px -> 8 px) and a linear 8192 -> 256 (+ ReLU): the latent L.
+  The decoder mirrors it (linear 256 -> 8192 + ReLU, 4 transposed convs, sigmoid output).
+- ``Actor``: push-target actor, 260 inputs (256 standardised latent + 4 edge distances / 0.5),
+  400 - 300 hidden ReLU, tanh output of 2 (theta, d in unit range).
+- ``Critic``: Q(s, a) on any state vector (the full state for the asymmetric critic, the actor's
+  input for the symmetric one) with the action appended, 400 - 300 hidden.
+- ``ObstacleRegressor``: push-obstacle angle from the standardised latent, 256 -> 400 -> 300 -> 1;
+  the output is read as theta = pi * tanh(y).
+- ``QNet``: one SplitDQN Q-network of a primitive: its latent plus its (unit-range) action.
+- ``Standardizer``: mean / std fitted on training latents, applied before the actors.
+
+Sizes are parameters so tests can build tiny versions; the defaults are the paper's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+LATENT_DIM = 256
+EDGE_SCALE = 0.5  # edge distances are divided by this (REFERENCE: "each /0.5")
+
+
+def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    d = n_in
+    for h in hidden:
+        layers += [nn.Linear(d, h), nn.ReLU()]
+        d = h
+    layers.append(nn.Linear(d, n_out))
+    return nn.Sequential(*layers)
+
+
+class Encoder(nn.Module):
+    def __init__(self, image_px: int = 128, latent_dim: int = LATENT_DIM, channels=(16, 32, 64, 128)):
+        super().__init__()
+        if image_px % 16:
+            raise ValueError(f"Encoder: image side must be a multiple of 16, got {image_px}")
+        layers: list[nn.Module] = []
+        c_in = 1
+        for c in channels:
+            layers += [nn.Conv2d(c_in, c, 4, stride=2, padding=1), nn.ReLU()]
+            c_in = c
+        self.conv = nn.Sequential(*layers)
+        self.feat_side = image_px // 16
+        self.feat_shape = (channels[-1], self.feat_side, self.feat_side)
+        self.fc = nn.Linear(channels[-1] * self.feat_side**2, latent_dim)
+
+    def forward(self, V: torch.Tensor) -> torch.Tensor:
+        """V: N x 1 x P x P (or N x P x P) in [0, 1] -> N x latent_dim."""
+        if V.dim() == 3:
+            V = V.unsqueeze(1)
+        return torch.relu(self.fc(self.conv(V).flatten(1)))
+
+
+class Decoder(nn.Module):
+    def __init__(self, image_px: int = 128, latent_dim: int = LATENT_DIM, channels=(16, 32, 64, 128)):
+        super().__init__()
+        self.feat_shape = (channels[-1], image_px // 16, image_px // 16)
+        self.fc = nn.Linear(latent_dim, int(math.prod(self.feat_shape)))
+        rev = list(channels[::-1]) + [1]
+        layers: list[nn.Module] = []
+        for i in range(len(rev) - 1):
+            layers.append(nn.ConvTranspose2d(rev[i], rev[i + 1], 4, stride=2, padding=1))
+            if i < len(rev) - 2:
+                layers.append(nn.ReLU())
+        self.deconv = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = torch.relu(self.fc(z)).view(-1, *self.feat_shape)
+        return torch.sigmoid(self.deconv(x))
+
+
+class Autoencoder(nn.Module):
+    def __init__(self, image_px: int = 128, latent_dim: int = LATENT_DIM, channels=(16, 32, 64, 128)):
+        super().__init__()
+        self.encoder = Encoder(image_px, latent_dim, channels)
+        self.decoder = Decoder(image_px, latent_dim, channels)
+
+    def forward(self, V: torch.Tensor) -> torch.Tensor:
+        if V.dim() == 3:
+            V = V.unsqueeze(1)
+        return self.decoder(self.encoder(V))
+
+
+class Standardizer(nn.Module):
+    """x -> (x - mean) / std, the statistics stored as buffers (saved with the state_dict)."""
+
+    def __init__(self, dim: int = LATENT_DIM, eps: float = 1e-3):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+        self.eps = eps
+
+    @torch.no_grad()
+    def fit(self, x: torch.Tensor) -> "Standardizer":
+        self.mean.copy_(x.mean(0))
+        self.std.copy_(x.std(0).clamp_min(self.eps))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+
+class Actor(nn.Module):
+    """Push-target actor. forward() returns the tanh output; ``pre_tanh`` the layer before it
+    (the paper penalises its mean magnitude above 1)."""
+
+    def __init__(self, n_in: int = LATENT_DIM + 4, hidden=(400, 300), n_out: int = 2):
+        super().__init__()
+        self.net = _mlp(n_in, tuple(hidden), n_out)
+
+    def pre_tanh(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(x))
+
+
+class Critic(nn.Module):
+    def __init__(self, state_dim: int, action_dim: int = 2, hidden=(400, 300)):
+        super().__init__()
+        self.net = _mlp(state_dim + action_dim, tuple(hidden), 1)
+
+    def forward(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([s, a], dim=1)).squeeze(1)
+
+
+class ObstacleRegressor(nn.Module):
+    """Push-obstacle angle regressor; ``angle()`` gives theta in (-pi, pi)."""
+
+    def __init__(self, n_in: int = LATENT_DIM, hidden=(400, 300)):
+        super().__init__()
+        self.net = _mlp(n_in, tuple(hidden), 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(1)
+
+    def angle(self, x: torch.Tensor) -> torch.Tensor:
+        return math.pi * torch.tanh(self.forward(x))
+
+
+def cosine_angle_loss(theta_hat: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+    """The paper's push-obstacle loss, 1 - cos(theta_hat - theta), averaged."""
+    return (1.0 - torch.cos(theta_hat - theta)).mean()
+
+
+class QNet(nn.Module):
+    """SplitDQN Q-network of one primitive: Q(L, a) with a in unit range (action_dim may be 0)."""
+
+    def __init__(self, latent_dim: int = LATENT_DIM, action_dim: int = 0, hidden=(400, 300)):
+        super().__init__()
+        self.action_dim = action_dim
+        self.net = _mlp(latent_dim + action_dim, tuple(hidden), 1)
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor | None = None) -> torch.Tensor:
+        x = z if self.action_dim == 0 else torch.cat([z, a], dim=1)
+        return self.net(x).squeeze(1)
+
+
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """Polyak averaging: target <- (1 - tau) target + tau source."""
+    with torch.no_grad():
+        for pt, ps in zip(target.parameters(), source.parameters()):
+            pt.mul_(1.0 - tau).add_(ps, alpha=tau)
