@@ -82,3 +82,22 @@ def make_planner(cfg, T_base_table: np.ndarray | None = None) -> Planner:
     pc = PlanningConfig.from_mappings(cfg.motion.model_dump(), cfg.safety.model_dump())
     T = cfg.table.T_base_table if T_base_table is None else T_base_table
     return Planner(ArmModel(arm_spec(cfg)), T, pc)
+
+
+def observation_pose_problem(planner: Planner, q_home: np.ndarray, T_flange_camera: np.ndarray,
+                             min_height: float = 0.4, max_height: float = 0.9, max_offset: float = 0.05) -> str:
+    """Why the home pose is no good for observing (empty if fine): the wrist camera must look
+    down at the table centre from a sensible height, or the features see the wrong thing."""
+    T_table_cam = np.linalg.inv(planner.T_base_table) @ planner.arm.flange_pose(q_home) @ T_flange_camera
+    z_axis = T_table_cam[:3, 2]
+    pos = T_table_cam[:3, 3]
+    if z_axis[2] > -0.98:
+        return f"the wrist camera looks {np.degrees(np.arccos(-z_axis[2])):.0f} deg away from straight down"
+    height = pos[2]
+    if not min_height <= height <= max_height:
+        return f"the wrist camera is {height:.2f} m above the table (allowed {min_height}-{max_height} m)"
+    hit = pos + z_axis * (height / -z_axis[2])
+    if np.linalg.norm(hit[:2]) > max_offset:
+        return (f"the wrist camera looks at ({hit[0]:.3f}, {hit[1]:.3f}) m on the table, more than "
+                f"{max_offset * 100:.0f} cm from its centre")
+    return ""

@@ -119,7 +119,16 @@ class TwinSession:
                                                cfg.camera.mount, cfg.camera.timeout_s)
             T_plan = cfg.table.T_base_table.copy()
             T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
-            self.execution = ArmExecution(self.robot, make_planner(cfg, T_plan))
+            planner = make_planner(cfg, T_plan)
+            from tso_app.motion_setup import observation_pose_problem
+
+            problem = observation_pose_problem(make_planner(cfg), self.home_joints, self.calibration.T_flange_camera)
+            if problem:
+                from tso_app.errors import BadInput
+
+                raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
+                               field="[robot] home_joints_deg")
+            self.execution = ArmExecution(self.robot, planner)
         else:
             from tso_app.perception import RaycastPerception
 
