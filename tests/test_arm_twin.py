@@ -1,0 +1,73 @@
+"""The UR5e twin executing planned pushes: the fingertip follows the line, objects move, and a
+blocked push ends in a protective stop raised by the contact physics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hardware.errors import ProtectiveStop
+from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
+from policies.push import Push
+
+
+def _session(cfg):
+    from tso_app.session import build_session
+
+    s = build_session(cfg, fake=True, mode="arm", env="env1")
+    s.connect()
+    return s
+
+
+def _scene(xy, half=(0.015, 0.015, 0.01), walls=False):
+    return SceneSpec("custom", 0, [ObjectSpec("target", half, (*xy, half[2]), yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))],
+                     walls=walls)
+
+
+def _line_push(a, b, z):
+    return Push("push_target", (0.0, 0.05), (np.array([[*a, z], [*b, z]]),))
+
+
+@pytest.mark.parametrize("xy, direction", [((0.0, 0.0), (1.0, 0.0)), ((-0.12, 0.10), (0.0, -1.0)), ((0.15, -0.15), (-0.7071, 0.7071))])
+def test_arm_push_follows_the_planned_line_and_moves_the_box(cfg, xy, direction):
+    s = _session(cfg)
+    s.twin.load(_scene(xy))
+    u = np.array(direction)
+    start = np.array(xy) - 0.05 * u
+    end = np.array(xy) + 0.05 * u
+    plan = s.execution.plan(_line_push(start, end, 0.01))
+    assert plan.ok, plan.reason
+    before = s.twin.world.object_pose("target")[:3, 3].copy()
+    result = s.execution.execute(plan)
+    after = s.twin.world.object_pose("target")[:3, 3]
+    track = result["fingertip_tracking"]
+    assert track["samples"] > 20
+    assert track["max_m"] < 0.001 and track["mean_m"] < 0.0005
+    moved = after[:2] - before[:2]
+    # The finger meets the box's near face (1.5 cm before its centre, plus the 5 mm finger
+    # radius) and carries it until the finger is 5 cm past the centre: about 7 cm.
+    assert 0.055 < moved @ u < 0.08
+    # A point finger on a face is unstable (the box turns and slides off the line a little).
+    assert abs(moved @ np.array([-u[1], u[0]])) < 0.025
+    # And the arm is back at the observation pose.
+    assert np.allclose(s.robot.joint_positions(), s.home_joints, atol=np.radians(0.2))
+
+
+def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
+    s = _session(cfg)
+    s.twin.load(_scene((0.21, 0.0), walls=True))
+    # A push that drives the box into the +x wall: the finger gets blocked and the contact
+    # force rises past the limit.
+    plan = s.execution.plan(_line_push((0.17, 0.0), (0.25, 0.0), 0.01))
+    assert plan.ok, plan.reason
+    with pytest.raises(ProtectiveStop, match="N contact"):
+        s.execution.execute(plan)
+    st = s.robot.status()
+    assert st.protective_stop and not st.ok
+    # Stopped: the arm holds where it is (it only relaxes by its servo compliance, ~0.1 deg,
+    # as the blocked contact lets go).
+    q0 = s.robot.joint_positions()
+    s.twin.world.step(200)
+    assert np.allclose(s.robot.joint_positions(), q0, atol=np.radians(0.5))
+    with pytest.raises(ProtectiveStop):
+        s.execution.execute(plan)
