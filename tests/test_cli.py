@@ -12,7 +12,9 @@ from hardware.errors import CameraTimeout, DriverUnavailable
 from tso_app import cli, glsetup
 from tso_app.config import AppConfig
 
-NOT_BUILT = ["run", "calibrate", "check", "eval", "train", "bench"]
+NOT_BUILT = ["calibrate", "check"]
+# The least each command needs on its command line to parse.
+MINIMAL_ARGS = {"train": ["ae"]}
 
 
 def test_help_lists_every_command(capsys):
@@ -25,7 +27,7 @@ def test_help_lists_every_command(capsys):
 def test_every_command_module_builds_its_parser():
     parser = cli.build_parser()  # imports every command module
     for name in cli.COMMANDS:
-        args = parser.parse_args([name, "--config", "x.toml"])
+        args = parser.parse_args([name, *MINIMAL_ARGS.get(name, []), "--config", "x.toml"])
         assert args.command == name and args.config == "x.toml"
 
 
@@ -40,7 +42,7 @@ def test_not_built_commands_exit_2(name, capsys):
 @pytest.mark.parametrize("name", list(cli.COMMANDS))
 def test_every_command_takes_config(name, tmp_path, capsys):
     missing = tmp_path / "missing.toml"
-    assert cli.main([name, "--config", str(missing)]) == 2
+    assert cli.main([name, *MINIMAL_ARGS.get(name, []), "--config", str(missing)]) == 2
     assert capsys.readouterr().err == f"{missing}: config file not found\n"
 
 
@@ -98,58 +100,40 @@ def test_internal_error_exits_1_with_traceback(monkeypatch, capsys):
 # ----------------------------------------------------------------------------- sim
 
 
-@pytest.fixture
-def fake_twin(monkeypatch):
-    """A stand-in hardware.sim whose export_scene records its call and writes scene.json."""
-    calls = []
-
-    def export_scene(*, env, seed, out_dir, cfg):
-        calls.append(dict(env=env, seed=seed, out_dir=out_dir, cfg=cfg))
-        (out_dir / "scene.json").write_text(json.dumps({"env": env, "seed": seed}))
-        return out_dir / "scene.json"
-
-    module = types.ModuleType("hardware.sim")
-    module.export_scene = export_scene
-    monkeypatch.setitem(sys.modules, "hardware.sim", module)
-    return calls
-
-
-def test_sim_exports_a_scene(fake_twin, tmp_path, capsys):
+def test_sim_exports_a_scene(tmp_path, capsys):
     out = tmp_path / "scenes" / "a"
-    assert cli.main(["sim", "--env", "env2", "--seed", "7", "--out", str(out)]) == 0
-    (call,) = fake_twin
-    assert call["env"] == "env2" and call["seed"] == 7 and call["out_dir"] == out
-    assert isinstance(call["cfg"], AppConfig)
+    assert cli.main(["sim", "--env", "env2", "--seed", "7", "--mode", "fingertip", "--out", str(out)]) == 0
     assert str(out / "scene.json") in capsys.readouterr().out
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["env"] == "env2" and scene["seed"] == 7
+    assert sum(o["is_target"] for o in scene["objects"]) == 1
+    assert all(len(o["half_size"]) == 3 and len(o["position"]) == 3 for o in scene["objects"])
+    for name in ("rgb.png", "depth.png", "depth.npy", "cell.png"):
+        assert (out / name).stat().st_size > 0
 
 
-def test_sim_env_defaults_to_the_config(fake_twin, tmp_path):
-    assert cli.main(["sim", "--set", "episode.env=env3", "--out", str(tmp_path / "o")]) == 0
-    assert fake_twin[0]["env"] == "env3" and fake_twin[0]["seed"] == 0
+def test_sim_env_defaults_to_the_config(tmp_path):
+    out = tmp_path / "o"
+    assert cli.main(["sim", "--set", "episode.env=\"env3\"", "--mode", "fingertip", "--out", str(out)]) == 0
+    scene = json.loads((out / "scene.json").read_text())
+    assert scene["env"] == "env3" and scene["seed"] == 0 and scene["walls"]
 
 
-def test_sim_never_overwrites_a_scene(fake_twin, tmp_path, capsys):
+def test_sim_never_overwrites_a_scene(tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
     (out / "scene.json").write_text("{}")
     assert cli.main(["sim", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "scene.json" in err and str(out) in err
-    assert (out / "scene.json").read_text() == "{}" and fake_twin == []
+    assert (out / "scene.json").read_text() == "{}" and sorted(p.name for p in out.iterdir()) == ["scene.json"]
 
 
-def test_sim_rejects_bad_arguments(fake_twin, tmp_path):
+def test_sim_rejects_bad_arguments(tmp_path):
     assert cli.main(["sim", "--env", "env9"]) == 2
     assert cli.main(["sim", "--seed", "-1"]) == 2
     assert cli.main(["sim", "--seed", "x"]) == 2
-    assert fake_twin == []
-
-
-def test_sim_without_export_scene_is_not_built(monkeypatch, tmp_path, capsys):
-    monkeypatch.setitem(sys.modules, "hardware.sim", types.ModuleType("hardware.sim"))
-    assert cli.main(["sim", "--out", str(tmp_path / "o")]) == 2
-    assert capsys.readouterr().err.startswith("tso-app sim: not built yet")
-    assert not (tmp_path / "o").exists()
+    assert not (tmp_path / "out").exists()
 
 
 # ----------------------------------------------------------------------------- GL backend

@@ -15,6 +15,7 @@ import time
 from typing import TYPE_CHECKING
 
 from tso_app.commands.run import _positive
+from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -23,7 +24,7 @@ SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suites", nargs="*", choices=SUITE_NAMES, metavar="SUITE",
+    parser.add_argument("suites", nargs="*", metavar="SUITE",
                         help=f"which to run (default: all but singulation): {', '.join(SUITE_NAMES)}")
     parser.add_argument("--scenes", type=_positive, default=200, help="scenes for the singulation suite (default 200)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of all figures")
@@ -32,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app import bench
 
+    unknown = [s for s in args.suites if s not in SUITE_NAMES]
+    if unknown:
+        raise BadInput(f"unknown suite {unknown[0]!r}; choose from {', '.join(SUITE_NAMES)}", field="SUITE")
     suites = args.suites or [s for s in SUITE_NAMES if s != "singulation"]
     results = {}
     out = sys.stderr if args.json else sys.stdout
