@@ -14,7 +14,7 @@ from pathlib import Path
 from policies.training.env import SingulationEnv
 
 # Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage).
-DATA_EPISODES = 700
+DATA_EPISODES = 600
 DATA_STEPS_PER_EPISODE = 6
 AE_EPOCHS = 8
 PUSH_TARGET_EPISODES = 1500

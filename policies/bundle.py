@@ -1,0 +1,274 @@
+"""Policy bundles: a folder with ``manifest.json`` and one weight file per network.
+
+Layout::
+
+    tso-env1/
+      manifest.json        format_version, name, kind, feature_spec (FeatureSpec.to_dict()),
+                           networks {name: {class, kwargs, file, dtype}}, files [{path, sha256,
+                           bytes}], training {env, seed, stages...}, metrics {measured results}
+      encoder.pt           torch.save of a state_dict (tensors only), one per network:
+      std_push_target.pt   latent standardisers (mean / std buffers)
+      std_push_obstacle.pt
+      actor.pt             push-target actor
+      regressor.pt         push-obstacle regressor
+      q_push_target.pt     SplitDQN Q-networks (absent in push-target-only bundles)
+      q_push_obstacle.pt
+
+Weights are stored as float16 by default (``dtype``; the standardisers always as float32) and
+loaded as float32; the bundle's networks ARE those stored values, so export -> load -> export
+reproduces the files byte for byte and the loaded networks bit for bit.
+
+Loading checks, in order: the manifest (present, JSON, format_version), the feature spec
+against the app's (a mismatch names the first differing field), every listed file (present,
+sha256), then each network (known class, its state_dict loads). Any failure raises
+``BundleError``: ``str(e)`` is one line saying what is wrong; ``e.file`` and ``e.field`` (either
+may be None) say where, so the app can print "FILE: FIELD: PROBLEM" (exit 2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from policies import networks as N
+
+FORMAT_VERSION = 1
+MANIFEST = "manifest.json"
+
+NETWORK_CLASSES = {
+    "Encoder": N.Encoder,
+    "Standardizer": N.Standardizer,
+    "Actor": N.Actor,
+    "ObstacleRegressor": N.ObstacleRegressor,
+    "QNet": N.QNet,
+}
+REQUIRED = ("encoder", "std_push_target", "std_push_obstacle", "actor")
+
+__all__ = ["BundleError", "Bundle", "save_bundle", "load_bundle", "load_agent", "record_metrics", "FORMAT_VERSION"]
+
+
+class BundleError(Exception):
+    """A policy bundle we refuse. ``str()`` is one line (the problem); ``file`` / ``field`` say
+    where (either may be None)."""
+
+    def __init__(self, problem: str, file: str | Path | None = None, field: str | None = None):
+        self.problem = " ".join(str(problem).split())
+        self.file = None if file is None else str(file)
+        self.field = field
+        super().__init__(self.problem)
+
+    def __str__(self) -> str:
+        return self.problem
+
+    def line(self) -> str:
+        """FILE: FIELD: PROBLEM, for printing on its own."""
+        return ": ".join(p for p in (self.file, self.field, self.problem) if p)
+
+
+@dataclass
+class Bundle:
+    path: Path
+    manifest: dict
+    nets: dict  # name -> torch module (eval mode, float32)
+
+    @property
+    def name(self) -> str:
+        return self.manifest.get("name", self.path.name)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def network_config(module: torch.nn.Module) -> tuple[str, dict]:
+    """(class name, constructor kwargs) that rebuild ``module``'s shapes."""
+    cls = type(module).__name__
+    lin = [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+    if isinstance(module, N.Encoder):
+        chans = [m.out_channels for m in module.conv if isinstance(m, torch.nn.Conv2d)]
+        return cls, {"image_px": module.feat_side * 16, "latent_dim": module.fc.out_features, "channels": chans}
+    if isinstance(module, N.Standardizer):
+        return cls, {"dim": int(module.mean.numel())}
+    hidden = [m.out_features for m in lin[:-1]]
+    if isinstance(module, N.Actor):
+        return cls, {"n_in": lin[0].in_features, "hidden": hidden, "n_out": lin[-1].out_features}
+    if isinstance(module, N.ObstacleRegressor):
+        return cls, {"n_in": lin[0].in_features, "hidden": hidden}
+    if isinstance(module, N.QNet):
+        return cls, {"latent_dim": lin[0].in_features - module.action_dim, "action_dim": module.action_dim,
+                     "hidden": hidden}
+    raise TypeError(f"bundle: no config for network class {cls}")
+
+
+def _tensor_bytes(state: dict) -> bytes:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    return buf.getvalue()
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def _write_manifest(folder: Path, manifest: dict) -> None:
+    tmp = folder / (MANIFEST + ".tmp")
+    tmp.write_text(json.dumps(_json_safe(manifest), indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, folder / MANIFEST)
+
+
+def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", training: dict | None = None,
+                metrics: dict | None = None, dtype: str = "float16") -> Path:
+    """Write ``nets`` (name -> torch module) and the manifest into ``folder`` (created; files of
+    the same names replaced). Returns the folder."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    missing = [k for k in REQUIRED if k not in nets]
+    if missing:
+        raise ValueError(f"save_bundle: networks {missing} are required")
+    store = {"float16": torch.float16, "float32": torch.float32}[dtype]
+    entries, files = {}, []
+    for net_name, module in nets.items():
+        cls, kwargs = network_config(module)
+        dt = torch.float32 if cls == "Standardizer" else store
+        state = {k: v.detach().to(dt).contiguous().clone() for k, v in module.state_dict().items()}
+        fname = f"{net_name}.pt"
+        data = _tensor_bytes(state)
+        tmp = folder / (fname + ".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, folder / fname)
+        entries[net_name] = {"class": cls, "kwargs": kwargs, "file": fname, "dtype": str(dt).replace("torch.", "")}
+        files.append({"path": fname, "sha256": hashlib.sha256(data).hexdigest(), "bytes": len(data)})
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "name": name,
+        "kind": kind,
+        "feature_spec": spec.to_dict(),
+        "networks": entries,
+        "files": files,
+        "training": training or {},
+        "metrics": metrics or {},
+    }
+    _write_manifest(folder, manifest)
+    return folder
+
+
+def record_metrics(folder, key: str, result: dict) -> None:
+    """Add a measured result under manifest["metrics"][key] (weights untouched)."""
+    folder = Path(folder)
+    manifest = json.loads((folder / MANIFEST).read_text())
+    manifest.setdefault("metrics", {})[key] = result
+    _write_manifest(folder, manifest)
+
+
+def _read_manifest(folder: Path) -> dict:
+    mpath = folder / MANIFEST
+    if not folder.is_dir():
+        raise BundleError("no policy bundle folder here", file=folder)
+    if not mpath.exists():
+        raise BundleError("manifest.json missing", file=mpath)
+    try:
+        manifest = json.loads(mpath.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise BundleError(f"not readable JSON ({type(e).__name__}: {e})", file=mpath) from None
+    if not isinstance(manifest, dict):
+        raise BundleError("must be a JSON object", file=mpath)
+    fv = manifest.get("format_version")
+    if fv != FORMAT_VERSION:
+        raise BundleError(f"format_version {fv!r} is not supported (this app reads {FORMAT_VERSION})",
+                          file=mpath, field="format_version")
+    for key in ("feature_spec", "networks", "files"):
+        if not isinstance(manifest.get(key), (dict, list)):
+            raise BundleError(f"{key} missing or malformed", file=mpath, field=key)
+    return manifest
+
+
+def check_spec(manifest: dict, spec, mpath: Path) -> None:
+    theirs = manifest["feature_spec"]
+    ours = spec.to_dict()
+    if not isinstance(theirs, dict):
+        raise BundleError("feature_spec must be an object", file=mpath, field="feature_spec")
+    for key in ours:
+        if key not in theirs:
+            raise BundleError(f"the bundle's feature spec has no {key} (the app's is {ours[key]!r})",
+                              file=mpath, field=f"feature_spec.{key}")
+        a, b = theirs[key], ours[key]
+        same = a == b and isinstance(a, bool) == isinstance(b, bool)
+        if not same:
+            raise BundleError(f"the bundle was trained with {key} = {a!r} but the app uses {b!r}; "
+                              "retrain, or set the app's config to match", file=mpath, field=f"feature_spec.{key}")
+    extra = sorted(set(theirs) - set(ours))
+    if extra:
+        raise BundleError(f"the bundle's feature spec has fields this app does not know: {extra}",
+                          file=mpath, field=f"feature_spec.{extra[0]}")
+
+
+def load_bundle(folder, spec) -> Bundle:
+    """Check and load a bundle against the app's FeatureSpec; raises BundleError."""
+    folder = Path(folder)
+    manifest = _read_manifest(folder)
+    mpath = folder / MANIFEST
+    check_spec(manifest, spec, mpath)
+    listed = {}
+    for i, f in enumerate(manifest["files"]):
+        if not isinstance(f, dict) or not {"path", "sha256"} <= set(f):
+            raise BundleError("each file entry needs path and sha256", file=mpath, field=f"files[{i}]")
+        p = folder / f["path"]
+        if not p.is_file():
+            raise BundleError("weight file listed in the manifest is missing", file=p, field=f"files[{i}]")
+        if _sha256(p) != f["sha256"]:
+            raise BundleError("sha256 does not match the manifest (file changed or corrupted)", file=p,
+                              field=f"files[{i}].sha256")
+        listed[f["path"]] = p
+    nets = {}
+    for net_name, entry in manifest["networks"].items():
+        field = f"networks.{net_name}"
+        if not isinstance(entry, dict) or entry.get("class") not in NETWORK_CLASSES:
+            raise BundleError(f"unknown network class {entry.get('class') if isinstance(entry, dict) else entry!r}; "
+                              f"known: {sorted(NETWORK_CLASSES)}", file=mpath, field=field)
+        p = listed.get(entry.get("file"))
+        if p is None:
+            raise BundleError(f"file {entry.get('file')!r} is not in the manifest's file list", file=mpath,
+                              field=f"{field}.file")
+        try:
+            module = NETWORK_CLASSES[entry["class"]](**entry.get("kwargs", {}))
+        except (TypeError, ValueError) as e:
+            raise BundleError(f"bad kwargs: {e}", file=mpath, field=f"{field}.kwargs") from None
+        try:
+            state = torch.load(p, map_location="cpu", weights_only=True)
+            if not isinstance(state, dict):
+                raise ValueError("not a state_dict")
+            state = {k: v.to(torch.float32) for k, v in state.items()}
+            module.load_state_dict(state, strict=True)
+        except Exception as e:  # a broken or foreign file: say which, in one line
+            raise BundleError(f"cannot load weights ({type(e).__name__}: {str(e).splitlines()[0][:160]})",
+                              file=p, field=field) from None
+        nets[net_name] = module.eval()
+    missing = [k for k in REQUIRED if k not in nets]
+    if missing:
+        raise BundleError(f"networks {missing} missing", file=mpath, field="networks")
+    return Bundle(folder, manifest, nets)
+
+
+def load_agent(folder, spec):
+    """The modular agent of a bundle (policies.agents.learned.LearnedAgent); raises BundleError."""
+    from policies.agents.learned import LearnedAgent
+
+    b = load_bundle(folder, spec)
+    return LearnedAgent(spec, b.nets, name=b.name)

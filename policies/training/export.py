@@ -1,0 +1,40 @@
+"""Export the trained stages of a work folder as a policy bundle (policies.bundle)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from policies.bundle import save_bundle
+from policies.networks import QNet
+from policies.training.checkpoint import load_checkpoint
+
+
+def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
+                     dtype: str = "float16") -> Path:
+    from policies.training.high_level import load_primitives
+    from policies.training.pipeline import log
+
+    prims = load_primitives(ctx, symmetric=symmetric)
+    nets = {"encoder": prims.enc, "std_push_target": prims.std_t, "std_push_obstacle": prims.std_o,
+            "actor": prims.actor, "regressor": prims.reg}
+    stages = {}
+    for stage in ("ae", "push_target_sym" if symmetric else "push_target", "push_obstacle"):
+        ck = load_checkpoint(ctx.dir(stage) / ("ae_final.pt" if stage == "ae" else "final.pt"))
+        stages[stage] = ck.get("metrics", {})
+    kind = "push_target_only" if push_target_only else "tso"
+    if not push_target_only:
+        hl = load_checkpoint(ctx.dir("high_level") / "final.pt")
+        if hl is None:
+            raise RuntimeError("the high_level stage has not finished")
+        for p, adim in (("push_target", 2), ("push_obstacle", 1)):
+            q = QNet(prims.enc.fc.out_features, adim, tuple(hl["hidden"]))
+            q.load_state_dict(hl[f"q_{p}"])
+            nets[f"q_{p}"] = q
+        stages["high_level"] = hl.get("metrics", {})
+    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip", "settle_time": ctx.settle_time,
+                "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
+                "stages": stages}
+    name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
+    save_bundle(bundle, nets, ctx.spec, name=name, kind=kind, training=training, dtype=dtype)
+    log(f"export: {kind} bundle -> {bundle}")
+    return Path(bundle)

@@ -1,0 +1,247 @@
+"""Push-target stage: DDPG with an asymmetric critic (paper, Sections III-B3 and Appendix A-B).
+
+The actor sees the standardised latent of V_push_target and the 4 edge distances / 0.5 (260);
+the critic sees the full state from the twin (asymmetric) or, with ``symmetric=True`` (the
+paper's No-Asym ablation), the actor's own input. Adam 1e-3, gamma 0.9, soft target updates
+tau = 0.001, batch 32, the replay preloaded with the random transitions of the data stage
+(the paper: 1000 random transitions), exploration by Gaussian noise on the unit action plus a
+decaying epsilon of uniform random actions, and the actor penalty 0.05 (mean |pre-tanh| - 1)^2
+when the mean is above 1.
+
+Checkpoint (networks, optimisers, replay, counters, RNG) every ``ckpt_every`` episodes.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.agents.learned import actor_input, resolve_push_target
+from policies.full_state import FULL_STATE_DIM
+from policies.mask import TargetNotVisible
+from policies.networks import LATENT_DIM, Actor, Critic, soft_update
+from policies.primitives import action_spaces
+from policies.training.checkpoint import Curve, load_checkpoint, save_checkpoint
+
+
+@dataclass
+class DDPGSettings:
+    gamma: float = 0.9
+    tau: float = 0.001
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    batch: int = 32
+    noise_std: float = 0.1  # on the unit action (5 % of the range [-1, 1] per coordinate)
+    eps_start: float = 0.2  # probability of a uniform random action, decaying linearly ...
+    eps_end: float = 0.02
+    eps_decay_frac: float = 0.6  # ... over this fraction of the episodes
+    updates_per_step: int = 4
+    penalty: float = 0.05
+    hidden: tuple = (400, 300)
+    ckpt_every: int = 25
+
+
+class Replay:
+    """Transitions (x, s, a, r, x', s', terminal): x the actor input, s the critic state."""
+
+    def __init__(self, x_dim: int, s_dim: int, capacity: int = 200_000):
+        self.cap, self.n, self.i = capacity, 0, 0
+        self.x = np.zeros((capacity, x_dim), np.float32)
+        self.s = np.zeros((capacity, s_dim), np.float32)
+        self.a = np.zeros((capacity, 2), np.float32)
+        self.r = np.zeros(capacity, np.float32)
+        self.x2 = np.zeros((capacity, x_dim), np.float32)
+        self.s2 = np.zeros((capacity, s_dim), np.float32)
+        self.term = np.zeros(capacity, np.float32)
+
+    def add(self, x, s, a, r, x2, s2, term) -> None:
+        i = self.i
+        self.x[i], self.s[i], self.a[i], self.r[i], self.term[i] = x, s, a, r, float(term)
+        if x2 is not None:
+            self.x2[i], self.s2[i] = x2, s2
+        else:
+            self.x2[i], self.s2[i] = 0.0, 0.0
+        self.i = (i + 1) % self.cap
+        self.n = min(self.n + 1, self.cap)
+
+    def sample(self, rng: np.random.Generator, k: int):
+        idx = rng.integers(0, self.n, k)
+        return tuple(torch.from_numpy(a[idx]) for a in (self.x, self.s, self.a, self.r, self.x2, self.s2, self.term))
+
+    def state(self) -> dict:
+        n = self.n
+        return {"n": n, "i": self.i, **{k: getattr(self, k)[:n].copy() for k in ("x", "s", "a", "r", "x2", "s2", "term")}}
+
+    def load(self, st: dict) -> None:
+        n = st["n"]
+        for k in ("x", "s", "a", "r", "x2", "s2", "term"):
+            getattr(self, k)[:n] = st[k]
+        self.n, self.i = n, st["i"]
+
+
+class DDPG:
+    def __init__(self, x_dim: int, s_dim: int, settings: DDPGSettings, seed: int = 0):
+        torch.manual_seed(seed)
+        self.cfg = settings
+        self.actor = Actor(x_dim, settings.hidden, 2)
+        self.critic = Critic(s_dim, 2, settings.hidden)
+        self.actor_t = copy.deepcopy(self.actor)
+        self.critic_t = copy.deepcopy(self.critic)
+        self.opt_a = torch.optim.Adam(self.actor.parameters(), lr=settings.lr_actor)
+        self.opt_c = torch.optim.Adam(self.critic.parameters(), lr=settings.lr_critic)
+
+    def update(self, batch) -> tuple[float, float, float]:
+        """One DDPG update; (critic loss, actor loss, mean Q)."""
+        x, s, a, r, x2, s2, term = batch
+        c = self.cfg
+        with torch.no_grad():
+            q2 = self.critic_t(s2, self.actor_t(x2))
+            y = r + c.gamma * (1.0 - term) * q2
+        q = self.critic(s, a)
+        lc = torch.mean((q - y) ** 2)
+        self.opt_c.zero_grad()
+        lc.backward()
+        self.opt_c.step()
+        pre = self.actor.pre_tanh(x)
+        la = -self.critic(s, torch.tanh(pre)).mean()
+        m = pre.abs().mean()
+        if m > 1:
+            la = la + c.penalty * (m - 1) ** 2
+        self.opt_a.zero_grad()
+        la.backward()
+        self.opt_a.step()
+        soft_update(self.actor_t, self.actor, c.tau)
+        soft_update(self.critic_t, self.critic, c.tau)
+        return float(lc), float(la), float(q.mean())
+
+    def state(self) -> dict:
+        return {k: getattr(self, k).state_dict() for k in ("actor", "critic", "actor_t", "critic_t", "opt_a", "opt_c")}
+
+    def load(self, st: dict) -> None:
+        for k, v in st.items():
+            getattr(self, k).load_state_dict(v)
+
+
+def preload(replay: Replay, data: dict, zt_std: np.ndarray, symmetric: bool) -> int:
+    """Fill the replay with the data stage's random transitions; returns how many."""
+    X = np.concatenate([zt_std, data["edges"] / 0.5], axis=1).astype(np.float32)
+    S = X if symmetric else data["fs"]
+    n = 0
+    for i, j, a, r, t in zip(data["i_obs"], data["i_next"], data["a_unit"], data["reward"], data["terminal"]):
+        if j < 0 and not t:
+            continue
+        replay.add(X[i], S[i], a, r, X[j] if j >= 0 else None, S[j] if j >= 0 else None, t)
+        n += 1
+    return n
+
+
+def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | None = None) -> Path:
+    from policies.training.ae import load_ae
+    from policies.training.data import load_shards, shard_paths
+    from policies.training.pipeline import log
+
+    name = "push_target_sym" if symmetric else "push_target"
+    d = ctx.dir(name)
+    final = d / "final.pt"
+    if final.exists() and ctx.resume:
+        log(f"{name}: done already ({final})")
+        return final
+    cfg = settings or DDPGSettings()
+    enc, std_t, _ = load_ae(ctx)
+    x_dim = LATENT_DIM + 4
+    s_dim = x_dim if symmetric else FULL_STATE_DIM
+    agent = DDPG(x_dim, s_dim, cfg, seed=ctx.seed)
+    replay = Replay(x_dim, s_dim)
+    ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
+    cols = ["episode", "success", "fell", "steps", "return", "critic_loss", "actor_loss", "q_mean", "seconds"]
+    if ck is not None:
+        agent.load(ck["ddpg"])
+        replay.load(ck["replay"])
+        start, rng, seconds0 = ck["episode"], np.random.default_rng(), ck["seconds"]
+        rng.bit_generator.state = ck["rng"]
+        log(f"{name}: resuming after episode {start} ({replay.n} transitions in the replay)")
+    else:
+        data = load_shards(shard_paths(ctx.dir("data")))
+        zt = np.load(ctx.dir("ae") / "latents.npz")["zt"]
+        with torch.no_grad():
+            zt_std = std_t(torch.from_numpy(zt)).numpy()
+        n = preload(replay, data, zt_std, symmetric)
+        start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 7]), 0.0
+        log(f"{name}: replay preloaded with {n} random transitions; {episodes} episodes, "
+            f"critic on the {'latent (symmetric)' if symmetric else 'full state (asymmetric)'}")
+    curve = Curve(d / "curve.csv", cols, keep_until=start if ck is not None else None)
+    env = ctx.make_env()
+    space = action_spaces(ctx.spec)["push_target"]
+    seed_base = ctx.scene_seed_base("push_target_sym" if symmetric else "push_target")
+    t0 = time.time() - seconds0
+    window: list[dict] = []
+
+    def features(obs, fs):
+        with torch.no_grad():
+            z = std_t(enc(torch.from_numpy(obs.V_push_target.astype(np.float32))[None, None]))
+            x = actor_input(z, obs.edge_distances)[0].numpy()
+        return x, (x if symmetric else fs)
+
+    for ep in range(start, episodes):
+        eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, ep / max(1.0, cfg.eps_decay_frac * episodes))
+        try:
+            obs, fs = env.reset(seed_base + ep)
+        except TargetNotVisible:
+            continue
+        x, s = features(obs, fs)
+        ret, steps, losses = 0.0, 0, []
+        while True:
+            if rng.random() < eps:
+                u = rng.uniform(-1, 1, 2)
+            else:
+                with torch.no_grad():
+                    u = agent.actor(torch.from_numpy(x)[None])[0].numpy()
+                u = np.clip(u + rng.normal(0, cfg.noise_std, 2), -1, 1)
+            theta, dist = space.from_unit(u)
+            push, th, _ = resolve_push_target(obs, float(theta), float(dist), ctx.spec)
+            u = np.clip(space.to_unit([th, dist]), -1, 1).astype(np.float32)
+            r = env.step(push)
+            x2 = s2 = None
+            if r.obs is not None:
+                x2, s2 = features(r.obs, r.full_state)
+            if r.terminal or x2 is not None:
+                replay.add(x, s, u, r.reward, x2 if not r.terminal else None, s2 if not r.terminal else None,
+                           r.terminal)
+            for _ in range(cfg.updates_per_step):
+                losses.append(agent.update(replay.sample(rng, cfg.batch)))
+            ret += r.reward
+            steps += 1
+            if r.done:
+                break
+            obs, x, s = r.obs, x2, s2
+        lc, la, qm = (float(np.mean([l[k] for l in losses])) for k in range(3))
+        row = dict(episode=ep + 1, success=int(r.info["singulated"]), fell=int(r.info["fell"]), steps=steps,
+                   ret=ret, critic_loss=lc, actor_loss=la, q_mean=qm)
+        curve.add(**{**row, "return": round(ret, 3), "seconds": round(time.time() - t0, 1)})
+        window.append(row)
+        if (ep + 1) % ctx.log_every == 0 or ep + 1 == episodes:
+            w = window[-ctx.log_every:]
+            log(f"{name} ep {ep + 1}/{episodes}: success {np.mean([a['success'] for a in w]):.2f}, fell "
+                f"{np.mean([a['fell'] for a in w]):.2f}, steps {np.mean([a['steps'] for a in w]):.1f}, return "
+                f"{np.mean([a['ret'] for a in w]):.2f}, critic loss {np.mean([a['critic_loss'] for a in w]):.4f}, "
+                f"actor loss {np.mean([a['actor_loss'] for a in w]):.3f}, eps {eps:.2f}, "
+                f"{time.time() - t0:.0f} s")
+            window = window[-ctx.log_every:]
+        if (ep + 1) % cfg.ckpt_every == 0 or ep + 1 == episodes:
+            save_checkpoint(d / "ckpt.pt", {"ddpg": agent.state(), "replay": replay.state(), "episode": ep + 1,
+                                            "rng": rng.bit_generator.state, "seconds": time.time() - t0})
+            curve.plot(ys=["success", "return", "steps", "critic_loss", "actor_loss"], smooth=50)
+    secs = time.time() - t0
+    rows = curve.rows()[-200:]
+    metrics = {"episodes": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
+               "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
+    save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
+                            "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})
+    log(f"{name}: done in {secs:.0f} s -> {final}")
+    return final
