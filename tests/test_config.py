@@ -60,7 +60,8 @@ def test_radian_and_matrix_properties(cfg):
 
     T = cfg.table.T_base_table
     assert T.shape == (4, 4)
-    np.testing.assert_allclose(T[:3, 3], [0.40, 0.0, 0.0])
+    np.testing.assert_allclose(T[:3, 3], [cfg.table.x, cfg.table.y, cfg.table.z])
+    np.testing.assert_allclose(T[:3, :3], np.eye(3), atol=1e-12)  # yaw_deg = 0 by default
     turned = apply_overrides(cfg, "table.yaw_deg", 90.0).table.T_base_table
     np.testing.assert_allclose(turned[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(turned[3], [0, 0, 0, 1])
@@ -131,7 +132,8 @@ ERROR_CASES = {
         r': \[episode\] env = "env4": must be one of "env1", "env2", "env3"',
     ),
     "list_length": (
-        "home_joints_deg = [0.0, -100.0, 100.0, -90.0, -90.0, 0.0]", "home_joints_deg = [0.0, -100.0]",
+        # The rest of the default's line becomes a comment, whatever the default joints are.
+        "home_joints_deg = [", "home_joints_deg = [0.0, -100.0]  # [",
         r": \[robot\] home_joints_deg = \[0.0, -100.0\]: must have exactly 6 values \(got 2\)",
     ),
     "hsv_range": (

@@ -107,6 +107,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     opts = RunOptions(episodes=episodes, seed=args.seed, env=env, max_steps=cfg.episode.max_steps,
                       dry_run=args.dry_run, confirm=args.confirm, success="visual")
     app = App(session, agent, opts, record, out=out)
+    if episodes > 1:
+        from tso_app.console import Progress
+
+        progress = Progress(episodes)
+        app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
     if args.viewer:
         _attach_viewer(app, session)
     try:
