@@ -136,9 +136,10 @@ def push_target(obs, theta: float, d: float, spec) -> Push | Invalid:
 
 
 # -- push-obstacle ------------------------------------------------------------------------------
-def push_obstacle_valid(obs, spec) -> bool:
+def push_obstacle_valid(obs, spec=None) -> bool:
     """An obstacle taller than the push height lies in the push disc (enough pooled V pixels
-    above 0.75, i.e. fully obstacle)."""
+    above 0.75, i.e. fully obstacle). ``spec`` defaults to ``obs.spec``."""
+    spec = obs.spec if spec is None else spec
     return int(np.count_nonzero(obs.V_push_obstacle > 0.75)) >= spec.push_obstacle_min_pixels
 
 
@@ -162,8 +163,10 @@ def _has_walls(obs, walls: bool | None) -> bool:
     return bool(obs.walls) if walls is None else bool(walls)
 
 
-def slide_valid(obs, spec, walls: bool | None = None) -> tuple[bool, str]:
-    """(valid, reason): walls exist and the target's hull is within wall_near_distance of one."""
+def slide_valid(obs, spec=None, walls: bool | None = None) -> tuple[bool, str]:
+    """(valid, reason): walls exist and the target's hull is within wall_near_distance of one.
+    ``spec`` defaults to ``obs.spec``, ``walls`` to ``obs.walls``."""
+    spec = obs.spec if spec is None else spec
     if not _has_walls(obs, walls):
         return False, "slide needs walls (Env-3)"
     gap = float(np.min(obs.edge_gaps))
