@@ -1,21 +1,27 @@
-"""Observations from the twin without a camera: H and the target mask by ray casting.
+"""Observations from the twin without a camera: H and the target mask seen straight from above.
 
-Used in fingertip mode (training, large evaluations). The ray-cast heightmap lands directly
-on the features' TableGrid, so `observe()` runs on it exactly as on a camera's heightmap; the
-agreement of the two is measured by `tso-app bench`.
+Used in fingertip mode (training, large evaluations). Two sources land directly on the
+features' TableGrid, so `observe()` runs on them exactly as on a camera's heightmap:
+"boxes" rasterises the boxes' exact top surfaces from their poses (fast), "raycast" casts a
+ray per cell with MuJoCo (general). Their agreement with the rendered camera's features is
+measured by `tso-app bench singulation`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from hardware.sim.box_heightmap import world_box_heightmap
 from hardware.sim.raycast import RayGrid, raycast_heightmap
 from policies.features import FeatureSpec, Observation, observe
 from policies.grid import TableGrid
 
 
-def raycast_table_images(world, grid: TableGrid, center_xy, window_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """(H, raw target mask) on `grid`, cast only in a window of window_px around center_xy
+SOURCES = {"boxes": world_box_heightmap, "raycast": raycast_heightmap}
+
+
+def top_view_images(world, grid: TableGrid, center_xy, window_px: int, method: str = "boxes") -> tuple[np.ndarray, np.ndarray]:
+    """(H, raw target mask) on `grid`, computed only in a window of window_px around center_xy
     (cells outside it are left as bare table: the features never look that far)."""
     rows, cols = grid.shape
     rc = grid.xy_to_rc(np.asarray(center_xy, dtype=float))
@@ -25,7 +31,7 @@ def raycast_table_images(world, grid: TableGrid, center_xy, window_px: int) -> t
     x0 = grid.x_min + (c0 + 0.5) * grid.pixel_size
     y0 = grid.y_max - (r0 + 0.5) * grid.pixel_size
     sub = RayGrid(x0, y0, grid.pixel_size, r1 - r0, c1 - c0)
-    h, gid = raycast_heightmap(world, sub)
+    h, gid = SOURCES[method](world, sub)
     H = np.zeros(grid.shape, np.float32)
     M = np.zeros(grid.shape, bool)
     H[r0:r1, c0:c1] = h
@@ -39,7 +45,10 @@ def raycast_table_images(world, grid: TableGrid, center_xy, window_px: int) -> t
 class TwinRaycastSensor:
     """observe() -> Observation of the twin's current scene, centred on the true target."""
 
-    def __init__(self, twin, spec: FeatureSpec, window_px: int | None = None):
+    def __init__(self, twin, spec: FeatureSpec, window_px: int | None = None, method: str = "boxes"):
+        if method not in SOURCES:
+            raise ValueError(f"unknown top-view source {method!r}; choose one of {', '.join(SOURCES)}")
+        self.method = method
         self.twin = twin
         self.spec = spec
         self.grid = spec.grid()
@@ -49,7 +58,7 @@ class TwinRaycastSensor:
     def images(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.twin.world
         center = w.object_pose(w.target_name)[:2, 3]
-        return raycast_table_images(w, self.grid, center, self.window_px)
+        return top_view_images(w, self.grid, center, self.window_px, self.method)
 
     def observe(self) -> Observation:
         H, M = self.images()

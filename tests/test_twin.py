@@ -157,3 +157,22 @@ def test_fingertip_push_into_a_wall_stops_on_force():
     tw.load(scene)
     res = FingertipPusher(tw, force_limit=12.0).execute([np.array([[0.16, 0.0, 0.01], [0.30, 0.0, 0.01]])])
     assert res.stopped_by_force and res.max_force > 12.0
+
+
+def test_box_heightmap_agrees_with_ray_casting():
+    from hardware.sim.box_heightmap import world_box_heightmap
+
+    tw = _twin()
+    for seed in (0, 3):
+        tw.new_scene("env1", seed)
+        t = tw.world.object_pose("target")[:2, 3]
+        grid = RayGrid.square(tuple(t), 0.1, 0.0012)
+        H_ray, g_ray = raycast_heightmap(tw.world, grid)
+        H_box, g_box = world_box_heightmap(tw.world, grid)
+        diff = np.abs(H_ray - H_box)
+        # Equal but for a few edge cells (the rays come from 3 m up, not from infinity).
+        assert (diff > 0.001).mean() < 0.01
+        assert np.median(diff[H_box > 0]) < 1e-4
+        tgt = tw.world.target_geom
+        assert ((g_ray == tgt) == (g_box == tgt)).mean() > 0.998
+        assert (g_box == tgt).sum() > 150

@@ -94,3 +94,12 @@ def twin_calibration(cfg: AppConfig) -> TrueCalibration:
     from hardware.ur5e.model import T_flange_camera
 
     return TrueCalibration(cfg.table.T_base_table, T_flange_camera(arm_spec(cfg)), None, "twin ground truth")
+
+
+def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
+    """The paper's fixed overhead camera in the twin: 0.75 m above the table centre, looking
+    straight down with image up = table +y (OpenCV axes: x = +x, y = -y, z = -z)."""
+    T_table_cam = np.eye(4)
+    T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_table_cam[2, 3] = 0.75
+    return TrueCalibration(cfg.table.T_base_table, None, cfg.table.T_base_table @ T_table_cam, "twin ground truth (overhead)")

@@ -335,7 +335,7 @@ class MotionConfig(_Section):
 class SimConfig(_Section):
     timestep: float = Field(gt=0, le=0.05)
     mode: Literal["arm", "fingertip"]
-    fingertip_camera: Literal["raycast", "render"]
+    fingertip_camera: Literal["boxes", "raycast", "render"]
     settle_time: float = Field(ge=0, le=10)
     hug_probability: float = Field(ge=0, le=1)
     gl_backend: Literal["auto", "egl", "osmesa", "glfw"]

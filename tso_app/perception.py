@@ -3,7 +3,9 @@
 Two sources behind one method:
 - CameraPerception: a Camera (RealSense or the twin's rendered D415) plus the calibration;
   used on the real cell and in the arm-mode twin.
-- RaycastPerception: the twin's ray-cast heightmap (fingertip mode, training, evaluation).
+- TopViewPerception: the twin's exact top view, rasterised from the boxes or ray cast
+  (fingertip mode, training, evaluation); the paper's rendered overhead camera goes through
+  CameraPerception with a fixed mount.
 """
 
 from __future__ import annotations
@@ -65,11 +67,13 @@ class CameraPerception:
         return Observed(obs, frame, T_table_camera, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})
 
 
-class RaycastPerception:
-    def __init__(self, twin, spec):
+class TopViewPerception:
+    """The twin seen straight from above, without a camera ("boxes" or "raycast")."""
+
+    def __init__(self, twin, spec, method: str = "boxes"):
         from policies.twin_sensing import TwinRaycastSensor
 
-        self.sensor = TwinRaycastSensor(twin, spec)
+        self.sensor = TwinRaycastSensor(twin, spec, method=method)
 
     def observe(self) -> Observed:
         t0 = time.perf_counter()

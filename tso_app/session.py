@@ -130,11 +130,20 @@ class TwinSession:
                                field="[robot] home_joints_deg")
             self.execution = ArmExecution(self.robot, planner)
         else:
-            from tso_app.perception import RaycastPerception
+            from tso_app.perception import CameraPerception, TopViewPerception
 
             self.camera = self.robot = None
             self.calibration = None
-            self.perception = RaycastPerception(self.twin, self.spec)
+            if cfg.sim.fingertip_camera == "render":
+                # The paper's simulated camera: 640x480, straight down from 0.75 m, fixed.
+                from hardware.sim.camera import TwinCamera
+                from tso_app.cell import overhead_calibration
+
+                self.camera = TwinCamera(self.twin, "overhead", 640, 480)
+                self.calibration = overhead_calibration(cfg)
+                self.perception = CameraPerception(self.camera, None, self.calibration, self.spec, "fixed")
+            else:
+                self.perception = TopViewPerception(self.twin, self.spec, cfg.sim.fingertip_camera)
             pusher = FingertipPusher(self.twin, push_speed=cfg.motion.push_speed, settle_time=cfg.sim.settle_time,
                                      force_limit=cfg.safety.contact_force_limit)
             self.execution = FingertipExecution(pusher, cfg.safety.workspace_min, cfg.safety.workspace_max,
