@@ -91,7 +91,7 @@ class Autoencoder(nn.Module):
 class Standardizer(nn.Module):
     """x -> (x - mean) / std, the statistics stored as buffers (saved with the state_dict)."""
 
-    def __init__(self, dim: int = LATENT_DIM, eps: float = 1e-3):
+    def __init__(self, dim: int = LATENT_DIM, eps: float = 1e-2):
         super().__init__()
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("std", torch.ones(dim))

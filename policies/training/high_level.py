@@ -98,7 +98,7 @@ class SplitDQN:
         loss.backward()
         self.opt[p].step()
         soft_update(self.qt[p], self.q[p], c.tau)
-        return float(loss)
+        return loss.item()
 
     def state(self) -> dict:
         return {"q": {p: m.state_dict() for p, m in self.q.items()}, "qt": {p: m.state_dict() for p, m in self.qt.items()},

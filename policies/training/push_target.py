@@ -118,7 +118,7 @@ class DDPG:
         self.opt_a.step()
         soft_update(self.actor_t, self.actor, c.tau)
         soft_update(self.critic_t, self.critic, c.tau)
-        return float(lc), float(la), float(q.mean())
+        return lc.item(), la.item(), q.mean().item()
 
     def state(self) -> dict:
         return {k: getattr(self, k).state_dict() for k in ("actor", "critic", "actor_t", "critic_t", "opt_a", "opt_c")}

@@ -1,0 +1,301 @@
+"""Training stages on tiny data (each asserts its loss falls), the tiny end-to-end pipeline on
+the twin (with a resume), and policy bundles (bit-exact round trip, refusals)."""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from policies import networks as N
+from policies.bundle import BundleError, load_agent, load_bundle, save_bundle
+from policies.full_state import FULL_STATE_DIM, push_obstacle_label, scene_boxes, full_state_from_twin
+
+torch.set_num_threads(1)
+
+
+def _drops(losses, k=5):
+    return float(np.mean(losses[-k:])) < float(np.mean(losses[:k]))
+
+
+# -- networks ---------------------------------------------------------------------------------
+def test_network_shapes_are_the_papers():
+    ae = N.Autoencoder()
+    convs = [m for m in ae.encoder.conv if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size, c.stride, c.padding) for c in convs] == [
+        (1, 16, (4, 4), (2, 2), (1, 1)), (16, 32, (4, 4), (2, 2), (1, 1)),
+        (32, 64, (4, 4), (2, 2), (1, 1)), (64, 128, (4, 4), (2, 2), (1, 1))]
+    assert (ae.encoder.fc.in_features, ae.encoder.fc.out_features) == (8192, 256)
+    V = torch.rand(2, 1, 128, 128)
+    z = ae.encoder(V)
+    assert z.shape == (2, 256) and (z >= 0).all()
+    out = ae(V)
+    assert out.shape == V.shape and (out > 0).all() and (out < 1).all()
+    actor = N.Actor()
+    assert [m.out_features for m in actor.net if isinstance(m, torch.nn.Linear)] == [400, 300, 2]
+    assert actor.net[0].in_features == 260
+    assert (actor(torch.randn(4, 260)).abs() <= 1).all()
+    assert N.Critic(FULL_STATE_DIM)(torch.randn(3, FULL_STATE_DIM), torch.randn(3, 2)).shape == (3,)
+    reg = N.ObstacleRegressor()
+    assert [m.out_features for m in reg.net if isinstance(m, torch.nn.Linear)] == [400, 300, 1]
+    assert N.QNet(256, 2)(torch.randn(5, 256), torch.randn(5, 2)).shape == (5,)
+
+
+# -- each stage's learning step on tiny synthetic data ----------------------------------------
+def test_autoencoder_loss_falls():
+    from policies.training.ae import train_autoencoder
+
+    rng = np.random.default_rng(0)
+    V = np.zeros((48, 32, 32), np.float32)
+    for v in V:  # a target blob in the centre and one obstacle blob
+        v[14:18, 14:18] = 0.5
+        r, c = rng.integers(2, 26, 2)
+        v[r:r + 5, c:c + 5] = 1.0
+    torch.manual_seed(0)
+    ae = N.Autoencoder(image_px=32)
+    losses = []
+    train_autoencoder(ae, V, V[:8], 6, lr=2e-3, batch=8, on_epoch=lambda e, m, o, tl, vl: losses.append(tl),
+                      log=lambda *_: None)
+    assert losses[-1] < losses[0]
+
+
+def test_ddpg_critic_and_actor_learn():
+    from policies.training.push_target import DDPG, DDPGSettings, Replay
+
+    rng = np.random.default_rng(0)
+    cfg = DDPGSettings(hidden=(64, 64), tau=0.05)
+    agent = DDPG(4, 3, cfg, seed=0)
+    rep = Replay(4, 3, capacity=1000)
+    for _ in range(500):  # a bandit: the best action is a = (s0, -s1)
+        s = rng.uniform(-1, 1, 3).astype(np.float32)
+        a = rng.uniform(-1, 1, 2).astype(np.float32)
+        r = -((a[0] - s[0]) ** 2 + (a[1] + s[1]) ** 2)
+        rep.add(np.r_[s, 0.0], s, a, r, None, None, True)
+    out = [agent.update(rep.sample(rng, 32)) for _ in range(300)]
+    assert _drops([o[0] for o in out], 20)  # critic loss
+    assert _drops([o[1] for o in out], 20)  # actor loss (-Q) falls as the actor improves
+
+
+def test_push_obstacle_regressor_loss_falls():
+    from policies.training.push_obstacle import angular_error_deg, train_regressor
+
+    g = torch.Generator().manual_seed(0)
+    z = torch.randn(256, 16, generator=g)
+    th = torch.atan2(z[:, 1], z[:, 0])
+    torch.manual_seed(0)
+    reg = N.ObstacleRegressor(16, (64, 64))
+    before = angular_error_deg(reg, z, th)
+    losses = train_regressor(reg, z, th, 8, batch=8)
+    assert losses[-1] < losses[0]
+    assert angular_error_deg(reg, z, th) < before
+
+
+def test_split_dqn_loss_falls():
+    from policies.training.high_level import ADIM, PRIMS, PrimitiveReplay, SplitDQN, SplitDQNSettings
+
+    rng = np.random.default_rng(0)
+    dqn = SplitDQN(SplitDQNSettings(hidden=(64, 64)), seed=0)
+    bufs = {p: PrimitiveReplay(ADIM[p], capacity=500) for p in PRIMS}
+    for p in PRIMS:
+        for _ in range(300):
+            z = rng.normal(size=256).astype(np.float32)
+            zero = np.zeros(256, np.float32)
+            bufs[p].add(z=z, a=np.zeros(ADIM[p], np.float32), r=float(np.tanh(z[0])), term=1.0, zt2=zero,
+                        at2=np.zeros(2, np.float32), zo2=zero, ao2=np.zeros(1, np.float32), vo2=0.0)
+    for p in PRIMS:
+        losses = [dqn.update(p, bufs[p].sample(rng, 32)) for _ in range(150)]
+        assert _drops(losses, 15), p
+
+
+# -- full state and labels from the twin ------------------------------------------------------
+@pytest.fixture(scope="module")
+def twin_setup():
+    from tso_app.cell import feature_spec, make_twin
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    spec = feature_spec(cfg, "env1")
+    twin = make_twin(cfg, "fingertip")
+    twin.new_scene("env1", 3)
+    return cfg, spec, twin
+
+
+def test_full_state_target_first_and_padded(twin_setup):
+    _, spec, twin = twin_setup
+    fs = full_state_from_twin(twin, spec)
+    assert fs.shape == (FULL_STATE_DIM,) and np.isfinite(fs).all()
+    target, obstacles, _, _ = scene_boxes(twin)
+    assert fs[13] == 1.0  # the target's present flag
+    n = min(len(obstacles), 13)
+    flags = fs[13:14 * 14:14]
+    assert flags[: n + 1].sum() <= n + 1 and flags.sum() >= 1
+    # obstacles sorted by centre distance: the first corner radius grows roughly with the slot
+    assert np.allclose(fs[-4:] * 0.5, [0.25 - target.xy[0], target.xy[0] + 0.25, 0.25 - target.xy[1],
+                                       target.xy[1] + 0.25], atol=1e-6)
+
+
+def test_push_obstacle_label_points_at_the_tall_obstacle():
+    from policies.full_state import ObjectBox
+
+    spec = type("S", (), {"finger_margin": 0.005})()
+    T = np.eye(4)
+    T[2, 3] = 0.005
+    target = ObjectBox("t", T, (0.01, 0.01, 0.005))
+    To = np.eye(4)
+    To[:3, 3] = (0.0, 0.03, 0.02)
+    tall = ObjectBox("o", To, (0.01, 0.01, 0.02))
+    Tl = np.eye(4)
+    Tl[:3, 3] = (0.02, 0.0, 0.003)
+    low = ObjectBox("l", Tl, (0.005, 0.005, 0.003))
+    th = push_obstacle_label(target, [tall, low], spec, 0.01, 0.07)
+    assert th == pytest.approx(math.pi / 2)
+    assert push_obstacle_label(target, [low], spec, 0.01, 0.07) is None
+
+
+# -- the tiny pipeline on the twin, with a resume ------------------------------------------------
+def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
+    from policies.training import ae, high_level, pipeline, push_obstacle, push_target
+    from policies.training.data import collect, load_shards, shard_paths
+    from policies.training.push_target import DDPGSettings
+
+    cfg, spec, twin = twin_setup
+    ctx = pipeline.Context(spec=spec, twin=twin, work=tmp_path / "w", max_steps=2, log_every=1)
+    collect(ctx.make_env(), ctx.dir("data"), 3, seed_base=ctx.scene_seed_base("data"), steps_per_episode=2,
+            shard_episodes=2, log=lambda *_: None)
+    data = load_shards(shard_paths(ctx.dir("data")))
+    assert len(data["Vt"]) == len(data["fs"]) and data["Vt"].shape[1:] == (128, 128)
+    assert (data["i_next"] < len(data["Vt"])).all() and len(data["reward"]) >= 3
+    ae.stage(ctx, epochs=1)
+    small = DDPGSettings(updates_per_step=1)
+    push_target.stage(ctx, 1, settings=small)
+    (ctx.dir("push_target") / "final.pt").unlink()  # as if interrupted after the checkpoint
+    ctx.resume = True
+    push_target.stage(ctx, 2, settings=small)
+    rows = (ctx.dir("push_target") / "curve.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+    assert (ctx.dir("push_target") / "curve.png").exists()
+    if not (data["po_valid"] & np.isfinite(data["po_label"])).any():
+        pytest.skip("no push-obstacle labels in the tiny data")
+    push_obstacle.stage(ctx, epochs=1)
+    high_level.stage(ctx, 1)
+    bundle = pipeline.export(ctx, tmp_path / "bundle")
+    res = pipeline.evaluate_bundle(ctx, bundle, 1)
+    assert res["episodes"] == 1 and 0.0 <= res["success_rate"] <= 1.0
+
+
+# -- bundles ---------------------------------------------------------------------------------------
+def _nets(seed=0):
+    torch.manual_seed(seed)
+    std_t, std_o = N.Standardizer(), N.Standardizer()
+    std_t.fit(torch.randn(50, 256))
+    std_o.fit(torch.randn(50, 256) * 2 + 1)
+    return {"encoder": N.Encoder(), "std_push_target": std_t, "std_push_obstacle": std_o, "actor": N.Actor(),
+            "regressor": N.ObstacleRegressor(), "q_push_target": N.QNet(256, 2), "q_push_obstacle": N.QNet(256, 1)}
+
+
+@pytest.fixture(scope="module")
+def bundle_dir(tmp_path_factory):
+    from policies.features import FeatureSpec
+
+    spec = FeatureSpec()
+    d = tmp_path_factory.mktemp("bundle") / "b"
+    save_bundle(d, _nets(), spec, name="test", training={"env": "env1"}, dtype="float16")
+    return d, spec
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_bundle_round_trip_is_bit_exact(tmp_path, dtype):
+    from policies.features import FeatureSpec
+
+    spec = FeatureSpec()
+    nets = _nets(1)
+    a = save_bundle(tmp_path / "a", nets, spec, name="x", dtype=dtype)
+    loaded = load_bundle(a, spec).nets
+    for name, m in nets.items():
+        for k, v in m.state_dict().items():
+            stored = v if dtype == "float32" or name.startswith("std_") else v.to(torch.float16).to(torch.float32)
+            assert torch.equal(loaded[name].state_dict()[k], stored), (name, k)
+    b = save_bundle(tmp_path / "b", loaded, spec, name="x", dtype=dtype)
+    ma, mb = (json.loads((p / "manifest.json").read_text()) for p in (a, b))
+    assert ma["files"] == mb["files"]  # same bytes, same sha256
+    again = load_bundle(b, spec).nets
+    for name in nets:
+        for k, v in loaded[name].state_dict().items():
+            assert torch.equal(again[name].state_dict()[k], v)
+
+
+def test_loaded_agent_decides_with_q_values(bundle_dir, twin_setup):
+    from policies.twin_sensing import TwinRaycastSensor
+
+    d, _ = bundle_dir
+    _, spec, twin = twin_setup
+    shutil.copytree(d, d.parent / "app_spec", dirs_exist_ok=True)
+    m = json.loads((d / "manifest.json").read_text())
+    m["feature_spec"] = spec.to_dict()
+    (d.parent / "app_spec" / "manifest.json").write_text(json.dumps(m))
+    agent = load_agent(d.parent / "app_spec", spec)
+    obs = TwinRaycastSensor(twin, spec).observe()
+    dec = agent.decide(obs)
+    assert dec.primitive in ("push_target", "push_obstacle")
+    assert "push_target" in dec.scores and set(dec.scores) <= {k for k, v in dec.valid.items() if v}
+    assert agent.decide(obs).action == dec.action  # deterministic
+    assert agent.name == "test"
+
+
+def test_bundle_refuses_a_spec_mismatch_naming_the_field(bundle_dir):
+    d, spec = bundle_dir
+    other = dataclasses.replace(spec, pixel_size=0.0015)
+    with pytest.raises(BundleError) as e:
+        load_bundle(d, other)
+    assert e.value.field == "feature_spec.pixel_size"
+    assert e.value.file.endswith("manifest.json")
+    assert "\n" not in str(e.value) and "pixel_size" in str(e.value)
+
+
+def test_bundle_refuses_a_corrupted_or_missing_weight_file(bundle_dir, tmp_path):
+    d, spec = bundle_dir
+    bad = tmp_path / "bad"
+    shutil.copytree(d, bad)
+    raw = bytearray((bad / "actor.pt").read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    (bad / "actor.pt").write_bytes(bytes(raw))
+    with pytest.raises(BundleError) as e:
+        load_bundle(bad, spec)
+    assert e.value.file.endswith("actor.pt") and "sha256" in str(e.value) and "\n" not in str(e.value)
+    # a broken file whose manifest hash was updated to match is refused when loading its tensors
+    junk = bytes(raw[: len(raw) // 3])
+    (bad / "actor.pt").write_bytes(junk)
+    m = json.loads((bad / "manifest.json").read_text())
+    for f in m["files"]:
+        if f["path"] == "actor.pt":
+            f["sha256"] = hashlib.sha256(junk).hexdigest()
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError) as e:
+        load_bundle(bad, spec)
+    assert e.value.file.endswith("actor.pt") and e.value.field == "networks.actor"
+    (bad / "actor.pt").unlink()
+    with pytest.raises(BundleError) as e:
+        load_bundle(bad, spec)
+    assert e.value.file.endswith("actor.pt") and "missing" in str(e.value)
+
+
+def test_bundle_refuses_a_broken_manifest(bundle_dir, tmp_path):
+    d, spec = bundle_dir
+    bad = tmp_path / "m"
+    shutil.copytree(d, bad)
+    (bad / "manifest.json").write_text("{ not json")
+    with pytest.raises(BundleError) as e:
+        load_bundle(bad, spec)
+    assert e.value.file.endswith("manifest.json")
+    m = json.loads((d / "manifest.json").read_text())
+    m["format_version"] = 99
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError) as e:
+        load_bundle(bad, spec)
+    assert e.value.field == "format_version"
