@@ -139,9 +139,12 @@ def interpolate_line(a: np.ndarray, b: np.ndarray, spacing: float) -> np.ndarray
 
 
 def interpolate_polyline(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Each edge interpolated at most ``spacing`` apart; repeated points are dropped (a
+    zero-length edge would give the joint path two knots at one path position)."""
     out = [points[:1]]
     for a, b in zip(points[:-1], points[1:]):
-        out.append(interpolate_line(a, b, spacing)[1:])
+        if np.linalg.norm(b - a) > 1e-9:
+            out.append(interpolate_line(a, b, spacing)[1:])
     return np.concatenate(out, axis=0)
 
 
@@ -206,7 +209,6 @@ class JointPath:
     def max_slope(self) -> float:
         """max_j |dq_j/ds| over the path (sampled finely within each piece)."""
         u = np.linspace(0.0, 1.0, 9)
-        s = (self.s[:-1, None] + u[None, :] * self.h[:, None]).ravel()
         k = np.repeat(np.arange(len(self.h)), len(u))
         uu = np.tile(u, len(self.h))[:, None]
         h = self.h[k][:, None]
@@ -214,7 +216,6 @@ class JointPath:
         deriv = (
             (6 * uu**2 - 6 * uu) * dq / h + (3 * uu**2 - 4 * uu + 1) * self.m[k] + (3 * uu**2 - 2 * uu) * self.m[k + 1]
         )
-        del s
         return float(np.max(np.abs(deriv)))
 
     def max_curvature(self) -> float:
@@ -294,10 +295,9 @@ def _joint_move(q_from: np.ndarray, q_to: np.ndarray, cfg: PlanningConfig, arm: 
 @dataclass
 class _Part:
     label: str
-    q: np.ndarray  # K x 6 joint path (IK solutions or the two ends of a joint move)
-    s: np.ndarray  # path positions (metres along the tool path; 0..1 for joint moves)
-    cartesian: bool
-    speed: float
+    q: np.ndarray  # K x 6 IK solutions along a Cartesian part
+    s: np.ndarray  # their path positions, metres along the tool path
+    speed: float  # Cartesian speed limit, m/s
 
 
 def _solver(arm: ArmModel) -> IkSolver:
@@ -355,10 +355,14 @@ def plan_push(
         z_safe = max(mcfg.approach_height, float(seg[:, 2].max()) + 0.01)
         above_start = np.array([seg[0, 0], seg[0, 1], z_safe])
         above_end = np.array([seg[-1, 0], seg[-1, 1], z_safe])
-        if prev_above is not None:
+        if prev_above is not None and np.linalg.norm(above_start - prev_above) > 1e-9:
             cart_parts.append(("approach", interpolate_line(prev_above, above_start, mcfg.waypoint_spacing), mcfg.transfer_speed))
         cart_parts.append(("descend", interpolate_line(above_start, seg[0], mcfg.waypoint_spacing), mcfg.push_speed))
-        cart_parts.append(("push", interpolate_polyline(seg, mcfg.waypoint_spacing), mcfg.push_speed))
+        path = interpolate_polyline(seg, mcfg.waypoint_spacing)
+        if len(path) < 2:
+            reasons.append("push: contact path has zero length")
+            return refuse(reasons, "input")
+        cart_parts.append(("push", path, mcfg.push_speed))
         cart_parts.append(("lift", interpolate_line(seg[-1], above_end, mcfg.waypoint_spacing), mcfg.push_speed))
         prev_above = above_end
 
@@ -406,7 +410,7 @@ def plan_push(
             q_prev = r.q
             first = False
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_base, axis=0), axis=1))])
-        parts.append(_Part(label, np.array(qs), s, True, speed))
+        parts.append(_Part(label, np.array(qs), s, speed))
         wp.append(p_base)
         wq.append(np.array(qs))
         wl += [label] * len(pts)

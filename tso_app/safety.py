@@ -39,9 +39,9 @@ CONTACT_SEGMENTS = frozenset({"descend", "push", "lift"})
 _CHECK_STEP_RAD = math.radians(0.5)
 # Minimum distance between tool geoms and the arm links they could reach.
 _SELF_CLEARANCE = 0.01
-# Numerical slack on the clearance comparisons: a push at the lowest height (fingertip
-# radius) puts the rod above its exempt tip exactly at the clearance, and IK residuals are
-# ~1e-5 m.
+# Numerical slack on the clearance and workspace comparisons: a push at the lowest height
+# (fingertip radius) puts the rod above its exempt tip exactly at the clearance, a push to the
+# box's edge ends exactly on it, and IK residuals are ~1e-5 m.
 _SLACK = 1e-4
 
 
@@ -136,16 +136,17 @@ def densify(traj: JointTrajectory, max_step: float = _CHECK_STEP_RAD) -> tuple[n
     two; returns (times, positions, labels). An inserted point takes the label of the point
     it moves toward."""
     P, t = traj.positions, traj.times
-    labels = traj.segments or [""] * len(t)
-    out_q, out_t, out_l = [P[0]], [t[0]], [labels[0]]
-    for i in range(1, len(t)):
-        n = max(1, int(math.ceil(float(np.max(np.abs(P[i] - P[i - 1]))) / max_step)))
-        for k in range(1, n + 1):
-            a = k / n
-            out_q.append((1 - a) * P[i - 1] + a * P[i])
-            out_t.append((1 - a) * t[i - 1] + a * t[i])
-            out_l.append(labels[i])
-    return np.array(out_t), np.array(out_q), out_l
+    labels = list(traj.segments) if traj.segments else [""] * len(t)
+    if len(t) < 2:
+        return t.copy(), P.copy(), labels
+    n = np.maximum(1, np.ceil(np.abs(np.diff(P, axis=0)).max(axis=1) / max_step).astype(int))
+    seg = np.repeat(np.arange(len(n)), n)  # interval of each new point
+    k = np.concatenate([np.arange(1, c + 1) for c in n]) if n.max() > 1 else np.ones(len(n), int)
+    a = (k / n[seg])[:, None]
+    q = (1 - a) * P[seg] + a * P[seg + 1]
+    tt = (1 - a[:, 0]) * t[seg] + a[:, 0] * t[seg + 1]
+    lab = [labels[0]] + [labels[i + 1] for i in seg]
+    return np.concatenate([t[:1], tt]), np.concatenate([P[:1], q], axis=0), lab
 
 
 def format_box(lo: np.ndarray, hi: np.ndarray) -> str:
@@ -236,21 +237,18 @@ def check_geometry(
     geo = _geometry(arm)
     m, d = arm.model, arm.data
     n = len(times)
-    xpos = np.empty((n, len(geo.clearance_geoms), 3))
-    xmat = np.empty((n, len(geo.clearance_geoms), 9))
-    tip = np.empty((n, 3))
-    flange = np.empty((n, 3))
-    tool_x = np.empty((n, len(geo.tool), 3))
-    link_x = np.empty((n, len(geo.links), 3))
+    xpos_all = np.empty((n, m.ngeom, 3))
+    xmat_all = np.empty((n, m.ngeom, 9))
+    sites = np.empty((n, m.nsite, 3))
     for i in range(n):
         d.qpos[:] = positions[i]
         mujoco.mj_kinematics(m, d)
-        xpos[i] = d.geom_xpos[geo.clearance_geoms]
-        xmat[i] = d.geom_xmat[geo.clearance_geoms]
-        tip[i] = d.site_xpos[arm.fingertip_site]
-        flange[i] = d.site_xpos[arm.flange_site]
-        tool_x[i] = d.geom_xpos[geo.tool]
-        link_x[i] = d.geom_xpos[geo.links]
+        xpos_all[i] = d.geom_xpos
+        xmat_all[i] = d.geom_xmat
+        sites[i] = d.site_xpos
+    xpos, xmat = xpos_all[:, geo.clearance_geoms], xmat_all[:, geo.clearance_geoms]
+    tip, flange = sites[:, arm.fingertip_site], sites[:, arm.flange_site]
+    tool_x, link_x = xpos_all[:, geo.tool], xpos_all[:, geo.links]
 
     reasons: list[str] = []
     normal, origin = T_base_table[:3, 2], T_base_table[:3, 3]
@@ -273,7 +271,7 @@ def check_geometry(
     lo, hi = np.array(limits.workspace_min), np.array(limits.workspace_max)
     for name, pts in (("fingertip", tip), ("flange", flange)):
         p = (pts - o) @ R  # rows: R^T (p - o)
-        out = (p < lo - 1e-9) | (p > hi + 1e-9)
+        out = (p < lo - _SLACK) | (p > hi + _SLACK)
         if out.any():
             i = int(np.argwhere(out.any(axis=1))[0, 0])
             reasons.append(

@@ -1,0 +1,244 @@
+"""Push -> joint trajectory (mink IK), time scaling, and the safety gate, on the default cell."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from hardware.types import JointTrajectory
+from hardware.ur5e.dh import fk_dh, fk_dh_frames
+from hardware.ur5e.model import ArmSpec, T_flange_camera, standalone_arm_xml
+from policies.push import Push
+from tso_app.ik import ArmModel
+from tso_app.motion import (
+    Plan,
+    PlanningConfig,
+    Refusal,
+    plan_joint_move,
+    plan_push,
+    table_pose,
+)
+from tso_app.safety import SafetyLimits, check_configuration, check_trajectory
+
+CONFIG = tomllib.loads((Path(__file__).resolve().parents[1] / "config.toml").read_text())
+TABLE = CONFIG["table"]
+T_BASE_TABLE = table_pose(TABLE["x"], TABLE["y"], TABLE["z"], TABLE["yaw_deg"])
+Q_HOME = np.radians(CONFIG["robot"]["home_joints_deg"])
+CFG = PlanningConfig.from_mappings(CONFIG["motion"], CONFIG["safety"])
+
+
+@pytest.fixture(scope="module")
+def arm() -> ArmModel:
+    return ArmModel(ArmSpec(rod_length=CONFIG["robot"]["tool_rod_length"],
+                            fingertip_radius=CONFIG["robot"]["fingertip_radius"]))
+
+
+def _push(center: np.ndarray, theta: float, start: float, end: float, z: float, primitive: str = "push_target") -> Push:
+    u = np.array([math.cos(theta), math.sin(theta), 0.0])
+    seg = np.array([center + start * u, center + end * u])
+    seg[:, 2] = z
+    return Push(primitive, (theta, end), (seg,))
+
+
+def _in_box(push: Push, limits: SafetyLimits) -> bool:
+    pts = np.concatenate(push.segments)
+    return bool(np.all(pts >= np.array(limits.workspace_min)) and np.all(pts <= np.array(limits.workspace_max)))
+
+
+def _table_points(arm: ArmModel, traj: JointTrajectory, site: str = "fingertip") -> np.ndarray:
+    T_tb = np.linalg.inv(T_BASE_TABLE)
+    return np.array([(T_tb @ arm.site_pose(q, site))[:3, 3] for q in traj.positions])
+
+
+def test_home_pose_looks_straight_down_at_the_table_centre(arm: ArmModel) -> None:
+    T_table_cam = np.linalg.inv(T_BASE_TABLE) @ fk_dh(Q_HOME) @ T_flange_camera(arm.spec)
+    np.testing.assert_allclose(T_table_cam[:2, 3], [0.0, 0.0], atol=0.002)
+    assert T_table_cam[2, 3] == pytest.approx(0.66, abs=0.005)
+    assert math.degrees(math.acos(-T_table_cam[2, 2])) < 0.2  # optical axis straight down
+    # Elbow up: the elbow is above the shoulder-wrist line.
+    F = fk_dh_frames(Q_HOME)
+    sh, el, wr = F[1][:3, 3], F[2][:3, 3], F[3][:3, 3]
+    w = wr - sh
+    assert el[2] > (sh + w * np.dot(el - sh, w) / np.dot(w, w))[2] + 0.05
+    assert check_configuration(Q_HOME, arm, T_BASE_TABLE, CFG.safety) == []
+
+
+def test_grid_of_pushes_is_reachable_and_passes_the_gate(arm: ArmModel) -> None:
+    """7 x 7 points over the table (corners at +-0.24 m) x 8 directions, for push-target
+    (start 3 cm before the point, end d = 0.10 m past it, at the lowest height, the finger
+    radius) and push-obstacle (from the point, 0.10 m, just above a tall target)."""
+    grid = np.linspace(-0.24, 0.24, 7)
+    times, errs_p, errs_r, outside = [], [], [], 0
+    for x in grid:
+        for y in grid:
+            for k in range(8):
+                theta = k * math.pi / 4
+                c = np.array([x, y, 0.0])
+                for push in (_push(c, theta, -0.03, 0.10, arm.spec.fingertip_radius),
+                             _push(c, theta, 0.0, 0.10, 0.045, "push_obstacle")):
+                    r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
+                    times.append(r.planning_time_s)
+                    if _in_box(push, CFG.safety):
+                        assert isinstance(r, Plan), (x, y, theta, push.primitive, r)
+                        errs_p.append(r.max_position_error)
+                        errs_r.append(r.max_orientation_error_deg)
+                    else:  # a push that leaves the workspace box is refused, saying so
+                        outside += 1
+                        assert isinstance(r, Refusal), (x, y, theta, r)
+                        assert r.reasons[0].startswith("workspace: push point"), r.reasons
+    assert max(errs_p) < 1e-3 and max(errs_r) < 1.0
+    print(f"\n{len(times)} plans ({outside} leave the workspace box): planning {np.mean(times) * 1e3:.1f} ms mean, "
+          f"{np.max(times) * 1e3:.1f} ms max; IK error max {max(errs_p) * 1e3:.4f} mm / {max(errs_r):.4f} deg")
+
+
+def test_unreachable_push_is_refused_by_ik(arm: ArmModel) -> None:
+    # 1.2 m from the base along x; a wide workspace box so that only reach can refuse it.
+    wide = PlanningConfig(CFG.motion, SafetyLimits(workspace_min=(-2, -2, -0.001), workspace_max=(2, 2, 2)))
+    p_table = np.array([1.2, 0.0, 0.0]) - T_BASE_TABLE[:3, 3]
+    r = plan_push(_push(p_table, 0.0, 0.0, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, wide)
+    assert isinstance(r, Refusal) and r.stage == "ik"
+    assert any("IK" in s and "not reachable" in s for s in r.reasons), r.reasons
+    # With the default box it is refused as well, for both reasons.
+    r = plan_push(_push(p_table, 0.0, 0.0, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
+    assert not r and any("workspace" in s for s in r.reasons) and any("IK" in s for s in r.reasons)
+
+
+def test_push_below_the_table_is_refused(arm: ArmModel) -> None:
+    r = plan_push(_push(np.zeros(3), 0.0, -0.03, 0.05, -0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
+    assert isinstance(r, Refusal)
+    assert any("below the table" in s for s in r.reasons), r.reasons
+
+
+def test_trajectory_respects_speed_limits_and_labels(arm: ArmModel) -> None:
+    for c, theta in ((np.array([0.0, 0.0, 0.0]), 0.3), (np.array([0.2, -0.2, 0.0]), math.pi / 2),
+                     (np.array([-0.2, 0.2, 0.0]), -math.pi / 4), (np.array([-0.24, 0.0, 0.0]), math.pi)):
+        r = plan_push(_push(c, theta, -0.03, 0.06, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
+        assert isinstance(r, Plan), r
+        tr = r.trajectory
+        np.testing.assert_allclose(tr.positions[0], Q_HOME, atol=1e-9)
+        np.testing.assert_allclose(tr.positions[-1], Q_HOME, atol=1e-9)
+        # Labels in order.
+        order = [lab for i, lab in enumerate(tr.segments) if i == 0 or lab != tr.segments[i - 1]]
+        assert order == ["approach", "descend", "push", "lift", "return"]
+        dt = np.diff(tr.times)
+        v = np.diff(tr.positions, axis=0) / dt[:, None]
+        a = np.diff(v, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
+        assert np.abs(v).max() <= math.radians(CFG.safety.max_joint_speed_deg_s) * (1 + 1e-6)
+        assert np.abs(a).max() <= math.radians(CFG.safety.max_joint_acc_deg_s2) * (1 + 1e-6)
+        # Tool speed: push speed near the objects, transfer speed elsewhere.
+        p = _table_points(arm, tr)
+        speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
+        labels = np.array(tr.segments[1:])
+        near = np.isin(labels, ["descend", "push", "lift"])
+        assert speed[near].max() <= CFG.motion.push_speed * 1.02
+        assert speed[~near].max() <= CFG.motion.transfer_speed * 1.02
+        assert speed[labels == "push"].max() > 0.5 * CFG.motion.push_speed  # and it does move
+        assert check_trajectory(tr, arm, T_BASE_TABLE, CFG.safety) == []
+
+
+def test_fingertip_follows_the_planned_line(arm: ArmModel) -> None:
+    push = _push(np.array([0.1, -0.15, 0.0]), 2.0, -0.03, 0.10, 0.012)
+    r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
+    assert isinstance(r, Plan), r
+    a, b = push.segments[0][0], push.segments[0][-1]
+    p = _table_points(arm, r.trajectory)[np.array(r.trajectory.segments) == "push"]
+    d = b - a
+    s = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
+    assert np.linalg.norm(p - (a + s[:, None] * d), axis=1).max() < 1e-3
+    assert s.min() < 0.01 and s.max() > 0.99  # covers the whole line
+
+
+def test_multi_segment_push_lifts_between_segments(arm: ArmModel) -> None:
+    seg1 = np.array([[0.2, 0.1, 0.02], [0.17, 0.1, 0.02]])
+    seg2 = np.array([[0.23, 0.1, 0.01], [0.17, 0.1, 0.01]])
+    r = plan_push(Push("slide", (), (seg1, seg2)), T_BASE_TABLE, Q_HOME, arm, CFG)
+    assert isinstance(r, Plan), r
+    labels = r.trajectory.segments
+    order = [lab for i, lab in enumerate(labels) if i == 0 or lab != labels[i - 1]]
+    assert order == ["approach", "descend", "push", "lift", "approach", "descend", "push", "lift", "return"]
+    p = _table_points(arm, r.trajectory)
+    between = [i for i in range(1, len(labels)) if labels[i] == "approach" and labels[i - 1] == "lift"]
+    assert p[between[0], 2] >= CFG.motion.approach_height - 1e-3
+
+
+def test_joint_move_respects_limits() -> None:
+    q0, q1 = Q_HOME, Q_HOME + np.radians([30, -10, 20, 5, 0, 90])
+    tr = plan_joint_move(q0, q1, CFG)
+    dt = np.diff(tr.times)
+    v = np.diff(tr.positions, axis=0) / dt[:, None]
+    assert np.abs(v).max() <= math.radians(CFG.safety.max_joint_speed_deg_s) * (1 + 1e-6)
+    np.testing.assert_allclose(tr.positions[[0, -1]], [q0, q1], atol=1e-12)
+    assert len(plan_joint_move(q0, q0, CFG).times) == 1
+
+
+class TestGate:
+    """Each check of the gate fires on a trajectory built to break it."""
+
+    def _traj(self, qs: list[np.ndarray], dt: float = 0.5, label: str = "approach") -> JointTrajectory:
+        return JointTrajectory(np.arange(len(qs)) * dt, np.array(qs), [label] * len(qs))
+
+    def test_a_planned_push_passes(self, arm: ArmModel) -> None:
+        r = plan_push(_push(np.zeros(3), 0.0, -0.03, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
+        assert r and check_trajectory(r.trajectory, arm, T_BASE_TABLE, CFG.safety) == []
+
+    def test_speed_acceleration_and_jump(self, arm: ArmModel) -> None:
+        q1 = Q_HOME + np.radians([20, 0, 0, 0, 0, 0])
+        reasons = check_trajectory(self._traj([Q_HOME, q1, q1], dt=0.1), arm, T_BASE_TABLE, CFG.safety)
+        assert any(r.startswith("joint speed") for r in reasons)
+        assert any(r.startswith("joint acceleration") for r in reasons)
+        assert any(r.startswith("joint jump") for r in reasons)
+
+    def test_joint_limit(self, arm: ArmModel) -> None:
+        q = Q_HOME.copy()
+        q[5] = 7.0
+        assert any(r.startswith("joint limit") for r in check_configuration(q, arm, T_BASE_TABLE, CFG.safety))
+
+    def test_arm_through_the_table_and_out_of_the_workspace(self, arm: ArmModel) -> None:
+        # Fingertip 1 cm into the table during an "approach" point, and the elbow folded down.
+        r = plan_push(_push(np.zeros(3), 0.0, 0.0, 0.02, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
+        q_push = r.waypoint_q[np.array(r.waypoint_segments) == "push"][0]
+        low = arm.fingertip_pose(q_push)
+        from tso_app.ik import IkSolver
+
+        T = low.copy()
+        T[2, 3] -= 0.02  # centre 1 cm below the surface
+        q_low = IkSolver(arm).solve(T, q_push).q
+        for label in ("approach", "push"):
+            reasons = check_trajectory(self._traj([q_low, q_low], label=label), arm, T_BASE_TABLE, CFG.safety)
+            assert any(s.startswith("table clearance") for s in reasons), (label, reasons)
+            assert any(s.startswith("workspace") and "fingertip" in s for s in reasons), (label, reasons)
+        # The rod tip may be near the table while pushing, the rest of the tool may not.
+        reasons = check_trajectory(self._traj([q_push, q_push], label="push"), arm, T_BASE_TABLE, CFG.safety)
+        assert reasons == []
+        reasons = check_trajectory(self._traj([q_push, q_push], label="approach"), arm, T_BASE_TABLE, CFG.safety)
+        assert any("fingertip" in s or "rod" in s for s in reasons)
+        # Turning the shoulder down drives the tool into the table.
+        q_bad = Q_HOME + np.radians([0, -60, 0, 0, 0, 0])
+        reasons = check_configuration(q_bad, arm, T_BASE_TABLE, CFG.safety)
+        assert any(s.startswith("table clearance") for s in reasons)
+
+
+def test_simulated_arm_tracks_the_push_within_a_millimetre(arm: ArmModel) -> None:
+    """The twin's position servos (this model's gains, 2 ms step) follow a planned push:
+    the fingertip stays within 1 mm of where the plan puts it at each instant."""
+    push = _push(np.array([0.1, 0.1, 0.0]), 0.7, -0.03, 0.08, 0.01)
+    r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
+    assert isinstance(r, Plan)
+    tr = r.trajectory
+    m = mujoco.MjModel.from_xml_string(standalone_arm_xml(arm.spec, timestep=0.002))
+    d = mujoco.MjData(m)
+    d.qpos[:] = Q_HOME
+    sid = m.site("fingertip").id
+    err = []
+    for _ in range(int(tr.duration / m.opt.timestep)):
+        d.ctrl[:] = tr.sample(d.time)
+        mujoco.mj_step(m, d)
+        i = min(int(np.searchsorted(tr.times, d.time)), len(tr.times) - 1)
+        if tr.segments[i] == "push":
+            err.append(np.linalg.norm(d.site_xpos[sid] - arm.fingertip_pose(tr.sample(d.time))[:3, 3]))
+    assert len(err) > 100 and max(err) < 1e-3
