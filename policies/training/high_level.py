@@ -177,6 +177,10 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
     seed_base = ctx.scene_seed_base("high_level")
     t0 = time.time() - seconds0
     window: list[dict] = []
+    def ckpt(ep):
+        return {"dqn": dqn.state(), "replay": {p: buf[p].state() for p in PRIMS}, "episode": ep + 1,
+                "rng": rng.bit_generator.state, "seconds": time.time() - t0}
+
     for ep in range(start, episodes):
         eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, ep / max(1.0, cfg.eps_decay_frac * episodes))
         try:
@@ -241,14 +245,19 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
                 f"{time.time() - t0:.0f} s")
             window = window[-ctx.log_every:]
         if (ep + 1) % cfg.ckpt_every == 0 or ep + 1 == episodes:
-            save_checkpoint(d / "ckpt.pt", {"dqn": dqn.state(), "replay": {p: buf[p].state() for p in PRIMS},
-                                            "episode": ep + 1, "rng": rng.bit_generator.state,
-                                            "seconds": time.time() - t0})
+            save_checkpoint(d / "ckpt.pt", ckpt(ep))
             curve.plot(ys=["success", "return", "steps", "n_push_obstacle", "loss_push_target",
                            "loss_push_obstacle"], smooth=50)
+        if ctx.max_seconds is not None and time.time() - t0 > ctx.max_seconds:
+            save_checkpoint(d / "ckpt.pt", ckpt(ep))
+            log(f"high_level: time budget of {ctx.max_seconds:.0f} s reached after episode {ep + 1}")
+            break
     secs = time.time() - t0
+    if curve.rows():
+        curve.plot(ys=["success", "return", "steps", "n_push_obstacle", "loss_push_target", "loss_push_obstacle"], smooth=50)
     rows = curve.rows()[-200:]
-    metrics = {"episodes": episodes, "seconds": round(secs, 1),
+    done_eps = int(rows[-1]["episode"]) if rows else 0
+    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"q_push_target": dqn.q["push_target"].state_dict(),
                             "q_push_obstacle": dqn.q["push_obstacle"].state_dict(),

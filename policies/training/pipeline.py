@@ -41,6 +41,7 @@ class Context:
     push_speed: float = 0.1
     force_limit: float = 12.0
     log_every: int = 50
+    max_seconds: float | None = None  # RL stages stop after the episode that passes this
 
     def scene_seed_base(self, stage: str) -> int:
         return 1_000_000 * (1 + self.seed) + 100_000 * SEED_OFFSETS[stage]

@@ -188,6 +188,10 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
             x = actor_input(z, obs.edge_distances)[0].numpy()
         return x, (x if symmetric else fs)
 
+    def ckpt(ep):
+        return {"ddpg": agent.state(), "replay": replay.state(), "episode": ep + 1,
+                "rng": rng.bit_generator.state, "seconds": time.time() - t0}
+
     for ep in range(start, episodes):
         eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, ep / max(1.0, cfg.eps_decay_frac * episodes))
         try:
@@ -234,12 +238,18 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
                 f"{time.time() - t0:.0f} s")
             window = window[-ctx.log_every:]
         if (ep + 1) % cfg.ckpt_every == 0 or ep + 1 == episodes:
-            save_checkpoint(d / "ckpt.pt", {"ddpg": agent.state(), "replay": replay.state(), "episode": ep + 1,
-                                            "rng": rng.bit_generator.state, "seconds": time.time() - t0})
+            save_checkpoint(d / "ckpt.pt", ckpt(ep))
             curve.plot(ys=["success", "return", "steps", "critic_loss", "actor_loss"], smooth=50)
+        if ctx.max_seconds is not None and time.time() - t0 > ctx.max_seconds:
+            save_checkpoint(d / "ckpt.pt", ckpt(ep))
+            log(f"{name}: time budget of {ctx.max_seconds:.0f} s reached after episode {ep + 1}")
+            break
     secs = time.time() - t0
+    if curve.rows():
+        curve.plot(ys=["success", "return", "steps", "critic_loss", "actor_loss"], smooth=50)
     rows = curve.rows()[-200:]
-    metrics = {"episodes": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
+    done_eps = int(rows[-1]["episode"]) if rows else 0
+    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
                             "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})

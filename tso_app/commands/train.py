@@ -48,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default policies/exported/tso-<env>)")
     parser.add_argument("--policy", default=None, metavar="DIR", help="evaluate: bundle folder")
     parser.add_argument("--log-every", type=int, default=50, metavar="N", help="print a line every N episodes")
+    parser.add_argument("--max-minutes", type=float, default=None, metavar="M",
+                        help="RL stages: stop (checkpointed, finalised) after the episode that passes M minutes")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -70,6 +72,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         max_steps=cfg.episode.max_steps, settle_time=cfg.sim.settle_time,
         push_speed=cfg.motion.push_speed, force_limit=cfg.safety.contact_force_limit,
         log_every=args.log_every,
+        max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
     )
     stage = args.stage.replace("-", "_")
     if stage == "export":
