@@ -107,9 +107,15 @@ class TwinRobot:
         self._mode = RobotMode.RUNNING
         self.last_tracking = []
         seg_names = trajectory.segments
+        from hardware.ur5e.model import ACTUATOR_LAG_S
+
         for k in range(1, n + 1):
             t = k * dt
-            d.ctrl[: len(qadr)] = trajectory.sample(t)
+            # Velocity feed-forward, as a real servo loop has: a pure position servo trails a
+            # moving reference by damping/kp seconds.
+            q_ref = trajectory.sample(t)
+            qd_ref = (trajectory.sample(t + dt) - q_ref) / dt
+            d.ctrl[: len(qadr)] = q_ref + ACTUATOR_LAG_S * qd_ref
             mujoco.mj_step(m, d)
             if fault_at is not None and k >= fault_at[1]:
                 self.stop()
