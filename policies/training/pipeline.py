@@ -102,13 +102,23 @@ def export(ctx: Context, bundle: Path, push_target_only: bool = False, symmetric
     return export_from_work(ctx, bundle, push_target_only=push_target_only, symmetric=symmetric)
 
 
-def evaluate_bundle(ctx: Context, bundle: Path, episodes: int) -> dict:
+def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = False) -> dict:
+    """Evaluate on scene seeds 0..episodes-1; with ``record`` the result goes into the bundle's
+    manifest under metrics["eval_training_loop"]["<env>_seeds_0-<n-1>"] (weights untouched)."""
     import json
 
-    from policies.bundle import load_agent
+    from policies.bundle import load_agent, record_metrics
     from policies.training.evaluate import evaluate
 
     agent = load_agent(bundle, ctx.spec)
     res = evaluate(ctx.make_env(), agent, episodes, log=log, log_every=ctx.log_every)
+    res["command"] = f"tso-app train evaluate --policy {bundle} --episodes {episodes}"
     print(json.dumps(res), file=sys.stdout, flush=True)
+    if record:
+        import json as _json
+
+        m = _json.loads((Path(bundle) / "manifest.json").read_text()).get("metrics", {})
+        runs = dict(m.get("eval_training_loop", {}))
+        runs[f"{ctx.env}_seeds_0-{episodes - 1}"] = res
+        record_metrics(bundle, "eval_training_loop", runs)
     return res

@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bundle", default=None, metavar="DIR", help="export: bundle folder "
                         "(default policies/exported/tso-<env>)")
     parser.add_argument("--policy", default=None, metavar="DIR", help="evaluate: bundle folder")
+    parser.add_argument("--record", action="store_true", help="evaluate: write the result into the bundle's manifest")
     parser.add_argument("--log-every", type=int, default=50, metavar="N", help="print a line every N episodes")
     parser.add_argument("--max-minutes", type=float, default=None, metavar="M",
                         help="RL stages: stop (checkpointed, finalised) after the episode that passes M minutes")
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         from policies.bundle import BundleError
 
         try:
-            pipeline.evaluate_bundle(ctx, Path(args.policy), args.episodes or 100)
+            pipeline.evaluate_bundle(ctx, Path(args.policy), args.episodes or 100, record=args.record)
         except BundleError as e:
             raise BadInput(str(e), file=e.file or args.policy, field=e.field) from None
         return 0
