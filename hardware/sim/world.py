@@ -39,6 +39,16 @@ def _fmt(v) -> str:
     return " ".join(f"{float(x):.6g}" for x in v)
 
 
+def _look_at_axes(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """MuJoCo camera xyaxes (right, up) for a camera at eye looking at target, z up."""
+    fwd = target - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    return np.concatenate([right, up])
+
+
 def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str:
     T = cell.T_base_table
     table_pos = T[:3, 3]
@@ -92,8 +102,10 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     wb.append(f'<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0" group="5"/>')
     wb.append("</body>")
     # A view of the whole cell for people (scene export, records); not used by the app.
-    view = table_pos + T[:3, :3] @ np.array([0.75, -0.85, 0.75])
-    wb.append(f'<camera name="cell_view" pos="{_fmt(view)}" mode="targetbody" target="table" fovy="50"/>')
+    # It looks at the point half-way between the robot base and the table centre.
+    look = 0.5 * table_pos
+    eye = look + T[:3, :3] @ np.array([0.35, -1.25, 0.9])
+    wb.append(f'<camera name="cell_view" pos="{_fmt(eye)}" xyaxes="{_fmt(_look_at_axes(eye, look))}" fovy="50"/>')
     # Light from above without shadows (shadows are off in the renderer too).
     wb.append(f'<light name="top" pos="{_fmt(table_pos + [0, 0, 1.5])}" dir="0 0 -1" directional="true" castshadow="false" diffuse="0.35 0.35 0.35" specular="0 0 0"/>')
     for o in scene.objects:
