@@ -172,3 +172,17 @@ def test_gl_warns_when_mujoco_came_first(clean_gl_env):
         warnings.simplefilter("always")
         glsetup.choose_gl_backend("egl")
     assert any("imported before" in str(w.message) for w in caught)
+
+
+def test_no_gl_backend_is_one_clear_line(tmp_path):
+    """A GL backend that cannot start (glfw without a screen) ends with one line saying what
+    to set, exit 3, and no traceback."""
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    env["MUJOCO_GL"] = "glfw"
+    p = subprocess.run([sys.executable, "-m", "tso_app", "sim", "--mode", "fingertip", "--out", str(tmp_path / "o")],
+                       env=env, capture_output=True, text=True, timeout=120)
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 3, p.stderr
+    assert len(lines) == 1 and "no OpenGL backend could start" in lines[0] and "MUJOCO_GL=egl" in lines[0]

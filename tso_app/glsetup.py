@@ -45,4 +45,7 @@ def choose_gl_backend(preference: str = "auto") -> str:
     platform = _PYOPENGL.get(chosen)
     if platform:
         os.environ.setdefault("PYOPENGL_PLATFORM", platform)
+    # A failing GLFW context also prints GLFW's own warnings; the twin camera's one-line
+    # error already says what went wrong and what to do.
+    warnings.filterwarnings("ignore", module=r"glfw(\.|$)")
     return chosen
