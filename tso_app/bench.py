@@ -167,7 +167,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     from policies.features import observe_rgbd
     from policies.mask import TargetNotVisible
     from policies.singulation import visual_singulated
-    from tso_app.cell import cell_spec, feature_spec, make_twin, twin_settings
+    from tso_app.cell import feature_spec, twin_settings
     from tso_app.session import build_session
 
     spec = feature_spec(cfg)

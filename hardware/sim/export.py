@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hardware.sim.camera import TwinCamera, camera_pose
+from hardware.sim.camera import TwinCamera
 from hardware.sim.ground_truth import footprint
 
 

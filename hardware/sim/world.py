@@ -99,7 +99,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     # MuJoCo cameras look along their -z with +y up; this one has image up = table +y.
     if opts.overhead_camera:
         wb.append(f'<camera name="overhead" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="{opts.paper_camera_fovy_deg}"/>')
-    wb.append(f'<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0" group="5"/>')
+    wb.append('<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0" group="5"/>')
     wb.append("</body>")
     # A view of the whole cell for people (scene export, records); not used by the app.
     # It looks at the point half-way between the robot base and the table centre.

@@ -42,7 +42,7 @@ class HeuristicAgent:
         return math.atan2(dy[i], dx[i])
 
     def _free_room(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        g, spec = obs.grid, self.spec
+        g = obs.grid
         thetas = np.linspace(-math.pi, math.pi, N_DIRECTIONS, endpoint=False)
         obstacles = obs.obstacles
         steps = np.arange(1, int(0.25 / g.pixel_size)) * g.pixel_size

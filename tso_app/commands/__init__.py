@@ -14,7 +14,27 @@ propagate (exit 3) once the robot is in the safe state.
 
 from __future__ import annotations
 
+import argparse
 import sys
+
+
+def whole_number(minimum: int):
+    """An argparse type: a whole number >= minimum, with a message naming the value."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{value} must be >= {minimum}")
+        return value
+
+    return parse
+
+
+positive = whole_number(1)
+seed = whole_number(0)
 
 
 def not_built(command: str, detail: str = "") -> int:

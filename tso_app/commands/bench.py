@@ -14,7 +14,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-from tso_app.commands.run import _positive
+from tso_app.commands import positive
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -26,7 +26,7 @@ SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("suites", nargs="*", metavar="SUITE",
                         help=f"which to run (default: all but singulation): {', '.join(SUITE_NAMES)}")
-    parser.add_argument("--scenes", type=_positive, default=200, help="scenes for the singulation suite (default 200)")
+    parser.add_argument("--scenes", type=positive, default=200, help="scenes for the singulation suite (default 200)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of all figures")
 
 

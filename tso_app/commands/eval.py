@@ -13,7 +13,8 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
-from tso_app.commands.run import _positive, add_common
+from tso_app.commands import positive
+from tso_app.commands.run import add_common
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -23,7 +24,7 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common(parser)
     parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip", help="twin mode (default fingertip)")
-    parser.add_argument("--workers", type=_positive, default=None, help="parallel worker processes (default: all cores)")
+    parser.add_argument("--workers", type=positive, default=None, help="parallel worker processes (default: all cores)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="also write episodes.jsonl (one line per episode) and row.json into DIR (must be new or empty)")
 

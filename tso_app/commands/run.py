@@ -13,36 +13,17 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
+from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
 
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
-    return v
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{v} must be >= 0")
-    return v
-
-
 def add_common(parser: argparse.ArgumentParser) -> None:
     """Options shared by run and eval."""
-    parser.add_argument("--episodes", type=_positive, default=None, help="number of episodes")
-    parser.add_argument("--seed", type=_seed, default=0, help="episode k uses scene seed SEED + k (default 0)")
+    parser.add_argument("--episodes", type=positive, default=None, help="number of episodes")
+    parser.add_argument("--seed", type=seed, default=0, help="episode k uses scene seed SEED + k (default 0)")
     parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None, help="twin scenes (default: [episode] env)")
     parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
     parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="use a baseline instead of a policy")

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tso_app.commands import seed
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -20,19 +21,9 @@ if TYPE_CHECKING:
 ENVS = ("env1", "env2", "env3")
 
 
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 0")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", choices=ENVS, default=None, help="scene generator (default: [episode] env)")
-    parser.add_argument("--seed", type=_seed, default=0, help="scene seed, >= 0 (default: 0)")
+    parser.add_argument("--seed", type=seed, default=0, help="scene seed, >= 0 (default: 0)")
     parser.add_argument(
         "--out",
         metavar="DIR",
