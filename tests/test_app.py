@@ -185,3 +185,21 @@ def test_fault_ends_in_safe_state_with_exit_3(fault, expect, tmp_path, capsys):
     assert summary["trace"][-1][1] in ("fault", "ok")  # ended through FAULT -> SAFE_STOP
     assert ["FAULT", "ok"] in summary["trace"]
     assert (out / "episodes.jsonl").read_text().strip()
+
+
+def test_viewer_without_a_display_is_bad_input(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    rc = main(["run", "--fake", "--viewer", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--viewer" in err[0] and "display" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_confirm_needs_a_terminal(tmp_path, capsys, monkeypatch):
+    import io
+
+    monkeypatch.setattr("sys.stdin", io.StringIO(""))
+    rc = main(["run", "--fake", "--confirm", "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--confirm" in err[0]
