@@ -170,8 +170,9 @@ def test_box_heightmap_agrees_with_ray_casting():
         H_ray, g_ray = raycast_heightmap(tw.world, grid)
         H_box, g_box = world_box_heightmap(tw.world, grid)
         diff = np.abs(H_ray - H_box)
-        # Equal but for a few edge cells (the rays come from 3 m up, not from infinity).
-        assert (diff > 0.001).mean() < 0.01
+        # Equal but for cells along box edges: the rays come from 3 m up, not from infinity,
+        # so a 4 cm tall box 10 cm off the rays' axis is seen ~1 px displaced.
+        assert (diff > 0.001).mean() < 0.03
         assert np.median(diff[H_box > 0]) < 1e-4
         tgt = tw.world.target_geom
         assert ((g_ray == tgt) == (g_box == tgt)).mean() > 0.998

@@ -33,8 +33,9 @@ class SceneGenerationError(RuntimeError):
 class GeneratorSettings:
     timestep: float = 0.002
     hug_probability: float = 0.5
-    hug_time: float = 0.4  # s of pulling toward the centroid
-    hug_force: float = 0.35  # N per object; friction of a 50 g box is ~0.25 N
+    hug_time: float = 0.3  # s of pulling toward the centroid
+    hug_gain: float = 40.0  # N/m: each object is pulled by a spring to the objects' centroid
+    finger_radius: float = 0.005
     settle_time: float = 1.0
     target_offset: float = 0.05  # target centre drawn uniformly within +-this of the table centre
     min_target_pixels: int = 200  # at 1.2 mm per pixel, seen from above
@@ -48,16 +49,23 @@ def _draw_target(rng: np.random.Generator) -> tuple[float, float, float]:
     return (length, width, h)
 
 
-def _draw_obstacles(env: str, rng: np.random.Generator, target_h: float) -> list[tuple[float, float, float]]:
+def _draw_obstacles(env: str, rng: np.random.Generator, target_h: float, finger_radius: float) -> list[tuple[float, float, float]]:
     if env == "env2":
         return [(0.03, 0.02, rng.uniform(0.005, 0.02)) for _ in range(6)]
-    n = int(rng.integers(8, 14))  # 8..13
+    # As in the authors' generator: with probability 0.2 all obstacles take the target's
+    # height (and there are 13 of them); otherwise every obstacle stands at least a finger
+    # radius taller than the target (half-heights), up to 0.02.
     same_height = rng.random() < 0.2
+    n = 13 if same_height else int(rng.integers(8, 14))  # 8..13
     sizes = []
     for _ in range(n):
         length = rng.uniform(0.01, 0.03)
         width = rng.uniform(0.01, min(length, 0.03))
-        h = target_h if same_height else rng.uniform(0.005, 0.02)
+        if same_height:
+            h = target_h
+        else:
+            low = max(0.005, target_h + finger_radius)
+            h = 0.02 if low >= 0.02 else rng.uniform(low, 0.02)
         sizes.append((length, width, h))
     return sizes
 
@@ -101,7 +109,7 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     Tt = np.eye(4)
     Tt[:2, :2] = [[c, -s], [s, c]]
     Tt[:2, 3] = target_xy
-    sizes = _draw_obstacles(env, rng, th[2])
+    sizes = _draw_obstacles(env, rng, th[2], settings.finger_radius)
     placed, _ = _place(rng, target_xy, th[0], sizes, cell.half_x, cell.half_y)
     # The target first, so its footprint is reserved before obstacles are drawn around it.
     objects = [ObjectSpec("target", th, (*target_xy, th[2] + 0.0005), yaw_quat(target_yaw), True, TARGET_RGBA)]
@@ -157,18 +165,13 @@ def _T(o: ObjectSpec) -> np.ndarray:
 
 
 def _hug(world: TwinWorld, settings: GeneratorSettings) -> None:
-    """Pull every object toward the centroid of all objects for a short time."""
+    """Pull every object toward the objects' centroid by a spring for a short time (dense clutter)."""
     m, d = world.model, world.data
     steps = int(round(settings.hug_time / m.opt.timestep))
     bodies = list(world.object_body.values())
+    centroid = d.xpos[bodies, :2].mean(axis=0)
     for _ in range(steps):
-        pts = d.xpos[bodies, :2]
-        centroid = pts.mean(axis=0)
-        for b, p in zip(bodies, pts):
-            v = centroid - p
-            n = np.linalg.norm(v)
-            d.xfrc_applied[b, :2] = settings.hug_force * v / n if n > 1e-4 else 0.0
-            d.xfrc_applied[b, 2:] = 0.0
+        d.xfrc_applied[bodies, :2] = -settings.hug_gain * (d.xpos[bodies, :2] - centroid)
         mujoco.mj_step(m, d)
     d.xfrc_applied[:] = 0.0
 
