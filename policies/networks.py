@@ -71,9 +71,12 @@ class Decoder(nn.Module):
                 layers.append(nn.ReLU())
         self.deconv = nn.Sequential(*layers)
 
+    def logits(self, z: torch.Tensor) -> torch.Tensor:
+        """The output before the sigmoid (for a numerically safe loss)."""
+        return self.deconv(torch.relu(self.fc(z)).view(-1, *self.feat_shape))
+
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        x = torch.relu(self.fc(z)).view(-1, *self.feat_shape)
-        return torch.sigmoid(self.deconv(x))
+        return torch.sigmoid(self.logits(z))
 
 
 class Autoencoder(nn.Module):
@@ -86,6 +89,11 @@ class Autoencoder(nn.Module):
         if V.dim() == 3:
             V = V.unsqueeze(1)
         return self.decoder(self.encoder(V))
+
+    def logits(self, V: torch.Tensor) -> torch.Tensor:
+        if V.dim() == 3:
+            V = V.unsqueeze(1)
+        return self.decoder.logits(self.encoder(V))
 
 
 class Standardizer(nn.Module):

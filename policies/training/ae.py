@@ -1,8 +1,13 @@
-"""Autoencoder stage (paper, Appendix A-A): MSE, Adam, batch 32, on the collected V of both
+"""Autoencoder stage (paper, Appendix A-A): Adam, batch 32, on the collected V of both
 primitives with rotation augmentation (a random one of 16 rotations about the target centre
 per sample). Afterwards the latent standardisers are fitted (REFERENCE: mean / std on the
 training latents), one per primitive, and every collected observation is encoded once
 (``latents.npz``) for the later stages.
+
+Loss: binary cross-entropy on the decoder's logits, not the paper's MSE: with MSE after the
+sigmoid the decoder collapsed here (on these sparse V, mostly table = 0) to a saturated constant
+output within ~50 updates at lr 1e-4 and 1e-3 (vanishing sigmoid gradient); BCE does not
+saturate that way. The reconstruction MSE is still what is reported.
 
 Checkpoint after every epoch (``ae_ckpt.pt``); ``ae_final.pt`` holds the trained encoder,
 decoder and standardisers.
@@ -52,7 +57,7 @@ def train_autoencoder(ae: Autoencoder, V: np.ndarray, V_val: np.ndarray, epochs:
             if max_batches is not None and n >= max_batches:
                 break
             x = torch.from_numpy(augment(V[order[b:b + batch]], rng))[:, None]
-            loss = torch.mean((ae(x) - x) ** 2)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(ae.logits(x), x)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -61,7 +66,7 @@ def train_autoencoder(ae: Autoencoder, V: np.ndarray, V_val: np.ndarray, epochs:
         train_loss = tot / max(n, 1)
         val_loss = reconstruction_loss(ae, V_val) if len(V_val) else float("nan")
         losses.append(train_loss)
-        log(f"ae epoch {epoch + 1}/{epochs}: train mse {train_loss:.5f}, val mse {val_loss:.5f}, "
+        log(f"ae epoch {epoch + 1}/{epochs}: train bce {train_loss:.5f}, val mse {val_loss:.5f}, "
             f"{time.time() - t0:.0f} s")
         if on_epoch is not None:
             on_epoch(epoch, ae, opt, train_loss, val_loss)
@@ -112,13 +117,13 @@ def stage(ctx, epochs: int) -> Path:
         ae.load_state_dict(ck["model"])
         start, opt_state = ck["epoch"] + 1, ck["opt"]
         log(f"ae: resuming after epoch {start}")
-    curve = Curve(d / "ae_curve.csv", ["epoch", "train_mse", "val_mse", "seconds"],
+    curve = Curve(d / "ae_curve.csv", ["epoch", "train_bce", "val_mse", "seconds"],
                   keep_until=start if ck is not None else None)
     t_start = time.time() - (ck["seconds"] if ck is not None else 0.0)
 
     def on_epoch(epoch, model, opt, tl, vl):
         secs = time.time() - t_start
-        curve.add(epoch=epoch + 1, train_mse=tl, val_mse=vl, seconds=round(secs, 1))
+        curve.add(epoch=epoch + 1, train_bce=tl, val_mse=vl, seconds=round(secs, 1))
         save_checkpoint(ck_path, {"model": model.state_dict(), "opt": opt.state_dict(), "epoch": epoch,
                                   "seconds": secs})
         curve.plot()

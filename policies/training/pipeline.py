@@ -16,7 +16,7 @@ from policies.training.env import SingulationEnv
 # Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage).
 DATA_EPISODES = 600
 DATA_STEPS_PER_EPISODE = 6
-AE_EPOCHS = 8
+AE_EPOCHS = 12
 PUSH_TARGET_EPISODES = 1500
 PUSH_OBSTACLE_EPOCHS = 40
 HIGH_LEVEL_EPISODES = 1000
