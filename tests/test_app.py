@@ -203,3 +203,27 @@ def test_confirm_needs_a_terminal(tmp_path, capsys, monkeypatch):
     rc = main(["run", "--fake", "--confirm", "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--confirm" in err[0]
+
+
+def test_arm_run_leaves_a_browsable_record(tmp_path, capsys):
+    """`run --fake` (arm mode, rendered wrist D415, mink plans) end to end on one episode."""
+    out = tmp_path / "rec"
+    rc = main(["run", "--fake", "--episodes", "1", "--seed", "1", "--baseline", "heuristic", "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    res = _last_json(captured.out)
+    assert res["episodes"] == 1 and res["run_dir"] == str(out)
+    ep = out / "episode_000"
+    steps = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
+    assert steps, "no step recorded"
+    for s in steps:
+        k = s["step"]
+        for name in ("rgb.png", "depth.png", "heightmap.png", "V_push_target.png", "push.png"):
+            assert (ep / f"step_{k:02d}_{name}").exists(), name
+        assert s["plan"]["mode"] == "arm"
+        if s["plan"]["ok"]:
+            traj = np.load(ep / f"step_{k:02d}_trajectory.npz")
+            assert traj["positions"].shape[1] == 6 and len(traj["times"]) == len(traj["segments"])
+            assert s["execution"]["fingertip_tracking"]["max_m"] < 0.001
+    assert (ep / "episode.gif").exists()
+    assert f"record in {out}" in captured.err  # with --json, stdout holds only the result line

@@ -332,6 +332,10 @@ class App:
         if self.record:
             self.record.log_step(entry)
             self._save_push_picture()
+            traj = getattr(ep.plan, "trajectory", None) if "plan" in log else None
+            if traj is not None:
+                self.record.arrays(self.record.step_file(log["step"], "trajectory.npz"), times=traj.times,
+                                   positions=traj.positions, segments=np.array(traj.segments))
         d = ep.decision
         t = log.get("timings_ms", {})
         what = f"{d.primitive} {_fmt_action(d)}" if d is not None else "-"

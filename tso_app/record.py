@@ -12,6 +12,7 @@ Layout::
             step_00_rgb.png, step_00_depth.png, step_00_heightmap.png,
             step_00_V_push_target.png, step_00_V_push_obstacle.png, step_00_push.png,
             step_00.json     decision (with scores / Q-values), plan or refusal, timings
+            step_00_trajectory.npz   the planned joint trajectory (times, positions, segments)
             episode.gif      the episode's push drawings, one frame per step
 
 An existing folder is never reused: a clash gets a numeric suffix. Nothing already written is
@@ -104,6 +105,9 @@ class RunRecord:
         from PIL import Image
 
         Image.fromarray(img).save(self._new_file(rel))
+
+    def arrays(self, rel: str, **arrays) -> None:
+        np.savez_compressed(self._new_file(rel), **arrays)
 
     # ---- episodes and steps -------------------------------------------------------------------
     def begin_episode(self, index: int, info: dict) -> None:
