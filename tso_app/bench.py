@@ -93,7 +93,7 @@ def fingertip_push(cfg, pushes: int = 10) -> dict:
             times.append(t)
             sim.append(r["sim_time"])
     return {"push_wall_ms": float(np.mean(times)), "push_sim_s": float(np.mean(sim)),
-            "raycast_observation_ms": float(np.mean(obs_t)), "pushes": len(times)}
+            "top_view_observation_ms": float(np.mean(obs_t)), "pushes": len(times)}
 
 
 def features(cfg, repeats: int = 5) -> dict:

@@ -105,7 +105,6 @@ class FingertipPusher:
             mujoco.mj_step(w.model, w.data, nstep=max(1, int(0.05 / dt)))
             t_sim += 0.05
         self._set_finger(np.array([0.0, 0.0, FINGER_PARK_HEIGHT]))
-        steps = int(round(self.settle_time / dt))
-        mujoco.mj_step(w.model, w.data, nstep=steps)
-        res.sim_time = t_sim + steps * dt
+        # Up to settle_time, but no longer than it takes the objects to come to rest.
+        res.sim_time = t_sim + w.settle(self.settle_time)
         return res

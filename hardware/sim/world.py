@@ -244,8 +244,9 @@ class TwinWorld:
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)
 
-    def settle(self, seconds: float, speed_tol: float = 0.002) -> None:
-        """Step until objects are still (checked every 50 ms) or `seconds` have passed."""
+    def settle(self, seconds: float, speed_tol: float = 0.002) -> float:
+        """Step until objects are still (checked every 50 ms) or `seconds` have passed;
+        returns the simulated time spent."""
         chunk = max(1, int(round(0.05 / self.model.opt.timestep)))
         steps = int(round(seconds / self.model.opt.timestep))
         done = 0
@@ -254,3 +255,4 @@ class TwinWorld:
             done += chunk
             if self.object_speed() < speed_tol:
                 break
+        return done * self.model.opt.timestep
