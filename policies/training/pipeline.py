@@ -122,3 +122,14 @@ def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = Fa
         runs[f"{ctx.env}_seeds_0-{episodes - 1}"] = res
         record_metrics(bundle, "eval_training_loop", runs)
     return res
+
+
+def evaluate_agent(ctx: Context, agent, episodes: int) -> dict:
+    """Evaluate any agent (a baseline) on scene seeds 0..episodes-1 and print the JSON result."""
+    import json
+
+    from policies.training.evaluate import evaluate
+
+    res = evaluate(ctx.make_env(), agent, episodes, log=log, log_every=ctx.log_every)
+    print(json.dumps(res), file=sys.stdout, flush=True)
+    return res

@@ -47,6 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bundle", default=None, metavar="DIR", help="export: bundle folder "
                         "(default policies/exported/tso-<env>)")
     parser.add_argument("--policy", default=None, metavar="DIR", help="evaluate: bundle folder")
+    parser.add_argument("--baseline", default=None, metavar="NAME", help="evaluate: a baseline agent instead")
     parser.add_argument("--record", action="store_true", help="evaluate: write the result into the bundle's manifest")
     parser.add_argument("--log-every", type=int, default=50, metavar="N", help="print a line every N episodes")
     parser.add_argument("--max-minutes", type=float, default=None, metavar="M",
@@ -80,9 +81,17 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric)
         return 0
+    if stage == "evaluate" and args.baseline:
+        from policies.agents import BASELINES
+
+        if args.baseline not in BASELINES:
+            raise BadInput(f"unknown baseline {args.baseline!r}; choose one of {', '.join(BASELINES)}",
+                           field="--baseline")
+        pipeline.evaluate_agent(ctx, BASELINES[args.baseline](spec, args.seed), args.episodes or 100)
+        return 0
     if stage == "evaluate":
         if not args.policy:
-            raise BadInput("evaluate needs --policy DIR", field="--policy")
+            raise BadInput("evaluate needs --policy DIR (or --baseline NAME)", field="--policy")
         from policies.bundle import BundleError
 
         try:
