@@ -177,3 +177,10 @@ def test_box_heightmap_agrees_with_ray_casting():
         tgt = tw.world.target_geom
         assert ((g_ray == tgt) == (g_box == tgt)).mean() > 0.998
         assert (g_box == tgt).sum() > 150
+
+
+def test_generated_scenes_are_never_already_singulated():
+    tw = _twin()
+    for seed in range(12):
+        tw.new_scene("env1", seed)
+        assert not tw.ground_truth(0.03).singulated

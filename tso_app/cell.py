@@ -61,6 +61,8 @@ def twin_settings(cfg: AppConfig, mode: str | None = None):
             timestep=cfg.sim.timestep,
             hug_probability=cfg.sim.hug_probability,
             min_target_pixels=cfg.features.min_target_pixels,
+            finger_radius=cfg.robot.fingertip_radius,
+            d_sing=cfg.episode.d_sing,
         ),
     )
 

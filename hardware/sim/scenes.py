@@ -13,7 +13,7 @@ import mujoco
 import numpy as np
 
 from hardware.sim.cell import CellSpec, matrix_quat
-from hardware.sim.ground_truth import footprint, polygon_distance
+from hardware.sim.ground_truth import footprint, ground_truth, polygon_distance
 from hardware.sim.raycast import RayGrid, raycast_heightmap
 from hardware.sim.scene import TARGET_RGBA, ObjectSpec, SceneSpec, yaw_quat
 from hardware.sim.world import TwinWorld, WorldOptions
@@ -36,6 +36,7 @@ class GeneratorSettings:
     hug_time: float = 0.3  # s of pulling toward the centroid
     hug_gain: float = 40.0  # N/m: each object is pulled by a spring to the objects' centroid
     finger_radius: float = 0.005
+    d_sing: float = 0.03  # scenes whose target is already singulated are drawn again
     settle_time: float = 1.0
     target_offset: float = 0.05  # target centre drawn uniformly within +-this of the table centre
     min_target_pixels: int = 200  # at 1.2 mm per pixel, seen from above
@@ -155,6 +156,11 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     final.info["target_pixels"] = visible
     if visible < settings.min_target_pixels:
         return f"target shows {visible} pixels"
+    # A scene whose target is already singulated asks nothing of a policy.
+    halves = {o.name: o.half_size for o in final.objects}
+    gt = ground_truth(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing)
+    if gt.singulated:
+        return "target already singulated"
     return final
 
 
