@@ -26,7 +26,9 @@ def top_view_images(world, grid: TableGrid, center_xy, window_px: int, method: s
     rows, cols = grid.shape
     rc = grid.xy_to_rc(np.asarray(center_xy, dtype=float))
     half = window_px // 2
-    r0, c0 = max(0, int(rc[0]) - half), max(0, int(rc[1]) - half)
+    # The window keeps its size against the grid's borders (and is the grid when larger).
+    r0 = int(np.clip(int(rc[0]) - half, 0, max(0, rows - window_px)))
+    c0 = int(np.clip(int(rc[1]) - half, 0, max(0, cols - window_px)))
     r1, c1 = min(rows, r0 + window_px), min(cols, c0 + window_px)
     x0 = grid.x_min + (c0 + 0.5) * grid.pixel_size
     y0 = grid.y_max - (r0 + 0.5) * grid.pixel_size
@@ -53,7 +55,12 @@ class TwinRaycastSensor:
         self.spec = spec
         self.grid = spec.grid()
         # The V crop plus the finger patch and margin for the push-target start search.
-        self.window_px = window_px or spec.crop_px + 64
+        # Ray casting pays per cell, so it covers only the V crop plus the finger patch and a
+        # margin for the push-target start search; rasterising boxes pays per box, so it
+        # covers the whole table (and the records show all of it).
+        if window_px is None:
+            window_px = max(self.grid.shape) if method == "boxes" else spec.crop_px + 64
+        self.window_px = window_px
 
     def images(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.twin.world
