@@ -159,7 +159,7 @@ def planning(cfg, pushes: int = 10) -> dict:
 def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     """Visual singulation check (wrist camera, 1280x720, at the observation pose) against the
     twin's ground truth, on scenes pushed 0-4 times by the heuristic so both answers occur.
-    Also compares the camera's features with the ray-cast ones used in fingertip mode."""
+    Also compares the camera's features with the top view used in fingertip mode."""
     from hardware.sim.camera import TwinCamera
     from hardware.sim.scene import ObjectSpec, SceneSpec
     from hardware.sim.twin import Twin
@@ -182,7 +182,10 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     for i in range(scenes):
         s.begin_episode("env1", seed0 + i)
         for _ in range(int(rng.integers(0, 5))):
-            d = agent.decide(s.perception.observe().obs)
+            try:
+                d = agent.decide(s.perception.observe().obs)
+            except TargetNotVisible:
+                break
             if not hasattr(d.push, "segments"):
                 break
             s.execution.execute(s.execution.plan(d.push))
@@ -221,8 +224,8 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     n = tp + tn + fp + fn
     return {"scenes": n, "agreement": (tp + tn) / n if n else None, "true_singulated": tp + fn,
             "visual_says_singulated_wrongly": fp, "visual_misses_singulated": fn, "target_not_visible": lost,
-            "raycast_vs_camera_V_mean_abs_diff": float(np.mean(v_diff)) if v_diff else None,
-            "raycast_vs_camera_target_xy_diff_m": float(np.mean(xy_diff)) if xy_diff else None}
+            "top_view_vs_camera_V_mean_abs_diff": float(np.mean(v_diff)) if v_diff else None,
+            "top_view_vs_camera_target_xy_diff_m": float(np.mean(xy_diff)) if xy_diff else None}
 
 
 def _quat(R):
