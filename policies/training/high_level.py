@@ -43,6 +43,7 @@ class SplitDQNSettings:
     hidden: tuple = (400, 300)
     ckpt_every: int = 25
     min_samples: int = 64
+    double: bool = False  # Double-DQN target: the online nets pick the next primitive, the target nets value it
 
 
 class PrimitiveReplay:
@@ -92,7 +93,13 @@ class SplitDQN:
             qt2 = self.qt["push_target"](b["zt2"], b["at2"])
             qo2 = self.qt["push_obstacle"](b["zo2"], b["ao2"])
             qo2 = torch.where(b["vo2"] > 0.5, qo2, torch.full_like(qo2, -1e9))
-            y = b["r"] + c.gamma * (1.0 - b["term"]) * torch.maximum(qt2, qo2)
+            if c.double:
+                pick_o = (self.q["push_obstacle"](b["zo2"], b["ao2"]) > self.q["push_target"](b["zt2"], b["at2"]))
+                pick_o = pick_o & (b["vo2"] > 0.5)
+                q2 = torch.where(pick_o, qo2, qt2)
+            else:
+                q2 = torch.maximum(qt2, qo2)
+            y = b["r"] + c.gamma * (1.0 - b["term"]) * q2
         loss = torch.mean((self.q[p](b["z"], b["a"]) - y) ** 2)
         self.opt[p].zero_grad()
         loss.backward()
@@ -154,6 +161,7 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
         log(f"high_level: done already ({final})")
         return final
     cfg = settings or SplitDQNSettings()
+    log(f"high_level settings: {cfg}")
     prims = load_primitives(ctx)
     dqn = SplitDQN(cfg, seed=ctx.seed)
     buf = {p: PrimitiveReplay(ADIM[p]) for p in PRIMS}
@@ -258,6 +266,7 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
     rows = curve.rows()[-200:]
     done_eps = int(rows[-1]["episode"]) if rows else 0
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
+               "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"q_push_target": dqn.q["push_target"].state_dict(),
                             "q_push_obstacle": dqn.q["push_obstacle"].state_dict(),

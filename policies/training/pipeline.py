@@ -65,7 +65,8 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
                    steps_per_episode=DATA_STEPS_PER_EPISODE, rng_seed=ctx.seed, log=log)
 
 
-def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False) -> None:
+def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,
+              high_level_settings=None) -> None:
     if stage == "data":
         stage_data(ctx, episodes)
     elif stage == "ae":
@@ -84,7 +85,7 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
     elif stage == "high_level":
         from policies.training import high_level
 
-        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES)
+        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES, settings=high_level_settings)
     else:
         raise ValueError(f"unknown stage {stage!r}")
 

@@ -52,6 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-every", type=int, default=50, metavar="N", help="print a line every N episodes")
     parser.add_argument("--max-minutes", type=float, default=None, metavar="M",
                         help="RL stages: stop (checkpointed, finalised) after the episode that passes M minutes")
+    parser.add_argument("--gamma", type=float, default=0.99, help="high-level: discount (paper 0.99)")
+    parser.add_argument("--tau", type=float, default=0.005, help="high-level: soft target update rate")
+    parser.add_argument("--double-dqn", action="store_true", help="high-level: Double-DQN bootstrap target")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -102,5 +105,10 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     if stage == "all":
         pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"))
         return 0
-    pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric)
+    hl = None
+    if stage == "high_level":
+        from policies.training.high_level import SplitDQNSettings
+
+        hl = SplitDQNSettings(gamma=args.gamma, double=args.double_dqn, tau=args.tau)
+    pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl)
     return 0
