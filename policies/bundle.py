@@ -51,7 +51,7 @@ NETWORK_CLASSES = {
 }
 REQUIRED = ("encoder", "std_push_target", "std_push_obstacle", "actor")
 
-__all__ = ["BundleError", "Bundle", "save_bundle", "load_bundle", "load_agent", "record_metrics", "FORMAT_VERSION"]
+__all__ = ["BundleError", "Bundle", "save_bundle", "load_bundle", "load_agent", "record_metrics", "update_manifest", "FORMAT_VERSION"]
 
 
 class BundleError(Exception):
@@ -169,12 +169,19 @@ def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", train
     return folder
 
 
-def record_metrics(folder, key: str, result: dict) -> None:
-    """Add a measured result under manifest["metrics"][key] (weights untouched)."""
+def update_manifest(folder, section: str, key: str, value) -> None:
+    """Set manifest[section][key] = value ("metrics" or "training"; weights untouched)."""
+    if section not in ("metrics", "training"):
+        raise ValueError(f"update_manifest: section must be metrics or training, got {section!r}")
     folder = Path(folder)
     manifest = json.loads((folder / MANIFEST).read_text())
-    manifest.setdefault("metrics", {})[key] = result
+    manifest.setdefault(section, {})[key] = value
     _write_manifest(folder, manifest)
+
+
+def record_metrics(folder, key: str, result: dict) -> None:
+    """Add a measured result under manifest["metrics"][key] (weights untouched)."""
+    update_manifest(folder, "metrics", key, result)
 
 
 def _read_manifest(folder: Path) -> dict:

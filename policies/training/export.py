@@ -17,7 +17,12 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
     prims = load_primitives(ctx, symmetric=symmetric)
     nets = {"encoder": prims.enc, "std_push_target": prims.std_t, "std_push_obstacle": prims.std_o,
             "actor": prims.actor, "regressor": prims.reg}
-    stages = {}
+    from policies.training.data import load_shards, shard_paths
+
+    shards = shard_paths(ctx.dir("data"))
+    data = load_shards(shards)
+    stages = {"data": {"shards": len(shards), "observations": int(len(data["Vt"])),
+                       "transitions": int(len(data["reward"])), "policy": "uniform random push-target"}}
     for stage in ("ae", "push_target_sym" if symmetric else "push_target", "push_obstacle"):
         ck = load_checkpoint(ctx.dir(stage) / ("ae_final.pt" if stage == "ae" else "final.pt"))
         stages[stage] = ck.get("metrics", {})
