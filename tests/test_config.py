@@ -214,3 +214,21 @@ def test_python_m_tso_app_bad_config(config_file):
     assert proc.returncode == 2
     assert proc.stderr.splitlines() == [f"{path}: [safety] table_clearance = -1: must be >= 0"]
     assert "Traceback" not in proc.stderr
+
+
+def test_config_paths_resolve_from_the_config_file_not_the_working_directory(tmp_path, monkeypatch):
+    from pathlib import Path
+
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    monkeypatch.chdir(tmp_path)
+    # The packaged default names policies/exported/... relative to the installation root.
+    p = cfg.resolve_path(cfg.policy.path)
+    assert p.is_absolute() and (p.parent.parent / "exported").name == "exported"
+    assert p.parent.name == "exported" and p.parent.parent.name == "policies"
+    mine = tmp_path / "cell" / "my.toml"
+    mine.parent.mkdir()
+    mine.write_text(Path(cfg.source).read_text())
+    assert load_config(mine).resolve_path(Path("cal.json")) == mine.parent.resolve() / "cal.json"
+    assert cfg.resolve_path(Path("/abs/x")) == Path("/abs/x")

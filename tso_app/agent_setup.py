@@ -19,7 +19,8 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
         if baseline not in BASELINES:
             raise BadInput(f"unknown baseline {baseline!r}; choose one of {', '.join(BASELINES)}", field="--baseline")
         return BASELINES[baseline](spec, seed), f"baseline:{baseline}"
-    path = Path(policy) if policy else cfg.policy.path
+    # --policy is relative to where the person is; the config's dir to the config file.
+    path = Path(policy) if policy else (cfg.resolve_path(cfg.policy.path) if cfg.policy.path else None)
     explicit = policy is not None
     if path is None or not (path / "manifest.json").exists():
         if explicit:
@@ -33,4 +34,4 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
         agent = load_agent(path, spec)
     except BundleError as e:
         raise BadInput(str(e), file=e.file or path, field=e.field) from None
-    return agent, f"policy:{path}"
+    return agent, f"policy:{path.name} ({path})"

@@ -393,6 +393,20 @@ class AppConfig(BaseModel):
     def source(self) -> Path | None:
         return self._source
 
+    def resolve_path(self, path: Path) -> Path:
+        """A path named in the config, relative to the config file's folder (the packaged
+        default's folder is the installation root, where policies/exported/ lives), so a
+        command works from any working directory. Absolute paths are kept."""
+        path = Path(path).expanduser()
+        if path.is_absolute() or self._source is None:
+            return path
+        src = Path(self._source)
+        if src.name == "default_config.toml" and src.parent.name == "tso_app":
+            base = src.parent.resolve().parent
+        else:
+            base = src.resolve().parent
+        return base / path
+
     def to_toml(self) -> str:
         """The config as TOML text (no comments), e.g. for the run record; loads back equal."""
         lines = [f"# tso-app config{'' if self.source is None else f' (from {self.source})'}"]
