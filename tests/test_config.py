@@ -221,12 +221,12 @@ def test_config_paths_resolve_from_the_config_file_not_the_working_directory(tmp
 
     from tso_app.config import load_config
 
+    repo_root = Path(__file__).resolve().parents[1]
     cfg = load_config(None)
     monkeypatch.chdir(tmp_path)
     # The packaged default names policies/exported/... relative to the installation root.
     p = cfg.resolve_path(cfg.policy.path)
-    assert p.is_absolute() and (p.parent.parent / "exported").name == "exported"
-    assert p.parent.name == "exported" and p.parent.parent.name == "policies"
+    assert p == repo_root / "policies" / "exported" / "tso-env1"
     mine = tmp_path / "cell" / "my.toml"
     mine.parent.mkdir()
     mine.write_text(Path(cfg.source).read_text())
