@@ -4,6 +4,7 @@ Layout::
 
     tso-env1/
       manifest.json        format_version, name, kind, feature_spec (FeatureSpec.to_dict()),
+                           agent_options (LearnedAgent options, e.g. mask_unchanged_push_obstacle),
                            networks {name: {class, kwargs, file, dtype}}, files [{path, sha256,
                            bytes}], training {env, seed, stages...}, metrics {measured results}
       encoder.pt           torch.save of a state_dict (tensors only), one per network:
@@ -134,7 +135,7 @@ def _write_manifest(folder: Path, manifest: dict) -> None:
 
 
 def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", training: dict | None = None,
-                metrics: dict | None = None, dtype: str = "float16") -> Path:
+                metrics: dict | None = None, dtype: str = "float16", agent_options: dict | None = None) -> Path:
     """Write ``nets`` (name -> torch module) and the manifest into ``folder`` (created; files of
     the same names replaced). Returns the folder."""
     folder = Path(folder)
@@ -160,6 +161,7 @@ def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", train
         "name": name,
         "kind": kind,
         "feature_spec": spec.to_dict(),
+        "agent_options": agent_options or {},
         "networks": entries,
         "files": files,
         "training": training or {},
@@ -170,8 +172,9 @@ def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", train
 
 
 def update_manifest(folder, section: str, key: str, value) -> None:
-    """Set manifest[section][key] = value ("metrics" or "training"; weights untouched)."""
-    if section not in ("metrics", "training"):
+    """Set manifest[section][key] = value ("metrics", "training" or "agent_options"; weights
+    untouched)."""
+    if section not in ("metrics", "training", "agent_options"):
         raise ValueError(f"update_manifest: section must be metrics or training, got {section!r}")
     folder = Path(folder)
     manifest = json.loads((folder / MANIFEST).read_text())
@@ -278,4 +281,10 @@ def load_agent(folder, spec):
     from policies.agents.learned import LearnedAgent
 
     b = load_bundle(folder, spec)
-    return LearnedAgent(spec, b.nets, name=b.name)
+    opts = b.manifest.get("agent_options", {}) or {}
+    known = {"mask_unchanged_push_obstacle"}
+    if not isinstance(opts, dict) or set(opts) - known:
+        raise BundleError(f"agent_options must be an object with keys from {sorted(known)}",
+                          file=b.path / MANIFEST, field="agent_options")
+    return LearnedAgent(spec, b.nets, name=b.name,
+                        mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)))

@@ -7,6 +7,13 @@ valid primitive -> the chosen primitive's actor -> Push.
   Invalid primitives are masked. Without Q-networks (the push-target-only ablations) the agent
   always pushes the target.
 
+Option ``mask_unchanged_push_obstacle`` (a bundle's manifest "agent_options"): the policy is
+deterministic, so a push-obstacle that moved nothing (the finger passed beside the obstacle)
+would be chosen again in the same state until the step limit. With the option, a push-obstacle
+right after a push-obstacle that left V_push_obstacle unchanged (mean absolute change below
+UNCHANGED_TOL) is masked for that step, as the paper masks primitives that cannot change the
+scene. Off unless the bundle asks for it.
+
 The primitives' geometry can still refuse an action (push-target with no free start for the
 finger): the agent then turns theta in steps of 360/32 deg, alternating sides, to the nearest
 direction that has one, and says so in the Decision's note.
@@ -26,6 +33,7 @@ from policies.primitives import action_spaces, push_obstacle, push_target
 from policies.push import Invalid, Push
 
 THETA_STEP = 2 * math.pi / 32
+UNCHANGED_TOL = 2e-3
 
 
 def resolve_push_target(obs, theta: float, d: float, spec, max_turns: int = 16):
@@ -53,15 +61,28 @@ class LearnedAgent:
     """decide(obs) -> Decision. ``nets`` holds torch modules: encoder, std_push_target,
     std_push_obstacle, actor, regressor, and q_push_target / q_push_obstacle (optional)."""
 
-    def __init__(self, spec: FeatureSpec, nets: dict, name: str = "tso", seed: int = 0):
+    def __init__(self, spec: FeatureSpec, nets: dict, name: str = "tso", seed: int = 0,
+                 mask_unchanged_push_obstacle: bool = False):
         self.spec = spec
         self.nets = {k: v.eval() for k, v in nets.items()}
         self.name = name
         self.spaces = action_spaces(spec)
         self.high_level = "q_push_target" in nets and "q_push_obstacle" in nets
+        self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
+        self._last: tuple[str, np.ndarray] | None = None
 
-    def reseed(self, seed: int) -> None:  # deterministic
-        pass
+    def reseed(self, seed: int) -> None:  # deterministic; a new episode forgets the last push
+        self._last = None
+
+    def _unchanged_after_push_obstacle(self, obs: Observation) -> bool:
+        if not self.mask_unchanged_push_obstacle or self._last is None or self._last[0] != "push_obstacle":
+            return False
+        return float(np.mean(np.abs(obs.V_push_obstacle - self._last[1]))) < UNCHANGED_TOL
+
+    def decide(self, obs: Observation) -> Decision:
+        d = self._decide(obs)
+        self._last = (d.primitive, np.array(obs.V_push_obstacle, copy=True))
+        return d
 
     @torch.no_grad()
     def latents(self, obs: Observation) -> dict[str, torch.Tensor]:
@@ -71,10 +92,14 @@ class LearnedAgent:
         return {"push_target": n["std_push_target"](z[:1]), "push_obstacle": n["std_push_obstacle"](z[1:])}
 
     @torch.no_grad()
-    def decide(self, obs: Observation) -> Decision:
+    def _decide(self, obs: Observation) -> Decision:
         spec, n = self.spec, self.nets
         valid = valid_primitives(obs, spec)
         valid["slide"] = False  # not trained here (Env-1/2 bundles)
+        masked = ""
+        if valid["push_obstacle"] and self._unchanged_after_push_obstacle(obs):
+            valid["push_obstacle"] = False
+            masked = "; push-obstacle masked (the last one changed nothing)"
         z = self.latents(obs)
         u_t = n["actor"](actor_input(z["push_target"], obs.edge_distances))
         theta_t, d_t = (float(v) for v in self.spaces["push_target"].from_unit(u_t[0].numpy()))
@@ -96,7 +121,7 @@ class LearnedAgent:
             return Decision("push_obstacle", (theta_o,), push_obstacle(obs, theta_o, spec), scores, valid,
                             "high level: push-obstacle")
         push, th, turns = resolve_push_target(obs, theta_t, d_t, spec)
-        note = "high level: push-target" if self.high_level else "push-target only"
+        note = ("high level: push-target" if self.high_level else "push-target only") + masked
         if turns > 0:
             note += f"; theta turned {math.degrees(th - theta_t):+.0f} deg to a free start"
         elif turns < 0:
