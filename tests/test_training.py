@@ -299,3 +299,43 @@ def test_bundle_refuses_a_broken_manifest(bundle_dir, tmp_path):
     with pytest.raises(BundleError) as e:
         load_bundle(bad, spec)
     assert e.value.field == "format_version"
+
+
+def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
+    from policies.agents.learned import LearnedAgent
+    from policies.primitives import push_obstacle_valid
+    from policies.twin_sensing import TwinRaycastSensor
+
+    cfg, spec, twin = twin_setup
+    sensor = TwinRaycastSensor(twin, spec)
+    for seed in range(20):
+        twin.new_scene("env1", seed)
+        obs = sensor.observe()
+        if push_obstacle_valid(obs, spec):
+            break
+    else:
+        pytest.skip("no scene with a valid push-obstacle")
+    nets = _nets(2)
+    with torch.no_grad():
+        nets["q_push_obstacle"].net[-1].bias.fill_(100.0)  # always prefers push-obstacle
+    plain = LearnedAgent(spec, nets)
+    assert [plain.decide(obs).primitive for _ in range(2)] == ["push_obstacle"] * 2
+    guarded = LearnedAgent(spec, nets, mask_unchanged_push_obstacle=True)
+    first, second = guarded.decide(obs), guarded.decide(obs)  # the same observation: nothing moved
+    assert (first.primitive, second.primitive) == ("push_obstacle", "push_target")
+    assert "masked" in second.note and "push_obstacle" not in second.scores
+    guarded.reseed(1)
+    assert guarded.decide(obs).primitive == "push_obstacle"
+    twin.new_scene("env1", 3)
+
+
+def test_bundle_refuses_unknown_agent_options(bundle_dir, tmp_path):
+    d, spec = bundle_dir
+    bad = tmp_path / "o"
+    shutil.copytree(d, bad)
+    m = json.loads((bad / "manifest.json").read_text())
+    m["agent_options"] = {"explore": True}
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError) as e:
+        load_agent(bad, spec)
+    assert e.value.field == "agent_options"
