@@ -10,7 +10,7 @@ from policies.training.checkpoint import load_checkpoint
 
 
 def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
-                     dtype: str = "float16") -> Path:
+                     dtype: str = "float16", agent_options: dict | None = None) -> Path:
     from policies.training.high_level import load_primitives
     from policies.training.pipeline import log
 
@@ -40,6 +40,7 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages}
     name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
-    save_bundle(bundle, nets, ctx.spec, name=name, kind=kind, training=training, dtype=dtype)
+    save_bundle(bundle, nets, ctx.spec, name=name, kind=kind, training=training, dtype=dtype,
+                agent_options=agent_options)
     log(f"export: {kind} bundle -> {bundle}")
     return Path(bundle)

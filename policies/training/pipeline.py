@@ -17,7 +17,7 @@ from policies.training.env import SingulationEnv
 DATA_EPISODES = 600
 DATA_STEPS_PER_EPISODE = 6
 AE_EPOCHS = 12
-PUSH_TARGET_EPISODES = 1500
+PUSH_TARGET_EPISODES = 3000
 PUSH_OBSTACLE_EPOCHS = 40
 HIGH_LEVEL_EPISODES = 1000
 
@@ -90,17 +90,19 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
         raise ValueError(f"unknown stage {stage!r}")
 
 
-def run_all(ctx: Context, bundle: Path) -> None:
+def run_all(ctx: Context, bundle: Path, high_level_settings=None, agent_options: dict | None = None) -> None:
     for stage in ("ae", "push_target", "push_obstacle", "high_level"):
         ctx.resume = True  # every stage skips what is already done
-        run_stage(ctx, stage)
-    export(ctx, bundle)
+        run_stage(ctx, stage, high_level_settings=high_level_settings)
+    export(ctx, bundle, agent_options=agent_options)
 
 
-def export(ctx: Context, bundle: Path, push_target_only: bool = False, symmetric: bool = False) -> Path:
+def export(ctx: Context, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
+           agent_options: dict | None = None) -> Path:
     from policies.training.export import export_from_work
 
-    return export_from_work(ctx, bundle, push_target_only=push_target_only, symmetric=symmetric)
+    return export_from_work(ctx, bundle, push_target_only=push_target_only, symmetric=symmetric,
+                            agent_options=agent_options)
 
 
 def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = False) -> dict:

@@ -15,6 +15,14 @@ Stages (paper, Section III and Appendix A), each resumable from its own folder u
 - ``evaluate``       success rate of a bundle on seeds 0..N-1 (the training package's own loop)
 - ``all``            data, ae, push-target, push-obstacle, high-level, export
 
+The shipped policies/exported/tso-env1 came from (stage by stage, the work folder kept)::
+
+    tso-app train ae --episodes 12                      # data: 600 random episodes first
+    tso-app train push-target --episodes 3000           # (ran as 1500, then --resume to 3000)
+    tso-app train push-obstacle --episodes 40
+    tso-app train high-level --episodes 1000 --gamma 0.9 --tau 0.01 --double-dqn
+    tso-app train export --mask-unchanged-push-obstacle
+
 --episodes overrides the stage's episode count (data: collection episodes; ae: training
 epochs; push-obstacle: training epochs). A line is printed every --log-every episodes; learning
 curves go to CSV and PNG in the stage's folder. The learning code lives in policies.training;
@@ -55,6 +63,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gamma", type=float, default=0.99, help="high-level: discount (paper 0.99)")
     parser.add_argument("--tau", type=float, default=0.005, help="high-level: soft target update rate")
     parser.add_argument("--double-dqn", action="store_true", help="high-level: Double-DQN bootstrap target")
+    parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
+                        help="export / all: the agent masks a push-obstacle right after one that changed nothing")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
 
 
@@ -80,9 +90,11 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
     )
     stage = args.stage.replace("-", "_")
+    options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
-        pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric)
+        pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric,
+                        agent_options=options)
         return 0
     if stage == "evaluate" and args.baseline:
         from policies.agents import BASELINES
@@ -102,13 +114,12 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         except BundleError as e:
             raise BadInput(str(e), file=e.file or args.policy, field=e.field) from None
         return 0
-    if stage == "all":
-        pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"))
-        return 0
-    hl = None
-    if stage == "high_level":
-        from policies.training.high_level import SplitDQNSettings
+    from policies.training.high_level import SplitDQNSettings
 
-        hl = SplitDQNSettings(gamma=args.gamma, double=args.double_dqn, tau=args.tau)
+    hl = SplitDQNSettings(gamma=args.gamma, double=args.double_dqn, tau=args.tau)
+    if stage == "all":
+        pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"), high_level_settings=hl,
+                         agent_options=options)
+        return 0
     pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl)
     return 0
