@@ -44,8 +44,8 @@ def top_view_images(world, grid: TableGrid, center_xy, window_px: int, method: s
     return H, M
 
 
-class TwinRaycastSensor:
-    """observe() -> Observation of the twin's current scene, centred on the true target."""
+class TwinTopViewSensor:
+    """observe() -> Observation of the twin's current scene seen straight from above."""
 
     def __init__(self, twin, spec: FeatureSpec, window_px: int | None = None, method: str = "boxes"):
         if method not in SOURCES:

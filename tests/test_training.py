@@ -231,7 +231,7 @@ def test_bundle_round_trip_is_bit_exact(tmp_path, dtype):
 
 
 def test_loaded_agent_decides_with_q_values(bundle_dir, twin_setup):
-    from policies.twin_sensing import TwinRaycastSensor
+    from policies.twin_sensing import TwinTopViewSensor
 
     d, _ = bundle_dir
     _, spec, twin = twin_setup
@@ -240,7 +240,7 @@ def test_loaded_agent_decides_with_q_values(bundle_dir, twin_setup):
     m["feature_spec"] = spec.to_dict()
     (d.parent / "app_spec" / "manifest.json").write_text(json.dumps(m))
     agent = load_agent(d.parent / "app_spec", spec)
-    obs = TwinRaycastSensor(twin, spec).observe()
+    obs = TwinTopViewSensor(twin, spec).observe()
     dec = agent.decide(obs)
     assert dec.primitive in ("push_target", "push_obstacle")
     assert "push_target" in dec.scores and set(dec.scores) <= {k for k, v in dec.valid.items() if v}
@@ -304,10 +304,10 @@ def test_bundle_refuses_a_broken_manifest(bundle_dir, tmp_path):
 def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
     from policies.agents.learned import LearnedAgent
     from policies.primitives import push_obstacle_valid
-    from policies.twin_sensing import TwinRaycastSensor
+    from policies.twin_sensing import TwinTopViewSensor
 
     cfg, spec, twin = twin_setup
-    sensor = TwinRaycastSensor(twin, spec)
+    sensor = TwinTopViewSensor(twin, spec)
     for seed in range(20):
         twin.new_scene("env1", seed)
         obs = sensor.observe()

@@ -188,16 +188,16 @@ def test_generated_scenes_are_never_already_singulated():
 
 def test_top_view_covers_the_whole_table_and_matches_the_true_poses():
     from policies.features import FeatureSpec
-    from policies.twin_sensing import TwinRaycastSensor
+    from policies.twin_sensing import TwinTopViewSensor
 
     tw = _twin()
     tw.load(_lone_box_scene(xy=(0.2, 0.2), yaw=0.0, obstacles=[((-0.2, -0.2), (0.01, 0.01, 0.015))]))
     spec = FeatureSpec()
-    H, M = TwinRaycastSensor(tw, spec).images()
+    H, M = TwinTopViewSensor(tw, spec).images()
     g = spec.grid()
     # Both boxes, at opposite corners of the table, are in the one heightmap.
     assert H[tuple(g.xy_to_rc(np.array([0.2, 0.2])))] == pytest.approx(0.02, abs=1e-4)
     assert H[tuple(g.xy_to_rc(np.array([-0.2, -0.2])))] == pytest.approx(0.03, abs=1e-4)
     assert M[tuple(g.xy_to_rc(np.array([0.2, 0.2])))] and not M[tuple(g.xy_to_rc(np.array([-0.2, -0.2])))]
-    obs = TwinRaycastSensor(tw, spec).observe()
+    obs = TwinTopViewSensor(tw, spec).observe()
     assert np.linalg.norm(obs.target_xy - [0.2, 0.2]) < 0.0015

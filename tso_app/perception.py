@@ -71,9 +71,9 @@ class TopViewPerception:
     """The twin seen straight from above, without a camera ("boxes" or "raycast")."""
 
     def __init__(self, twin, spec, method: str = "boxes"):
-        from policies.twin_sensing import TwinRaycastSensor
+        from policies.twin_sensing import TwinTopViewSensor
 
-        self.sensor = TwinRaycastSensor(twin, spec, method=method)
+        self.sensor = TwinTopViewSensor(twin, spec, method=method)
 
     def observe(self) -> Observed:
         t0 = time.perf_counter()

@@ -18,7 +18,7 @@ from hardware.sim.fingertip import FingertipPusher
 from policies.full_state import clutter_measure, full_state_from_twin
 from policies.mask import TargetNotVisible
 from policies.push import Push
-from policies.twin_sensing import TwinRaycastSensor
+from policies.twin_sensing import TwinTopViewSensor
 
 R_SINGULATED = 1.0
 R_FAIL = -1.0
@@ -44,7 +44,7 @@ class SingulationEnv:
         self.spec = spec
         self.env = env
         self.max_steps = max_steps
-        self.sensor = TwinRaycastSensor(twin, spec)
+        self.sensor = TwinTopViewSensor(twin, spec)
         self.pusher = FingertipPusher(twin, push_speed=push_speed, settle_time=settle_time,
                                       force_limit=force_limit)
         self.steps = 0
