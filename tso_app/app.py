@@ -366,7 +366,7 @@ class App:
         title = f"ep {ep.index + 1} step {ep.step_log['step'] + 1}: {d.primitive} {_fmt_action(d)}"
         q = {k: v for k, v in d.scores.items() if k in ("push_target", "push_obstacle", "slide")}
         if q:  # the learned agent's Q-values, one per primitive
-            title += "  Q: " + " ".join(f"{k.split('_')[-1]} {v:.2f}" for k, v in q.items())
+            title += "\nQ: " + "  ".join(f"{k.replace('_', '-')} {v:.2f}" for k, v in q.items())
         img = push_image(ep.observed.obs, d.push, title)
         self.record.image(self.record.step_file(ep.step_log["step"], "push.png"), img)
         self.record.add_frame(img)

@@ -51,7 +51,8 @@ def push_image(obs, push=None, title: str = "", base: np.ndarray | None = None) 
             p1, p2 = pts[0], pts[-1]
             cv2.rectangle(img, (p1[0] - 5, p1[1] - 5), (p1[0] + 5, p1[1] + 5), (255, 220, 0), 2)
             cv2.circle(img, p2, 6, (0, 200, 0), 2)
-    if title:
-        cv2.putText(img, title, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 2, cv2.LINE_AA)
-        cv2.putText(img, title, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for i, line in enumerate(title.splitlines()):
+        y = 16 + 16 * i
+        cv2.putText(img, line, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 2, cv2.LINE_AA)
+        cv2.putText(img, line, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     return img
