@@ -65,10 +65,9 @@ def _work(k: int) -> dict:
 def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> tuple[list[dict], str, float]:
     """(per-episode entries sorted by episode, agent description, wall seconds)."""
     t0 = time.perf_counter()
-    _, _, desc = _setup_desc(job)
     entries: list[dict] = []
     if workers <= 1:
-        session, agent, _ = _setup(job)
+        session, agent, desc = _setup(job)
         for k in range(episodes):
             e = run_episode(session, agent, job, k)
             entries.append(e)
@@ -76,6 +75,7 @@ def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> 
                 on_episode(e)
         session.close()
     else:
+        desc = _agent_description(job)  # bad input fails here, before any worker starts
         ctx = mp.get_context("spawn")
         with ctx.Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
             for e in pool.imap_unordered(_work, range(episodes)):
@@ -86,13 +86,12 @@ def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> 
     return entries, desc, time.perf_counter() - t0
 
 
-def _setup_desc(job: EvalJob):
-    """Checks the agent choice up front (bad input fails before any worker starts)."""
+def _agent_description(job: EvalJob) -> str:
+    """Builds the agent once in this process: checks the choice and names it."""
     from tso_app.agent_setup import make_agent
     from tso_app.cell import feature_spec
 
-    agent, desc = make_agent(job.cfg, feature_spec(job.cfg, job.env), job.policy, job.baseline, job.seed)
-    return None, agent, desc
+    return make_agent(job.cfg, feature_spec(job.cfg, job.env), job.policy, job.baseline, job.seed)[1]
 
 
 def row(entries: list[dict], env: str, policy: str) -> dict:

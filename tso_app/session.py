@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from hardware.errors import DriverUnavailable
 from tso_app.config import AppConfig
+from tso_app.errors import BadInput
 from tso_app.execution import ArmExecution, FingertipExecution
 
 
@@ -37,22 +38,20 @@ class TwinSession:
             drivers = make_drivers("twin", "twin", opts, twin=self.twin)
             self.camera, self.robot = drivers.camera, drivers.robot
             self.calibration = twin_calibration(cfg)
-            from tso_app.motion_setup import make_planner
+            from tso_app.motion_setup import make_planner, observation_pose_problem
             from tso_app.perception import CameraPerception
 
             self.perception = CameraPerception(self.camera, self.robot, self.calibration, self.spec,
                                                cfg.camera.mount, cfg.camera.timeout_s)
-            T_plan = cfg.table.T_base_table.copy()
-            T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
-            planner = make_planner(cfg, T_plan)
-            from tso_app.motion_setup import observation_pose_problem
-
-            problem = observation_pose_problem(make_planner(cfg), self.home_joints, self.calibration.T_flange_camera)
+            planner = make_planner(cfg)
+            problem = observation_pose_problem(planner, self.home_joints, self.calibration.T_flange_camera)
             if problem:
-                from tso_app.errors import BadInput
-
                 raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
                                field="[robot] home_joints_deg")
+            if planner_offset:
+                T_plan = cfg.table.T_base_table.copy()
+                T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
+                planner = make_planner(cfg, T_plan)
             self.execution = ArmExecution(self.robot, planner)
         else:
             from tso_app.perception import CameraPerception, TopViewPerception
@@ -81,7 +80,8 @@ class TwinSession:
     def begin_episode(self, env: str, seed: int) -> dict:
         scene = self.twin.new_scene(env, seed)
         if self.robot is not None:
-            self.robot.connect() if not self.robot.status().connected else None
+            if not self.robot.status().connected:
+                self.robot.connect()
         return {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects), **scene.info}}
 
     def go_home(self) -> None:

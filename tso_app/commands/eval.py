@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.commands.run import add_common
-from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -40,19 +39,14 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     out_dir = claim_out_dir(args.out) if args.out else None
     job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps)
     progress = Progress(episodes, enabled=True)
-    lines = []
 
     def on_episode(e):
         progress.update(e["outcome"] == "singulated")
         if out_dir is not None:
-            lines.append(e)
             with open(out_dir / "episodes.jsonl", "a") as f:
                 f.write(dumps(_episode_line(e)) + "\n")
 
-    try:
-        entries, desc, wall = evaluate(job, episodes, workers, on_episode)
-    except BadInput:
-        raise
+    entries, desc, wall = evaluate(job, episodes, workers, on_episode)
     policy = desc.split(" (")[0]
     r = row(entries, env, policy)
     out = sys.stderr if args.json else sys.stdout

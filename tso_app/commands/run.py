@@ -118,7 +118,6 @@ def _attach_viewer(app, session) -> None:
     import mujoco.viewer
 
     state = {"viewer": None, "model": None}
-    inner = app.run
 
     def sync():
         w = session.twin.world
@@ -142,4 +141,3 @@ def _attach_viewer(app, session) -> None:
         return orig_observe()
 
     app.execute, app.observe = execute, observe
-    app.run = inner
