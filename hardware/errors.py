@@ -21,5 +21,10 @@ class RobotDisconnected(HardwareFault):
     """The connection to the robot controller was lost or could not be made."""
 
 
+class MotionRefused(HardwareFault):
+    """The driver refused a trajectory before moving (its own precondition checks failed).
+    The robot has not moved; the message says which check and where."""
+
+
 class DriverUnavailable(ValueError):
     """The configured driver does not exist or cannot be used here (bad input, exit code 2)."""

@@ -1,66 +1,107 @@
-"""The one place where drivers are chosen, keyed by the driver names in the config.
+"""The one place where drivers are chosen: a registry of camera and robot drivers keyed by the
+driver names of the config (``[camera] driver``, ``[robot] driver``).
 
-Real drivers are imported lazily inside their builders, so the twin runs on a machine
-without pyrealsense2 or ur-rtde working.
+Each entry names its typed settings class (one per driver, built from the config by the app
+in ``tso_app.cell``; no driver keeps defaults of its own) and a builder. Real drivers are
+imported lazily inside their builders, so the twin runs on a machine where pyrealsense2 or
+ur-rtde cannot load. A twin camera needs a twin world to look at; it does not care which
+robot driver moves the arm (the UR controller emulator runs the twin arm in another process
+and feeds the camera's world from there).
+
+To add a driver: write its settings class and its driver in ``hardware/<device>/``, and add
+one ``DriverEntry`` below.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable
+import importlib
+from dataclasses import dataclass
+from typing import Any
 
 from hardware.errors import DriverUnavailable
 from hardware.interfaces import Camera, Robot
 
 
-@dataclass
-class Drivers:
-    camera: Camera
-    robot: Robot
-    twin: object | None = None  # hardware.sim.twin.Twin when the twin is used
+@dataclass(frozen=True)
+class DriverEntry:
+    """A driver in the registry: ``module:Class`` of its settings and of the driver itself.
+
+    ``needs_twin``: the driver looks at (or moves) a twin world, passed as its first argument.
+    """
+
+    name: str
+    settings: str
+    driver: str
+    needs_twin: bool
+    description: str
+
+    def settings_class(self) -> type:
+        return _load(self.settings)
+
+    def driver_class(self) -> type:
+        return _load(self.driver)
 
 
-@dataclass
-class DriverOptions:
-    camera: dict = field(default_factory=dict)  # width, height, serial, timeout_s, camera name...
-    robot: dict = field(default_factory=dict)  # host, connect_timeout_s, force_limit...
-    camera_faults: dict = field(default_factory=dict)  # twin only (tests)
-    robot_faults: dict = field(default_factory=dict)  # twin only (tests)
+def _load(path: str) -> Any:
+    module, _, attr = path.partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except ImportError as e:  # a driver's library missing or broken on this machine
+        raise DriverUnavailable(f"cannot load {path} ({type(e).__name__}: {e})") from None
 
 
-def _twin_camera(opts: DriverOptions, twin) -> Camera:
-    from hardware.sim.camera import TwinCamera
-
-    o = opts.camera
-    return TwinCamera(twin, o.get("name", "wrist_camera"), o.get("width", 1280), o.get("height", 720),
-                      depth_noise=o.get("depth_noise", 0.0), faults=opts.camera_faults)
-
-
-def _twin_robot(opts: DriverOptions, twin) -> Robot:
-    from hardware.sim.robot import TwinRobot
-
-    o = opts.robot
-    return TwinRobot(twin, force_limit=o.get("force_limit", 12.0), settle_time=o.get("settle_time", 0.3),
-                     faults=opts.robot_faults)
-
-
-def _not_built(name: str) -> Callable:
-    def build(opts: DriverOptions, twin):
-        raise DriverUnavailable(f"driver {name!r} is not built yet; use the twin (driver = \"twin\", or --fake)")
-
-    return build
+CAMERAS: dict[str, DriverEntry] = {
+    e.name: e for e in (
+        DriverEntry("twin", "hardware.sim.camera:TwinCameraSettings", "hardware.sim.camera:TwinCamera", True,
+                    "the MuJoCo twin's rendered camera"),
+        DriverEntry("realsense", "hardware.realsense.settings:RealSenseSettings",
+                    "hardware.realsense.driver:RealSenseCamera", False, "Intel RealSense D415 over pyrealsense2"),
+    )
+}
+ROBOTS: dict[str, DriverEntry] = {
+    e.name: e for e in (
+        DriverEntry("twin", "hardware.sim.robot:TwinRobotSettings", "hardware.sim.robot:TwinRobot", True,
+                    "the MuJoCo twin's UR5e"),
+        DriverEntry("ur5e", "hardware.ur5e.settings:UR5eSettings", "hardware.ur5e.driver:UR5eRobot", False,
+                    "Universal Robots UR5e over ur-rtde"),
+    )
+}
 
 
-CAMERA_DRIVERS: dict[str, Callable] = {"twin": _twin_camera, "realsense": _not_built("realsense")}
-ROBOT_DRIVERS: dict[str, Callable] = {"twin": _twin_robot, "ur5e": _not_built("ur5e")}
+def _entry(registry: dict[str, DriverEntry], kind: str, name: str) -> DriverEntry:
+    try:
+        return registry[name]
+    except KeyError:
+        raise DriverUnavailable(f"unknown {kind} driver {name!r}; choose one of {', '.join(registry)}") from None
 
 
-def make_drivers(robot_driver: str, camera_driver: str, opts: DriverOptions, twin=None) -> Drivers:
-    """Build the camera and robot named in the config. The twin drivers need `twin`."""
-    if robot_driver not in ROBOT_DRIVERS:
-        raise DriverUnavailable(f"unknown robot driver {robot_driver!r}; choose one of {', '.join(ROBOT_DRIVERS)}")
-    if camera_driver not in CAMERA_DRIVERS:
-        raise DriverUnavailable(f"unknown camera driver {camera_driver!r}; choose one of {', '.join(CAMERA_DRIVERS)}")
-    if "twin" in (robot_driver, camera_driver) and twin is None:
-        raise DriverUnavailable("the twin drivers need a twin cell (hardware.sim.twin.Twin)")
-    return Drivers(CAMERA_DRIVERS[camera_driver](opts, twin), ROBOT_DRIVERS[robot_driver](opts, twin), twin)
+def camera_entry(name: str) -> DriverEntry:
+    return _entry(CAMERAS, "camera", name)
+
+
+def robot_entry(name: str) -> DriverEntry:
+    return _entry(ROBOTS, "robot", name)
+
+
+def _build(entry: DriverEntry, kind: str, settings: Any, twin: Any, faults: dict | None) -> Any:
+    cls = entry.settings_class()
+    if not isinstance(settings, cls):
+        raise TypeError(f"{kind} driver {entry.name!r} takes {cls.__name__}, got {type(settings).__name__}")
+    driver = entry.driver_class()
+    if entry.needs_twin:
+        if twin is None:
+            raise DriverUnavailable(f"the {kind} driver {entry.name!r} needs a twin world to work on")
+        return driver(twin, settings, faults=faults)
+    if faults:
+        raise DriverUnavailable(f"fault drills are for the twin; the {kind} driver {entry.name!r} takes none")
+    return driver(settings)
+
+
+def make_camera(name: str, settings: Any, *, twin: Any = None, faults: dict | None = None) -> Camera:
+    """The camera driver registered under ``name``, built with its settings object."""
+    return _build(camera_entry(name), "camera", settings, twin, faults)
+
+
+def make_robot(name: str, settings: Any, *, twin: Any = None, faults: dict | None = None) -> Robot:
+    """The robot driver registered under ``name``, built with its settings object."""
+    return _build(robot_entry(name), "robot", settings, twin, faults)

@@ -55,12 +55,62 @@ class RGBDFrame:
             raise ValueError(f"colour {self.color.shape[:2]} and depth {self.depth.shape} sizes differ")
 
 
+class Segment(str, enum.Enum):
+    """The part of a motion a trajectory point belongs to. Drivers use it to tell a push (the
+    finger is meant to touch things) from a transfer (any contact is a fault)."""
+
+    APPROACH = "approach"  # above the table, toward the first contact point
+    DESCEND = "descend"  # straight down onto the contact path
+    PUSH = "push"  # along the contact path
+    LIFT = "lift"  # straight up off it
+    RETURN = "return"  # back to the observation pose
+    TRANSFER = "transfer"  # any other joint move (home, calibration poses)
+
+
+# Points where the fingertip is meant to be at or near the table and the objects.
+CONTACT_SEGMENTS: frozenset[Segment] = frozenset({Segment.DESCEND, Segment.PUSH, Segment.LIFT})
+
+
+@dataclass(frozen=True, kw_only=True)
+class JointLimits:
+    """What a joint trajectory may ask of the arm; radians, seconds.
+
+    ``lower`` / ``upper``: position range per joint. ``max_speed`` / ``max_acc``: the same bound
+    on every joint. ``max_step``: the most any joint may move between two consecutive points
+    (more is a jump: an IK branch switch, or a point missing).
+    """
+
+    lower: tuple[float, ...]
+    upper: tuple[float, ...]
+    max_speed: float
+    max_acc: float
+    max_step: float
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.lower, float), np.asarray(self.upper, float)
+        if lo.shape != hi.shape or lo.ndim != 1 or not len(lo):
+            raise ValueError("JointLimits: lower and upper need one value per joint")
+        values = np.concatenate([lo, hi, [self.max_speed, self.max_acc, self.max_step]])
+        if not np.all(np.isfinite(values)):
+            raise ValueError("JointLimits: every limit must be finite")
+        if np.any(hi <= lo):
+            raise ValueError("JointLimits: upper must be above lower on every joint")
+        if min(self.max_speed, self.max_acc, self.max_step) <= 0:
+            raise ValueError("JointLimits: max_speed, max_acc and max_step must be > 0")
+        object.__setattr__(self, "lower", tuple(float(x) for x in lo))
+        object.__setattr__(self, "upper", tuple(float(x) for x in hi))
+
+    @property
+    def dof(self) -> int:
+        return len(self.lower)
+
+
 @dataclass
 class JointTrajectory:
     """Joint positions (N x 6, radians) at increasing times (N, seconds from start).
 
-    ``segments`` optionally names the part of the motion each point belongs to
-    ("approach", "push", "retreat", ...), so the robot can tell a push from a transfer.
+    ``segments`` optionally names the part of the motion each point belongs to (a
+    ``Segment`` value: "approach", "push", ...), so the robot can tell a push from a transfer.
     """
 
     times: np.ndarray
@@ -76,10 +126,22 @@ class JointTrajectory:
             raise ValueError("JointTrajectory: times must start at >= 0 and strictly increase")
         if self.segments and len(self.segments) != len(self.times):
             raise ValueError("JointTrajectory: one segment label per point")
+        try:
+            self.segments = [Segment(s).value for s in self.segments]
+        except ValueError:
+            bad = next(s for s in self.segments if s not in Segment._value2member_map_)
+            raise ValueError(f"JointTrajectory: unknown segment {bad!r}; "
+                             f"choose from {', '.join(s.value for s in Segment)}") from None
 
     @property
     def duration(self) -> float:
         return float(self.times[-1]) if len(self.times) else 0.0
+
+    def in_contact(self) -> np.ndarray:
+        """(N,) bool: the points of the contact segments (descend, push, lift)."""
+        contact = {s.value for s in CONTACT_SEGMENTS}
+        return np.array([s in contact for s in self.segments], dtype=bool) if self.segments else \
+            np.zeros(len(self.times), dtype=bool)
 
     def sample(self, t: float) -> np.ndarray:
         """Linearly interpolated joint positions at time t (clamped to the ends)."""
@@ -90,6 +152,13 @@ class JointTrajectory:
         i = int(np.searchsorted(self.times, t)) - 1
         a = (t - self.times[i]) / (self.times[i + 1] - self.times[i])
         return (1 - a) * self.positions[i] + a * self.positions[i + 1]
+
+    def segment_at(self, t: float) -> str:
+        """The segment label of the point the motion is heading to at time t ("" if none)."""
+        if not self.segments:
+            return ""
+        i = min(int(np.searchsorted(self.times, t)), len(self.segments) - 1)
+        return self.segments[i]
 
 
 class RobotMode(str, enum.Enum):

@@ -90,7 +90,7 @@ def test_explicit_missing_policy_is_bad_input(tmp_path, capsys):
 def test_real_robot_driver_not_built_is_bad_input(tmp_path, capsys):
     rc = main(["run", "--robot", "ur5e", "--set", "robot.driver=\"ur5e\"", "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "not built yet" in err[0]
+    assert rc == 2 and len(err) == 1 and ("not built yet" in err[0] or "cannot load hardware.ur5e" in err[0])
 
 
 # ---- evaluation -----------------------------------------------------------------------------

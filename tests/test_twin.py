@@ -93,10 +93,16 @@ def test_raycast_heightmap_sees_box_height_and_target():
     assert np.allclose(H[off], 0.0, atol=1e-6)
 
 
+def _camera_settings(camera: str, width: int, height: int):
+    from hardware.sim.camera import TwinCameraSettings
+
+    return TwinCameraSettings(camera=camera, width=width, height=height, depth_min=0.2, depth_max=1.5, depth_noise=0.0)
+
+
 def test_twin_camera_depth_and_projection_match_geometry():
     tw = _twin()
     tw.load(_lone_box_scene(xy=(0.05, 0.04), yaw=0.0, half=(0.02, 0.02, 0.01)))
-    cam = TwinCamera(tw, "overhead", 640, 480)
+    cam = TwinCamera(tw, _camera_settings("overhead", 640, 480))
     f = cam.capture()
     assert f.color.shape == (480, 640, 3) and f.depth.dtype == np.float32
     K = f.intrinsics.matrix()
@@ -120,7 +126,7 @@ def test_camera_fault_injection():
 
     tw = _twin()
     tw.load(_lone_box_scene())
-    cam = TwinCamera(tw, "overhead", 320, 240, faults={"timeout_after": 1, "hole_fraction": 0.5})
+    cam = TwinCamera(tw, _camera_settings("overhead", 320, 240), faults={"timeout_after": 1, "hole_fraction": 0.5})
     f = cam.capture()
     assert 0.4 < float((f.depth == 0).mean()) < 0.6
     with pytest.raises(CameraTimeout):

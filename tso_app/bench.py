@@ -50,18 +50,18 @@ def physics(cfg, seconds: float = 2.0) -> dict:
 
 def rendering(cfg, repeats: int = 5) -> dict:
     from hardware.sim.camera import TwinCamera
-    from tso_app.cell import make_twin
+    from tso_app.cell import make_twin, twin_camera_settings
 
     out = {}
     tw = make_twin(cfg, "arm")
     tw.new_scene("env1", 0)
-    cam = TwinCamera(tw, "wrist_camera", cfg.camera.width, cfg.camera.height)
+    cam = TwinCamera(tw, twin_camera_settings(cfg))
     cam.capture()
     out[f"wrist_{cfg.camera.width}x{cfg.camera.height}_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
     cam.stop()
     tf = make_twin(cfg, "fingertip")
     tf.new_scene("env1", 0)
-    cam = TwinCamera(tf, "overhead", 640, 480)
+    cam = TwinCamera(tf, twin_camera_settings(cfg, "overhead"))
     cam.capture()
     out["overhead_640x480_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
     cam.stop()
@@ -101,7 +101,7 @@ def features(cfg, repeats: int = 5) -> dict:
     from hardware.sim.camera import TwinCamera
     from policies.features import observe_rgbd
     from policies.heightmap import heightmap_from_rgbd
-    from tso_app.cell import feature_spec, make_twin
+    from tso_app.cell import feature_spec, make_twin, twin_camera_settings
 
     spec = feature_spec(cfg)
     grid = spec.grid()
@@ -109,7 +109,7 @@ def features(cfg, repeats: int = 5) -> dict:
     tw.new_scene("env1", 0)
     out = {}
     for w, h in ((cfg.camera.width, cfg.camera.height), (640, 360)):
-        cam = TwinCamera(tw, "wrist_camera", w, h)
+        cam = TwinCamera(tw, twin_camera_settings(cfg, size=(w, h)))
         f = cam.capture()
         cam.stop()
         T = tw.world.T_table_base @ f.T_base_camera
@@ -167,7 +167,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     from policies.features import observe_rgbd
     from policies.mask import TargetNotVisible
     from policies.singulation import visual_singulated
-    from tso_app.cell import feature_spec, twin_settings
+    from tso_app.cell import feature_spec, twin_camera_settings, twin_settings
     from tso_app.session import build_session
 
     spec = feature_spec(cfg)
@@ -200,7 +200,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
                 for o in s.twin.scene.objects if w.object_pose(o.name)[2, 3] > -0.01]
         arm.load(SceneSpec("env1", seed0 + i, objs))
         if cam is None:
-            cam = TwinCamera(arm, "wrist_camera", cfg.camera.width, cfg.camera.height)
+            cam = TwinCamera(arm, twin_camera_settings(cfg))
         f = cam.capture()
         try:
             obs = observe_rgbd(f, arm.world.T_table_base @ f.T_base_camera, grid, spec)

@@ -27,6 +27,35 @@ def feature_spec(cfg: AppConfig, env: str | None = None):
     })
 
 
+def joint_limits(cfg: AppConfig):
+    """What a trajectory may ask of the arm: the UR5e's joint range and [safety]'s speeds."""
+    from hardware.types import JointLimits
+    from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER
+
+    s = cfg.safety
+    return JointLimits(lower=tuple(JOINT_LOWER), upper=tuple(JOINT_UPPER), max_speed=s.max_joint_speed,
+                       max_acc=s.max_joint_acc, max_step=s.max_joint_step)
+
+
+def twin_camera_settings(cfg: AppConfig, camera: str = "wrist_camera", size: tuple[int, int] | None = None,
+                         show_robot: bool = False):
+    """The twin camera: the wrist D415 at [camera]'s size, or another MJCF camera of the twin
+    ("overhead": the paper's 640x480; "cell_view": a picture of the cell for people)."""
+    from hardware.sim.camera import TwinCameraSettings
+
+    if size is None:
+        size = {"overhead": (640, 480), "cell_view": (960, 720)}.get(camera, (cfg.camera.width, cfg.camera.height))
+    return TwinCameraSettings(camera=camera, width=size[0], height=size[1], depth_min=cfg.camera.depth_min,
+                              depth_max=cfg.camera.depth_max, depth_noise=0.0, show_robot=show_robot)
+
+
+def twin_robot_settings(cfg: AppConfig):
+    from hardware.sim.robot import TwinRobotSettings
+
+    return TwinRobotSettings(force_limit=cfg.safety.contact_force_limit, settle_time=cfg.sim.settle_time,
+                             limits=joint_limits(cfg), start_tolerance=cfg.robot.start_tolerance)
+
+
 def arm_spec(cfg: AppConfig):
     from hardware.ur5e.model import ArmSpec, fovy_from_intrinsics
 

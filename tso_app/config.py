@@ -122,6 +122,12 @@ class RobotConfig(_Section):
     home_joints_deg: _vector(6, JointDeg)
     tool_rod_length: float = Field(gt=0, le=1.0)
     fingertip_radius: float = Field(gt=0, le=0.05)
+    start_tolerance_deg: float = Field(gt=0, le=5.0)
+
+    @property
+    def start_tolerance(self) -> float:
+        """rad"""
+        return math.radians(self.start_tolerance_deg)
 
     @field_validator("host")
     @classmethod

@@ -19,9 +19,9 @@ from tso_app.execution import ArmExecution, FingertipExecution
 class TwinSession:
     def __init__(self, cfg: AppConfig, mode: str, env: str, camera_faults: dict | None = None,
                  robot_faults: dict | None = None, planner_offset: float = 0.0):
-        from hardware.factory import DriverOptions, make_drivers
+        from hardware.factory import make_camera, make_robot
         from hardware.sim.fingertip import FingertipPusher
-        from tso_app.cell import feature_spec, make_twin, twin_calibration
+        from tso_app.cell import feature_spec, make_twin, twin_calibration, twin_camera_settings, twin_robot_settings
 
         self.cfg = cfg
         self.mode = mode
@@ -30,13 +30,8 @@ class TwinSession:
         self.d_sing = cfg.episode.d_sing
         self.home_joints = cfg.robot.home_joints
         if mode == "arm":
-            opts = DriverOptions(
-                camera={"name": "wrist_camera", "width": cfg.camera.width, "height": cfg.camera.height},
-                robot={"force_limit": cfg.safety.contact_force_limit, "settle_time": cfg.sim.settle_time},
-                camera_faults=camera_faults or {}, robot_faults=robot_faults or {},
-            )
-            drivers = make_drivers("twin", "twin", opts, twin=self.twin)
-            self.camera, self.robot = drivers.camera, drivers.robot
+            self.camera = make_camera("twin", twin_camera_settings(cfg), twin=self.twin, faults=camera_faults)
+            self.robot = make_robot("twin", twin_robot_settings(cfg), twin=self.twin, faults=robot_faults)
             self.calibration = twin_calibration(cfg)
             from tso_app.motion_setup import make_planner, observation_pose_problem
             from tso_app.perception import CameraPerception
@@ -63,7 +58,7 @@ class TwinSession:
                 from hardware.sim.camera import TwinCamera
                 from tso_app.cell import overhead_calibration
 
-                self.camera = TwinCamera(self.twin, "overhead", 640, 480)
+                self.camera = TwinCamera(self.twin, twin_camera_settings(cfg, "overhead"))
                 self.calibration = overhead_calibration(cfg)
                 self.perception = CameraPerception(self.camera, None, self.calibration, self.spec, "fixed")
             else:
@@ -116,7 +111,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                   planner_offset: float = 0.0, robot: str | None = None):
     """--fake replaces both drivers by the twin; otherwise the config's drivers are used, and
     --robot ur5e picks the real arm (with the real D415 unless the config names a camera)."""
-    from hardware.factory import DriverOptions, make_drivers
+    from hardware.factory import camera_entry, robot_entry
 
     env = env or cfg.episode.env
     robot_driver = "twin" if fake else (robot or cfg.robot.driver)
@@ -130,6 +125,6 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
             f"robot driver {robot_driver!r} with camera driver {camera_driver!r}: the twin camera needs the twin "
             "robot and the other way round; set both to \"twin\" or neither"
         )
-    # Real drivers: the factory refuses those not built yet with a one-line reason (exit 2).
-    make_drivers(robot_driver, camera_driver, DriverOptions())
+    robot_entry(robot_driver).driver_class()  # a driver that cannot load: one line, exit 2
+    camera_entry(camera_driver).driver_class()
     raise DriverUnavailable("the real cell session is not built yet; use --fake for the twin")

@@ -7,7 +7,9 @@ fovy, cx = (W-1)/2, cy = (H-1)/2 in OpenCV's pixel-centre convention).
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -33,6 +35,32 @@ def rendered_intrinsics(model: mujoco.MjModel, cam_id: int, width: int, height: 
     return Intrinsics(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
 
 
+@dataclass(frozen=True, kw_only=True)
+class TwinCameraSettings:
+    """Everything the twin camera's driver needs; built from the config in one place
+    (tso_app.cell). ``camera``: the MJCF camera ("wrist_camera", "overhead", "cell_view").
+    Depth outside [depth_min, depth_max] m reads 0 (no reading), as on a D415.
+    ``depth_noise``: standard deviation of Gaussian depth noise, m (0: exact)."""
+
+    camera: str
+    width: int
+    height: int
+    depth_min: float
+    depth_max: float
+    depth_noise: float
+    show_robot: bool = False  # people's views of the cell only; the app's cameras never do
+
+    def __post_init__(self) -> None:
+        if not (0 < self.width <= 4096 and 0 < self.height <= 4096):
+            raise ValueError(f"TwinCameraSettings: image size {self.width}x{self.height} out of range")
+        for name in ("depth_min", "depth_max", "depth_noise"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TwinCameraSettings.{name} must be finite and >= 0, got {v!r}")
+        if self.depth_max <= self.depth_min:
+            raise ValueError("TwinCameraSettings: depth_max must be above depth_min")
+
+
 class TwinCamera:
     """Implements hardware.Camera on a TwinWorld (the world may be swapped between episodes).
 
@@ -42,16 +70,15 @@ class TwinCamera:
     paints the target like an obstacle.
     """
 
-    def __init__(self, source, camera: str = "wrist_camera", width: int = 1280, height: int = 720,
-                 depth_noise: float = 0.0, seed: int = 0, faults: dict | None = None,
-                 show_robot: bool = False):
+    def __init__(self, source, settings: TwinCameraSettings, seed: int = 0, faults: dict | None = None):
         # `source` is a TwinWorld or anything with a `.world` (a Twin whose world is rebuilt
         # for every scene); the camera follows the current world.
         self._source = source
-        self.camera = camera
-        self.width, self.height = width, height
-        self.depth_noise = depth_noise
-        self.show_robot = show_robot
+        self.settings = settings
+        self.camera = settings.camera
+        self.width, self.height = settings.width, settings.height
+        self.depth_noise = settings.depth_noise
+        self.show_robot = settings.show_robot
         self.faults = dict(faults or {})
         self._rng = np.random.default_rng(seed)
         self._renderer: mujoco.Renderer | None = None
@@ -121,6 +148,7 @@ class TwinCamera:
         depth[depth >= m.vis.map.zfar * m.stat.extent * 0.99] = 0.0
         if self.depth_noise > 0:
             depth = depth + self._rng.normal(0, self.depth_noise, depth.shape).astype(np.float32) * (depth > 0)
+        depth[(depth < self.settings.depth_min) | (depth > self.settings.depth_max)] = 0.0
         hole = float(self.faults.get("hole_fraction", 0.0))
         if hole > 0:
             depth[self._rng.random(depth.shape) < hole] = 0.0

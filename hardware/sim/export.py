@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hardware.sim.camera import TwinCamera
+from hardware.sim.camera import TwinCamera, TwinCameraSettings
 from hardware.sim.ground_truth import footprint
 
 
@@ -55,25 +55,27 @@ def scene_record(twin, d_sing: float) -> dict:
     }
 
 
-def export_scene(twin, out_dir: Path, camera: str, width: int, height: int, d_sing: float) -> list[Path]:
-    """Render `camera` and the cell view of the twin's current scene into out_dir."""
+def export_scene(twin, out_dir: Path, camera: TwinCameraSettings, view: TwinCameraSettings,
+                 d_sing: float) -> list[Path]:
+    """Render ``camera`` (the app's camera) and ``view`` (a picture of the cell) of the twin's
+    current scene into out_dir."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    cam = TwinCamera(twin, camera, width, height)
+    cam = TwinCamera(twin, camera)
     frame = cam.capture()
     cam.stop()
     save_png(out_dir / "rgb.png", frame.color)
     save_png(out_dir / "depth.png", depth_to_png16(frame.depth))
     np.save(out_dir / "depth.npy", frame.depth)
     written += [out_dir / "rgb.png", out_dir / "depth.png", out_dir / "depth.npy"]
-    view = TwinCamera(twin, "cell_view", 960, 720, show_robot=True)
-    save_png(out_dir / "cell.png", view.capture().color)
-    view.stop()
+    view_cam = TwinCamera(twin, view)
+    save_png(out_dir / "cell.png", view_cam.capture().color)
+    view_cam.stop()
     written.append(out_dir / "cell.png")
     rec = scene_record(twin, d_sing)
     rec["camera"] = {
-        "name": camera,
+        "name": camera.camera,
         "intrinsics": vars(frame.intrinsics) | {},
         "T_base_camera": frame.T_base_camera.tolist(),
         "depth_png": "uint16 millimetres, 0 = no reading",

@@ -9,11 +9,38 @@ the table or a wall is.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import mujoco
 import numpy as np
 
-from hardware.errors import ProtectiveStop, RobotDisconnected
-from hardware.types import JointTrajectory, RobotMode, RobotStatus
+from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.preconditions import trajectory_problems
+from hardware.sim.contact import worst_robot_contact
+from hardware.types import JointLimits, JointTrajectory, RobotMode, RobotStatus
+
+# Physics steps between two contact-force checks (and fingertip tracking samples).
+_CHECK_EVERY = 5
+
+
+@dataclass(frozen=True, kw_only=True)
+class TwinRobotSettings:
+    """Everything the twin arm's driver needs; built from the config in one place
+    (tso_app.cell). Units: N, s, radians."""
+
+    force_limit: float  # protective stop above this contact force (config [safety])
+    settle_time: float  # objects come to rest this long after a motion, at most ([sim])
+    limits: JointLimits  # what execute() accepts ([safety] speeds, the UR5e's joint range)
+    start_tolerance: float  # first trajectory point vs the measured joints ([robot])
+
+    def __post_init__(self) -> None:
+        for name in ("force_limit", "settle_time", "start_tolerance"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"TwinRobotSettings.{name} must be finite and >= 0, got {v!r}")
+        if self.force_limit <= 0:
+            raise ValueError("TwinRobotSettings.force_limit must be > 0")
 
 
 class TwinRobot:
@@ -24,12 +51,11 @@ class TwinRobot:
     (n+1)-th execute end in a protective stop half-way through, as a collision would.
     """
 
-    def __init__(self, source, force_limit: float = 12.0, settle_time: float = 0.3,
-                 check_every: int = 5, faults: dict | None = None):
+    def __init__(self, source, settings: TwinRobotSettings, faults: dict | None = None):
         self._source = source
-        self.force_limit = force_limit
-        self.settle_time = settle_time
-        self.check_every = check_every
+        self.settings = settings
+        self.force_limit = settings.force_limit
+        self.settle_time = settings.settle_time
         self.faults = dict(faults or {})
         self._connected = False
         self._mode = RobotMode.DISCONNECTED
@@ -37,7 +63,6 @@ class TwinRobot:
         self.executions = 0
         self.max_contact_force = 0.0
         self.last_tracking: list[tuple[float, np.ndarray]] = []  # (t, fingertip in table frame)
-        self._force = np.zeros(6)
 
     @property
     def world(self):
@@ -91,9 +116,15 @@ class TwinRobot:
         return w.T_table_base[:3, :3] @ p + w.T_table_base[:3, 3]
 
     def execute(self, trajectory: JointTrajectory) -> np.ndarray:
+        """Follow the trajectory; refuses (MotionRefused, nothing moves) one that does not
+        start at the measured joints or breaks the limits this driver was built with."""
         self._require_connected()
         if self._mode in (RobotMode.PROTECTIVE_STOP, RobotMode.EMERGENCY_STOP):
             raise ProtectiveStop(f"twin robot: in {self._mode.value}; clear it before moving")
+        problems = trajectory_problems(trajectory, self.settings.limits, self.joint_positions(),
+                                       self.settings.start_tolerance)
+        if problems:
+            raise MotionRefused("twin robot: refused the trajectory before moving: " + "; ".join(problems))
         w = self.world
         m, d = w.model, w.data
         qadr = self._ids()
@@ -106,7 +137,6 @@ class TwinRobot:
         self.executions += 1
         self._mode = RobotMode.RUNNING
         self.last_tracking = []
-        seg_names = trajectory.segments
         from hardware.ur5e.model import ACTUATOR_LAG_S
 
         for k in range(1, n + 1):
@@ -125,10 +155,10 @@ class TwinRobot:
                     self._message = "connection lost (injected fault)"
                     raise RobotDisconnected("twin robot: connection to the controller lost during a motion (injected fault)")
                 self._protective_stop(f"protective stop during the motion (injected fault) at t = {t:.2f} s")
-            if k % self.check_every == 0:
-                pushing = bool(seg_names) and seg_names[min(int(np.searchsorted(trajectory.times, t)), len(seg_names) - 1)] == "push"
+            if k % _CHECK_EVERY == 0:
+                pushing = trajectory.segment_at(t) == "push"
                 self.last_tracking.append((t, self.fingertip_position(), pushing))
-                f, what = self._worst_contact()
+                f, what = worst_robot_contact(w)
                 self.max_contact_force = max(self.max_contact_force, f)
                 if f > self.force_limit:
                     self.stop()
@@ -167,25 +197,3 @@ class TwinRobot:
     def _require_connected(self) -> None:
         if not self._connected:
             raise RobotDisconnected("twin robot: not connected")
-
-    def _worst_contact(self) -> tuple[float, str]:
-        """Largest normal force of a contact involving the robot, except fingertip on an object."""
-        w = self.world
-        m, d = w.model, w.data
-        robot = w.robot_geom_set
-        objects = w.object_geom_set
-        worst, what = 0.0, ""
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = c.geom1, c.geom2
-            if g1 not in robot and g2 not in robot:
-                continue
-            if (g1 == w.fingertip_geom and g2 in objects) or (g2 == w.fingertip_geom and g1 in objects):
-                continue
-            mujoco.mj_contactForce(m, d, i, self._force)
-            f = abs(self._force[0])
-            if f > worst:
-                n1 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g1)
-                n2 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g2)
-                worst, what = f, f"{n1} and {n2}"
-        return worst, what

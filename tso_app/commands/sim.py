@@ -53,18 +53,16 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     import time
 
     from hardware.sim.export import export_scene
-    from tso_app.cell import make_twin
+    from tso_app.cell import make_twin, twin_camera_settings
 
     mode = args.mode or cfg.sim.mode
     twin = make_twin(cfg, mode)
     t0 = time.perf_counter()
     twin.new_scene(env, args.seed)
     gen_ms = (time.perf_counter() - t0) * 1e3
-    if mode == "arm":
-        camera, w, h = "wrist_camera", cfg.camera.width, cfg.camera.height
-    else:
-        camera, w, h = "overhead", 640, 480
-    written = export_scene(twin, out, camera, w, h, cfg.episode.d_sing)
+    camera = twin_camera_settings(cfg, "wrist_camera" if mode == "arm" else "overhead")
+    view = twin_camera_settings(cfg, "cell_view", show_robot=True)
+    written = export_scene(twin, out, camera, view, cfg.episode.d_sing)
     scene = twin.scene
     print(f"tso-app sim: {env} seed {args.seed}: {len(scene.objects)} objects "
           f"(target + {len(scene.objects) - 1} obstacles), generated in {gen_ms:.0f} ms")
