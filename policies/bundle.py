@@ -4,9 +4,11 @@ Layout::
 
     tso-env1/
       manifest.json        format_version, name, kind, feature_spec (FeatureSpec.to_dict()),
-                           agent_options (LearnedAgent options, e.g. mask_unchanged_push_obstacle),
-                           networks {name: {class, kwargs, file, dtype}}, files [{path, sha256,
-                           bytes}], training {env, seed, stages...}, metrics {measured results}
+                           primitives {name: {latent, policy, q}} (which networks serve which
+                           registered primitive; policy / q may be null), agent_options
+                           (LearnedAgent options, e.g. mask_unchanged_push_obstacle), networks
+                           {name: {class, kwargs, file, dtype}}, files [{path, sha256, bytes}],
+                           training {env, seed, stages...}, metrics {measured results}
       encoder.pt           torch.save of a state_dict (tensors only), one per network:
       std_push_target.pt   latent standardisers (mean / std buffers)
       std_push_obstacle.pt
@@ -19,9 +21,10 @@ Weights are stored as float16 by default (``dtype``; the standardisers always as
 loaded as float32; the bundle's networks ARE those stored values, so export -> load -> export
 reproduces the files byte for byte and the loaded networks bit for bit.
 
-Loading checks, in order: the manifest (present, JSON, format_version), the feature spec
-against the app's (a mismatch names the first differing field), every listed file (present,
-sha256), then each network (known class, its state_dict loads). Any failure raises
+Loading checks, in order: the manifest (present, JSON, format_version, the shape of each
+section), the feature spec against the app's (a mismatch names the first differing field),
+the primitives (registered, their networks present), every listed file (present, readable,
+sha256), then each network (known class, its kwargs, its state_dict loads). Any failure raises
 ``BundleError``: ``str(e)`` is one line saying what is wrong; ``e.file`` and ``e.field`` (either
 may be None) say where, so the app can print "FILE: FIELD: PROBLEM" (exit 2).
 """
@@ -40,8 +43,11 @@ import torch
 
 from policies import networks as N
 
-FORMAT_VERSION = 1
+# 2: "primitives" maps each primitive to its networks; walls left the feature spec (they are
+# cell geometry), so a bundle trained without walls can run in a walled cell.
+FORMAT_VERSION = 2
 MANIFEST = "manifest.json"
+MAX_MANIFEST_BYTES = 1 << 20
 
 NETWORK_CLASSES = {
     "Encoder": N.Encoder,
@@ -50,7 +56,9 @@ NETWORK_CLASSES = {
     "ObstacleRegressor": N.ObstacleRegressor,
     "QNet": N.QNet,
 }
-REQUIRED = ("encoder", "std_push_target", "std_push_obstacle", "actor")
+REQUIRED = ("encoder",)
+# Largest layer a bundle may ask for: a manifest cannot make the loader allocate gigabytes.
+_MAX_WIDTH = 1 << 16
 
 __all__ = ["BundleError", "Bundle", "save_bundle", "load_bundle", "load_agent", "record_metrics", "update_manifest", "FORMAT_VERSION"]
 
@@ -134,15 +142,18 @@ def _write_manifest(folder: Path, manifest: dict) -> None:
     os.replace(tmp, folder / MANIFEST)
 
 
-def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", training: dict | None = None,
-                metrics: dict | None = None, dtype: str = "float16", agent_options: dict | None = None) -> Path:
+def save_bundle(folder, nets: dict, spec, *, name: str, primitives: dict[str, dict], kind: str = "tso",
+                training: dict | None = None, metrics: dict | None = None, dtype: str = "float16",
+                agent_options: dict | None = None) -> Path:
     """Write ``nets`` (name -> torch module) and the manifest into ``folder`` (created; files of
-    the same names replaced). Returns the folder."""
+    the same names replaced). ``primitives``: {primitive: {"latent": net, "policy": net or None,
+    "q": net or None}}. Returns the folder."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     missing = [k for k in REQUIRED if k not in nets]
     if missing:
         raise ValueError(f"save_bundle: networks {missing} are required")
+    _check_primitives(primitives, set(nets), folder / MANIFEST)
     store = {"float16": torch.float16, "float32": torch.float32}[dtype]
     entries, files = {}, []
     for net_name, module in nets.items():
@@ -161,6 +172,7 @@ def save_bundle(folder, nets: dict, spec, *, name: str, kind: str = "tso", train
         "name": name,
         "kind": kind,
         "feature_spec": spec.to_dict(),
+        "primitives": {k: dict(v) for k, v in primitives.items()},
         "agent_options": agent_options or {},
         "networks": entries,
         "files": files,
@@ -191,22 +203,65 @@ def _read_manifest(folder: Path) -> dict:
     mpath = folder / MANIFEST
     if not folder.is_dir():
         raise BundleError("no policy bundle folder here", file=folder)
-    if not mpath.exists():
-        raise BundleError("manifest.json missing", file=mpath)
+    if not mpath.is_file():
+        raise BundleError("manifest.json missing (not a policy bundle)", file=mpath)
     try:
+        if mpath.stat().st_size > MAX_MANIFEST_BYTES:
+            raise BundleError(f"larger than {MAX_MANIFEST_BYTES} bytes; not a manifest", file=mpath)
         manifest = json.loads(mpath.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise BundleError(f"not readable JSON ({type(e).__name__}: {e})", file=mpath) from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise BundleError(f"not readable JSON ({type(e).__name__}: {_first_line(e)})", file=mpath) from None
     if not isinstance(manifest, dict):
         raise BundleError("must be a JSON object", file=mpath)
     fv = manifest.get("format_version")
     if fv != FORMAT_VERSION:
-        raise BundleError(f"format_version {fv!r} is not supported (this app reads {FORMAT_VERSION})",
+        hint = "; re-export it with tso-app train export" if isinstance(fv, int) and fv < FORMAT_VERSION else ""
+        raise BundleError(f"format_version {fv!r} is not supported (this app reads {FORMAT_VERSION}){hint}",
                           file=mpath, field="format_version")
-    for key in ("feature_spec", "networks", "files"):
-        if not isinstance(manifest.get(key), (dict, list)):
-            raise BundleError(f"{key} missing or malformed", file=mpath, field=key)
+    for key, kind in (("feature_spec", dict), ("primitives", dict), ("networks", dict), ("files", list)):
+        if not isinstance(manifest.get(key), kind):
+            what = "an object" if kind is dict else "a list"
+            raise BundleError(f"must be {what}, got {type(manifest.get(key)).__name__}", file=mpath, field=key)
+    for key in ("agent_options", "training", "metrics"):
+        if not isinstance(manifest.get(key, {}), dict):
+            raise BundleError("must be an object", file=mpath, field=key)
     return manifest
+
+
+def _first_line(e: BaseException) -> str:
+    return " ".join(str(e).split())[:200]
+
+
+def _check_primitives(primitives, net_names: set[str], mpath: Path) -> None:
+    """Each primitive registered, with its latent (and policy iff it has parameters) among
+    the networks; Q-networks for all or none."""
+    from policies.primitives import REGISTRY
+
+    if not isinstance(primitives, dict) or not primitives:
+        raise BundleError("must name at least one primitive", file=mpath, field="primitives")
+    with_q = 0
+    for name, entry in primitives.items():
+        field = f"primitives.{name}"
+        if name not in REGISTRY:
+            raise BundleError(f"unknown primitive {name!r}; this app knows {', '.join(REGISTRY)}", file=mpath, field=field)
+        if not isinstance(entry, dict) or set(entry) != {"latent", "policy", "q"}:
+            raise BundleError("must be an object with keys latent, policy, q", file=mpath, field=field)
+        for role in ("latent", "policy", "q"):
+            net = entry[role]
+            if net is None and role != "latent":
+                continue
+            if not isinstance(net, str) or net not in net_names:
+                raise BundleError(f"{role} network {net!r} is not among the bundle's networks", file=mpath,
+                                  field=f"{field}.{role}")
+        has_params = bool(REGISTRY[name].params)
+        if has_params != (entry["policy"] is not None):
+            need = "needs a policy network" if has_params else "has no parameters, so no policy network"
+            raise BundleError(need, file=mpath, field=f"{field}.policy")
+        with_q += entry["q"] is not None
+    if with_q not in (0, len(primitives)):
+        raise BundleError("either every primitive has a Q-network (a high level) or none", file=mpath,
+                          field="primitives")
+
 
 
 def check_spec(manifest: dict, spec, mpath: Path) -> None:
@@ -235,14 +290,24 @@ def load_bundle(folder, spec) -> Bundle:
     manifest = _read_manifest(folder)
     mpath = folder / MANIFEST
     check_spec(manifest, spec, mpath)
+    missing = [k for k in REQUIRED if k not in manifest["networks"]]
+    if missing:
+        raise BundleError(f"networks {missing} missing", file=mpath, field="networks")
+    _check_primitives(manifest["primitives"], set(manifest["networks"]), mpath)
     listed = {}
     for i, f in enumerate(manifest["files"]):
-        if not isinstance(f, dict) or not {"path", "sha256"} <= set(f):
-            raise BundleError("each file entry needs path and sha256", file=mpath, field=f"files[{i}]")
+        if not isinstance(f, dict) or not isinstance(f.get("path"), str) or not isinstance(f.get("sha256"), str):
+            raise BundleError("each file entry needs a path and a sha256 (strings)", file=mpath, field=f"files[{i}]")
         p = folder / f["path"]
+        if Path(f["path"]).is_absolute() or ".." in Path(f["path"]).parts:
+            raise BundleError("file paths must stay inside the bundle folder", file=mpath, field=f"files[{i}].path")
         if not p.is_file():
             raise BundleError("weight file listed in the manifest is missing", file=p, field=f"files[{i}]")
-        if _sha256(p) != f["sha256"]:
+        try:
+            digest = _sha256(p)
+        except OSError as e:
+            raise BundleError(f"cannot read the weight file ({e.strerror or e})", file=p, field=f"files[{i}]") from None
+        if digest != f["sha256"]:
             raise BundleError("sha256 does not match the manifest (file changed or corrupted)", file=p,
                               field=f"files[{i}].sha256")
         listed[f["path"]] = p
@@ -256,10 +321,15 @@ def load_bundle(folder, spec) -> Bundle:
         if p is None:
             raise BundleError(f"file {entry.get('file')!r} is not in the manifest's file list", file=mpath,
                               field=f"{field}.file")
+        kwargs = entry.get("kwargs", {})
+        problem = _kwargs_problem(kwargs)
+        if problem:
+            raise BundleError(f"bad kwargs: {problem}", file=mpath, field=f"{field}.kwargs")
         try:
-            module = NETWORK_CLASSES[entry["class"]](**entry.get("kwargs", {}))
-        except (TypeError, ValueError) as e:
-            raise BundleError(f"bad kwargs: {e}", file=mpath, field=f"{field}.kwargs") from None
+            module = NETWORK_CLASSES[entry["class"]](**kwargs)
+        except Exception as e:  # torch refuses odd shapes with various types
+            raise BundleError(f"bad kwargs for {entry['class']}: {_first_line(e)}", file=mpath,
+                              field=f"{field}.kwargs") from None
         try:
             state = torch.load(p, map_location="cpu", weights_only=True)
             if not isinstance(state, dict):
@@ -267,24 +337,47 @@ def load_bundle(folder, spec) -> Bundle:
             state = {k: v.to(torch.float32) for k, v in state.items()}
             module.load_state_dict(state, strict=True)
         except Exception as e:  # a broken or foreign file: say which, in one line
-            raise BundleError(f"cannot load weights ({type(e).__name__}: {str(e).splitlines()[0][:160]})",
+            raise BundleError(f"cannot load weights into {entry['class']}: {_state_dict_problem(e)}",
                               file=p, field=field) from None
         nets[net_name] = module.eval()
-    missing = [k for k in REQUIRED if k not in nets]
-    if missing:
-        raise BundleError(f"networks {missing} missing", file=mpath, field="networks")
     return Bundle(folder, manifest, nets)
+
+
+def _kwargs_problem(kwargs) -> str:
+    """Why a network's kwargs are refused before any module is built ("" if fine): an object
+    of whole numbers (or lists of them) in [1, _MAX_WIDTH]."""
+    if not isinstance(kwargs, dict):
+        return f"must be an object, got {type(kwargs).__name__}"
+    for k, v in kwargs.items():
+        values = v if isinstance(v, list) else [v]
+        if not values or not all(isinstance(x, int) and not isinstance(x, bool) for x in values):
+            return f"{k} must be a whole number or a list of them, got {v!r}"
+        if any(not 1 <= x <= _MAX_WIDTH for x in values):
+            return f"{k} must be between 1 and {_MAX_WIDTH}, got {v!r}"
+    return ""
+
+
+def _state_dict_problem(e: Exception) -> str:
+    """One line from torch's load errors, which put the detail on later lines."""
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    if not lines:
+        return type(e).__name__
+    detail = next((ln for ln in lines[1:] if ln), "")
+    head = lines[0].rstrip(":")
+    text = f"{head}: {detail}" if detail and head.startswith("Error(s) in loading") else " ".join(lines)
+    return f"{type(e).__name__}: {text}"[:300]
 
 
 def load_agent(folder, spec):
     """The modular agent of a bundle (policies.agents.learned.LearnedAgent); raises BundleError."""
-    from policies.agents.learned import LearnedAgent
+    from policies.agents.learned import LearnedAgent, PrimitiveNets
 
     b = load_bundle(folder, spec)
     opts = b.manifest.get("agent_options", {}) or {}
     known = {"mask_unchanged_push_obstacle"}
-    if not isinstance(opts, dict) or set(opts) - known:
-        raise BundleError(f"agent_options must be an object with keys from {sorted(known)}",
+    if not isinstance(opts, dict) or set(opts) - known or not all(isinstance(v, bool) for v in opts.values()):
+        raise BundleError(f"agent_options must be an object of true/false values with keys from {sorted(known)}",
                           file=b.path / MANIFEST, field="agent_options")
-    return LearnedAgent(spec, b.nets, name=b.name,
+    prims = {k: PrimitiveNets(v["latent"], v["policy"], v["q"]) for k, v in b.manifest["primitives"].items()}
+    return LearnedAgent(spec, b.nets, prims, name=b.name,
                         mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)))

@@ -13,7 +13,7 @@ config sections with ``FeatureSpec.from_mapping``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 
 import cv2
 import numpy as np
@@ -33,7 +33,7 @@ def _int3(name: str, v) -> tuple[int, int, int]:
     return t  # type: ignore[return-value]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FeatureSpec:
     """Everything the features and primitives depend on. SI units (metres).
 
@@ -41,30 +41,27 @@ class FeatureSpec:
     bundle whose spec differs from its own.
     """
 
-    # [features]
-    pixel_size: float = 0.0012  # heightmap resolution, m per cell
-    crop_px: int = 256  # V crop around the target before pooling
-    pooled_px: int = 128  # V side after average pooling (crop_px / pooled_px per side)
-    obstacle_min_height: float = 0.002  # heights at or below this count as table
-    finger_margin: float = 0.005  # push-obstacle height above the target top
-    target_hsv_low: tuple[int, int, int] = (0, 120, 70)  # OpenCV HSV (H 0-179)
-    target_hsv_high: tuple[int, int, int] = (10, 255, 255)
-    target_hsv_low2: tuple[int, int, int] = (170, 120, 70)  # red wraps around H = 0
-    target_hsv_high2: tuple[int, int, int] = (179, 255, 255)
-    min_target_pixels: int = 200
-    # [table]
-    table_size_x: float = 0.50
-    table_size_y: float = 0.50
-    # [episode]
-    d_sing: float = 0.03
-    push_target_distance: tuple[float, float] = (0.02, 0.10)
-    push_obstacle_distance: float = 0.06  # plus the target's half-size b (paper: d_sing + b)
-    slide_distance: float = 0.03
-    slide_push_distance: float = 0.06
-    wall_near_distance: float = 0.03
-    walls: bool = False  # walls on the table edges (Env-3); from [episode] env == "env3"
-    # [robot]
-    fingertip_radius: float = 0.005
+    # From the config ([features], [table], [episode], [robot]): no defaults here, the
+    # config file is the one place they live.
+    pixel_size: float  # heightmap resolution, m per cell
+    crop_px: int  # V crop around the target before pooling
+    pooled_px: int  # V side after average pooling (crop_px / pooled_px per side)
+    obstacle_min_height: float  # heights at or below this count as table
+    finger_margin: float  # push-obstacle height above the target top
+    target_hsv_low: tuple[int, int, int]  # OpenCV HSV (H 0-179)
+    target_hsv_high: tuple[int, int, int]
+    target_hsv_low2: tuple[int, int, int]  # red wraps around H = 0
+    target_hsv_high2: tuple[int, int, int]
+    min_target_pixels: int
+    table_size_x: float
+    table_size_y: float
+    d_sing: float
+    push_target_distance: tuple[float, float]
+    push_obstacle_distance: float  # plus the target's half-size b (paper: d_sing + b)
+    slide_distance: float
+    slide_push_distance: float
+    wall_near_distance: float
+    fingertip_radius: float
     # not in the config file (fixed by this implementation; recorded in bundles)
     grid_margin: float = 0.02  # grid coverage beyond each table edge
     finger_clearance: float = 0.003  # horizontal clearance around the finger at p1
@@ -110,7 +107,6 @@ class FeatureSpec:
             "slide_distance": "slide_distance",
             "slide_push_distance": "slide_push_distance",
             "wall_near_distance": "wall_near_distance",
-            "walls": "walls",
         },
         "table": {"size_x": "table_size_x", "size_y": "table_size_y"},
         "robot": {"fingertip_radius": "fingertip_radius"},
@@ -121,9 +117,9 @@ class FeatureSpec:
         """Build from a flat mapping of field names, or from config sections.
 
         Sections (values that are mappings) are read by name: ``features`` (keys are field
-        names), ``episode`` (d_sing, push distances, slide_*, wall_near_distance; ``env`` =
-        "env3" sets ``walls``), ``table`` (size_x, size_y), ``robot`` (fingertip_radius). Other
-        keys in those three sections and other sections belong to other parts and are ignored.
+        names), ``episode`` (d_sing, push distances, slide_*, wall_near_distance), ``table``
+        (size_x, size_y), ``robot`` (fingertip_radius). Other keys in those sections and other
+        sections belong to other parts and are ignored.
         A flat (top-level, non-mapping) key that is not a field is refused.
         """
         names = {f.name for f in fields(cls)}
@@ -143,12 +139,14 @@ class FeatureSpec:
                 for k, v in value.items():
                     if k in section:
                         kw[section[k]] = v
-                    elif key == "episode" and k == "env" and "walls" not in value:
-                        kw["walls"] = str(v) == "env3"
             else:
                 if key not in names:
                     raise ValueError(f"unknown FeatureSpec key {key!r}; valid: {sorted(names)}")
                 kw[key] = value
+        missing = sorted(f.name for f in fields(cls) if f.name not in kw and f.default is MISSING
+                         and f.default_factory is MISSING)
+        if missing:
+            raise ValueError(f"FeatureSpec: missing {missing}")
         return cls(**kw)
 
     def to_dict(self) -> dict:
@@ -185,7 +183,7 @@ class Observation:
     finger_blocked:  bool image: True where a finger patch centred there would touch
                      something other than table (used for push-target p1)
     spec:            the FeatureSpec it was computed with
-    walls:           whether the table has walls (Env-3)
+    walls:           whether the cell has walls on the table edges (cell geometry, [table] walls)
     color:           the orthographic colour image (RGB uint8) when built from a frame
     """
 
@@ -248,7 +246,7 @@ def observe(
     grid: TableGrid,
     spec: FeatureSpec,
     *,
-    walls: bool | None = None,
+    walls: bool,
     color: np.ndarray | None = None,
 ) -> Observation:
     """Features from a heightmap and a target mask on ``grid``.
@@ -256,7 +254,8 @@ def observe(
     M may be a raw mask (the colour detector's, or the twin's ray-cast target pixels): it is
     reduced to its largest component, filled to its convex hull and grown into the heightmap
     rim here (policies.mask.target_geometry). Raises TargetNotVisible when the component has
-    fewer than ``spec.min_target_pixels`` pixels. ``walls`` defaults to ``spec.walls``.
+    fewer than ``spec.min_target_pixels`` pixels. ``walls``: the cell has walls on the table
+    edges (cell geometry, not part of the spec).
     """
     H = np.asarray(H, dtype=np.float32)
     M = np.asarray(M).astype(bool)
@@ -264,7 +263,7 @@ def observe(
         raise ValueError(f"H {H.shape} and M {M.shape} must have the grid's shape {grid.shape}")
     if abs(grid.pixel_size - spec.pixel_size) > 1e-12:
         raise ValueError(f"grid pixel_size {grid.pixel_size} differs from the spec's {spec.pixel_size}")
-    walls = spec.walls if walls is None else bool(walls)
+    walls = bool(walls)
 
     geo = target_geometry(M, H, grid, spec)
     M = geo.mask
@@ -302,7 +301,7 @@ def observe_rgbd(
     grid: TableGrid,
     spec: FeatureSpec,
     *,
-    walls: bool | None = None,
+    walls: bool,
 ) -> Observation:
     """Features from an RGB-D frame (hardware.types.RGBDFrame) whose camera pose in the table
     frame is T_table_camera (4x4, OpenCV camera axes). Raises TargetNotVisible."""

@@ -129,6 +129,15 @@ class Actor(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(x))
 
+    # policy_action() gives the unit action, in [-1, 1] per parameter (the primitive's action
+    # space maps it to its range).
+    outputs_unit = True
+
+    def policy_action(self, z: torch.Tensor, edge_distances: torch.Tensor) -> torch.Tensor:
+        """The unit action (B x n_out, in [-1, 1]) for standardised latents and the target's
+        four table-edge distances (m, B x 4)."""
+        return self.forward(torch.cat([z, edge_distances.to(z.dtype) / EDGE_SCALE], dim=1))
+
 
 class Critic(nn.Module):
     def __init__(self, state_dim: int, action_dim: int = 2, hidden=(400, 300)):
@@ -151,6 +160,13 @@ class ObstacleRegressor(nn.Module):
 
     def angle(self, x: torch.Tensor) -> torch.Tensor:
         return math.pi * torch.tanh(self.forward(x))
+
+    # policy_action() gives theta itself, in radians.
+    outputs_unit = False
+
+    def policy_action(self, z: torch.Tensor, edge_distances: torch.Tensor) -> torch.Tensor:
+        """theta (B x 1, radians) for standardised latents (edges unused)."""
+        return self.angle(z)[:, None]
 
 
 def cosine_angle_loss(theta_hat: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:

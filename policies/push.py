@@ -68,3 +68,32 @@ class Invalid:
 
     def __bool__(self) -> bool:  # `if result:` reads as "is there a push"
         return False
+
+
+# How far a fingertip pushing along the table may be measured below its surface, m.
+SURFACE_TOLERANCE = 0.0005
+
+
+def format_box(lo, hi) -> str:
+    return "[" + ", ".join(f"{a:.3f}..{b:.3f}" for a, b in zip(lo, hi)) + "] m"
+
+
+def push_problems(push: Push, workspace_min, workspace_max, fingertip_radius: float) -> list[str]:
+    """Why a push's contact paths (table frame) must not be executed: a point outside the
+    workspace box [workspace_min, workspace_max], or the fingertip below the table surface.
+    Empty: fine. Used by the arm's planner (before IK) and by fingertip mode (no arm)."""
+    lo, hi = np.asarray(workspace_min, dtype=float), np.asarray(workspace_max, dtype=float)
+    pts = np.concatenate(push.segments, axis=0)
+    reasons = []
+    if np.any(pts[:, 2] - fingertip_radius < -SURFACE_TOLERANCE):
+        z = float(pts[:, 2].min())
+        reasons.append(
+            f"push below the table: fingertip centre at z = {z * 1000:.1f} mm, its bottom "
+            f"{(z - fingertip_radius) * 1000:.1f} mm below the table surface"
+        )
+    out = np.any((pts < lo) | (pts > hi), axis=1)
+    if out.any():
+        p = pts[int(np.argmax(out))]
+        reasons.append(f"workspace: push point ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m (table) outside the box "
+                       f"{format_box(lo, hi)}")
+    return reasons

@@ -62,6 +62,11 @@ class TwinTopViewSensor:
             window_px = max(self.grid.shape) if method == "boxes" else spec.crop_px + 64
         self.window_px = window_px
 
+    @property
+    def walls(self) -> bool:
+        """The cell's walls (cell geometry, as the app's config says)."""
+        return bool(self.twin.settings.cell.walls)
+
     def images(self) -> tuple[np.ndarray, np.ndarray]:
         w = self.twin.world
         center = w.object_pose(w.target_name)[:2, 3]
@@ -69,4 +74,4 @@ class TwinTopViewSensor:
 
     def observe(self) -> Observation:
         H, M = self.images()
-        return observe(H, M, self.grid, self.spec, walls=self.twin.scene.walls)
+        return observe(H, M, self.grid, self.spec, walls=self.walls)

@@ -228,15 +228,25 @@ def random_scene(rng: np.random.Generator, n_obstacles: int = 10, gap: float = 0
     return boxes
 
 
+def default_spec(**changes):
+    """The FeatureSpec of the packaged config.toml (with ``changes`` applied)."""
+    from dataclasses import replace
+
+    from tso_app.cell import feature_spec
+    from tso_app.config import load_config
+
+    return replace(feature_spec(load_config(None)), **changes)
+
+
 def main() -> None:
     """Timing of heightmap_from_rgbd (1280x720, 640x480) and observe() on a cluttered scene."""
     import time
 
-    from policies.features import FeatureSpec, observe
+    from policies.features import observe
     from policies.heightmap import heightmap_from_rgbd
     from policies.mask import detect_target_mask
 
-    spec = FeatureSpec()
+    spec = default_spec()
     grid = spec.grid()
     boxes = random_scene(np.random.default_rng(3), 12)
     cams = {
@@ -258,7 +268,7 @@ def main() -> None:
     ts = []
     for _ in range(20):
         t0 = time.perf_counter()
-        observe(H, M, grid, spec)
+        observe(H, M, grid, spec, walls=False)
         ts.append(time.perf_counter() - t0)
     print(f"observe: median {1e3 * np.median(ts):.1f} ms, max {1e3 * max(ts):.1f} ms")
 

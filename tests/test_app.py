@@ -54,7 +54,8 @@ def test_fingertip_run_writes_a_complete_record(tmp_path, capsys):
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     res = _last_json(captured.out)
-    assert set(res) == {"episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir"}
+    assert set(res) == {"episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir", "status"}
+    assert res["status"] == "done"
     assert res["episodes"] == 2 and sum(res["outcomes"].values()) == 2
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 2 and summary["fault"] == ""
@@ -165,25 +166,27 @@ def test_ctrl_c_stops_and_flushes_the_record(fingertip_session, tmp_path):
 
 
 # ---- faults in the arm-mode twin --------------------------------------------------------------
-@pytest.mark.parametrize("fault, expect", [
-    ("camera_timeout", "no frame"),
-    ("depth_holes", "depth image is missing"),
-    ("target_hidden", "target not visible"),
-    ("ik_refusal", "not reachable"),
-    ("protective_stop", "protective stop"),
-    ("disconnect", "connection"),
+@pytest.mark.parametrize("fault, expect, code", [
+    ("camera_timeout", "no frame", 3),
+    ("depth_holes", "depth image is missing", 3),
+    ("target_hidden", "target not visible", 4),  # a person must look: exit 4, not a hardware fault
+    ("ik_refusal", "not reachable", 4),
+    ("protective_stop", "protective stop", 3),
+    ("disconnect", "connection", 3),
 ])
-def test_fault_ends_in_safe_state_with_exit_3(fault, expect, tmp_path, capsys):
+def test_fault_ends_in_safe_state(fault, expect, code, tmp_path, capsys):
     out = tmp_path / "rec"
     rc = main(["run", "--fake", "--fault", fault, "--baseline", "heuristic", "--seed", "0", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 3
+    assert rc == code
     assert len(err) == 1 and expect in err[0] and "Traceback" not in err[0]
     summary = json.loads((out / "summary.json").read_text())
-    assert expect in summary["fault"]
+    assert expect in summary["fault"] and summary["exit_code"] == code
     assert summary["episodes"] == 1
-    assert summary["trace"][-1][1] in ("fault", "ok")  # ended through FAULT -> SAFE_STOP
-    assert ["FAULT", "ok"] in summary["trace"]
+    if code == 3:  # ended through FAULT -> SAFE_STOP
+        assert ["FAULT", "ok"] in summary["trace"] and summary["status"] == "fault"
+    else:  # the episode ended, and the run stopped for a person to look
+        assert summary["trace"][-1] == ["DONE", "attention"] and summary["status"] == "attention"
     assert (out / "episodes.jsonl").read_text().strip()
 
 

@@ -11,17 +11,16 @@ from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
 from policies.push import Push
 
 
-def _session(cfg):
+def _session(cfg, env="env1"):
     from tso_app.session import build_session
 
-    s = build_session(cfg, fake=True, mode="arm", env="env1")
+    s = build_session(cfg, fake=True, mode="arm", env=env)  # env3: a walled cell
     s.connect()
     return s
 
 
-def _scene(xy, half=(0.015, 0.015, 0.01), walls=False):
-    return SceneSpec("custom", 0, [ObjectSpec("target", half, (*xy, half[2]), yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))],
-                     walls=walls)
+def _scene(xy, half=(0.015, 0.015, 0.01)):
+    return SceneSpec("custom", 0, [ObjectSpec("target", half, (*xy, half[2]), yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))])
 
 
 def _line_push(a, b, z):
@@ -50,12 +49,12 @@ def test_arm_push_follows_the_planned_line_and_moves_the_box(cfg, xy, direction)
     # A point finger on a face is unstable (the box turns and slides off the line a little).
     assert abs(moved @ np.array([-u[1], u[0]])) < 0.025
     # And the arm is back at the observation pose.
-    assert np.allclose(s.robot.joint_positions(), s.home_joints, atol=np.radians(0.2))
+    assert np.allclose(s.robot.joint_positions(), cfg.robot.home_joints, atol=np.radians(0.2))
 
 
 def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
-    s = _session(cfg)
-    s.twin.load(_scene((0.21, 0.0), walls=True))
+    s = _session(cfg, env="env3")
+    s.twin.load(_scene((0.21, 0.0)))
     # A push that drives the box into the +x wall: the finger gets blocked and the contact
     # force rises past the limit.
     plan = s.execution.plan(_line_push((0.17, 0.0), (0.25, 0.0), 0.01))

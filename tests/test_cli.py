@@ -125,7 +125,7 @@ def test_sim_never_overwrites_a_scene(tmp_path, capsys):
     (out / "scene.json").write_text("{}")
     assert cli.main(["sim", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert len(err.splitlines()) == 1 and "scene.json" in err and str(out) in err
+    assert len(err.splitlines()) == 1 and "not empty" in err and str(out) in err
     assert (out / "scene.json").read_text() == "{}" and sorted(p.name for p in out.iterdir()) == ["scene.json"]
 
 

@@ -146,7 +146,7 @@ ERROR_CASES = {
     ),
     "missing_key": (
         "\ntimeout_s = 2.0\n", "\n",
-        r": \[camera\] timeout_s: missing key.*",
+        r": missing 1 key that this version needs \(the packaged config.toml has them\): \[camera\] timeout_s = 2.0",
     ),
 }
 

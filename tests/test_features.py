@@ -13,9 +13,9 @@ from policies.features import FeatureSpec, Observation, TargetNotVisible, observ
 from policies.grid import TableGrid
 from policies.heightmap import heightmap_from_rgbd, project_rgbd
 from policies.visual_state import crop_centered, push_target_state
-from tests.synthetic import Box, CameraSpec, obstacle, rasterize, render_rgbd
+from tests.synthetic import Box, CameraSpec, default_spec, obstacle, rasterize, render_rgbd
 
-SPEC = FeatureSpec()
+SPEC = default_spec()
 GRID = SPEC.grid()
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,18 +58,20 @@ def test_grid_convention_and_round_trip():
 def test_spec_from_config_sections():
     cfg = tomllib.loads((ROOT / "config.toml").read_text())
     spec = FeatureSpec.from_mapping(cfg)
-    assert spec == FeatureSpec()
+    assert spec == SPEC
     assert spec.target_hsv_low2 == (170, 120, 70) and spec.push_target_distance == (0.02, 0.10)
-    cfg["episode"]["env"] = "env3"
-    assert FeatureSpec.from_mapping(cfg).walls
-    assert FeatureSpec.from_mapping({"pixel_size": 0.002, "crop_px": 128, "pooled_px": 64}).pixel_size == 0.002
+    assert "walls" not in spec.to_dict()  # walls are cell geometry, not a feature setting
+    flat = SPEC.to_dict() | {"pixel_size": 0.002, "crop_px": 128, "pooled_px": 64}
+    assert FeatureSpec.from_mapping(flat).pixel_size == 0.002
     with pytest.raises(ValueError, match="unknown"):
         FeatureSpec.from_mapping({"features": {"pixel_sise": 0.001}})
     with pytest.raises(ValueError, match="unknown"):
         FeatureSpec.from_mapping({"pixel_sise": 0.001})
+    with pytest.raises(ValueError, match="missing"):  # no defaults of its own: the config has them
+        FeatureSpec.from_mapping({"features": cfg["features"]})
     with pytest.raises(ValueError, match="multiple"):
-        FeatureSpec(crop_px=256, pooled_px=100)
-    assert FeatureSpec.from_mapping(FeatureSpec().to_dict()) == FeatureSpec()
+        default_spec(crop_px=256, pooled_px=100)
+    assert FeatureSpec.from_mapping(SPEC.to_dict()) == SPEC
 
 
 # -- mask centroid from rendered frames ---------------------------------------------------------
@@ -86,7 +88,7 @@ POSES = [((0.0, 0.0), 0.0), ((0.05, -0.03), 0.3), ((-0.12, 0.10), 1.1), ((0.15, 
 def test_lone_box_centroid_within_2mm(render, cam, xy, yaw):
     box = Box(xy, (0.02, 0.014, 0.012), yaw)
     frame, T = render([box], CAMERAS[cam])
-    obs = observe_rgbd(frame, T, GRID, SPEC)
+    obs = observe_rgbd(frame, T, GRID, SPEC, walls=False)
     err = np.linalg.norm(obs.target_xy - np.asarray(xy))
     assert err < 0.002, f"centroid off by {1e3 * err:.2f} mm"
     assert abs(obs.target_height - box.height) < 0.002
@@ -124,7 +126,7 @@ def test_visual_state_values_at_known_pixels(render):
         obstacle((t[0] - 0.13, t[1] + 0.04), (0.015, 0.015, 0.025), 0.0, 2),  # tall, outside disc
     ]
     frame, T = render(boxes, CAMERAS["offset"])
-    obs = observe_rgbd(frame, T, GRID, SPEC)
+    obs = observe_rgbd(frame, T, GRID, SPEC, walls=False)
     V, Vo = obs.V_push_target, obs.V_push_obstacle
     assert V.shape == Vo.shape == (128, 128) and V.dtype == Vo.dtype == np.float32
 
@@ -147,7 +149,7 @@ def test_visual_state_from_raster_and_rotation():
     t = (-0.05, 0.04)
     boxes = [Box(t, (0.015, 0.015, 0.01)), obstacle((t[0] + 0.06, t[1]), (0.012, 0.012, 0.02))]
     H, M = rasterize(boxes, GRID)
-    obs = observe(H, M, GRID, SPEC)
+    obs = observe(H, M, GRID, SPEC, walls=False)
     assert np.linalg.norm(obs.target_xy - t) < 0.001
     r, c = pooled_index(obs, (0.06, 0.0))
     assert obs.V_push_target[r, c] == 1.0
@@ -185,7 +187,7 @@ def test_random_depth_holes_change_little(render):
 
     near_edge = cv2.dilate(cv2.Canny((H0 * 1000).astype(np.uint8), 1, 1), np.ones((5, 5), np.uint8)) > 0
     assert not np.any(bad & ~near_edge), "holes changed heights away from object edges"
-    o0, o1 = observe_rgbd(frame, T, GRID, SPEC), observe_rgbd(holey, T, GRID, SPEC)
+    o0, o1 = observe_rgbd(frame, T, GRID, SPEC, walls=False), observe_rgbd(holey, T, GRID, SPEC, walls=False)
     assert np.linalg.norm(o0.target_xy - o1.target_xy) < 0.001
     assert np.mean(np.abs(o0.V_push_target - o1.V_push_target)) < 0.005
 
@@ -229,10 +231,10 @@ def test_nan_and_inf_depth_count_as_missing(render):
 def test_target_not_visible(render):
     frame, T = render([obstacle((0.0, 0.0), (0.02, 0.02, 0.01))], CAMERAS["above_centre"])
     with pytest.raises(TargetNotVisible):
-        observe_rgbd(frame, T, GRID, SPEC)
+        observe_rgbd(frame, T, GRID, SPEC, walls=False)
     H, M = rasterize([Box((0.0, 0.0), (0.005, 0.005, 0.01))], GRID)  # ~70 pixels
     with pytest.raises(TargetNotVisible, match="min_target_pixels"):
-        observe(H, M, GRID, SPEC)
+        observe(H, M, GRID, SPEC, walls=False)
     assert issubclass(TargetNotVisible, ValueError)
 
 
@@ -248,9 +250,9 @@ def test_observe_takes_raw_masks_and_checks_the_grid():
     H, M = rasterize([box], GRID)
     holey = M & (np.random.default_rng(1).random(M.shape) > 0.3)  # e.g. a sparse ray cast
     holey[GRID.xy_to_rc([-0.1, 0.1])[0], GRID.xy_to_rc([-0.1, 0.1])[1]] = True  # a stray pixel
-    obs = observe(H, holey, GRID, SPEC)
+    obs = observe(H, holey, GRID, SPEC, walls=False)
     assert np.linalg.norm(obs.target_xy - np.asarray(box.xy)) < 0.001
     assert obs.M.sum() >= 0.97 * M.sum() and not obs.M[GRID.xy_to_rc([-0.1, 0.1])[0], GRID.xy_to_rc([-0.1, 0.1])[1]]
     assert abs(obs.target_height - box.height) < 1e-6
     with pytest.raises(ValueError, match="pixel_size"):
-        observe(H, M, GRID, FeatureSpec(pixel_size=0.0012 * 1.0001))
+        observe(H, M, GRID, default_spec(pixel_size=0.0012 * 1.0001), walls=False)

@@ -13,29 +13,44 @@ import pytest
 from hardware.types import JointTrajectory
 from hardware.ur5e.dh import fk_dh, fk_dh_frames
 from hardware.ur5e.model import ArmSpec, T_flange_camera, standalone_arm_xml
-from policies.push import Push
-from tso_app.ik import ArmModel
-from tso_app.motion import (
-    Plan,
-    PlanningConfig,
-    Refusal,
-    plan_joint_move,
-    plan_push,
-    table_pose,
-)
-from tso_app.safety import SafetyLimits, check_configuration, check_trajectory
+from dataclasses import replace
 
+from policies.push import Push
+from tso_app.cell import make_planner, planning_settings
+from tso_app.config import load_config
+from tso_app.motion import ArmModel, Gate, IkSolver, Planner, PlanResult, SafetyLimits
+
+APP_CFG = load_config(None)
 CONFIG = tomllib.loads((Path(__file__).resolve().parents[1] / "config.toml").read_text())
-TABLE = CONFIG["table"]
-T_BASE_TABLE = table_pose(TABLE["x"], TABLE["y"], TABLE["z"], TABLE["yaw_deg"])
-Q_HOME = np.radians(CONFIG["robot"]["home_joints_deg"])
-CFG = PlanningConfig.from_mappings(CONFIG["motion"], CONFIG["safety"])
+T_BASE_TABLE = APP_CFG.table.T_base_table
+Q_HOME = APP_CFG.robot.home_joints
+CFG = planning_settings(APP_CFG)
 
 
 @pytest.fixture(scope="module")
-def arm() -> ArmModel:
-    return ArmModel(ArmSpec(rod_length=CONFIG["robot"]["tool_rod_length"],
-                            fingertip_radius=CONFIG["robot"]["fingertip_radius"]))
+def planner() -> Planner:
+    return make_planner(APP_CFG)
+
+
+@pytest.fixture(scope="module")
+def arm(planner) -> ArmModel:
+    return planner.arm
+
+
+@pytest.fixture(scope="module")
+def gate(planner) -> Gate:
+    return planner.gate
+
+
+def plan_push(push, T, q, arm, cfg) -> PlanResult:
+    """The planner for this table, arm and settings (built once per combination)."""
+    key = (id(arm), T.tobytes(), id(cfg))
+    if key not in _PLANNERS:
+        _PLANNERS[key] = Planner(arm, T, cfg)
+    return _PLANNERS[key].plan_push(push, q)
+
+
+_PLANNERS: dict = {}
 
 
 def _push(center: np.ndarray, theta: float, start: float, end: float, z: float, primitive: str = "push_target") -> Push:
@@ -65,7 +80,7 @@ def test_home_pose_looks_straight_down_at_the_table_centre(arm: ArmModel) -> Non
     sh, el, wr = F[1][:3, 3], F[2][:3, 3], F[3][:3, 3]
     w = wr - sh
     assert el[2] > (sh + w * np.dot(el - sh, w) / np.dot(w, w))[2] + 0.05
-    assert check_configuration(Q_HOME, arm, T_BASE_TABLE, CFG.safety) == []
+    assert Gate(arm, T_BASE_TABLE, CFG.safety).check_configuration(Q_HOME) == []
 
 
 def test_grid_of_pushes_is_reachable_and_passes_the_gate(arm: ArmModel) -> None:
@@ -82,15 +97,15 @@ def test_grid_of_pushes_is_reachable_and_passes_the_gate(arm: ArmModel) -> None:
                 for push in (_push(c, theta, -0.03, 0.10, arm.spec.fingertip_radius),
                              _push(c, theta, 0.0, 0.10, 0.045, "push_obstacle")):
                     r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
-                    times.append(r.planning_time_s)
+                    times.append(r.planning_ms / 1e3)
                     if _in_box(push, CFG.safety):
-                        assert isinstance(r, Plan), (x, y, theta, push.primitive, r)
-                        errs_p.append(r.max_position_error)
-                        errs_r.append(r.max_orientation_error_deg)
+                        assert r.ok, (x, y, theta, push.primitive, r.reason)
+                        errs_p.append(r.info["ik_max_position_error_m"])
+                        errs_r.append(r.info["ik_max_orientation_error_deg"])
                     else:  # a push that leaves the workspace box is refused, saying so
                         outside += 1
-                        assert isinstance(r, Refusal), (x, y, theta, r)
-                        assert r.reasons[0].startswith("workspace: push point"), r.reasons
+                        assert not r.ok and r.stage in ("input", "ik"), (x, y, theta, r.reason)
+                        assert r.reason.split(": ", 1)[1].startswith("workspace: push point"), r.reason
     assert max(errs_p) < 1e-3 and max(errs_r) < 1.0
     print(f"\n{len(times)} plans ({outside} leave the workspace box): planning {np.mean(times) * 1e3:.1f} ms mean, "
           f"{np.max(times) * 1e3:.1f} ms max; IK error max {max(errs_p) * 1e3:.4f} mm / {max(errs_r):.4f} deg")
@@ -98,27 +113,27 @@ def test_grid_of_pushes_is_reachable_and_passes_the_gate(arm: ArmModel) -> None:
 
 def test_unreachable_push_is_refused_by_ik(arm: ArmModel) -> None:
     # 1.2 m from the base along x; a wide workspace box so that only reach can refuse it.
-    wide = PlanningConfig(CFG.motion, SafetyLimits(workspace_min=(-2, -2, -0.001), workspace_max=(2, 2, 2)))
+    wide = replace(CFG, safety=replace(CFG.safety, workspace_min=(-2, -2, -0.001), workspace_max=(2, 2, 2)))
     p_table = np.array([1.2, 0.0, 0.0]) - T_BASE_TABLE[:3, 3]
     r = plan_push(_push(p_table, 0.0, 0.0, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, wide)
-    assert isinstance(r, Refusal) and r.stage == "ik"
-    assert any("IK" in s and "not reachable" in s for s in r.reasons), r.reasons
+    assert not r.ok and r.stage == "ik"
+    assert "IK" in r.reason and "not reachable" in r.reason, r.reason
     # With the default box it is refused as well, for both reasons.
     r = plan_push(_push(p_table, 0.0, 0.0, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
-    assert not r and any("workspace" in s for s in r.reasons) and any("IK" in s for s in r.reasons)
+    assert not r and "workspace" in r.reason and "IK" in r.reason
 
 
 def test_push_below_the_table_is_refused(arm: ArmModel) -> None:
     r = plan_push(_push(np.zeros(3), 0.0, -0.03, 0.05, -0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
-    assert isinstance(r, Refusal)
-    assert any("below the table" in s for s in r.reasons), r.reasons
+    assert not r.ok
+    assert "below the table" in r.reason, r.reason
 
 
 def test_trajectory_respects_speed_limits_and_labels(arm: ArmModel) -> None:
     for c, theta in ((np.array([0.0, 0.0, 0.0]), 0.3), (np.array([0.2, -0.2, 0.0]), math.pi / 2),
                      (np.array([-0.2, 0.2, 0.0]), -math.pi / 4), (np.array([-0.24, 0.0, 0.0]), math.pi)):
         r = plan_push(_push(c, theta, -0.03, 0.06, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
-        assert isinstance(r, Plan), r
+        assert r.ok, r.reason
         tr = r.trajectory
         np.testing.assert_allclose(tr.positions[0], Q_HOME, atol=1e-9)
         np.testing.assert_allclose(tr.positions[-1], Q_HOME, atol=1e-9)
@@ -128,8 +143,8 @@ def test_trajectory_respects_speed_limits_and_labels(arm: ArmModel) -> None:
         dt = np.diff(tr.times)
         v = np.diff(tr.positions, axis=0) / dt[:, None]
         a = np.diff(v, axis=0) / (0.5 * (dt[1:] + dt[:-1]))[:, None]
-        assert np.abs(v).max() <= math.radians(CFG.safety.max_joint_speed_deg_s) * (1 + 1e-6)
-        assert np.abs(a).max() <= math.radians(CFG.safety.max_joint_acc_deg_s2) * (1 + 1e-6)
+        assert np.abs(v).max() <= CFG.safety.joints.max_speed * (1 + 1e-6)
+        assert np.abs(a).max() <= CFG.safety.joints.max_acc * (1 + 1e-6)
         # Tool speed: push speed near the objects, transfer speed elsewhere.
         p = _table_points(arm, tr)
         speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / dt
@@ -138,13 +153,13 @@ def test_trajectory_respects_speed_limits_and_labels(arm: ArmModel) -> None:
         assert speed[near].max() <= CFG.motion.push_speed * 1.02
         assert speed[~near].max() <= CFG.motion.transfer_speed * 1.02
         assert speed[labels == "push"].max() > 0.5 * CFG.motion.push_speed  # and it does move
-        assert check_trajectory(tr, arm, T_BASE_TABLE, CFG.safety) == []
+        assert Gate(arm, T_BASE_TABLE, CFG.safety).check(tr) == []
 
 
 def test_fingertip_follows_the_planned_line(arm: ArmModel) -> None:
     push = _push(np.array([0.1, -0.15, 0.0]), 2.0, -0.03, 0.10, 0.012)
     r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
-    assert isinstance(r, Plan), r
+    assert r.ok, r.reason
     a, b = push.segments[0][0], push.segments[0][-1]
     p = _table_points(arm, r.trajectory)[np.array(r.trajectory.segments) == "push"]
     d = b - a
@@ -157,7 +172,7 @@ def test_multi_segment_push_lifts_between_segments(arm: ArmModel) -> None:
     seg1 = np.array([[0.2, 0.1, 0.02], [0.17, 0.1, 0.02]])
     seg2 = np.array([[0.23, 0.1, 0.01], [0.17, 0.1, 0.01]])
     r = plan_push(Push("slide", (), (seg1, seg2)), T_BASE_TABLE, Q_HOME, arm, CFG)
-    assert isinstance(r, Plan), r
+    assert r.ok, r.reason
     labels = r.trajectory.segments
     order = [lab for i, lab in enumerate(labels) if i == 0 or lab != labels[i - 1]]
     assert order == ["approach", "descend", "push", "lift", "approach", "descend", "push", "lift", "return"]
@@ -166,14 +181,15 @@ def test_multi_segment_push_lifts_between_segments(arm: ArmModel) -> None:
     assert p[between[0], 2] >= CFG.motion.approach_height - 1e-3
 
 
-def test_joint_move_respects_limits() -> None:
+def test_joint_move_respects_limits(planner) -> None:
     q0, q1 = Q_HOME, Q_HOME + np.radians([30, -10, 20, 5, 0, 90])
-    tr = plan_joint_move(q0, q1, CFG)
+    tr = planner.joint_trajectory(q0, q1)
     dt = np.diff(tr.times)
     v = np.diff(tr.positions, axis=0) / dt[:, None]
-    assert np.abs(v).max() <= math.radians(CFG.safety.max_joint_speed_deg_s) * (1 + 1e-6)
+    assert np.abs(v).max() <= CFG.safety.joints.max_speed * (1 + 1e-6)
     np.testing.assert_allclose(tr.positions[[0, -1]], [q0, q1], atol=1e-12)
-    assert len(plan_joint_move(q0, q0, CFG).times) == 1
+    assert len(planner.joint_trajectory(q0, q0).times) == 1
+    assert set(tr.segments) == {"transfer"}
 
 
 class TestGate:
@@ -184,42 +200,40 @@ class TestGate:
 
     def test_a_planned_push_passes(self, arm: ArmModel) -> None:
         r = plan_push(_push(np.zeros(3), 0.0, -0.03, 0.05, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
-        assert r and check_trajectory(r.trajectory, arm, T_BASE_TABLE, CFG.safety) == []
+        assert r and Gate(arm, T_BASE_TABLE, CFG.safety).check(r.trajectory) == []
 
-    def test_speed_acceleration_and_jump(self, arm: ArmModel) -> None:
+    def test_speed_acceleration_and_jump(self, gate: Gate) -> None:
         q1 = Q_HOME + np.radians([20, 0, 0, 0, 0, 0])
-        reasons = check_trajectory(self._traj([Q_HOME, q1, q1], dt=0.1), arm, T_BASE_TABLE, CFG.safety)
+        reasons = gate.check(self._traj([Q_HOME, q1, q1], dt=0.1))
         assert any(r.startswith("joint speed") for r in reasons)
         assert any(r.startswith("joint acceleration") for r in reasons)
         assert any(r.startswith("joint jump") for r in reasons)
 
-    def test_joint_limit(self, arm: ArmModel) -> None:
+    def test_joint_limit(self, gate: Gate) -> None:
         q = Q_HOME.copy()
         q[5] = 7.0
-        assert any(r.startswith("joint limit") for r in check_configuration(q, arm, T_BASE_TABLE, CFG.safety))
+        assert any(r.startswith("joint limit") for r in gate.check_configuration(q))
 
-    def test_arm_through_the_table_and_out_of_the_workspace(self, arm: ArmModel) -> None:
+    def test_arm_through_the_table_and_out_of_the_workspace(self, arm: ArmModel, gate: Gate) -> None:
         # Fingertip 1 cm into the table during an "approach" point, and the elbow folded down.
         r = plan_push(_push(np.zeros(3), 0.0, 0.0, 0.02, 0.01), T_BASE_TABLE, Q_HOME, arm, CFG)
         q_push = r.waypoint_q[np.array(r.waypoint_segments) == "push"][0]
         low = arm.fingertip_pose(q_push)
-        from tso_app.ik import IkSolver
-
         T = low.copy()
         T[2, 3] -= 0.02  # centre 1 cm below the surface
         q_low = IkSolver(arm).solve(T, q_push).q
         for label in ("approach", "push"):
-            reasons = check_trajectory(self._traj([q_low, q_low], label=label), arm, T_BASE_TABLE, CFG.safety)
+            reasons = gate.check(self._traj([q_low, q_low], label=label))
             assert any(s.startswith("table clearance") for s in reasons), (label, reasons)
             assert any(s.startswith("workspace") and "fingertip" in s for s in reasons), (label, reasons)
         # The rod tip may be near the table while pushing, the rest of the tool may not.
-        reasons = check_trajectory(self._traj([q_push, q_push], label="push"), arm, T_BASE_TABLE, CFG.safety)
+        reasons = gate.check(self._traj([q_push, q_push], label="push"))
         assert reasons == []
-        reasons = check_trajectory(self._traj([q_push, q_push], label="approach"), arm, T_BASE_TABLE, CFG.safety)
+        reasons = gate.check(self._traj([q_push, q_push], label="approach"))
         assert any("fingertip" in s or "rod" in s for s in reasons)
         # Turning the shoulder down drives the tool into the table.
         q_bad = Q_HOME + np.radians([0, -60, 0, 0, 0, 0])
-        reasons = check_configuration(q_bad, arm, T_BASE_TABLE, CFG.safety)
+        reasons = gate.check_configuration(q_bad)
         assert any(s.startswith("table clearance") for s in reasons)
 
 
@@ -228,7 +242,7 @@ def test_simulated_arm_tracks_the_push_within_a_millimetre(arm: ArmModel) -> Non
     the fingertip stays within 1 mm of where the plan puts it at each instant."""
     push = _push(np.array([0.1, 0.1, 0.0]), 0.7, -0.03, 0.08, 0.01)
     r = plan_push(push, T_BASE_TABLE, Q_HOME, arm, CFG)
-    assert isinstance(r, Plan)
+    assert r.ok, r.reason
     tr = r.trajectory
     m = mujoco.MjModel.from_xml_string(standalone_arm_xml(arm.spec, timestep=0.002))
     d = mujoco.MjData(m)

@@ -19,14 +19,14 @@ from policies.primitives import (
 )
 from policies.push import Invalid, Push
 from policies.singulation import visual_singulated
-from tests.synthetic import Box, CameraSpec, obstacle, random_scene, rasterize, render_rgbd
+from tests.synthetic import Box, CameraSpec, default_spec, obstacle, random_scene, rasterize, render_rgbd
 
-SPEC = FeatureSpec()
+SPEC = default_spec()
 GRID = SPEC.grid()
 THETAS = np.linspace(-math.pi, math.pi, 36, endpoint=False)
 
 
-def obs_of(boxes, spec=SPEC, walls=None):
+def obs_of(boxes, spec=SPEC, walls=False):
     H, M = rasterize(boxes, GRID)
     return observe(H, M, GRID, spec, walls=walls)
 
@@ -62,7 +62,7 @@ def test_push_target_start_never_on_an_obstacle_random_scenes():
     for k in range(25):
         boxes = random_scene(rng, n_obstacles=int(rng.integers(8, 14)), gap=0.001, same_height=k % 5 == 0)
         H, M = rasterize(boxes, GRID)
-        obs = observe(H, M, GRID, SPEC)
+        obs = observe(H, M, GRID, SPEC, walls=False)
         for theta in THETAS + rng.uniform(0, 0.17):
             n_total += 1
             n_valid += check_push_target(obs, H, M, float(theta), float(rng.uniform(0.02, 0.10)))
@@ -79,7 +79,7 @@ def test_push_target_start_rendered_scenes():
             frame, T = render_rgbd(boxes, cam)
         except Exception as e:  # noqa: BLE001
             pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
-        obs = observe_rgbd(frame, T, GRID, SPEC)
+        obs = observe_rgbd(frame, T, GRID, SPEC, walls=False)
         H, M = rasterize(boxes, GRID)
         for theta in THETAS:
             check_push_target(obs, H, M, float(theta), 0.05)
@@ -155,19 +155,18 @@ def test_push_obstacle_valid_with_a_taller_neighbour():
 def test_slide_only_near_a_wall():
     centre = [Box((0.0, 0.0), (0.015, 0.015, 0.01))]
     at_wall = [Box((0.22, 0.05), (0.015, 0.015, 0.01))]  # 0.015 m from the +x wall
-    assert isinstance(slide(obs_of(at_wall), SPEC, walls=False), Invalid)
-    assert "walls" in slide(obs_of(at_wall), SPEC, walls=False).reason
-    p = slide(obs_of(centre, walls=True), SPEC, walls=True)
+    assert isinstance(slide(obs_of(at_wall), SPEC), Invalid)
+    assert "walls" in slide(obs_of(at_wall), SPEC).reason
+    p = slide(obs_of(centre, walls=True), SPEC)
     assert isinstance(p, Invalid) and "from the nearest wall" in p.reason
     ok, _ = slide_valid(obs_of(at_wall, walls=True), SPEC)
     assert ok
-    # walls from the spec when not given
-    assert isinstance(slide(obs_of(at_wall, spec=replace(SPEC, walls=True)), SPEC), Push)
+    assert isinstance(slide(obs_of(at_wall, walls=True), SPEC), Push)
 
 
 def test_slide_geometry():
     obs = obs_of([Box((0.22, 0.05), (0.015, 0.015, 0.01))], walls=True)
-    p = slide(obs, SPEC, walls=True)
+    p = slide(obs, SPEC)
     assert isinstance(p, Push) and p.primitive == "slide" and p.action == () and len(p.segments) == 2
     c = obs.target_xy
     u = -c / np.linalg.norm(c)
@@ -201,9 +200,9 @@ def test_visual_singulated_no_obstacles_and_rendered():
     H, M = rasterize([Box((0.0, 0.0), (0.015, 0.015, 0.01))], GRID)
     r, c = GRID.xy_to_rc([0.02, 0.0])
     H[r, c : c + 2] = 0.01  # a two-cell depth speck next to the target is not an obstacle
-    assert visual_singulated(observe(H, M, GRID, SPEC)).singulated
+    assert visual_singulated(observe(H, M, GRID, SPEC, walls=False)).singulated
     H[r - 2 : r + 3, c : c + 3] = 0.01  # a 15-cell one is
-    assert not visual_singulated(observe(H, M, GRID, SPEC)).singulated
+    assert not visual_singulated(observe(H, M, GRID, SPEC, walls=False)).singulated
     pytest.importorskip("mujoco")
     target = Box((0.02, -0.01), (0.015, 0.012, 0.01), 0.3)
     left = target.corners()[:, 0].min()  # the yawed target's -x extent
@@ -213,7 +212,7 @@ def test_visual_singulated_no_obstacles_and_rendered():
             frame, T = render_rgbd([target, other], CameraSpec(pos=(0.1, 0.05, 0.66)))
         except Exception as e:  # noqa: BLE001
             pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
-        s = visual_singulated(observe_rgbd(frame, T, GRID, SPEC))
+        s = visual_singulated(observe_rgbd(frame, T, GRID, SPEC, walls=False))
         assert s.singulated is expected, s
         assert s.min_distance == pytest.approx(gap, abs=0.003)
 
@@ -225,6 +224,7 @@ def test_action_spaces():
     assert pt.names == ("theta", "d") and np.allclose(pt.low, [-math.pi, 0.02]) and np.allclose(pt.high, [math.pi, 0.10])
     assert po.names == ("theta",) and np.allclose(po.low, [-math.pi]) and np.allclose(po.high, [math.pi])
     assert sl.dim == 0
+    assert pt.describe((math.pi / 6, 0.05)) == "theta=  30.0 deg d= 5.0 cm"
     assert np.allclose(pt.from_unit([-1, 1]), [-math.pi, 0.10])
     assert np.allclose(pt.to_unit(pt.from_unit([0.3, -0.2])), [0.3, -0.2])
 

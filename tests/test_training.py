@@ -120,7 +120,7 @@ def twin_setup():
     from tso_app.config import load_config
 
     cfg = load_config(None)
-    spec = feature_spec(cfg, "env1")
+    spec = feature_spec(cfg)
     twin = make_twin(cfg, "fingertip")
     twin.new_scene("env1", 3)
     return cfg, spec, twin
@@ -164,8 +164,13 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
     from policies.training.data import collect, load_shards, shard_paths
     from policies.training.push_target import DDPGSettings
 
+    from dataclasses import replace
+
+    from tso_app.cell import episode_settings
+
     cfg, spec, twin = twin_setup
-    ctx = pipeline.Context(spec=spec, twin=twin, work=tmp_path / "w", max_steps=2, log_every=1)
+    ctx = pipeline.Context(spec=spec, twin=twin, episode=replace(episode_settings(cfg), max_steps=2),
+                           work=tmp_path / "w", seed=0, log_every=1)
     collect(ctx.make_env(), ctx.dir("data"), 3, seed_base=ctx.scene_seed_base("data"), steps_per_episode=2,
             shard_episodes=2, log=lambda *_: None)
     data = load_shards(shard_paths(ctx.dir("data")))
@@ -199,29 +204,39 @@ def _nets(seed=0):
             "regressor": N.ObstacleRegressor(), "q_push_target": N.QNet(256, 2), "q_push_obstacle": N.QNet(256, 1)}
 
 
+PRIMITIVES = {"push_target": {"latent": "std_push_target", "policy": "actor", "q": "q_push_target"},
+              "push_obstacle": {"latent": "std_push_obstacle", "policy": "regressor", "q": "q_push_obstacle"}}
+
+
+def _agent_nets():
+    from policies.agents.learned import PrimitiveNets
+
+    return {k: PrimitiveNets(**v) for k, v in PRIMITIVES.items()}
+
+
 @pytest.fixture(scope="module")
 def bundle_dir(tmp_path_factory):
-    from policies.features import FeatureSpec
+    from tests.synthetic import default_spec
 
-    spec = FeatureSpec()
+    spec = default_spec()
     d = tmp_path_factory.mktemp("bundle") / "b"
-    save_bundle(d, _nets(), spec, name="test", training={"env": "env1"}, dtype="float16")
+    save_bundle(d, _nets(), spec, name="test", primitives=PRIMITIVES, training={"env": "env1"}, dtype="float16")
     return d, spec
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float16"])
 def test_bundle_round_trip_is_bit_exact(tmp_path, dtype):
-    from policies.features import FeatureSpec
+    from tests.synthetic import default_spec
 
-    spec = FeatureSpec()
+    spec = default_spec()
     nets = _nets(1)
-    a = save_bundle(tmp_path / "a", nets, spec, name="x", dtype=dtype)
+    a = save_bundle(tmp_path / "a", nets, spec, name="x", primitives=PRIMITIVES, dtype=dtype)
     loaded = load_bundle(a, spec).nets
     for name, m in nets.items():
         for k, v in m.state_dict().items():
             stored = v if dtype == "float32" or name.startswith("std_") else v.to(torch.float16).to(torch.float32)
             assert torch.equal(loaded[name].state_dict()[k], stored), (name, k)
-    b = save_bundle(tmp_path / "b", loaded, spec, name="x", dtype=dtype)
+    b = save_bundle(tmp_path / "b", loaded, spec, name="x", primitives=PRIMITIVES, dtype=dtype)
     ma, mb = (json.loads((p / "manifest.json").read_text()) for p in (a, b))
     assert ma["files"] == mb["files"]  # same bytes, same sha256
     again = load_bundle(b, spec).nets
@@ -240,7 +255,7 @@ def test_loaded_agent_decides_with_q_values(bundle_dir, twin_setup):
     m["feature_spec"] = spec.to_dict()
     (d.parent / "app_spec" / "manifest.json").write_text(json.dumps(m))
     agent = load_agent(d.parent / "app_spec", spec)
-    obs = TwinTopViewSensor(twin, spec).observe()
+    obs = TwinTopViewSensor(twin, spec, method="boxes").observe()
     dec = agent.decide(obs)
     assert dec.primitive in ("push_target", "push_obstacle")
     assert "push_target" in dec.scores and set(dec.scores) <= {k for k, v in dec.valid.items() if v}
@@ -307,7 +322,7 @@ def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
     from policies.twin_sensing import TwinTopViewSensor
 
     cfg, spec, twin = twin_setup
-    sensor = TwinTopViewSensor(twin, spec)
+    sensor = TwinTopViewSensor(twin, spec, method="boxes")
     for seed in range(20):
         twin.new_scene("env1", seed)
         obs = sensor.observe()
@@ -318,9 +333,9 @@ def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
     nets = _nets(2)
     with torch.no_grad():
         nets["q_push_obstacle"].net[-1].bias.fill_(100.0)  # always prefers push-obstacle
-    plain = LearnedAgent(spec, nets)
+    plain = LearnedAgent(spec, nets, _agent_nets())
     assert [plain.decide(obs).primitive for _ in range(2)] == ["push_obstacle"] * 2
-    guarded = LearnedAgent(spec, nets, mask_unchanged_push_obstacle=True)
+    guarded = LearnedAgent(spec, nets, _agent_nets(), mask_unchanged_push_obstacle=True)
     first, second = guarded.decide(obs), guarded.decide(obs)  # the same observation: nothing moved
     assert (first.primitive, second.primitive) == ("push_obstacle", "push_target")
     assert "masked" in second.note and "push_obstacle" not in second.scores

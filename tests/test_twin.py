@@ -12,14 +12,14 @@ from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
 from hardware.sim.scenes import generate_scene
 
 
-def _cell():
+def _cell(walls=False):
     T = np.eye(4)
     T[:3, 3] = (0.4, 0.0, 0.0)
-    return CellSpec(T)
+    return CellSpec(T_base_table=T, size_x=0.5, size_y=0.5, walls=walls)
 
 
-def _twin(mode="fingertip"):
-    return Twin(TwinSettings(_cell(), mode=mode))
+def _twin(mode="fingertip", walls=False):
+    return Twin(TwinSettings(_cell(walls), mode=mode))
 
 
 def _lone_box_scene(xy=(0.0, 0.0), yaw=0.3, half=(0.02, 0.015, 0.01), obstacles=()):
@@ -29,12 +29,22 @@ def _lone_box_scene(xy=(0.0, 0.0), yaw=0.3, half=(0.02, 0.015, 0.01), obstacles=
     return SceneSpec("custom", 0, objs)
 
 
+def test_walled_scenes_need_a_walled_cell():
+    with pytest.raises(ValueError, match="need a cell with walls"):
+        generate_scene("env3", 0, _cell(walls=False))
+    # The walls are the cell's: a walled twin builds them around any scene.
+    tw = _twin(walls=True)
+    tw.load(_lone_box_scene())
+    assert len(tw.world.wall_geoms) == 4 and len(_twin().load(_lone_box_scene()).wall_geoms) == 0
+
+
 @pytest.mark.parametrize("env", ["env1", "env2", "env3"])
 def test_same_seed_gives_same_scene(env):
-    a = generate_scene(env, 7, _cell())
-    b = generate_scene(env, 7, _cell())
+    walls = env == "env3"
+    a = generate_scene(env, 7, _cell(walls))
+    b = generate_scene(env, 7, _cell(walls))
     assert a.to_json() == b.to_json()
-    c = generate_scene(env, 8, _cell())
+    c = generate_scene(env, 8, _cell(walls))
     assert c.to_json() != a.to_json()
 
 
@@ -48,7 +58,7 @@ def test_env_object_counts_and_sizes():
         s2 = generate_scene("env2", seed, _cell())
         assert len(s2.objects) <= 7
         assert all(o.half_size[:2] == (0.03, 0.02) for o in s2.obstacles)
-        assert not s1.walls and generate_scene("env3", seed, _cell()).walls
+        assert len(generate_scene("env3", seed, _cell(walls=True)).objects) >= 6
 
 
 def test_generated_scene_target_visible_upright_and_on_table():
@@ -157,10 +167,8 @@ def test_fingertip_start_on_an_object_is_a_collision():
 
 
 def test_fingertip_push_into_a_wall_stops_on_force():
-    tw = _twin()
-    scene = _lone_box_scene(xy=(0.20, 0.0), yaw=0.0, half=(0.015, 0.015, 0.01))
-    scene.walls = True
-    tw.load(scene)
+    tw = _twin(walls=True)  # walls are the cell's
+    tw.load(_lone_box_scene(xy=(0.20, 0.0), yaw=0.0, half=(0.015, 0.015, 0.01)))
     res = FingertipPusher(tw, force_limit=12.0).execute([np.array([[0.16, 0.0, 0.01], [0.30, 0.0, 0.01]])])
     assert res.stopped_by_force and res.max_force > 12.0
 
@@ -193,13 +201,13 @@ def test_generated_scenes_are_never_already_singulated():
 
 
 def test_top_view_covers_the_whole_table_and_matches_the_true_poses():
-    from policies.features import FeatureSpec
     from policies.twin_sensing import TwinTopViewSensor
+    from tests.synthetic import default_spec
 
     tw = _twin()
     tw.load(_lone_box_scene(xy=(0.2, 0.2), yaw=0.0, obstacles=[((-0.2, -0.2), (0.01, 0.01, 0.015))]))
-    spec = FeatureSpec()
-    H, M = TwinTopViewSensor(tw, spec).images()
+    spec = default_spec()
+    H, M = TwinTopViewSensor(tw, spec, method="boxes").images()
     g = spec.grid()
     # Both boxes, at opposite corners of the table, are in the one heightmap.
     assert H[tuple(g.xy_to_rc(np.array([0.2, 0.2])))] == pytest.approx(0.02, abs=1e-4)

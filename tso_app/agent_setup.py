@@ -7,9 +7,10 @@ from pathlib import Path
 from tso_app.errors import BadInput
 
 
-def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 0, *, quiet: bool = False):
-    """(agent, description). An explicit --policy that cannot be loaded is bad input; the
-    config's default bundle missing falls back to the heuristic baseline with a notice."""
+def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 0):
+    """(agent, description). A baseline only when one is asked for (--baseline, or
+    [policy] baseline); otherwise the bundle (--policy, or [policy] dir): a bundle that is
+    missing or cannot be loaded is bad input (exit 2), never a silent fallback."""
     from policies.agents import BASELINES
 
     baseline = baseline or cfg.policy.baseline or None
@@ -20,18 +21,20 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
             raise BadInput(f"unknown baseline {baseline!r}; choose one of {', '.join(BASELINES)}", field="--baseline")
         return BASELINES[baseline](spec, seed), f"baseline:{baseline}"
     # --policy is relative to where the person is; the config's dir to the config file.
-    path = Path(policy) if policy else (cfg.resolve_path(cfg.policy.path) if cfg.policy.path else None)
-    explicit = policy is not None
-    if path is None or not (path / "manifest.json").exists():
-        if explicit:
-            raise BadInput("no policy bundle here (manifest.json missing)", file=path)
-        notice = (f"no policy bundle at {path} yet (train one with tso-app train); "
-                  "using the heuristic baseline")
-        return BASELINES["heuristic"](spec, seed), f"baseline:heuristic ({notice})"
+    if policy:
+        path, where = Path(policy), "--policy"
+    elif cfg.policy.path is not None:
+        path, where = cfg.resolve_path(cfg.policy.path), "[policy] dir"
+    else:
+        raise BadInput("no policy: [policy] dir is empty and no --policy or --baseline was given",
+                       file=cfg.source or "config.toml", field="[policy] dir")
+    if not (path / "manifest.json").is_file():
+        hint = "train one with tso-app train all, or pass --baseline heuristic"
+        raise BadInput(f"no policy bundle here (manifest.json missing); {hint}", file=path, field=where)
     from policies.bundle import BundleError, load_agent
 
     try:
         agent = load_agent(path, spec)
     except BundleError as e:
-        raise BadInput(str(e), file=e.file or path, field=e.field) from None
+        raise BadInput(e.problem, file=e.file or path, field=e.field) from None
     return agent, f"policy:{path.name} ({path})"

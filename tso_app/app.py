@@ -1,25 +1,46 @@
-"""The application: the state machine of DESIGN.md around observe -> decide -> plan -> move.
+"""The application: the state machine of docs/design.md around observe -> decide -> plan -> move.
 
 One method per state; each returns an Event and the next state comes from
-tso_app.states.TRANSITIONS. Hardware faults raised inside a state become the FAULT event, so
-every state can reach FAULT -> SAFE_STOP; SAFE_STOP always stops the robot and flushes the
-record. The App knows nothing about which drivers it runs on: the Session hands it the
-perception, the execution and the scene source.
+tso_app.states.TRANSITIONS. Every way out reaches SAFE_STOP, which stops the robot and writes
+the record's summary once, whatever led there:
+
+- a hardware fault raised inside a state becomes the FAULT event (exit 3);
+- an outcome a person must look at (the target lost, a plan refused: ``attention_outcomes``)
+  ends the run after its episode (exit 4);
+- Ctrl-C, SIGTERM and SIGHUP (``Interrupted``; the run command turns the two signals into it)
+  end the run after the safe stop (exit 130 / 143 / 129); a second signal during the safe stop
+  does not cut it short;
+- the person's "q" or Ctrl-D at a prompt ends it normally;
+- any other exception (a bug) still goes through the safe stop, with the summary's status
+  "error", and is raised again with ``run_dir`` set so the CLI can say where the record is.
+
+The App knows nothing about which drivers it runs on: the Session hands it the perception, the
+execution and the scenes. Episodes end by the one outcome rule, ``policies.outcome``.
 """
 
 from __future__ import annotations
 
-import math
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hardware.errors import HardwareFault
+from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, Interrupted
 from tso_app.states import TERMINAL, Event, State, next_state
 
+# Every outcome an episode can have: the outcome rule's, plus the app's own.
 OUTCOMES = ("singulated", "fell", "lost", "timeout", "refused", "collision", "fault", "stopped", "dry_run")
+_OUTCOME_EVENTS = {
+    "singulated": Event.SINGULATED, "fell": Event.FELL, "lost": Event.LOST, "timeout": Event.TIMEOUT,
+    "refused": Event.REFUSED, "collision": Event.COLLISION, "dry_run": Event.REFUSED, "stopped": Event.QUIT,
+    "fault": Event.FAULT,
+}
+_STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None),
+                                  getattr(signal, "SIGHUP", None)) if s is not None)
 
 
 @dataclass
@@ -32,9 +53,10 @@ class RunOptions:
     confirm: bool = False
     # "visual" (the real robot's check) or "ground_truth" (the twin's, as in the paper's sims)
     success: str = "visual"
-    # Episode outcomes that end the whole run as a fault (exit 3): a person at a real robot
-    # wants to look when a plan is refused or the target is lost; evaluation just counts them.
-    fault_outcomes: tuple[str, ...] = ("lost", "refused")
+    # Episode outcomes after which the run stops for a person to look (exit 4): at a real
+    # robot a person wants to see why a plan was refused or the target is gone; evaluation
+    # just counts them.
+    attention_outcomes: tuple[str, ...] = ("lost", "refused")
     verbose: bool = True
     indices: tuple[int, ...] | None = None  # which episodes (default: 0 .. episodes-1)
 
@@ -43,7 +65,7 @@ class RunOptions:
 class Episode:
     index: int
     seed: int
-    steps: int = 0  # actions attempted (a refused plan counts)
+    steps: int = 0  # actions attempted (an invalid or refused one counts)
     outcome: str | None = None
     reason: str = ""
     observed: object = None
@@ -54,6 +76,8 @@ class Episode:
     visual_singulated: bool | None = None
     gt_singulated: bool | None = None
     gt_nearest: float | None = None
+    last_refused: str = ""  # from the last step, for the outcome rule
+    last_collision: bool = False
 
     def to_dict(self) -> dict:
         return {
@@ -76,9 +100,10 @@ class RunResult:
     fault: str = ""
     run_dir: str | None = None
     interrupted: bool = False
+    status: str = "done"
 
     def summary(self) -> dict:
-        return summarize(self.episodes) | {"run_dir": self.run_dir, "fault": self.fault}
+        return summarize(self.episodes) | {"run_dir": self.run_dir, "fault": self.fault, "status": self.status}
 
 
 def summarize(episodes: list[dict]) -> dict:
@@ -96,6 +121,28 @@ def summarize(episodes: list[dict]) -> dict:
     }
 
 
+class _HoldSignals:
+    """While the robot is being stopped: Ctrl-C, SIGTERM and SIGHUP only say "wait" (the
+    safe stop is never cut short). Main thread only (Python's rule for signal handlers)."""
+
+    def __init__(self, say) -> None:
+        self.say = say
+        self.saved: dict = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for s in _STOP_SIGNALS:
+                self.saved[s] = signal.signal(s, self._hold)
+        return self
+
+    def _hold(self, signum, frame) -> None:
+        self.say("tso-app: stopping the robot safely; please wait")
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self.saved.items():
+            signal.signal(s, h)
+
+
 class App:
     def __init__(self, session, agent, options: RunOptions, record=None, out=None, confirm_input=input):
         self.session = session
@@ -107,34 +154,54 @@ class App:
         self.episode: Episode | None = None
         self.finished: list[dict] = []
         self.fault_message = ""
-        self.exit_code = 0
+        self.exit_code = EXIT_OK
+        self.status = "done"
         self.state = State.CONNECT
         self.trace: list[tuple[str, str]] = []  # (state, event) visited, for tests and records
         self._next_index = 0
         self._indices = tuple(options.indices) if options.indices is not None else tuple(range(options.episodes))
+        self._stopped = False
         self.on_episode_end = None  # optional callback(entry) (progress bars)
+        self.on_state = None  # optional callback(state, event) after every state (viewers)
 
     # ---- the loop -------------------------------------------------------------------------
     def run(self) -> RunResult:
-        interrupted = False
-        while self.state != TERMINAL:
-            handler = getattr(self, self.state.value.lower())
-            try:
-                event = handler()
-            except HardwareFault as e:
-                self.fault_message = " ".join(str(e).split())
-                event = Event.FAULT
-            except KeyboardInterrupt:
-                interrupted = True
-                self.fault_message = "stopped by Ctrl-C"
-                if self.episode is not None and self.episode.outcome is None:
-                    self._end_episode("stopped", "Ctrl-C")
-                event = Event.QUIT
-            self.trace.append((self.state.value, event.value))
-            self.state = next_state(self.state, event)
+        try:
+            while self.state != TERMINAL:
+                event = self._step()
+                self.trace.append((self.state.value, event.value))
+                if self.on_state is not None:
+                    self.on_state(self.state, event)
+                self.state = next_state(self.state, event)
+        except KeyboardInterrupt as e:  # between two states: the same safe stop
+            e = Interrupted.of(e)
+            self.status, self.exit_code, self.fault_message = "interrupted", e.exit_code, f"stopped by {e.name}"
+        except BaseException as e:  # a bug: still stop safely, then let the CLI report it (exit 1)
+            self.status = "error"
+            self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
+            self.safe_stop()
+            if self.record is not None:
+                e.run_dir = str(self.record.path)  # type: ignore[attr-defined]
+            raise
         self.safe_stop()
-        return RunResult(self.finished, 130 if interrupted else self.exit_code, self.fault_message,
-                         str(self.record.path) if self.record else None, interrupted)
+        return RunResult(self.finished, self.exit_code, self.fault_message,
+                         str(self.record.path) if self.record else None, self.status == "interrupted", self.status)
+
+    def _step(self) -> Event:
+        handler = getattr(self, self.state.value.lower())
+        try:
+            return handler()
+        except HardwareFault as e:
+            self.fault_message = " ".join(str(e).split())
+            return Event.FAULT
+        except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM, SIGHUP (tso_app.errors.Interrupted)
+            e = Interrupted.of(e)
+            self.status = "interrupted"
+            self.exit_code = e.exit_code
+            self.fault_message = f"stopped by {e.name}"
+            if self.episode is not None and self.episode.outcome is None:
+                self._end_episode("stopped", e.name)
+            return Event.QUIT
 
     def say(self, text: str) -> None:
         if self.opt.verbose:
@@ -146,12 +213,19 @@ class App:
         return Event.OK
 
     def home(self) -> Event:
+        from tso_app.scenarios import OperatorStopped
+
         if self._next_index >= len(self._indices):
             return Event.FINISHED
         k = self._indices[self._next_index]
-        self._next_index += 1
         seed = self.opt.seed + k
-        info = self.session.begin_episode(self.opt.env, seed)
+        try:
+            info = self.session.begin_episode(self.opt.env, seed, self._next_index, len(self._indices))
+        except OperatorStopped as e:
+            self.status = "stopped"
+            self.fault_message = str(e)
+            return Event.QUIT
+        self._next_index += 1
         if hasattr(self.agent, "reseed"):
             self.agent.reseed(seed)  # episode k gets the same random draws however runs are split
         self.episode = Episode(k, seed)
@@ -162,52 +236,65 @@ class App:
 
     def observe(self) -> Event:
         from policies.mask import TargetNotVisible
+        from policies.outcome import StepFacts, episode_outcome
         from policies.singulation import visual_singulated
 
         ep = self.episode
         ep.step_log = {"episode": ep.index, "step": ep.steps, "timings_ms": {}}
+        observed, lost = None, ""
         try:
             observed = self.session.perception.observe()
         except TargetNotVisible as e:
-            return self._end_episode("lost", f"target not visible: {e}")
-        ep.observed = observed
-        ep.step_log["timings_ms"].update(observed.timings_ms)
-        obs = observed.obs
-        vis = visual_singulated(obs)
+            lost = f"target not visible: {e}"
         gt = self.session.ground_truth()
-        ep.visual_singulated = vis.singulated
-        ep.step_log["visual"] = {"singulated": vis.singulated, "min_distance": vis.min_distance,
-                                 "target_xy": obs.target_xy, "target_height": obs.target_height}
+        vis = None
+        if observed is not None:
+            ep.observed = observed
+            ep.step_log["timings_ms"].update(observed.timings_ms)
+            obs = observed.obs
+            vis = visual_singulated(obs)
+            ep.visual_singulated = vis.singulated
+            ep.step_log["visual"] = {"singulated": vis.singulated, "min_distance": vis.min_distance,
+                                     "target_xy": obs.target_xy, "target_height": obs.target_height}
+            self._save_observation(observed)
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
             ep.step_log["ground_truth"] = {"singulated": gt.singulated, "fell": gt.target_fell,
                                            "nearest_obstacle": gt.nearest_obstacle_distance}
-        self._save_observation(observed)
-        if gt is not None and gt.target_fell or not obs.grid.on_table(obs.target_xy):
-            return self._end_episode("fell", "target off the table")
-        if self.opt.success == "ground_truth" and gt is not None:
-            done, how = gt.singulated, f"nearest obstacle {gt.nearest_obstacle_distance * 100:.1f} cm (ground truth)"
-        else:
-            done, how = vis.singulated, f"nearest obstacle {vis.min_distance * 100:.1f} cm (visual)"
-        if done:
-            return self._end_episode("singulated", how)
-        # The last allowed action is judged by the observation after it, so the step limit
-        # is checked here, not right after the motion.
-        if ep.steps >= self.opt.max_steps:
-            return self._end_episode("timeout", f"not singulated after {ep.steps} actions")
-        return Event.OK
+        facts = StepFacts(
+            actions=ep.steps, max_steps=self.opt.max_steps, start_collision=ep.last_collision,
+            refused=ep.last_refused, target_visible=observed is not None,
+            target_on_table=None if observed is None else bool(observed.obs.grid.on_table(observed.obs.target_xy)),
+            fell=None if gt is None else gt.target_fell,
+            singulated_visual=None if vis is None else vis.singulated,
+            singulated_ground_truth=None if gt is None else gt.singulated,
+        )
+        end = episode_outcome(facts, self.opt.success)
+        if end is None:
+            return Event.OK
+        reason = end.reason
+        if end.outcome == "lost":
+            reason = lost or reason
+        elif end.outcome == "singulated":
+            d = gt.nearest_obstacle_distance if end.reason == "ground truth" else vis.min_distance
+            reason = f"nearest obstacle {d * 100:.1f} cm ({end.reason})"
+        return self._end_episode(end.outcome, reason)
 
     def decide(self) -> Event:
+        from policies.push import Push
+
         ep = self.episode
+        ep.last_refused, ep.last_collision = "", False
         t0 = time.perf_counter()
         decision = self.agent.decide(ep.observed.obs)
         ep.step_log["timings_ms"]["decide"] = (time.perf_counter() - t0) * 1e3
         ep.decision = decision
+        ep.plan = None
         ep.steps += 1
         ep.step_log["decision"] = decision.to_dict()
-        if not hasattr(decision.push, "segments"):
-            ep.step_log["refused"] = f"{decision.primitive} invalid: {decision.push.reason}"
-            return Event.REFUSED
+        if not isinstance(decision.push, Push):
+            ep.step_log["invalid"] = f"{decision.primitive} invalid: {decision.push.reason}"
+            return Event.INVALID
         return Event.OK
 
     def plan(self) -> Event:
@@ -219,6 +306,7 @@ class App:
         ep.step_log["plan"] = plan.summary()
         if not plan.ok:
             ep.step_log["refused"] = plan.reason
+            ep.last_refused = plan.reason
             return Event.REFUSED
         return Event.OK
 
@@ -226,8 +314,13 @@ class App:
         if not self.opt.confirm:
             return Event.OK
         d = self.episode.decision
-        answer = self.confirm_input(f"  {d.primitive} {_fmt_action(d)}: Enter = go, s = skip, q = stop > ").strip().lower()
+        try:
+            answer = self.confirm_input(f"  {d.primitive} {self._describe(d)}: Enter = go, s = skip, q = stop > ")
+        except EOFError:  # Ctrl-D: the person is done
+            answer = "q"
+        answer = answer.strip().lower()
         if answer == "q":
+            self.status = "stopped"
             self.fault_message = "stopped by the person at the confirmation prompt"
             self._end_episode("stopped", "stopped at the prompt")
             return Event.QUIT
@@ -246,59 +339,72 @@ class App:
         ep.step_log["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
         ep.step_log["executed"] = True
         ep.step_log["execution"] = result
+        ep.last_collision = bool(result.get("start_collision"))
         return Event.OK
 
     def check(self) -> Event:
-        ep = self.episode
         self._log_step()
         status = self.session.robot_status()
         if status is not None and not status.ok:
             raise HardwareFault(f"robot not ready after the motion: {status.mode.value} {status.message}".strip())
-        if "refused" in ep.step_log:
-            return self._end_episode("refused", ep.step_log["refused"])
-        execution = ep.step_log.get("execution") or {}
-        if execution.get("start_collision"):
-            return self._end_episode("collision", "the finger hit an object at the push start")
-        if self.opt.dry_run:
+        if self.opt.dry_run and not self.episode.last_refused:
             return self._end_episode("dry_run", "dry run: planned, not moved")
-        gt = self.session.ground_truth()
-        if gt is not None and gt.target_fell:
-            return self._end_episode("fell", "target off the table (ground truth)")
         return Event.OK
 
     def done(self) -> Event:
         ep = self.episode
-        if ep.outcome in self.opt.fault_outcomes:
-            self.fault_message = f"episode {ep.index + 1}: {ep.outcome}: {ep.reason}"
-            return Event.FAULT
+        if ep is not None and ep.outcome in self.opt.attention_outcomes:
+            self.fault_message = f"episode {ep.index + 1}: {ep.outcome}: {ep.reason}; stopped for a person to look"
+            self.exit_code = EXIT_ATTENTION
+            self.status = "attention"
+            return Event.ATTENTION
         return Event.NEXT_EPISODE if self._next_index < len(self._indices) else Event.FINISHED
 
     def fault(self) -> Event:
+        self.exit_code = EXIT_HARDWARE
+        self.status = "fault"
         self.session.stop_robot()
         if self.episode is not None and self.episode.outcome is None:
-            self._end_episode("fault", self.fault_message)
-        self.exit_code = 3
+            try:
+                self._end_episode("fault", self.fault_message)
+            except HardwareFault as e:  # the record itself failed (a full disk): say so, go on
+                self._warn(f"tso-app: {' '.join(str(e).split())}")
         return Event.OK
 
     def safe_stop(self) -> None:
         """Terminal: robot stopped, record flushed. Runs once, whatever led here."""
-        if getattr(self, "_stopped", False):
+        if self._stopped:
             return
         self._stopped = True
-        try:
-            self.session.stop_robot()
-        finally:
-            if self.record:
-                self.record.write_summary(self.summary())
-                self.record.close()
+        with _HoldSignals(self._warn):
+            try:
+                self.session.stop_robot()
+            finally:
+                if self.record:
+                    try:
+                        self.record.write_summary(self.summary())
+                    except HardwareFault as e:  # the last summary written stays valid
+                        self._warn(f"tso-app: {' '.join(str(e).split())}")
+                    self.record.close()
+
+    @staticmethod
+    def _warn(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
 
     # ---- helpers ---------------------------------------------------------------------------
     def summary(self) -> dict:
         out = summarize(self.finished)
+        out["status"] = self.status
+        out["exit_code"] = 1 if self.status == "error" else self.exit_code
         out["run_dir"] = str(self.record.path) if self.record else None
         out["fault"] = self.fault_message
         out["trace"] = self.trace[-200:]
         return out
+
+    def _describe(self, d) -> str:
+        from policies.agents.base import describe_action
+
+        return describe_action(d.primitive, d.action, self.session.spec) if d is not None else ""
 
     def _end_episode(self, outcome: str, reason: str) -> Event:
         ep = self.episode
@@ -316,11 +422,7 @@ class App:
         self.say(f"[episode {ep.index + 1}/{len(self._indices)}] {outcome} after {ep.steps} actions ({reason})")
         if self.on_episode_end is not None:
             self.on_episode_end(entry)
-        return {
-            "singulated": Event.SINGULATED, "fell": Event.FELL, "lost": Event.LOST,
-            "timeout": Event.TIMEOUT, "refused": Event.REFUSED, "collision": Event.REFUSED,
-            "dry_run": Event.REFUSED, "stopped": Event.QUIT, "fault": Event.FAULT,
-        }[outcome]
+        return _OUTCOME_EVENTS[outcome]
 
     def _log_step(self) -> None:
         ep = self.episode
@@ -338,8 +440,9 @@ class App:
                                    positions=traj.positions, segments=np.array(traj.segments))
         d = ep.decision
         t = log.get("timings_ms", {})
-        what = f"{d.primitive} {_fmt_action(d)}" if d is not None else "-"
-        status = log.get("refused") or ("skipped" if log.get("skipped") else ("planned only" if self.opt.dry_run else "moved"))
+        what = f"{d.primitive} {self._describe(d)}" if d is not None else "-"
+        status = (log.get("refused") or log.get("invalid") or ("skipped" if log.get("skipped") else
+                  ("planned only" if self.opt.dry_run else "moved")))
         ms = " ".join(f"{k} {v:.0f}" for k, v in t.items())
         self.say(f"  ep {ep.index + 1} step {log['step'] + 1:2d}  {what:<34s} {status}  [{ms} ms]")
 
@@ -357,27 +460,17 @@ class App:
         r.image(r.step_file(s, "V_push_obstacle.png"), state_image(observed.obs.V_push_obstacle))
 
     def _save_push_picture(self) -> None:
+        from policies.primitives import REGISTRY
         from tso_app.visualize import push_image
 
         ep = self.episode
         if ep.observed is None:
             return
         d = ep.decision
-        title = f"ep {ep.index + 1} step {ep.step_log['step'] + 1}: {d.primitive} {_fmt_action(d)}"
-        q = {k: v for k, v in d.scores.items() if k in ("push_target", "push_obstacle", "slide")}
+        title = f"ep {ep.index + 1} step {ep.step_log['step'] + 1}: {d.primitive} {self._describe(d)}"
+        q = {k: v for k, v in d.scores.items() if k in REGISTRY}
         if q:  # the learned agent's Q-values, one per primitive
             title += "\nQ: " + "  ".join(f"{k.replace('_', '-')} {v:.2f}" for k, v in q.items())
         img = push_image(ep.observed.obs, d.push, title)
         self.record.image(self.record.step_file(ep.step_log["step"], "push.png"), img)
         self.record.add_frame(img)
-
-
-def _fmt_action(d) -> str:
-    if d is None:
-        return ""
-    a = d.action
-    if d.primitive == "push_target" and len(a) == 2:
-        return f"theta={math.degrees(a[0]):6.1f} deg d={a[1] * 100:4.1f} cm"
-    if d.primitive == "push_obstacle" and len(a) == 1:
-        return f"theta={math.degrees(a[0]):6.1f} deg"
-    return ""

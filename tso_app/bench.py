@@ -19,9 +19,9 @@ def _ms(fn, n: int = 1):
 def scene_generation(cfg, seeds: int = 10) -> dict:
     from tso_app.cell import make_twin
 
-    tw = make_twin(cfg, "fingertip")
     out = {}
     for env in ("env1", "env2", "env3"):
+        tw = make_twin(cfg, "fingertip", env)
         times, objects = [], []
         for s in range(seeds):
             t, scene = _ms(lambda: tw.new_scene(env, s))
@@ -78,7 +78,7 @@ def fingertip_push(cfg, pushes: int = 10) -> dict:
     times, sim, obs_t = [], [], []
     k = 0
     while len(times) < pushes:
-        s.begin_episode("env1", k)
+        s.begin_episode("env1", k, 0, 1)
         k += 1
         for _ in range(3):
             t, o = _ms(s.perception.observe)
@@ -114,7 +114,7 @@ def features(cfg, repeats: int = 5) -> dict:
         cam.stop()
         T = tw.world.T_table_base @ f.T_base_camera
         out[f"heightmap_{w}x{h}_ms"] = _ms(lambda: heightmap_from_rgbd(f, T, grid, spec), repeats)[0]
-        out[f"observe_rgbd_{w}x{h}_ms"] = _ms(lambda: observe_rgbd(f, T, grid, spec), repeats)[0]
+        out[f"observe_rgbd_{w}x{h}_ms"] = _ms(lambda: observe_rgbd(f, T, grid, spec, walls=False), repeats)[0]
     return out
 
 
@@ -129,7 +129,7 @@ def planning(cfg, pushes: int = 10) -> dict:
     plan_ms, exec_ms, mean_err, max_err, ik_err, refused = [], [], [], [], [], 0
     k = 0
     while len(exec_ms) < pushes and k < 4 * pushes:
-        s.begin_episode("env1", 100 + k)
+        s.begin_episode("env1", 100 + k, 0, 1)
         k += 1
         for _ in range(2):
             o = s.perception.observe()
@@ -180,7 +180,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     v_diff, xy_diff = [], []
     cam = None
     for i in range(scenes):
-        s.begin_episode("env1", seed0 + i)
+        s.begin_episode("env1", seed0 + i, 0, 1)
         for _ in range(int(rng.integers(0, 5))):
             try:
                 d = agent.decide(s.perception.observe().obs)
@@ -203,7 +203,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
             cam = TwinCamera(arm, twin_camera_settings(cfg))
         f = cam.capture()
         try:
-            obs = observe_rgbd(f, arm.world.T_table_base @ f.T_base_camera, grid, spec)
+            obs = observe_rgbd(f, arm.world.T_table_base @ f.T_base_camera, grid, spec, walls=False)
         except TargetNotVisible:
             lost += 1
             continue

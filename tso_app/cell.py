@@ -13,18 +13,24 @@ import numpy as np
 from tso_app.config import AppConfig
 
 
-def feature_spec(cfg: AppConfig, env: str | None = None):
+def feature_spec(cfg: AppConfig):
+    """[features], with the table size, the episode's distances and the fingertip."""
     from policies.features import FeatureSpec
 
-    episode = cfg.episode.model_dump()
-    if env is not None:
-        episode["env"] = env
     return FeatureSpec.from_mapping({
         "features": cfg.features.model_dump(),
-        "episode": episode,
+        "episode": cfg.episode.model_dump(),
         "table": cfg.table.model_dump(),
         "robot": cfg.robot.model_dump(),
     })
+
+
+def cell_walls(cfg: AppConfig, env: str | None = None) -> bool:
+    """Whether the cell has walls on the table edges: [table] walls, or a twin scene
+    generator that needs them (Env-3)."""
+    from hardware.sim.scenes import WALLED_ENVS
+
+    return cfg.table.walls or (env or cfg.episode.env) in WALLED_ENVS
 
 
 def joint_limits(cfg: AppConfig):
@@ -49,11 +55,63 @@ def twin_camera_settings(cfg: AppConfig, camera: str = "wrist_camera", size: tup
                               depth_max=cfg.camera.depth_max, depth_noise=0.0, show_robot=show_robot)
 
 
+def robot_settings(cfg: AppConfig, driver: str):
+    """The settings object of the robot driver registered as ``driver``."""
+    from hardware.factory import robot_entry
+
+    robot_entry(driver).settings_class()  # an unknown or unloadable driver: one line, exit 2
+    return {"twin": twin_robot_settings, "ur5e": ur5e_settings}[driver](cfg)
+
+
+def camera_settings(cfg: AppConfig, driver: str):
+    """The settings object of the camera driver registered as ``driver``."""
+    from hardware.factory import camera_entry
+
+    camera_entry(driver).settings_class()
+    return {"twin": twin_camera_settings, "realsense": realsense_settings}[driver](cfg)
+
+
+def ur5e_settings(cfg: AppConfig):
+    from hardware.errors import DriverUnavailable
+
+    raise DriverUnavailable("driver 'ur5e' is not built yet; use the twin (driver = \"twin\", or --fake)")
+
+
+def realsense_settings(cfg: AppConfig):
+    from hardware.errors import DriverUnavailable
+
+    raise DriverUnavailable("driver 'realsense' is not built yet; use the twin (driver = \"twin\", or --fake)")
+
+
 def twin_robot_settings(cfg: AppConfig):
     from hardware.sim.robot import TwinRobotSettings
 
     return TwinRobotSettings(force_limit=cfg.safety.contact_force_limit, settle_time=cfg.sim.settle_time,
                              limits=joint_limits(cfg), start_tolerance=cfg.robot.start_tolerance)
+
+
+def planning_settings(cfg: AppConfig):
+    """[motion] and [safety] as the planner and the gate read them."""
+    from tso_app.motion.settings import MotionLimits, PlanningSettings, SafetyLimits
+
+    m, s = cfg.motion, cfg.safety
+    return PlanningSettings(
+        motion=MotionLimits(push_speed=m.push_speed, transfer_speed=m.transfer_speed,
+                            approach_height=m.approach_height, waypoint_spacing=m.waypoint_spacing,
+                            ik_position_tolerance=m.ik_position_tolerance,
+                            ik_orientation_tolerance=m.ik_orientation_tolerance, tool_yaw=m.tool_yaw),
+        safety=SafetyLimits(workspace_min=s.workspace_min, workspace_max=s.workspace_max,
+                            table_clearance=s.table_clearance, joints=joint_limits(cfg)),
+    )
+
+
+def make_planner(cfg: AppConfig, T_base_table: np.ndarray | None = None):
+    """The planner for this cell: the UR5e with the configured tool, on the table pose the
+    app believes in (the calibration's, or the config's nominal one)."""
+    from tso_app.motion import ArmModel, Planner
+
+    T = cfg.table.T_base_table if T_base_table is None else T_base_table
+    return Planner(ArmModel(arm_spec(cfg)), T, planning_settings(cfg))
 
 
 def arm_spec(cfg: AppConfig):
@@ -66,19 +124,20 @@ def arm_spec(cfg: AppConfig):
     )
 
 
-def cell_spec(cfg: AppConfig):
+def cell_spec(cfg: AppConfig, env: str | None = None):
     from hardware.sim.cell import CellSpec
 
-    return CellSpec(cfg.table.T_base_table, cfg.table.size_x, cfg.table.size_y)
+    return CellSpec(T_base_table=cfg.table.T_base_table, size_x=cfg.table.size_x, size_y=cfg.table.size_y,
+                    walls=cell_walls(cfg, env))
 
 
-def twin_settings(cfg: AppConfig, mode: str | None = None):
+def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = None):
     from hardware.sim.scenes import GeneratorSettings
     from hardware.sim.twin import TwinSettings
 
     mode = mode or cfg.sim.mode
     return TwinSettings(
-        cell=cell_spec(cfg),
+        cell=cell_spec(cfg, env),
         mode=mode,
         timestep=cfg.sim.timestep,
         fingertip_radius=cfg.robot.fingertip_radius,
@@ -96,10 +155,21 @@ def twin_settings(cfg: AppConfig, mode: str | None = None):
     )
 
 
-def make_twin(cfg: AppConfig, mode: str | None = None):
+def episode_settings(cfg: AppConfig, env: str | None = None):
+    """A training episode (policies.training.env.EpisodeSettings) as the app's config has it."""
+    from policies.training.env import EpisodeSettings
+
+    return EpisodeSettings(env=env or cfg.episode.env, max_steps=cfg.episode.max_steps,
+                           settle_time=cfg.sim.settle_time, push_speed=cfg.motion.push_speed,
+                           force_limit=cfg.safety.contact_force_limit, workspace_min=cfg.safety.workspace_min,
+                           workspace_max=cfg.safety.workspace_max)
+
+
+def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None):
+    """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``."""
     from hardware.sim.twin import Twin
 
-    return Twin(twin_settings(cfg, mode))
+    return Twin(twin_settings(cfg, mode, env))
 
 
 @dataclass(frozen=True)

@@ -4,9 +4,11 @@ Each command is a module under ``tso_app/commands/`` (``add_arguments(parser)`` 
 ``run(args, cfg) -> int``), listed once in ``COMMANDS`` below. Only the module of the command
 being run is imported, so one command's heavy or broken imports never block another.
 
-Exit codes (DESIGN.md): 0 done; 2 bad input, one line on stderr, no traceback; 3 a hardware
-fault (the command has already brought the robot to the safe state); 1 an internal error,
-with the traceback and, where the command set one, the run record's folder.
+Exit codes (docs/design.md), one meaning each: 0 done; 1 an internal error, with the traceback
+and, where the command set one, the run record's folder; 2 bad input, one line on stderr, no
+traceback; 3 a hardware fault (the command has already brought the robot to the safe state);
+4 stopped for a person to look (the target lost or a plan refused, a failed check step);
+130 / 143 / 129 after the safe stop on Ctrl-C / SIGTERM / SIGHUP.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Iterable, Sequence
 from hardware.errors import DriverUnavailable, HardwareFault
 from tso_app import __version__
 from tso_app.config import apply_overrides, load_config, parse_override
-from tso_app.errors import EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_INTERNAL, BadInput
+from tso_app.errors import EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_INTERNAL, BadInput, Interrupted
 from tso_app.glsetup import choose_gl_backend
 
 # Bad-input errors of the layers below, which cannot import tso_app (DESIGN.md: arrows point
@@ -111,9 +113,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HardwareFault as e:
         print(f"{label}: hardware fault: {type(e).__name__}: {_one_line(e)}", file=sys.stderr)
         return EXIT_HARDWARE
-    except KeyboardInterrupt:
-        print(f"{label}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        e = Interrupted.of(e)
+        print(f"{label}: stopped by {e.name}", file=sys.stderr)
+        return e.exit_code
     except Exception as e:
         traceback.print_exc()
         run_dir = getattr(e, "run_dir", None)  # a command may attach its run record folder

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import stat
 from pathlib import Path
 from typing import Annotated, Any, Literal, Sequence
 
@@ -89,6 +90,13 @@ HSV = Annotated[tuple[Hue, Sat, Val], _exact_length(3)]
 JointDeg = Annotated[float, Field(ge=-360.0, le=360.0)]  # UR5e joint range
 
 
+UR5E_REACH = 0.85  # m, from the base axis (REFERENCE: reach 850 mm)
+# The heightmap covers the table plus this margin on every side (policies.features.FeatureSpec
+# grid_margin), at [features] pixel_size: keep it to at most this many cells per side.
+_GRID_MARGIN = 0.02
+MAX_GRID_SIDE = 2048
+
+
 def _custom(msg: str, **ctx: Any) -> PydanticCustomError:
     return PydanticCustomError("tso_value", msg, ctx)
 
@@ -99,7 +107,8 @@ def _rz(yaw: float) -> np.ndarray:
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # Every float finite: a NaN or an infinity would switch off the comparison it enters.
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
     @model_validator(mode="before")
     @classmethod
@@ -117,11 +126,11 @@ class _Section(BaseModel):
 class RobotConfig(_Section):
     driver: Literal["twin", "ur5e"]
     host: str
-    connect_timeout_s: float = Field(gt=0, le=120)
-    rtde_frequency_hz: float = Field(gt=0, le=500)  # UR e-Series RTDE runs at up to 500 Hz
+    connect_timeout_s: float = Field(ge=0.1, le=120)
+    rtde_frequency_hz: float = Field(ge=10, le=500)  # UR e-Series RTDE runs at up to 500 Hz
     home_joints_deg: _vector(6, JointDeg)
-    tool_rod_length: float = Field(gt=0, le=1.0)
-    fingertip_radius: float = Field(gt=0, le=0.05)
+    tool_rod_length: float = Field(ge=0.02, le=0.5)  # the planning model's range
+    fingertip_radius: float = Field(gt=0.004, le=0.03)  # thicker than the 4 mm rod
     start_tolerance_deg: float = Field(gt=0, le=5.0)
 
     @property
@@ -146,15 +155,28 @@ class CameraConfig(_Section):
     driver: Literal["twin", "realsense"]
     mount: Literal["wrist", "fixed"]
     serial: str
-    width: int = Field(gt=0, le=4096)
-    height: int = Field(gt=0, le=4096)
-    fx: float = Field(gt=0)
-    fy: float = Field(gt=0)
+    width: int = Field(ge=64, le=4096)
+    height: int = Field(ge=48, le=4096)
+    fx: float = Field(gt=0, le=100_000)
+    fy: float = Field(gt=0, le=100_000)
     cx: float = Field(ge=0)
     cy: float = Field(ge=0)
-    depth_min: float = Field(ge=0)
-    depth_max: float = Field(gt=0, le=20)
-    timeout_s: float = Field(gt=0, le=60)
+    depth_min: float = Field(ge=0, le=5)
+    depth_max: float = Field(gt=0, le=10)
+    timeout_s: float = Field(ge=0.05, le=60)
+
+    @field_validator("fx", "fy")
+    @classmethod
+    def _field_of_view(cls, v: float, info: ValidationInfo) -> float:
+        # A pinhole camera sees between 10 and 150 deg across the image: anything else is a
+        # typo (and breaks the twin's renderer).
+        side = info.data.get("width" if info.field_name == "fx" else "height")
+        if side is not None:
+            fov = math.degrees(2 * math.atan(0.5 * side / v))
+            if not 10.0 <= fov <= 150.0:
+                lo, hi = 0.5 * side / math.tan(math.radians(75)), 0.5 * side / math.tan(math.radians(5))
+                raise _custom(f"gives a {fov:.1f} deg field of view; must be {lo:.0f}..{hi:.0f} px (10..150 deg)")
+        return v
 
     @field_validator("cx")
     @classmethod
@@ -186,12 +208,21 @@ class CameraConfig(_Section):
 
 
 class TableConfig(_Section):
-    size_x: float = Field(gt=0, le=5)
-    size_y: float = Field(gt=0, le=5)
-    x: float
-    y: float
-    z: float
+    size_x: float = Field(ge=0.1, le=1.5)
+    size_y: float = Field(ge=0.1, le=1.5)
+    x: float = Field(ge=-UR5E_REACH, le=UR5E_REACH)
+    y: float = Field(ge=-UR5E_REACH, le=UR5E_REACH)
+    z: float = Field(ge=-0.5, le=0.5)
     yaw_deg: float = Field(ge=-360, le=360)
+    walls: bool
+
+    @model_validator(mode="after")
+    def _within_reach(self) -> "TableConfig":
+        d = math.hypot(self.x, self.y)
+        if d > UR5E_REACH:
+            raise _custom(f"[table] x, y: the table centre is {d:.2f} m from the robot base; the UR5e reaches "
+                          f"{UR5E_REACH} m")
+        return self
 
     @property
     def yaw(self) -> float:
@@ -217,16 +248,25 @@ class CalibrationConfig(_Section):
 
 
 class FeaturesConfig(_Section):
-    pixel_size: float = Field(gt=0, le=0.05)
-    crop_px: int = Field(gt=0, le=4096)
-    pooled_px: int = Field(gt=0, le=4096)
-    obstacle_min_height: float = Field(ge=0)
-    finger_margin: float = Field(ge=0)
+    pixel_size: float = Field(ge=0.0005, le=0.01)
+    crop_px: int = Field(ge=16, le=1024)
+    pooled_px: int = Field(ge=8, le=512)
+    obstacle_min_height: float = Field(ge=0, le=0.05)
+    finger_margin: float = Field(ge=0, le=0.05)
     target_hsv_low: HSV
     target_hsv_high: HSV
     target_hsv_low2: HSV
     target_hsv_high2: HSV
-    min_target_pixels: int = Field(ge=1)
+    min_target_pixels: int = Field(ge=1, le=100_000)
+
+    @field_validator("min_target_pixels")
+    @classmethod
+    def _target_fits(cls, v: int, info: ValidationInfo) -> int:
+        crop = info.data.get("crop_px")
+        if crop is not None and v > crop * crop // 4:
+            raise _custom("must be <= {m}: a target that large does not fit the crop_px = {c} view", m=crop * crop // 4,
+                          c=crop)
+        return v
 
     @field_validator("pooled_px")
     @classmethod
@@ -265,12 +305,12 @@ class PolicyConfig(_Section):
 class EpisodeConfig(_Section):
     env: Literal["env1", "env2", "env3"]
     max_steps: int = Field(ge=1, le=1000)
-    d_sing: float = Field(gt=0, le=0.5)
-    push_target_distance: _vector(2, Annotated[float, Field(gt=0, le=1.0)])
-    push_obstacle_distance: float = Field(gt=0, le=1.0)
-    slide_distance: float = Field(gt=0, le=1.0)
-    slide_push_distance: float = Field(gt=0, le=1.0)
-    wall_near_distance: float = Field(ge=0, le=1.0)
+    d_sing: float = Field(gt=0, le=0.2)
+    push_target_distance: _vector(2, Annotated[float, Field(gt=0, le=0.3)])
+    push_obstacle_distance: float = Field(gt=0, le=0.3)
+    slide_distance: float = Field(gt=0, le=0.3)
+    slide_push_distance: float = Field(gt=0, le=0.3)
+    wall_near_distance: float = Field(ge=0, le=0.2)
 
     @field_validator("push_target_distance")
     @classmethod
@@ -281,13 +321,22 @@ class EpisodeConfig(_Section):
 
 
 class SafetyConfig(_Section):
-    workspace_min: _vector(3)
-    workspace_max: _vector(3)
-    table_clearance: float = Field(ge=0)
+    # The box the tool stays in (table frame): at most a metre from the table centre, and never
+    # more than a centimetre below the table surface.
+    workspace_min: Annotated[tuple[Annotated[float, Field(ge=-1.0, le=1.0)], ...], _exact_length(3)]
+    workspace_max: Annotated[tuple[Annotated[float, Field(ge=-1.0, le=1.0)], ...], _exact_length(3)]
+    table_clearance: float = Field(ge=0, le=0.2)
     max_joint_speed_deg_s: float = Field(gt=0, le=180)  # UR5e joint speed limit
-    max_joint_acc_deg_s2: float = Field(gt=0)
-    contact_force_limit: float = Field(gt=0)
-    max_joint_step_deg: float = Field(gt=0, le=180)
+    max_joint_acc_deg_s2: float = Field(gt=0, le=800)  # the UR5e's largest joint acceleration setting
+    contact_force_limit: float = Field(gt=0, le=150)  # N
+    max_joint_step_deg: float = Field(gt=0, le=45)
+
+    @field_validator("workspace_min")
+    @classmethod
+    def _not_below_table(cls, v: tuple) -> tuple:
+        if v[2] < -0.01:
+            raise _custom("z must be >= -0.01: the tool never goes more than 1 cm below the table surface")
+        return v
 
     @field_validator("workspace_max")
     @classmethod
@@ -319,12 +368,12 @@ class SafetyConfig(_Section):
 
 
 class MotionConfig(_Section):
-    push_speed: float = Field(gt=0, le=1.0)
-    transfer_speed: float = Field(gt=0, le=1.0)
-    approach_height: float = Field(gt=0, le=1.0)
-    waypoint_spacing: float = Field(gt=0, le=0.1)
-    ik_position_tolerance: float = Field(gt=0, le=0.05)
-    ik_orientation_tolerance_deg: float = Field(gt=0, le=45)
+    push_speed: float = Field(ge=0.005, le=0.5)
+    transfer_speed: float = Field(ge=0.01, le=1.0)
+    approach_height: float = Field(ge=0.01, le=0.3)
+    waypoint_spacing: float = Field(ge=0.001, le=0.05)
+    ik_position_tolerance: float = Field(ge=1e-5, le=0.005)
+    ik_orientation_tolerance_deg: float = Field(ge=0.01, le=10)
     tool_yaw_deg: float = Field(ge=-360, le=360)
 
     @property
@@ -339,10 +388,10 @@ class MotionConfig(_Section):
 
 
 class SimConfig(_Section):
-    timestep: float = Field(gt=0, le=0.05)
+    timestep: float = Field(ge=0.0002, le=0.005)  # the twin's contacts are tuned in this range
     mode: Literal["arm", "fingertip"]
     fingertip_camera: Literal["boxes", "raycast", "render"]
-    settle_time: float = Field(ge=0, le=10)
+    settle_time: float = Field(ge=0, le=5)
     hug_probability: float = Field(ge=0, le=1)
     gl_backend: Literal["auto", "egl", "osmesa", "glfw"]
     overhead_camera: bool
@@ -393,6 +442,17 @@ class AppConfig(BaseModel):
                 a=self.motion.approach_height,
                 c=self.safety.table_clearance,
             )
+        # The heightmap (and so every feature's memory and time) stays small.
+        side = max(self.table.size_x, self.table.size_y) + 2 * _GRID_MARGIN
+        cells = math.ceil(side / self.features.pixel_size)
+        if cells > MAX_GRID_SIDE:
+            raise _custom(
+                f"[features] pixel_size = {self.features.pixel_size}: the heightmap would be {cells} cells across "
+                f"the {side - 2 * _GRID_MARGIN:g} m table; at most {MAX_GRID_SIDE} (pixel_size >= "
+                f"{side / MAX_GRID_SIDE:.5f})")
+        if self.features.crop_px > cells:
+            raise _custom("[features] crop_px = {c}: larger than the heightmap ({n} cells across)",
+                          c=self.features.crop_px, n=cells)
         return self
 
     @property
@@ -424,6 +484,7 @@ class AppConfig(BaseModel):
 
 
 SECTIONS: tuple[str, ...] = tuple(AppConfig.model_fields)
+MAX_CONFIG_BYTES = 1 << 20
 
 
 # --------------------------------------------------------------------------- loading
@@ -458,11 +519,17 @@ def load_config(path: str | Path | None = None) -> AppConfig:
     p = default_config_path() if path is None else Path(path)
     label = str(p if path is None else path)
     try:
-        raw = p.read_bytes()
+        st = p.stat()
+        if stat.S_ISDIR(st.st_mode):
+            raise BadInput("is a folder; expected a TOML config file", file=label)
+        if not stat.S_ISREG(st.st_mode):  # a FIFO would block forever, /dev/zero never end
+            raise BadInput("is not a regular file (a pipe or a device?); expected a TOML config file", file=label)
+        if st.st_size > MAX_CONFIG_BYTES:
+            raise BadInput(f"is {st.st_size} bytes; a config file is at most {MAX_CONFIG_BYTES}", file=label)
+        with open(p, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
     except FileNotFoundError:
         raise BadInput("config file not found", file=label) from None
-    except IsADirectoryError:
-        raise BadInput("is a folder; expected a TOML config file", file=label) from None
     except OSError as e:
         raise BadInput(f"cannot read the config file: {e.strerror or e}", file=label) from None
     try:
@@ -473,6 +540,8 @@ def load_config(path: str | Path | None = None) -> AppConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise _toml_syntax_error(e, label) from None
+    except RecursionError:
+        raise BadInput("TOML nested too deeply to be a config", file=label) from None
     cfg = validate_config(data, label)
     cfg._source = p.resolve()
     return cfg
@@ -483,7 +552,39 @@ def validate_config(data: dict[str, Any], label: str) -> AppConfig:
     try:
         return AppConfig.model_validate(data)
     except ValidationError as e:
+        missing = _missing_keys(e)
+        if missing:
+            raise _missing_keys_error(missing, label) from None
         raise validation_error_to_bad_input(e, label) from None
+    except RecursionError:
+        raise BadInput("nested too deeply to be a config", file=label) from None
+
+
+def _missing_keys(e: ValidationError) -> list[tuple[str, ...]]:
+    """The keys (or sections) a config lacks, when that is all that is wrong with it."""
+    errors = e.errors(include_url=False)
+    if not errors or any(err["type"] != "missing" for err in errors):
+        return []
+    return [tuple(str(x) for x in err["loc"]) for err in errors]
+
+
+def _missing_keys_error(missing: list[tuple[str, ...]], label: str) -> BadInput:
+    """One line: the keys an older config lacks, with the packaged config's values."""
+    try:
+        packaged = tomllib.loads(default_config_path().read_text())
+    except (BadInput, OSError, tomllib.TOMLDecodeError):
+        packaged = {}
+    parts = []
+    for loc in missing:
+        if len(loc) == 1:
+            parts.append(f"[{loc[0]}] (the whole section)")
+            continue
+        value = packaged.get(loc[0], {}).get(loc[1])
+        shown = "" if value is None else f" = {_toml_value(value)}"
+        parts.append(f"[{loc[0]}] {loc[1]}{shown}")
+    n = len(parts)
+    return BadInput(f"missing {n} key{'s' if n > 1 else ''} that this version needs (the packaged config.toml has "
+                    f"them): {'; '.join(parts)}", file=label)
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -569,6 +670,7 @@ _TYPE_WORDS = {
     "string_type": 'must be a string in quotes, e.g. "..."',
     "tuple_type": "must be an array, e.g. [1, 2, 3]",
     "list_type": "must be an array, e.g. [1, 2, 3]",
+    "finite_number": "must be a finite number (not nan or inf)",
 }
 
 

@@ -14,10 +14,39 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import signal
+
 EXIT_OK = 0
 EXIT_INTERNAL = 1
 EXIT_BAD_INPUT = 2
 EXIT_HARDWARE = 3
+EXIT_ATTENTION = 4  # stopped for a person to look (target lost, plan refused, a failed check step)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, SIGTERM or SIGHUP: stop safely, then exit 128 + the signal's number (130, 143,
+    129). A plain KeyboardInterrupt counts as Ctrl-C."""
+
+    def __init__(self, signum: int = signal.SIGINT) -> None:
+        self.signum = int(signum)
+        super().__init__(self.name)
+
+    @property
+    def name(self) -> str:
+        return {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM"}.get(self.signum, signal.Signals(self.signum).name)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    @classmethod
+    def of(cls, e: KeyboardInterrupt) -> "Interrupted":
+        return e if isinstance(e, cls) else cls(signal.SIGINT)
+
+
+def raise_interrupted(signum, frame) -> None:
+    """A signal handler: SIGTERM / SIGHUP become Interrupted, as Ctrl-C does."""
+    raise Interrupted(signum)
 
 
 def _one_line(text: str) -> str:

@@ -37,7 +37,7 @@ def _setup(job: EvalJob):
 
 def _options(job: EvalJob, k: int) -> RunOptions:
     return RunOptions(episodes=1, seed=job.seed, env=job.env, max_steps=job.max_steps, success="ground_truth",
-                      fault_outcomes=(), verbose=False, indices=(k,))
+                      attention_outcomes=(), verbose=False, indices=(k,))
 
 
 def run_episode(session, agent, job: EvalJob, k: int) -> dict:
@@ -91,7 +91,7 @@ def _agent_description(job: EvalJob) -> str:
     from tso_app.agent_setup import make_agent
     from tso_app.cell import feature_spec
 
-    return make_agent(job.cfg, feature_spec(job.cfg, job.env), job.policy, job.baseline, job.seed)[1]
+    return make_agent(job.cfg, feature_spec(job.cfg), job.policy, job.baseline, job.seed)[1]
 
 
 def row(entries: list[dict], env: str, policy: str) -> dict:

@@ -32,9 +32,10 @@ class Observed:
 
 
 class CameraPerception:
-    def __init__(self, camera, robot, calibration, spec, mount: str = "wrist", timeout_s: float = 2.0,
+    def __init__(self, camera, robot, calibration, spec, mount: str, timeout_s: float, *, walls: bool,
                  max_hole_fraction: float = 0.5):
         self.camera = camera
+        self.walls = walls
         self.robot = robot
         self.calibration = calibration
         self.spec = spec
@@ -62,7 +63,7 @@ class CameraPerception:
             raise DepthFault(f"camera: {holes:.0%} of the depth image is missing "
                              f"(limit {self.max_hole_fraction:.0%}); check the lens and the lighting")
         T_table_camera = self.camera_pose_in_table()
-        obs = observe_rgbd(frame, T_table_camera, self.grid, self.spec)
+        obs = observe_rgbd(frame, T_table_camera, self.grid, self.spec, walls=self.walls)
         t2 = time.perf_counter()
         return Observed(obs, frame, T_table_camera, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})
 
@@ -70,7 +71,7 @@ class CameraPerception:
 class TopViewPerception:
     """The twin seen straight from above, without a camera ("boxes" or "raycast")."""
 
-    def __init__(self, twin, spec, method: str = "boxes"):
+    def __init__(self, twin, spec, method: str):
         from policies.twin_sensing import TwinTopViewSensor
 
         self.sensor = TwinTopViewSensor(twin, spec, method=method)
@@ -81,6 +82,6 @@ class TopViewPerception:
         t1 = time.perf_counter()
         from policies.features import observe
 
-        obs = observe(H, M, self.sensor.grid, self.sensor.spec, walls=self.sensor.twin.scene.walls)
+        obs = observe(H, M, self.sensor.grid, self.sensor.spec, walls=self.sensor.walls)
         t2 = time.perf_counter()
         return Observed(obs, None, None, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})

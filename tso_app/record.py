@@ -17,6 +17,11 @@ Layout::
 
 An existing folder is never reused: a clash gets a numeric suffix. Nothing already written is
 overwritten except summary.json, which the record itself owns.
+
+Every file is written atomically (to a temporary name, flushed, then renamed), and the two
+.jsonl files are appended line by line with the line taken back if the write fails, so a full
+disk or a crash leaves valid JSON behind, never a half-written file. A write that fails raises
+``RecordWriteError``: the run stops safely (the robot first) and exits 3 with one line.
 """
 
 from __future__ import annotations
@@ -28,7 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
+from hardware.errors import HardwareFault
 from tso_app.errors import BadInput
+
+
+class RecordWriteError(HardwareFault):
+    """The run record could not be written (disk full, folder gone, ...): the run stops
+    safely rather than move the robot without a record."""
 
 
 def _json_default(o):
@@ -47,13 +58,44 @@ def dumps(obj) -> str:
     return json.dumps(obj, default=_json_default)
 
 
+def _out_dir_problem(path: Path) -> str:
+    """Why ``path`` cannot be a new record / output folder ("" if it can)."""
+    try:
+        if path.is_symlink() and not path.exists():
+            return "is a broken symbolic link (or a loop)"
+        if path.exists() and not path.is_dir():
+            return "exists and is not a folder"
+        for parent in path.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    return f"{parent} is not a folder"
+                break
+    except OSError as e:  # a symlink loop, a name too long
+        return e.strerror or str(e)
+    return ""
+
+
+def _make_dir(path: Path, *, exist_ok: bool) -> None:
+    problem = _out_dir_problem(path)
+    if problem:
+        raise BadInput(problem, file=path)
+    try:
+        path.mkdir(parents=True, exist_ok=exist_ok)
+        probe = path / ".tso-app-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except FileExistsError:
+        raise
+    except OSError as e:
+        raise BadInput(f"cannot write here: {e.strerror or e}", file=path) from None
+
+
 def new_run_dir(root: Path, kind: str) -> Path:
     """A fresh folder under root; never an existing one."""
     root = Path(root)
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise BadInput(f"cannot create the run folder: {e.strerror}", file=root) from None
+    if root.exists() and not root.is_dir():
+        raise BadInput("exists and is not a folder; choose another [run] data_dir", file=root)
+    _make_dir(root, exist_ok=True)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     for i in range(1000):
         path = root / (f"{stamp}-{kind}" + (f"-{i}" if i else ""))
@@ -62,16 +104,73 @@ def new_run_dir(root: Path, kind: str) -> Path:
             return path
         except FileExistsError:
             continue
+        except OSError as e:
+            raise BadInput(f"cannot create the run folder: {e.strerror or e}", file=path) from None
     raise BadInput("too many runs started in the same second", file=root)
 
 
 def claim_out_dir(path: Path) -> Path:
-    """A user-named output folder: created if absent, refused if it already holds files."""
+    """A user-named output folder: created if absent, refused if it already holds files, is
+    not a folder, or cannot be written (one line, exit 2)."""
     path = Path(path)
-    if path.exists() and any(path.iterdir()):
-        raise BadInput("already exists and is not empty; refusing to overwrite it (choose a new --out)", file=path)
-    path.mkdir(parents=True, exist_ok=True)
+    problem = _out_dir_problem(path)
+    if problem:
+        raise BadInput(problem, file=path)
+    try:
+        if path.exists() and any(path.iterdir()):
+            raise BadInput("already exists and is not empty; refusing to overwrite it (choose a new --out)", file=path)
+    except OSError as e:
+        raise BadInput(f"cannot read the folder: {e.strerror or e}", file=path) from None
+    _make_dir(path, exist_ok=True)
     return path
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (all or nothing)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise RecordWriteError(f"run record: cannot write {path}: {e.strerror or e}") from None
+
+
+class _JsonLines:
+    """An append-only .jsonl file whose every line is whole: a failed write is taken back."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.f = open(path, "ab")
+
+    def append(self, line: str) -> None:
+        data = (line + "\n").encode()
+        at = self.f.tell()
+        try:
+            self.f.write(data)
+            self.f.flush()
+            os.fsync(self.f.fileno())
+        except OSError as e:
+            try:
+                self.f.truncate(at)
+                self.f.seek(at)
+            except OSError:
+                pass
+            raise RecordWriteError(f"run record: cannot append to {self.path}: {e.strerror or e}") from None
+
+    def close(self) -> None:
+        if not self.f.closed:
+            try:
+                self.f.close()
+            except OSError:
+                pass
 
 
 class RunRecord:
@@ -79,8 +178,11 @@ class RunRecord:
         self.path = Path(path)
         self.save_images = save_images
         self.save_animation = save_animation
-        self._steps = open(self.path / "steps.jsonl", "a", buffering=1)
-        self._episodes = open(self.path / "episodes.jsonl", "a", buffering=1)
+        try:
+            self._steps = _JsonLines(self.path / "steps.jsonl")
+            self._episodes = _JsonLines(self.path / "episodes.jsonl")
+        except OSError as e:
+            raise BadInput(f"cannot write the run record: {e.strerror or e}", file=self.path) from None
         self._frames: list[np.ndarray] = []
         self.episode_dir: Path | None = None
 
@@ -93,28 +195,41 @@ class RunRecord:
 
     def write_text(self, name: str, text: str) -> Path:
         p = self._new_file(name)
-        p.write_text(text)
+        atomic_write(p, text.encode())
         return p
 
     def write_json(self, name: str, obj) -> Path:
-        return self.write_text(name, json.dumps(json.loads(dumps(obj)), indent=2))
+        return self.write_text(name, _pretty(obj))
 
     def image(self, rel: str, img: np.ndarray) -> None:
         if not self.save_images:
             return
+        import io
+
         from PIL import Image
 
-        Image.fromarray(img).save(self._new_file(rel))
+        p = self._new_file(rel)
+        buf = io.BytesIO()
+        Image.fromarray(img).save(buf, format="PNG")
+        atomic_write(p, buf.getvalue())
 
     def arrays(self, rel: str, **arrays) -> None:
-        np.savez_compressed(self._new_file(rel), **arrays)
+        import io
+
+        p = self._new_file(rel)
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        atomic_write(p, buf.getvalue())
 
     # ---- episodes and steps -------------------------------------------------------------------
     def begin_episode(self, index: int, info: dict) -> None:
         self.episode_dir = self.path / f"episode_{index:03d}"
-        self.episode_dir.mkdir()
+        try:
+            self.episode_dir.mkdir()
+        except OSError as e:
+            raise RecordWriteError(f"run record: cannot create {self.episode_dir}: {e.strerror or e}") from None
         self._frames = []
-        (self.episode_dir / "episode.json").write_text(json.dumps(json.loads(dumps(info)), indent=2))
+        atomic_write(self.episode_dir / "episode.json", _pretty(info).encode())
 
     def step_file(self, step: int, suffix: str) -> str:
         assert self.episode_dir is not None
@@ -125,32 +240,30 @@ class RunRecord:
             self._frames.append(img)
 
     def log_step(self, entry: dict) -> None:
-        self._steps.write(dumps(entry) + "\n")
-        self._steps.flush()
-        os.fsync(self._steps.fileno())
+        self._steps.append(dumps(entry))
         if self.episode_dir is not None:
-            name = f"step_{entry['step']:02d}.json"
-            (self.episode_dir / name).write_text(json.dumps(json.loads(dumps(entry)), indent=2))
+            atomic_write(self.episode_dir / f"step_{entry['step']:02d}.json", _pretty(entry).encode())
 
     def end_episode(self, entry: dict) -> None:
-        self._episodes.write(dumps(entry) + "\n")
-        self._episodes.flush()
-        os.fsync(self._episodes.fileno())
+        self._episodes.append(dumps(entry))
         if self.save_animation and self._frames and self.episode_dir is not None:
+            import io
+
             from PIL import Image
 
             frames = [Image.fromarray(f) for f in self._frames]
-            frames[0].save(self.episode_dir / "episode.gif", save_all=True, append_images=frames[1:],
-                           duration=900, loop=0)
+            buf = io.BytesIO()
+            frames[0].save(buf, format="GIF", save_all=True, append_images=frames[1:], duration=900, loop=0)
+            atomic_write(self.episode_dir / "episode.gif", buf.getvalue())
         self._frames = []
 
     def write_summary(self, summary: dict) -> None:
-        tmp = self.path / "summary.json.tmp"
-        tmp.write_text(json.dumps(json.loads(dumps(summary)), indent=2))
-        os.replace(tmp, self.path / "summary.json")
+        atomic_write(self.path / "summary.json", _pretty(summary).encode())
 
     def close(self) -> None:
-        for f in (self._steps, self._episodes):
-            if not f.closed:
-                f.flush()
-                f.close()
+        self._steps.close()
+        self._episodes.close()
+
+
+def _pretty(obj) -> str:
+    return json.dumps(json.loads(dumps(obj)), indent=2)

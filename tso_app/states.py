@@ -33,6 +33,9 @@ class Event(str, enum.Enum):
     LOST = "lost"  # target not visible
     TIMEOUT = "timeout"  # max steps
     REFUSED = "refused"  # the plan failed the IK or the safety gate
+    COLLISION = "collision"  # the finger hit an object at the push start
+    INVALID = "invalid"  # the agent chose a primitive that cannot change the scene: nothing moves
+    ATTENTION = "attention"  # an episode outcome after which a person must look (exit 4)
     SKIP = "skip"  # the person skipped this motion (--confirm)
     QUIT = "quit"  # the person stopped the run (--confirm q, Ctrl-C)
     FAULT = "fault"  # a hardware fault
@@ -40,8 +43,10 @@ class Event(str, enum.Enum):
 
 S, E = State, Event
 
-# (state, event) -> next state. An episode's end (singulated, fell, lost, timeout, refused)
-# goes through DONE, which decides between the next episode and the end of the run.
+# (state, event) -> next state. Every episode's end is decided in OBSERVE, by the one outcome
+# rule (policies.outcome), from what the last step left (a refused plan, a collision at the
+# push start) and what the new observation shows; it goes through DONE, which decides between
+# the next episode, the end of the run, and a stop for a person to look.
 TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.CONNECT, E.OK): S.HOME,
     (S.HOME, E.OK): S.OBSERVE,
@@ -51,8 +56,10 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.OBSERVE, E.FELL): S.DONE,
     (S.OBSERVE, E.LOST): S.DONE,
     (S.OBSERVE, E.TIMEOUT): S.DONE,  # max steps reached and still not singulated
+    (S.OBSERVE, E.REFUSED): S.DONE,  # the last plan was refused
+    (S.OBSERVE, E.COLLISION): S.DONE,
     (S.DECIDE, E.OK): S.PLAN,
-    (S.DECIDE, E.REFUSED): S.CHECK,  # the chosen primitive is invalid: a failed step
+    (S.DECIDE, E.INVALID): S.CHECK,  # nothing to plan; the step counts
     (S.PLAN, E.OK): S.CONFIRM,
     (S.PLAN, E.REFUSED): S.CHECK,
     (S.CONFIRM, E.OK): S.EXECUTE,
@@ -60,11 +67,10 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.CONFIRM, E.QUIT): S.SAFE_STOP,
     (S.EXECUTE, E.OK): S.CHECK,
     (S.CHECK, E.OK): S.OBSERVE,
-    (S.CHECK, E.FELL): S.DONE,
-    (S.CHECK, E.REFUSED): S.DONE,
+    (S.CHECK, E.REFUSED): S.DONE,  # --dry-run: one plan per episode, never moved
     (S.DONE, E.NEXT_EPISODE): S.HOME,
     (S.DONE, E.FINISHED): S.SAFE_STOP,
-    (S.DONE, E.FAULT): S.FAULT,  # an episode outcome the run treats as a fault
+    (S.DONE, E.ATTENTION): S.SAFE_STOP,  # an outcome a person must look at (exit 4)
     (S.FAULT, E.OK): S.SAFE_STOP,
 }
 # From every working state a hardware fault leads to FAULT, and a person's stop to SAFE_STOP.

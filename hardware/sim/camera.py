@@ -90,7 +90,9 @@ class TwinCamera:
         return getattr(self._source, "world", self._source)
 
     def start(self) -> None:
-        self._ensure_renderer()
+        """Opens the renderer once the twin holds a scene (the first capture does otherwise)."""
+        if getattr(self._source, "scene", True) is not None:
+            self._ensure_renderer()
 
     def _ensure_renderer(self) -> None:
         m = self.world.model

@@ -12,13 +12,15 @@ WALL_OFFSET = 0.26
 TABLE_THICKNESS = 0.02
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CellSpec:
-    """Table pose in the robot base frame and its size (full extents)."""
+    """The cell's fixed geometry: the table pose in the robot base frame, its size (full
+    extents) and whether walls stand on its edges (Env-3; a real cell's bin)."""
 
     T_base_table: np.ndarray
-    size_x: float = 0.5
-    size_y: float = 0.5
+    size_x: float
+    size_y: float
+    walls: bool
 
     @property
     def half_x(self) -> float:

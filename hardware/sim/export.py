@@ -42,7 +42,7 @@ def scene_record(twin, d_sing: float) -> dict:
         "frame": "table (origin at the centre of the surface, z up), metres",
         "env": twin.scene.env,
         "seed": twin.scene.seed,
-        "walls": twin.scene.walls,
+        "walls": twin.settings.cell.walls,
         "generation": twin.scene.info,
         "T_base_table": w.T_base_table.tolist(),
         "objects": objs,

@@ -30,7 +30,6 @@ class SceneSpec:
     env: str
     seed: int
     objects: list[ObjectSpec]
-    walls: bool = False
     info: dict = field(default_factory=dict)
 
     @property
@@ -47,7 +46,9 @@ class SceneSpec:
     @classmethod
     def from_dict(cls, data: dict) -> "SceneSpec":
         objs = [ObjectSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in o.items()}) for o in data["objects"]]
-        return cls(env=data["env"], seed=data["seed"], objects=objs, walls=data.get("walls", False), info=data.get("info", {}))
+        # Walls are cell geometry (hardware.sim.cell.CellSpec), not part of a scene: a "walls"
+        # key of an older scene.json is ignored.
+        return cls(env=data["env"], seed=data["seed"], objects=objs, info=data.get("info", {}))
 
 
 def yaw_quat(yaw: float) -> tuple[float, float, float, float]:

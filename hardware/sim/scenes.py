@@ -19,6 +19,8 @@ from hardware.sim.scene import TARGET_RGBA, ObjectSpec, SceneSpec, yaw_quat
 from hardware.sim.world import TwinWorld, WorldOptions
 
 ENVS = ("env1", "env2", "env3")
+# Scene generators that need a walled cell (Env-3: Env-1's clutter with walls on the edges).
+WALLED_ENVS = frozenset({"env3"})
 OBSTACLE_COLOURS = [
     (0.20, 0.40, 0.85, 1), (0.15, 0.65, 0.30, 1), (0.85, 0.75, 0.15, 1), (0.55, 0.35, 0.70, 1),
     (0.20, 0.70, 0.75, 1), (0.60, 0.60, 0.60, 1), (0.25, 0.25, 0.30, 1), (0.50, 0.80, 0.30, 1),
@@ -123,8 +125,7 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     objects = [objects[0]] + [
         o for o in objects[1:] if polygon_distance(ft, footprint(_T(o), o.half_size)) > 0.0005
     ]
-    walls = env == "env3"
-    scene = SceneSpec(env, seed, objects, walls)
+    scene = SceneSpec(env, seed, objects)
     world = TwinWorld(scene, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
     world.settle(0.3)
     hugged = bool(rng.random() < settings.hug_probability)
@@ -147,7 +148,7 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
                 continue
         kept.append(ObjectSpec(o.name, o.half_size, tuple(float(v) for v in T[:3, 3]),
                                matrix_quat(T[:3, :3]), o.is_target, o.rgba, o.mass))
-    final = SceneSpec(env, seed, kept, walls, info={"hugged": hugged, "removed": len(scene.objects) - len(kept)})
+    final = SceneSpec(env, seed, kept, info={"hugged": hugged, "removed": len(scene.objects) - len(kept)})
     # Enough of the target must be visible from above (1.2 mm pixels), as the paper requires.
     check = TwinWorld(final, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
     grid = RayGrid.square(center=tuple(tpose[:2, 3]), half_extent=0.06, pixel=0.0012)
@@ -203,6 +204,8 @@ def generate_scene(env: str, seed: int, cell: CellSpec, settings: GeneratorSetti
     """The scene of `env` for `seed`; raises SceneGenerationError if none is accepted."""
     if env not in ENVS:
         raise ValueError(f"unknown env {env!r}; choose one of {', '.join(ENVS)}")
+    if env in WALLED_ENVS and not cell.walls:
+        raise ValueError(f"{env} scenes need a cell with walls (CellSpec.walls)")
     settings = settings or GeneratorSettings()
     rng = np.random.default_rng([seed, ENVS.index(env)])
     reasons = []

@@ -92,7 +92,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
         f'<geom name="table_top" type="box" size="{cell.half_x} {cell.half_y} {TABLE_THICKNESS / 2}" '
         f'pos="0 0 {-TABLE_THICKNESS / 2}" material="table" group="0"/>'
     )
-    if scene.walls:
+    if cell.walls:
         for i, (c, h) in enumerate(cell.wall_boxes()):
             wb.append(f'<geom name="wall_{i}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}" rgba="0.55 0.45 0.35 1" group="0"/>')
     # The paper's simulated camera: straight down from 0.75 m, 640x480, fovy 45 deg.

@@ -6,7 +6,8 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from policies.features import FeatureSpec, Observation
-from policies.primitives import push_obstacle_valid, slide_valid
+from policies.primitives import REGISTRY
+from policies.primitives import valid_primitives as _valid
 from policies.push import Invalid, Push
 
 
@@ -43,11 +44,14 @@ class Agent(Protocol):
     def decide(self, obs: Observation) -> Decision: ...
 
 
-def valid_primitives(obs: Observation, spec: FeatureSpec) -> dict[str, bool]:
-    """Which primitives can change the scene (the paper's validity): push-target always,
-    push-obstacle with an accessible taller obstacle, slide only near a wall."""
-    return {
-        "push_target": True,
-        "push_obstacle": bool(push_obstacle_valid(obs, spec)),
-        "slide": bool(obs.walls and slide_valid(obs, spec, obs.walls)[0]),
-    }
+def valid_primitives(obs: Observation, spec: FeatureSpec, names=None) -> dict[str, bool]:
+    """Which primitives (every registered one, or those named) can change the scene, by each
+    primitive's own validity test (push-target always, push-obstacle with an accessible taller
+    obstacle, slide only near a wall)."""
+    return _valid(obs, spec, names)
+
+
+def describe_action(primitive: str, action, spec: FeatureSpec) -> str:
+    """The action in a person's units ("theta=  30.0 deg d= 5.0 cm"); "" for none."""
+    p = REGISTRY.get(primitive)
+    return p.action_space(spec).describe(action) if p is not None and len(action) else ""

@@ -69,7 +69,7 @@ class HeuristicAgent:
             th = self._obstacle_direction(obs)
             return Decision("push_obstacle", (th,), push_obstacle(obs, th, spec), {}, valid, "nearest taller obstacle")
         if valid["slide"]:
-            return Decision("slide", (), slide(obs, spec, obs.walls), {}, valid, "target at a wall")
+            return Decision("slide", (), slide(obs, spec), {}, valid, "target at a wall")
         thetas, room = self._free_room(obs)
         k = int(np.argmax(room))
         dmin, dmax = spec.push_target_distance

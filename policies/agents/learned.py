@@ -1,27 +1,35 @@
-"""The modular agent (paper, Fig. 2): encoder -> standardised latents -> high-level Q-value per
-valid primitive -> the chosen primitive's actor -> Push.
+"""The modular agent (paper, Fig. 2): encoder -> standardised latent per primitive -> a
+high-level Q-value per valid primitive -> the chosen primitive's policy -> Push.
 
-- push-target: latent of V_push_target (standardised) + edge distances / 0.5 -> actor -> (theta, d)
-- push-obstacle: latent of V_push_obstacle (standardised) -> regressor -> theta
-- high level (SplitDQN): Q_k(latent_k, unit action_k) for each valid primitive; the largest wins.
-  Invalid primitives are masked. Without Q-networks (the push-target-only ablations) the agent
-  always pushes the target.
+Which networks serve which primitive comes from the bundle (``manifest["primitives"]``, see
+``policies.bundle``): for each primitive the latent standardiser of its visual state, its
+policy (absent for a primitive without parameters, e.g. slide) and its Q-network (absent in
+the push-target-only ablations, which always push the target). The primitives themselves
+(validity, visual state, geometry) come from ``policies.primitives.REGISTRY``, so the agent
+works for any registered primitive a bundle was trained with, and never offers one it was not.
+
+- policy: ``policy_action(latent, edge_distances)`` -> a unit action in [-1, 1]^dim, mapped to
+  the primitive's action space (push-target: the actor on latent + edges / 0.5 -> (theta, d);
+  push-obstacle: the regressor -> theta);
+- high level (SplitDQN): Q_k(latent_k, unit action_k) for each valid primitive; the largest
+  wins. Invalid primitives are masked.
 
 Option ``mask_unchanged_push_obstacle`` (a bundle's manifest "agent_options"): the policy is
 deterministic, so a push-obstacle that moved nothing (the finger passed beside the obstacle)
-would be chosen again in the same state until the step limit. With the option, a push-obstacle
-right after a push-obstacle that left V_push_obstacle unchanged (mean absolute change below
-UNCHANGED_TOL) is masked for that step, as the paper masks primitives that cannot change the
-scene. Off unless the bundle asks for it.
+would be chosen again in the same state until the step limit. With the option, a
+push-obstacle right after a push-obstacle that left V_push_obstacle unchanged (mean absolute
+change below UNCHANGED_TOL) is masked for that step, as the paper masks primitives that
+cannot change the scene. Off unless the bundle asks for it.
 
-The primitives' geometry can still refuse an action (push-target with no free start for the
-finger): the agent then turns theta in steps of 360/32 deg, alternating sides, to the nearest
-direction that has one, and says so in the Decision's note.
+A primitive's geometry can still refuse an action (push-target with no free start for the
+finger): for a primitive with a "theta", the agent then turns theta in steps of 360/32 deg,
+alternating sides, to the nearest direction that has one, and says so in the Decision's note.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -29,26 +37,45 @@ import torch
 from policies.agents.base import Decision, valid_primitives
 from policies.features import FeatureSpec, Observation
 from policies.networks import EDGE_SCALE
-from policies.primitives import action_spaces, push_obstacle, push_target
-from policies.push import Invalid, Push
+from policies.primitives import REGISTRY
+from policies.push import Push
 
 THETA_STEP = 2 * math.pi / 32
 UNCHANGED_TOL = 2e-3
 
 
-def resolve_push_target(obs, theta: float, d: float, spec, max_turns: int = 16):
-    """(push, theta_used, turns): the push-target push along theta, or along the nearest theta
-    +- k * THETA_STEP that has a free start; (Invalid, theta, -1) when none has."""
-    first = push_target(obs, theta, d, spec)
-    if isinstance(first, Push):
-        return first, theta, 0
+class PrimitiveNets(NamedTuple):
+    """The networks of one primitive in a bundle (names of ``nets`` entries)."""
+
+    latent: str  # the Standardizer of its visual state's latent
+    policy: str | None  # None for a primitive without parameters
+    q: str | None  # None without a high level
+
+
+def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16):
+    """(push, action_used, turns): the push of ``action``, or, when its geometry refuses it
+    and the primitive has a theta, of the nearest theta +- k * THETA_STEP that works;
+    (Invalid, action, -1) when none does."""
+    prim = REGISTRY[name]
+    first = prim.push(obs, tuple(action), spec)
+    names = prim.action_space(spec).names
+    if isinstance(first, Push) or "theta" not in names:
+        return first, tuple(action), 0 if isinstance(first, Push) else -1
+    i = names.index("theta")
     for k in range(1, max_turns + 1):
         for sgn in (1, -1):
-            th = math.remainder(theta + sgn * k * THETA_STEP, 2 * math.pi)
-            p = push_target(obs, th, d, spec)
+            a = list(action)
+            a[i] = math.remainder(action[i] + sgn * k * THETA_STEP, 2 * math.pi)
+            p = prim.push(obs, tuple(a), spec)
             if isinstance(p, Push):
-                return p, th, k
-    return first, theta, -1
+                return p, tuple(a), k
+    return first, tuple(action), -1
+
+
+def resolve_push_target(obs, theta: float, d: float, spec, max_turns: int = 16):
+    """(push, theta_used, turns) of a push-target along theta (see resolve_with_turns)."""
+    push, action, turns = resolve_with_turns(obs, "push_target", (theta, d), spec, max_turns)
+    return push, action[0], turns
 
 
 def actor_input(z_t: torch.Tensor, edge_distances) -> torch.Tensor:
@@ -58,16 +85,20 @@ def actor_input(z_t: torch.Tensor, edge_distances) -> torch.Tensor:
 
 
 class LearnedAgent:
-    """decide(obs) -> Decision. ``nets`` holds torch modules: encoder, std_push_target,
-    std_push_obstacle, actor, regressor, and q_push_target / q_push_obstacle (optional)."""
+    """decide(obs) -> Decision. ``nets`` holds torch modules by name (an encoder plus each
+    primitive's networks as ``primitives`` names them)."""
 
-    def __init__(self, spec: FeatureSpec, nets: dict, name: str = "tso", seed: int = 0,
-                 mask_unchanged_push_obstacle: bool = False):
+    def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
+                 seed: int = 0, mask_unchanged_push_obstacle: bool = False):
+        unknown = [p for p in primitives if p not in REGISTRY]
+        if unknown or not primitives:
+            raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
         self.spec = spec
         self.nets = {k: v.eval() for k, v in nets.items()}
+        self.primitives = dict(primitives)
         self.name = name
-        self.spaces = action_spaces(spec)
-        self.high_level = "q_push_target" in nets and "q_push_obstacle" in nets
+        self.spaces = {p: REGISTRY[p].action_space(spec) for p in primitives}
+        self.high_level = all(n.q is not None for n in primitives.values())
         self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
         self._last: tuple[str, np.ndarray] | None = None
 
@@ -85,45 +116,56 @@ class LearnedAgent:
         return d
 
     @torch.no_grad()
-    def latents(self, obs: Observation) -> dict[str, torch.Tensor]:
-        n = self.nets
-        V = np.stack([obs.V_push_target, obs.V_push_obstacle]).astype(np.float32)
-        z = n["encoder"](torch.from_numpy(V)[:, None])
-        return {"push_target": n["std_push_target"](z[:1]), "push_obstacle": n["std_push_obstacle"](z[1:])}
+    def latents(self, obs: Observation, names=None) -> dict[str, torch.Tensor]:
+        """The standardised latent of each primitive's visual state (1 x D), one encoder
+        call for all of them."""
+        names = list(self.primitives if names is None else names)
+        V = np.stack([REGISTRY[p].visual_state(obs) for p in names]).astype(np.float32)
+        z = self.nets["encoder"](torch.from_numpy(V)[:, None])
+        return {p: self.nets[self.primitives[p].latent](z[i:i + 1]) for i, p in enumerate(names)}
+
+    def _act(self, p: str, z: torch.Tensor, edges: torch.Tensor) -> tuple[tuple, torch.Tensor]:
+        """(action in the primitive's units, the unit action its Q-network sees)."""
+        name = self.primitives[p].policy
+        space = self.spaces[p]
+        if name is None:
+            return (), torch.zeros(1, 0)
+        head = self.nets[name]
+        out = head.policy_action(z, edges)
+        if head.outputs_unit:
+            return tuple(float(v) for v in space.from_unit(out[0].numpy())), out
+        action = tuple(float(v) for v in out[0])
+        return action, torch.tensor(space.to_unit(action)[None, :], dtype=torch.float32)
 
     @torch.no_grad()
     def _decide(self, obs: Observation) -> Decision:
         spec, n = self.spec, self.nets
         valid = valid_primitives(obs, spec)
-        valid["slide"] = False  # not trained here (Env-1/2 bundles)
+        for p in valid:
+            valid[p] = valid[p] and p in self.primitives  # never offer what the bundle lacks
         masked = ""
-        if valid["push_obstacle"] and self._unchanged_after_push_obstacle(obs):
+        if valid.get("push_obstacle") and self._unchanged_after_push_obstacle(obs):
             valid["push_obstacle"] = False
             masked = "; push-obstacle masked (the last one changed nothing)"
-        z = self.latents(obs)
-        u_t = n["actor"](actor_input(z["push_target"], obs.edge_distances))
-        theta_t, d_t = (float(v) for v in self.spaces["push_target"].from_unit(u_t[0].numpy()))
+        candidates = [p for p in self.primitives if valid[p]] or [next(iter(self.primitives))]
+        z = self.latents(obs)  # every primitive's, in one batch: the same numbers whatever is valid
+        edges = torch.as_tensor(np.asarray(obs.edge_distances, dtype=np.float32)).reshape(1, 4)
+        actions: dict[str, tuple] = {}
+        units: dict[str, torch.Tensor] = {}
+        for p in candidates:
+            actions[p], units[p] = self._act(p, z[p], edges)
         scores: dict[str, float] = {}
-        theta_o = None
-        if valid["push_obstacle"] and "regressor" in n:
-            theta_o = float(n["regressor"].angle(z["push_obstacle"])[0])
-        else:
-            valid["push_obstacle"] = False
-        chosen = "push_target"
+        chosen = candidates[0]
         if self.high_level:
-            scores["push_target"] = float(n["q_push_target"](z["push_target"], u_t)[0])
-            if valid["push_obstacle"]:
-                a_o = torch.tensor([[theta_o / math.pi]], dtype=torch.float32)
-                scores["push_obstacle"] = float(n["q_push_obstacle"](z["push_obstacle"], a_o)[0])
-                if scores["push_obstacle"] > scores["push_target"]:
-                    chosen = "push_obstacle"
-        if chosen == "push_obstacle":
-            return Decision("push_obstacle", (theta_o,), push_obstacle(obs, theta_o, spec), scores, valid,
-                            "high level: push-obstacle")
-        push, th, turns = resolve_push_target(obs, theta_t, d_t, spec)
-        note = ("high level: push-target" if self.high_level else "push-target only") + masked
+            for p in candidates:
+                scores[p] = float(n[self.primitives[p].q](z[p], units[p])[0])
+            chosen = max(scores, key=scores.get)
+        action = actions[chosen]
+        push, used, turns = resolve_with_turns(obs, chosen, action, spec)
+        note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked
         if turns > 0:
-            note += f"; theta turned {math.degrees(th - theta_t):+.0f} deg to a free start"
-        elif turns < 0:
-            note += "; no free start in any direction"
-        return Decision("push_target", (th, d_t), push, scores, valid, note)
+            i = self.spaces[chosen].names.index("theta")
+            note += f"; theta turned {math.degrees(used[i] - action[i]):+.0f} deg to a free start"
+        elif turns < 0 and not isinstance(push, Push):
+            note += "; no valid action in any direction"
+        return Decision(chosen, used, push, scores, valid, note)

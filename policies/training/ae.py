@@ -92,7 +92,7 @@ def encode(encoder, V: np.ndarray, batch: int = 256) -> np.ndarray:
 
 
 def stage(ctx, epochs: int) -> Path:
-    from policies.training.pipeline import log
+    from policies.training.context import log
 
     d = ctx.dir("ae")
     final = d / "ae_final.pt"

@@ -1,11 +1,12 @@
 """The singulation episode on the twin in fingertip mode, as training sees it.
 
-One step: a Push (or an Invalid) goes to the FingertipPusher; the ground truth decides the
-reward (REFERENCE.md "Learning"): +1 singulated, -1 target fell or finger collision at the push
-start, -0.1 if the push made the clutter around the target sparser, -0.25 otherwise. An episode
-ends on success, on a failure, or after ``max_steps`` (a time limit: not terminal for
-bootstrapping). A target the sensor no longer sees (covered, flipped) ends the episode as a
-failure.
+One step: a Push (or an Invalid, which moves nothing) goes through the same check as the
+app's fingertip mode (``policies.push.push_problems``: inside the workspace box, not below the
+table) to the FingertipPusher; the episode's end is ``policies.outcome.episode_outcome``, the
+rule the app uses, judged by ground truth. The reward (REFERENCE.md "Learning"): +1
+singulated, -1 for any failure (fell, lost, collision at the push start, refused), -0.1 if the
+push made the clutter around the target sparser, -0.25 otherwise. An episode ends on success,
+on a failure, or after ``max_steps`` (a time limit: not terminal for bootstrapping).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ import numpy as np
 from hardware.sim.fingertip import FingertipPusher
 from policies.full_state import clutter_measure, full_state_from_twin
 from policies.mask import TargetNotVisible
-from policies.push import Push
+from policies.outcome import StepFacts, episode_outcome
+from policies.push import Push, push_problems
 from policies.twin_sensing import TwinTopViewSensor
 
 R_SINGULATED = 1.0
@@ -25,6 +27,20 @@ R_FAIL = -1.0
 R_SPARSER = -0.1
 R_OTHER = -0.25
 SPARSER_TOL = 1e-3  # m of clutter measure
+
+
+@dataclass(frozen=True, kw_only=True)
+class EpisodeSettings:
+    """What a training episode is built with (from the config's [episode], [motion], [sim]
+    and [safety], in tso_app.commands.train)."""
+
+    env: str
+    max_steps: int
+    settle_time: float
+    push_speed: float
+    force_limit: float
+    workspace_min: tuple[float, float, float]
+    workspace_max: tuple[float, float, float]
 
 
 @dataclass
@@ -38,15 +54,15 @@ class StepResult:
 
 
 class SingulationEnv:
-    def __init__(self, twin, spec, env: str = "env1", max_steps: int = 15, settle_time: float = 0.5,
-                 push_speed: float = 0.1, force_limit: float = 12.0):
+    def __init__(self, twin, spec, settings: EpisodeSettings):
         self.twin = twin
         self.spec = spec
-        self.env = env
-        self.max_steps = max_steps
+        self.settings = settings
+        self.env = settings.env
+        self.max_steps = settings.max_steps
         self.sensor = TwinTopViewSensor(twin, spec)
-        self.pusher = FingertipPusher(twin, push_speed=push_speed, settle_time=settle_time,
-                                      force_limit=force_limit)
+        self.pusher = FingertipPusher(twin, push_speed=settings.push_speed, settle_time=settings.settle_time,
+                                      force_limit=settings.force_limit)
         self.steps = 0
         self._clutter = 0.0
 
@@ -63,29 +79,41 @@ class SingulationEnv:
 
     def step(self, push) -> StepResult:
         self.steps += 1
-        timeout = self.steps >= self.max_steps
-        info: dict = {"singulated": False, "fell": False, "collision": False, "invalid": False}
+        info: dict = {"singulated": False, "fell": False, "collision": False, "invalid": False, "refused": "",
+                      "hidden": False, "outcome": None}
+        collision, refused = False, ""
         if isinstance(push, Push):
-            res = self.pusher.execute(push.segments)
-            if res.start_collision:
-                info["collision"] = True
-                return StepResult(None, None, R_FAIL, True, True, info)
+            problems = push_problems(push, self.settings.workspace_min, self.settings.workspace_max,
+                                     self.spec.fingertip_radius)
+            if problems:
+                refused = "; ".join(problems)
+            else:
+                collision = self.pusher.execute(push.segments).start_collision
         else:  # an Invalid: nothing moves
             info["invalid"] = True
         gt = self.twin.ground_truth(self.spec.d_sing)
-        if gt.target_fell:
-            info["fell"] = True
-            return StepResult(None, None, R_FAIL, True, True, info)
-        try:
-            obs = self.sensor.observe()
-        except TargetNotVisible:
-            info["hidden"] = True
+        obs = None
+        if not (collision or refused or gt.target_fell):
+            try:
+                obs = self.sensor.observe()
+            except TargetNotVisible:
+                pass
+        facts = StepFacts(actions=self.steps, max_steps=self.max_steps, start_collision=collision, refused=refused,
+                          target_visible=obs is not None, fell=gt.target_fell,
+                          singulated_ground_truth=gt.singulated)
+        end = episode_outcome(facts, "ground_truth")
+        info["outcome"] = end.outcome if end else None
+        info["collision"] = collision
+        info["refused"] = refused
+        info["fell"] = end is not None and end.outcome == "fell"
+        info["hidden"] = end is not None and end.outcome == "lost"
+        if end is not None and end.outcome == "singulated":
+            info["singulated"] = True
+            return StepResult(obs, full_state_from_twin(self.twin, self.spec), R_SINGULATED, True, True, info)
+        if end is not None and end.outcome != "timeout":
             return StepResult(None, None, R_FAIL, True, True, info)
         fs = full_state_from_twin(self.twin, self.spec)
-        if gt.singulated:
-            info["singulated"] = True
-            return StepResult(obs, fs, R_SINGULATED, True, True, info)
         clutter = clutter_measure(gt.obstacle_distances)
         reward = R_SPARSER if clutter < self._clutter - SPARSER_TOL else R_OTHER
         self._clutter = clutter
-        return StepResult(obs, fs, reward, timeout, False, info)
+        return StepResult(obs, fs, reward, end is not None, False, info)

@@ -12,11 +12,12 @@ from policies.training.checkpoint import load_checkpoint
 def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
                      dtype: str = "float16", agent_options: dict | None = None) -> Path:
     from policies.training.high_level import load_primitives
-    from policies.training.pipeline import log
+    from policies.training.context import log
 
     prims = load_primitives(ctx, symmetric=symmetric)
-    nets = {"encoder": prims.enc, "std_push_target": prims.std_t, "std_push_obstacle": prims.std_o,
-            "actor": prims.actor, "regressor": prims.reg}
+    nets = {"encoder": prims.enc, "std_push_target": prims.std_t, "actor": prims.actor}
+    if not push_target_only:
+        nets |= {"std_push_obstacle": prims.std_o, "regressor": prims.reg}
     from policies.training.data import load_shards, shard_paths
 
     shards = shard_paths(ctx.dir("data"))
@@ -40,7 +41,13 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages}
     name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
-    save_bundle(bundle, nets, ctx.spec, name=name, kind=kind, training=training, dtype=dtype,
+    primitives = {
+        "push_target": {"latent": "std_push_target", "policy": "actor",
+                        "q": None if push_target_only else "q_push_target"},
+    }
+    if not push_target_only:
+        primitives["push_obstacle"] = {"latent": "std_push_obstacle", "policy": "regressor", "q": "q_push_obstacle"}
+    save_bundle(bundle, nets, ctx.spec, name=name, primitives=primitives, kind=kind, training=training, dtype=dtype,
                 agent_options=agent_options)
     log(f"export: {kind} bundle -> {bundle}")
     return Path(bundle)

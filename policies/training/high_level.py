@@ -153,7 +153,7 @@ def load_primitives(ctx, symmetric: bool = False) -> FrozenPrimitives:
 
 
 def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
-    from policies.training.pipeline import log
+    from policies.training.context import log
 
     d = ctx.dir("high_level")
     final = d / "final.pt"

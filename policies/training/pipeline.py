@@ -1,60 +1,27 @@
 """The training stages in order, each in its own folder under the work directory.
 
-``Context`` carries what every stage needs (the FeatureSpec, the Twin, episode settings, the
-work folder, the seed). Scene seeds of training never overlap the evaluation seeds (0, 1, ...):
-stage k of training seed s uses scene seeds from ``1_000_000 * (1 + s) + 100_000 * k``.
+What every stage needs (the FeatureSpec, the twin, episode settings, the work folder, the
+seed) is the ``Context`` of ``policies.training.context``; the stages import that module,
+never this one, so the arrows point one way: pipeline -> stages -> context.
 """
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
-from policies.training.env import SingulationEnv
+from policies.training.context import (
+    AE_EPOCHS,
+    DATA_EPISODES,
+    DATA_STEPS_PER_EPISODE,
+    HIGH_LEVEL_EPISODES,
+    PUSH_OBSTACLE_EPOCHS,
+    PUSH_TARGET_EPISODES,
+    Context,
+    log,
+)
 
-# Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage).
-DATA_EPISODES = 600
-DATA_STEPS_PER_EPISODE = 6
-AE_EPOCHS = 12
-PUSH_TARGET_EPISODES = 3000
-PUSH_OBSTACLE_EPOCHS = 40
-HIGH_LEVEL_EPISODES = 1000
-
-SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3}
-
-
-def log(msg: str) -> None:
-    print(msg, flush=True)
-
-
-@dataclass
-class Context:
-    spec: object
-    twin: object
-    env: str = "env1"
-    work: Path = Path("train_work")
-    seed: int = 0
-    resume: bool = False
-    max_steps: int = 15
-    settle_time: float = 0.5
-    push_speed: float = 0.1
-    force_limit: float = 12.0
-    log_every: int = 50
-    max_seconds: float | None = None  # RL stages stop after the episode that passes this
-
-    def scene_seed_base(self, stage: str) -> int:
-        return 1_000_000 * (1 + self.seed) + 100_000 * SEED_OFFSETS[stage]
-
-    def make_env(self) -> SingulationEnv:
-        return SingulationEnv(self.twin, self.spec, self.env, self.max_steps, self.settle_time,
-                              self.push_speed, self.force_limit)
-
-    def dir(self, stage: str) -> Path:
-        d = Path(self.work) / stage
-        d.mkdir(parents=True, exist_ok=True)
-        return d
-
+__all__ = ["Context", "log", "run_stage", "run_all", "export", "evaluate_bundle", "evaluate_agent"]
 
 def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
     from policies.training.data import collect

@@ -67,7 +67,7 @@ def angular_error_deg(reg: ObstacleRegressor, z: torch.Tensor, th: torch.Tensor)
 def stage(ctx, epochs: int, n_rot: int = 8) -> Path:
     from policies.training.ae import encode, load_ae
     from policies.training.data import dequantize_V, load_shards, shard_paths
-    from policies.training.pipeline import log
+    from policies.training.context import log
 
     d = ctx.dir("push_obstacle")
     final = d / "final.pt"

@@ -144,7 +144,7 @@ def preload(replay: Replay, data: dict, zt_std: np.ndarray, symmetric: bool) -> 
 def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | None = None) -> Path:
     from policies.training.ae import load_ae
     from policies.training.data import load_shards, shard_paths
-    from policies.training.pipeline import log
+    from policies.training.context import log
 
     name = "push_target_sym" if symmetric else "push_target"
     d = ctx.dir(name)

@@ -37,6 +37,23 @@ positive = whole_number(1)
 seed = whole_number(0)
 
 
+def number(low: float, high: float, *, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] ((low, high] with low_open)."""
+    import math
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value) or value < low or value > high or (low_open and value == low):
+            lo = "(" if low_open else "["
+            raise argparse.ArgumentTypeError(f"{value} must be in {lo}{low:g}, {high:g}]")
+        return value
+
+    return parse
+
+
 def not_built(command: str, detail: str = "") -> int:
     """The answer of a command whose implementation has not landed yet (exit 2)."""
     extra = f"; {detail}" if detail else ""

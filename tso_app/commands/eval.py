@@ -23,7 +23,8 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common(parser)
     parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip", help="twin mode (default fingertip)")
-    parser.add_argument("--workers", type=positive, default=None, help="parallel worker processes (default: all cores)")
+    parser.add_argument("--workers", type=positive, default=None,
+                        help="parallel worker processes (default and most: this machine's cores)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="also write episodes.jsonl (one line per episode) and row.json into DIR (must be new or empty)")
 
@@ -35,7 +36,10 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     env = args.env or cfg.episode.env
     episodes = args.episodes or 100
-    workers = min(args.workers or os.cpu_count() or 1, episodes)
+    cores = available_cores()
+    if args.workers and args.workers > cores:
+        print(f"tso-app eval: --workers {args.workers} capped at this machine's {cores} cores", file=sys.stderr)
+    workers = min(args.workers or cores, cores, episodes)
     out_dir = claim_out_dir(args.out) if args.out else None
     job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps)
     progress = Progress(episodes, enabled=True)
@@ -60,6 +64,14 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         keys = ("env", "policy", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
         print(json.dumps({k: r[k] for k in keys}))
     return 0
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity, else the machine's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 def _episode_line(e: dict) -> dict:

@@ -11,7 +11,7 @@ import argparse
 import json
 import os
 import sys
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
@@ -42,23 +42,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
                         help="twin mode (default: arm for run; fingertip is the paper's floating finger)")
     parser.add_argument("--fault", choices=sorted(FAULT_DRILLS), default=None,
-                        help="twin only: rehearse a fault (the run must end in the safe state, exit 3)")
+                        help="arm-mode twin only: rehearse a fault (the run must end in the safe state: "
+                        + "; ".join(f"{k}: {d.ends}" for k, d in FAULT_DRILLS.items()) + ")")
 
 
-# Fault drills on the twin: (camera faults, robot faults, planner table offset in metres).
+class FaultDrill(NamedTuple):
+    """A fault rehearsed on the twin: what is injected, and what it needs to be injectable
+    (the arm-mode twin's camera / robot / planner; a motion, i.e. not --dry-run)."""
+
+    camera_faults: dict
+    robot_faults: dict
+    planner_offset: float  # m: the table the planner believes in, moved along x
+    needs_motion: bool
+    ends: str  # what a person sees: the exit code and why
+
+
 FAULT_DRILLS = {
-    "camera_timeout": ({"timeout_after": 1}, {}, 0.0),
-    "depth_holes": ({"hole_fraction": 0.8}, {}, 0.0),
-    "target_hidden": ({"hide_target": True}, {}, 0.0),
-    "ik_refusal": ({}, {}, 1.5),  # a calibration 1.5 m off puts every push out of reach
-    "protective_stop": ({}, {"protective_stop_after": 0}, 0.0),
-    "disconnect": ({}, {"disconnect_after": 0}, 0.0),
+    "camera_timeout": FaultDrill({"timeout_after": 1}, {}, 0.0, False, "exit 3: no frame from the camera"),
+    "depth_holes": FaultDrill({"hole_fraction": 0.8}, {}, 0.0, False, "exit 3: the depth image is mostly missing"),
+    "target_hidden": FaultDrill({"hide_target": True}, {}, 0.0, False, "exit 4: the target is not visible"),
+    # A calibration 1.5 m off puts every push out of reach.
+    "ik_refusal": FaultDrill({}, {}, 1.5, False, "exit 4: the plan is refused"),
+    "protective_stop": FaultDrill({}, {"protective_stop_after": 0}, 0.0, True, "exit 3: protective stop"),
+    "disconnect": FaultDrill({}, {"disconnect_after": 0}, 0.0, True, "exit 3: the robot connection is lost"),
 }
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.app import App, RunOptions
     from tso_app.agent_setup import make_agent
+    from tso_app.app import App, RunOptions
     from tso_app.record import RunRecord, claim_out_dir, new_run_dir
     from tso_app.session import build_session
 
@@ -69,34 +81,46 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     env = args.env or cfg.episode.env
     episodes = args.episodes or 1
     fake = args.fake or args.robot is None and cfg.robot.driver == "twin"
-    if args.fault and not fake:
-        raise BadInput("fault drills run on the twin only; add --fake", field="--fault")
-    cam_f, rob_f, offset = FAULT_DRILLS.get(args.fault, ({}, {}, 0.0))
-    session = build_session(cfg, fake=fake, mode=args.mode or "arm", env=env, camera_faults=cam_f, robot_faults=rob_f,
-                            planner_offset=offset, robot=args.robot)
-    agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
-    path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
-    record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
-    record.write_text("config.toml", cfg.to_toml())
-    record.write_json("calibration.json", session.calibration_record())
-    record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
-                                   "episodes": episodes, "seed": args.seed, "mode": session.mode,
-                                   "dry_run": args.dry_run, "fault_drill": args.fault})
-    out = sys.stderr if args.json else sys.stdout
-    print(f"tso-app run: {episodes} episode(s) of {env} on the {'twin (' + session.mode + ' mode)' if fake else 'real cell'}, "
-          f"agent {agent_desc}", file=out)
-    opts = RunOptions(episodes=episodes, seed=args.seed, env=env, max_steps=cfg.episode.max_steps,
-                      dry_run=args.dry_run, confirm=args.confirm, success="visual")
-    app = App(session, agent, opts, record, out=out)
-    if episodes > 1:
-        from tso_app.console import Progress
-
-        progress = Progress(episodes)
-        app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
-    if args.viewer:
-        _attach_viewer(app, session)
+    mode = args.mode or "arm"
+    drill = FAULT_DRILLS.get(args.fault) if args.fault else None
+    if drill is not None:
+        if not fake:
+            raise BadInput("fault drills run on the twin only; add --fake", field="--fault")
+        if mode != "arm":
+            raise BadInput(f"{args.fault} cannot be injected in fingertip mode (no arm, camera or planner); "
+                           "drills run in arm mode (--mode arm)", field="--fault")
+        if drill.needs_motion and args.dry_run:
+            raise BadInput(f"{args.fault} happens during a motion, and --dry-run never moves", field="--fault")
+    if args.viewer and not fake:
+        raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
+    session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
+                            robot_faults=drill.robot_faults if drill else None,
+                            planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot)
     try:
-        result = app.run()
+        agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
+        path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
+        record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
+        record.write_text("config.toml", cfg.to_toml())
+        record.write_json("calibration.json", session.calibration_record())
+        record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
+                                       "episodes": episodes, "seed": args.seed, "mode": session.mode,
+                                       "drivers": session.description, "dry_run": args.dry_run,
+                                       "fault_drill": args.fault})
+        out = sys.stderr if args.json else sys.stdout
+        where = f"the twin ({session.mode} mode)" if fake else f"the real cell ({session.description})"
+        print(f"tso-app run: {episodes} episode(s) of {env} on {where}, agent {agent_desc}", file=out)
+        opts = RunOptions(episodes=episodes, seed=args.seed, env=env, max_steps=cfg.episode.max_steps,
+                          dry_run=args.dry_run, confirm=args.confirm, success="visual")
+        app = App(session, agent, opts, record, out=out)
+        if episodes > 1:
+            from tso_app.console import Progress
+
+            progress = Progress(episodes)
+            app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
+        if args.viewer:
+            _attach_viewer(app, session)
+        with stop_signals():
+            result = app.run()
     finally:
         session.close()
     s = result.summary()
@@ -107,9 +131,33 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"tso-app run: {result.fault}", file=sys.stderr)
     print(f"tso-app run: record in {record.path}", file=out)
     if args.json:
-        keys = ("episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir")
+        keys = ("episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir", "status")
         print(json.dumps({k: s[k] for k in keys}))
     return result.exit_code
+
+
+class stop_signals:
+    """SIGTERM and SIGHUP stop a run the way Ctrl-C does (tso_app.errors.Interrupted): the
+    state machine brings the robot to the safe state and flushes the record, then the run
+    exits 143 / 129. The previous handlers come back afterwards."""
+
+    def __enter__(self):
+        import signal
+
+        from tso_app.errors import raise_interrupted
+
+        self.saved = {}
+        for name in ("SIGTERM", "SIGHUP"):
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                self.saved[sig] = signal.signal(sig, raise_interrupted)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for sig, handler in self.saved.items():
+            signal.signal(sig, handler)
 
 
 def _attach_viewer(app, session) -> None:
@@ -119,8 +167,10 @@ def _attach_viewer(app, session) -> None:
 
     state = {"viewer": None, "model": None}
 
-    def sync():
-        w = session.twin.world
+    def sync(_state, _event):
+        w = session.twin.world if session.twin is not None and session.twin.scene is not None else None
+        if w is None:
+            return
         if state["model"] is not w.model:
             if state["viewer"] is not None:
                 state["viewer"].close()
@@ -128,16 +178,4 @@ def _attach_viewer(app, session) -> None:
             state["model"] = w.model
         state["viewer"].sync()
 
-    orig_execute = app.execute
-    orig_observe = app.observe
-
-    def execute():
-        ev = orig_execute()
-        sync()
-        return ev
-
-    def observe():
-        sync()
-        return orig_observe()
-
-    app.execute, app.observe = execute, observe
+    app.on_state = sync

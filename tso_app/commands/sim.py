@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tso_app.commands import seed
-from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -29,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DIR",
         default=None,
         help="folder to write scene.json and its files into (default: out/scene-ENV-seedSEED); "
-        "must not already hold a scene.json",
+        "must be new or empty (an export is never overwritten)",
     )
     parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
                         help="twin mode (default: [sim] mode); arm renders the wrist camera at the home pose, "
@@ -41,22 +40,16 @@ def out_dir_for(args: argparse.Namespace, env: str) -> Path:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    env = args.env or cfg.episode.env
-    out = out_dir_for(args, env)
-    if out.exists() and not out.is_dir():
-        raise BadInput("exists and is not a folder", field=f"--out {out}")
-    if (out / "scene.json").exists():
-        raise BadInput(
-            "already holds a scene.json; choose another --out or move it away (never overwritten)",
-            field=f"--out {out}",
-        )
     import time
 
     from hardware.sim.export import export_scene
     from tso_app.cell import make_twin, twin_camera_settings
+    from tso_app.record import claim_out_dir
 
+    env = args.env or cfg.episode.env
+    out = claim_out_dir(out_dir_for(args, env))
     mode = args.mode or cfg.sim.mode
-    twin = make_twin(cfg, mode)
+    twin = make_twin(cfg, mode, env)
     t0 = time.perf_counter()
     twin.new_scene(env, args.seed)
     gen_ms = (time.perf_counter() - t0) * 1e3

@@ -35,6 +35,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tso_app.commands import number, positive, seed
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -45,11 +46,12 @@ STAGES = ("data", "ae", "push-target", "push-obstacle", "high-level", "export", 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("stage", choices=STAGES, help="what to train")
-    parser.add_argument("--episodes", type=int, default=None, metavar="N", help="episodes (or epochs) of the stage")
+    parser.add_argument("--episodes", type=positive, default=None, metavar="N", help="episodes (or epochs) of the stage")
     parser.add_argument("--out", default="train_work", metavar="DIR", help="work folder (checkpoints, logs, data)")
     parser.add_argument("--resume", action="store_true", help="continue from the stage's last checkpoint")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (scene seeds do not overlap eval seeds)")
-    parser.add_argument("--env", default=None, help="scene generator (default: the config's episode.env)")
+    parser.add_argument("--seed", type=seed, default=0, help="training seed (scene seeds do not overlap eval seeds)")
+    parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None,
+                        help="scene generator (default: the config's episode.env)")
     parser.add_argument("--symmetric", action="store_true", help="push-target: critic on the latent (ablation)")
     parser.add_argument("--push-target-only", action="store_true", help="export: no high level (ablation bundle)")
     parser.add_argument("--bundle", default=None, metavar="DIR", help="export: bundle folder "
@@ -57,44 +59,48 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default=None, metavar="DIR", help="evaluate: bundle folder")
     parser.add_argument("--baseline", default=None, metavar="NAME", help="evaluate: a baseline agent instead")
     parser.add_argument("--record", action="store_true", help="evaluate: write the result into the bundle's manifest")
-    parser.add_argument("--log-every", type=int, default=50, metavar="N", help="print a line every N episodes")
-    parser.add_argument("--max-minutes", type=float, default=None, metavar="M",
+    parser.add_argument("--log-every", type=positive, default=50, metavar="N", help="print a line every N episodes")
+    parser.add_argument("--max-minutes", type=number(0.0, 1e6, low_open=True), default=None, metavar="M",
                         help="RL stages: stop (checkpointed, finalised) after the episode that passes M minutes")
-    parser.add_argument("--gamma", type=float, default=0.99, help="high-level: discount (paper 0.99)")
-    parser.add_argument("--tau", type=float, default=0.005, help="high-level: soft target update rate")
+    parser.add_argument("--gamma", type=number(0.0, 1.0), default=0.99, help="high-level: discount (paper 0.99)")
+    parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.005,
+                        help="high-level: soft target update rate")
     parser.add_argument("--double-dqn", action="store_true", help="high-level: Double-DQN bootstrap target")
     parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
                         help="export / all: the agent masks a push-obstacle right after one that changed nothing")
-    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
 
 
 def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     import torch
 
     from policies.training import pipeline
-    from tso_app.cell import feature_spec, make_twin
+    from tso_app.cell import episode_settings, feature_spec, make_twin
 
-    torch.set_num_threads(max(1, args.threads))
+    torch.set_num_threads(args.threads)
     env = args.env or cfg.episode.env
-    if env not in ("env1", "env2", "env3"):
-        raise BadInput(f"unknown env {env!r}; choose env1, env2 or env3", field="--env")
-    if args.episodes is not None and args.episodes < 1:
-        raise BadInput("must be >= 1", field="--episodes", value=args.episodes)
-    spec = feature_spec(cfg, env)
-    twin = make_twin(cfg, "fingertip")
-    ctx = pipeline.Context(
-        spec=spec, twin=twin, env=env, work=Path(args.out), seed=args.seed, resume=args.resume,
-        max_steps=cfg.episode.max_steps, settle_time=cfg.sim.settle_time,
-        push_speed=cfg.motion.push_speed, force_limit=cfg.safety.contact_force_limit,
-        log_every=args.log_every,
-        max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
-    )
+    work = Path(args.out)
+    if work.exists() and not work.is_dir():
+        raise BadInput("exists and is not a folder", field=f"--out {work}")
+    if args.stage == "export" or args.resume:
+        if not work.is_dir() or not any(work.iterdir()):
+            what = "export" if args.stage == "export" else "--resume"
+            raise BadInput(f"{what} needs a work folder with trained stages, and this one is empty or missing "
+                           "(train first, e.g. tso-app train all)", field=f"--out {work}")
+    spec = feature_spec(cfg)
+    twin = make_twin(cfg, "fingertip", env)
+    ctx = pipeline.Context(spec=spec, twin=twin, episode=episode_settings(cfg, env), work=work, seed=args.seed,
+                           resume=args.resume, log_every=args.log_every,
+                           max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
     stage = args.stage.replace("-", "_")
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
-        pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric,
-                        agent_options=options)
+        try:
+            pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric,
+                            agent_options=options)
+        except FileNotFoundError as e:
+            raise BadInput(f"export: {e}", field=f"--out {work}") from None
         return 0
     if stage == "evaluate" and args.baseline:
         from policies.agents import BASELINES

@@ -1,0 +1,50 @@
+"""Push-obstacle (paper, Section III-C1): from above the target centre (height target top +
+finger_margin) a fixed distance push_obstacle_distance + b along theta. Valid only when an
+obstacle taller than that height lies in the disc (V_push_obstacle has enough pixels > 0.75).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from policies.primitives.base import ActionSpace, Primitive, check_theta, segment, unit
+from policies.push import Invalid, Push
+
+NAME = "push_obstacle"
+
+
+def action_space(spec) -> ActionSpace:
+    """theta in [-pi, pi)."""
+    return ActionSpace(("theta",), ("rad",), np.array([-math.pi]), np.array([math.pi]))
+
+
+def push_obstacle_valid(obs, spec=None) -> bool:
+    """An obstacle taller than the push height lies in the push disc (enough pooled V pixels
+    above 0.75, i.e. fully obstacle). ``spec`` defaults to ``obs.spec``."""
+    spec = obs.spec if spec is None else spec
+    return int(np.count_nonzero(obs.V_push_obstacle > 0.75)) >= spec.push_obstacle_min_pixels
+
+
+def validity(obs, spec) -> tuple[bool, str]:
+    if push_obstacle_valid(obs, spec):
+        return True, ""
+    return False, (f"no obstacle taller than {obs.target_height + spec.finger_margin:.3f} m within "
+                   f"{obs.push_obstacle_radius:.3f} m of the target")
+
+
+def push_obstacle(obs, theta: float, spec) -> Push | Invalid:
+    """Push from above the target centre, push_obstacle_distance + b along theta."""
+    theta = check_theta(theta)
+    ok, reason = validity(obs, spec)
+    if not ok:
+        return Invalid(NAME, reason)
+    z = obs.target_height + spec.finger_margin
+    p1 = obs.target_xy
+    p2 = p1 + obs.push_obstacle_radius * unit(theta)
+    return Push(NAME, (theta,), (segment([p1, p2], z),))
+
+
+PRIMITIVE = Primitive(NAME, ("theta",), action_space, validity, lambda obs: obs.V_push_obstacle,
+                      lambda obs, action, spec: push_obstacle(obs, action[0], spec))

@@ -1,0 +1,64 @@
+"""Slide (paper, Section IV-C), with walls only: when the target is within wall_near_distance
+of a wall, the finger on top of the target drags it slide_distance toward the table centre,
+lifts, and pushes it slide_push_distance further toward the centre from behind. It has no
+parameters; its networks see the push-target visual state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from policies.primitives.base import ActionSpace, Primitive, segment
+from policies.push import Invalid, Push
+
+NAME = "slide"
+
+
+def action_space(spec) -> ActionSpace:
+    """No parameters."""
+    return ActionSpace((), (), np.zeros(0), np.zeros(0))
+
+
+def slide_valid(obs, spec=None) -> tuple[bool, str]:
+    """(valid, reason): the cell has walls and the target's hull is within wall_near_distance
+    of one. ``spec`` defaults to ``obs.spec``."""
+    spec = obs.spec if spec is None else spec
+    if not obs.walls:
+        return False, "slide needs walls ([table] walls = true)"
+    gap = float(np.min(obs.edge_gaps))
+    if gap >= spec.wall_near_distance:
+        return False, f"target is {gap:.3f} m from the nearest wall; slide needs < {spec.wall_near_distance} m"
+    return True, ""
+
+
+def slide(obs, spec) -> Push | Invalid:
+    """Slide the target away from the wall toward the table centre, then push it on.
+
+    Segment 1: the fingertip resting on the target top and pressed slide_press_depth into it
+    (fingertip centre at target top + fingertip_radius - slide_press_depth, so friction drags
+    the target), from the target centre slide_distance toward the table centre. Segment 2
+    (after a lift): from behind the slid target (its extent along the direction + fingertip
+    radius + clearance) to slide_push_distance past its centre, at push-target height.
+    """
+    ok, reason = slide_valid(obs, spec)
+    if not ok:
+        return Invalid("slide", reason)
+    c = np.asarray(obs.target_xy, dtype=float)
+    norm = float(np.linalg.norm(c))
+    if norm > 1e-6:
+        u = -c / norm
+    else:  # at the centre: away from the nearest wall
+        k = int(np.argmin(obs.edge_gaps))
+        u = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]][k])
+    z_top = obs.target_height + spec.fingertip_radius - spec.slide_press_depth
+    seg1 = segment([c, c + spec.slide_distance * u], z_top)
+    c2 = c + spec.slide_distance * u
+    back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
+    start = c2 - (back + spec.fingertip_radius + spec.finger_clearance) * u
+    z_push = max(0.5 * obs.target_height, spec.fingertip_radius)
+    seg2 = segment([start, c2 + spec.slide_push_distance * u], z_push)
+    return Push("slide", (), (seg1, seg2))
+
+
+PRIMITIVE = Primitive(NAME, (), action_space, slide_valid, lambda obs: obs.V_push_target,
+                      lambda obs, action, spec: slide(obs, spec))

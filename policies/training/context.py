@@ -1,0 +1,64 @@
+"""What every training stage needs, and the stages' log line.
+
+``Context`` carries the FeatureSpec, the twin, the episode settings, the work folder and the
+seed. Scene seeds of training never overlap the evaluation seeds (0, 1, ...): stage k of
+training seed s uses scene seeds from ``1_000_000 * (1 + s) + 100_000 * k``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from policies.training.env import EpisodeSettings, SingulationEnv
+
+# Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage).
+DATA_EPISODES = 600
+DATA_STEPS_PER_EPISODE = 6
+AE_EPOCHS = 12
+PUSH_TARGET_EPISODES = 3000
+PUSH_OBSTACLE_EPOCHS = 40
+HIGH_LEVEL_EPISODES = 1000
+
+SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3}
+
+
+def log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+@dataclass(kw_only=True)
+class Context:
+    spec: object  # policies.features.FeatureSpec
+    twin: object  # hardware.sim.twin.Twin in fingertip mode
+    episode: EpisodeSettings
+    work: Path
+    seed: int
+    resume: bool = False
+    log_every: int = 50
+    max_seconds: float | None = None  # RL stages stop after the episode that passes this
+
+    @property
+    def env(self) -> str:
+        return self.episode.env
+
+    @property
+    def max_steps(self) -> int:
+        return self.episode.max_steps
+
+    @property
+    def settle_time(self) -> float:
+        return self.episode.settle_time
+
+    def scene_seed_base(self, stage: str) -> int:
+        return 1_000_000 * (1 + self.seed) + 100_000 * SEED_OFFSETS[stage]
+
+    def make_env(self) -> SingulationEnv:
+        return SingulationEnv(self.twin, self.spec, self.episode)
+
+    def dir(self, stage: str) -> Path:
+        d = Path(self.work) / stage
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
+

@@ -1,0 +1,62 @@
+"""Where the next scene comes from: the twin's seeded generators, or a person at the real
+table. The App asks its session for the next episode's scene; the session asks its
+``ScenarioSource``, so the same state machine runs evaluations and real-cell sessions.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable, Protocol
+
+
+class ScenarioSource(Protocol):
+    def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
+        """Set up the next episode's scene; returns what the run record keeps about it."""
+
+    def ground_truth(self, d_sing: float):
+        """hardware.sim.ground_truth.GroundTruth of the current scene, or None when nobody
+        knows it (the real cell)."""
+
+
+class TwinScenarios:
+    """Scene ``seed`` of generator ``env`` (hardware.sim.scenes), loaded into the twin."""
+
+    def __init__(self, twin) -> None:
+        self.twin = twin
+
+    def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
+        scene = self.twin.new_scene(env, seed)
+        return {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects),
+                          "walls": self.twin.settings.cell.walls, **scene.info}}
+
+    def ground_truth(self, d_sing: float):
+        if self.twin.scene is None:
+            return None
+        return self.twin.ground_truth(d_sing)
+
+
+class OperatorStopped(Exception):
+    """The person at the table chose to stop (q, or Ctrl-D) instead of setting up a scene."""
+
+
+class OperatorScenarios:
+    """The real cell: a person resets the table (the target among the clutter) and presses
+    Enter. ``q`` or Ctrl-D (end of input) stops the run before the next episode."""
+
+    def __init__(self, ask: Callable[[str], str] = input, out=None) -> None:
+        self.ask = ask
+        self.out = out or sys.stderr
+
+    def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
+        prompt = (f"episode {index + 1}/{total}: reset the table (the target among the clutter, "
+                  "the arm's path clear), then press Enter (q = stop) > ")
+        try:
+            answer = self.ask(prompt)
+        except EOFError:
+            raise OperatorStopped("stopped at the table-reset prompt (end of input)") from None
+        if answer.strip().lower() == "q":
+            raise OperatorStopped("stopped at the table-reset prompt")
+        return {"scene": {"env": "real", "set_by": "operator", "label": env}}
+
+    def ground_truth(self, d_sing: float):
+        return None
