@@ -218,9 +218,12 @@ class TableConfig(_Section):
 
     @model_validator(mode="after")
     def _within_reach(self) -> "TableConfig":
-        d = math.hypot(self.x, self.y)
-        if d > UR5E_REACH:
-            raise _custom(f"[table] x, y: the table centre is {d:.2f} m from the robot base; the UR5e reaches "
+        # Every corner of the table within the arm's reach of its base axis.
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        far = max(math.hypot(self.x + c * dx - s * dy, self.y + s * dx + c * dy)
+                  for dx in (-self.size_x / 2, self.size_x / 2) for dy in (-self.size_y / 2, self.size_y / 2))
+        if far > UR5E_REACH:
+            raise _custom(f"[table] x, y, size: a table corner is {far:.2f} m from the robot base; the UR5e reaches "
                           f"{UR5E_REACH} m")
         return self
 
@@ -688,7 +691,7 @@ def _field_name(loc: Sequence[Any]) -> str:
 def _describe(err: dict[str, Any]) -> tuple[str, str | None, str]:
     """(field, value shown or None, problem) for one pydantic error."""
     kind, loc, ctx = err["type"], tuple(err["loc"]), err.get("ctx") or {}
-    value: str | None = _toml_value(err["input"])
+    value: str | None = None if isinstance(err["input"], dict) else _toml_value(err["input"])
     if kind == "extra_forbidden":
         model = _model_at(loc)
         allowed = ", ".join(model.model_fields) if model else "?"

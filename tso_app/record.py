@@ -125,15 +125,19 @@ def claim_out_dir(path: Path) -> Path:
     return path
 
 
+def _write_file(f, data: bytes) -> None:
+    f.write(data)
+    f.flush()
+    os.fsync(f.fileno())
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename (all or nothing)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+            _write_file(f, data)
         os.replace(tmp, path)
     except OSError as e:
         try:
@@ -154,9 +158,7 @@ class _JsonLines:
         data = (line + "\n").encode()
         at = self.f.tell()
         try:
-            self.f.write(data)
-            self.f.flush()
-            os.fsync(self.f.fileno())
+            _write_file(self.f, data)
         except OSError as e:
             try:
                 self.f.truncate(at)

@@ -58,7 +58,8 @@ class FaultDrill(NamedTuple):
 
 
 FAULT_DRILLS = {
-    "camera_timeout": FaultDrill({"timeout_after": 1}, {}, 0.0, False, "exit 3: no frame from the camera"),
+    # The frame after the first motion never comes (so it needs a motion, not --dry-run).
+    "camera_timeout": FaultDrill({"timeout_after": 1}, {}, 0.0, True, "exit 3: no frame from the camera"),
     "depth_holes": FaultDrill({"hole_fraction": 0.8}, {}, 0.0, False, "exit 3: the depth image is mostly missing"),
     "target_hidden": FaultDrill({"hide_target": True}, {}, 0.0, False, "exit 4: the target is not visible"),
     # A calibration 1.5 m off puts every push out of reach.
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput(f"{args.fault} cannot be injected in fingertip mode (no arm, camera or planner); "
                            "drills run in arm mode (--mode arm)", field="--fault")
         if drill.needs_motion and args.dry_run:
-            raise BadInput(f"{args.fault} happens during a motion, and --dry-run never moves", field="--fault")
+            raise BadInput(f"{args.fault} happens during or after a motion, and --dry-run never moves", field="--fault")
     if args.viewer and not fake:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,

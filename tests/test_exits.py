@@ -1,0 +1,203 @@
+"""Every way out of a run reaches the safe state with the record whole, and each exit code
+means one thing (issue 5/9 section 2)."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tso_app.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _fingertip(*extra):
+    return ["run", "--fake", "--mode", "fingertip", "--baseline", "heuristic", *extra]
+
+
+class StopCountingSession:
+    """Wraps a session: counts stop_robot calls (the safe stop must reach the robot)."""
+
+    def __init__(self, session):
+        self._s = session
+        self.stops = 0
+
+    def stop_robot(self):
+        self.stops += 1
+        self._s.stop_robot()
+
+    def __getattr__(self, name):
+        return getattr(self._s, name)
+
+
+@pytest.fixture
+def fingertip_session(cfg):
+    from tso_app.session import build_session
+
+    return StopCountingSession(build_session(cfg, fake=True, mode="fingertip", env="env1"))
+
+
+def test_an_internal_error_still_stops_the_robot_and_writes_the_summary(tmp_path, capsys, monkeypatch):
+    from policies.agents.heuristic import HeuristicAgent
+
+    def broken(self, obs):
+        raise ZeroDivisionError("a bug in the agent")
+
+    monkeypatch.setattr(HeuristicAgent, "decide", broken)
+    out = tmp_path / "rec"
+    rc = main(_fingertip("--out", str(out)))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1
+    assert "Traceback" in "\n".join(err) and err[-1] == f"tso-app run: internal error; run record: {out}"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "error" and summary["exit_code"] == 1
+    assert "ZeroDivisionError" in summary["fault"]
+
+
+def test_the_app_stops_the_robot_on_an_internal_error(fingertip_session, tmp_path):
+    from tso_app.app import App, RunOptions
+    from tso_app.record import RunRecord
+
+    class Broken:
+        name = "broken"
+
+        def decide(self, obs):
+            raise RuntimeError("boom")
+
+    app = App(fingertip_session, Broken(), RunOptions(episodes=2, verbose=False), RunRecord(tmp_path))
+    with pytest.raises(RuntimeError) as e:
+        app.run()
+    assert fingertip_session.stops >= 1 and e.value.run_dir == str(tmp_path)
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "error"
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 130)])
+def test_a_signal_stops_safely_with_its_exit_code(sig, code, tmp_path):
+    out = tmp_path / "rec"
+    env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "tso_app", *_fingertip("--episodes", "200", "--out", str(out))],
+                            env=env, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not ((out / "steps.jsonl").exists() and (out / "steps.jsonl").stat().st_size):
+            assert proc.poll() is None and time.monotonic() < deadline, "the run did not start"
+            time.sleep(0.05)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == code, err
+    name = {signal.SIGINT: "Ctrl-C", signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}[sig]
+    assert f"stopped by {name}" in err and "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["exit_code"] == code
+    assert summary["fault"] == f"stopped by {name}"
+    for line in (out / "steps.jsonl").read_text().splitlines():
+        json.loads(line)  # every line whole
+
+
+def test_a_second_ctrl_c_during_the_safe_stop_does_not_cut_it_short(fingertip_session, tmp_path):
+    from tso_app.app import App, RunOptions
+    from tso_app.record import RunRecord
+
+    class SlowStop(StopCountingSession):
+        finished = False
+
+        def stop_robot(self):
+            os.kill(os.getpid(), signal.SIGINT)  # the person presses Ctrl-C again, now
+            time.sleep(0.05)
+            super().stop_robot()
+            self.finished = True
+
+    class Interrupting:
+        name = "interrupting"
+
+        def decide(self, obs):
+            raise KeyboardInterrupt
+
+    session = SlowStop(fingertip_session._s)
+    res = App(session, Interrupting(), RunOptions(episodes=1, verbose=False), RunRecord(tmp_path)).run()
+    assert session.finished and res.exit_code == 130
+    assert json.loads((tmp_path / "summary.json").read_text())["status"] == "interrupted"
+
+
+def test_ctrl_d_at_the_confirm_prompt_means_quit(fingertip_session):
+    from tso_app.app import App, RunOptions
+
+    def eof(prompt):
+        raise EOFError
+
+    res = App(fingertip_session, _heuristic(fingertip_session), RunOptions(episodes=2, confirm=True, verbose=False),
+              confirm_input=eof).run()
+    assert res.exit_code == 0 and res.status == "stopped" and [e["outcome"] for e in res.episodes] == ["stopped"]
+    assert fingertip_session.stops >= 1
+
+
+def _heuristic(session):
+    from policies.agents import HeuristicAgent
+
+    return HeuristicAgent(session.spec)
+
+
+@pytest.mark.parametrize("answer", ["q", EOFError])
+def test_the_operator_can_stop_at_the_table_reset_prompt(fingertip_session, answer):
+    from tso_app.app import App, RunOptions
+    from tso_app.scenarios import OperatorScenarios
+
+    prompts = []
+
+    def ask(prompt):
+        prompts.append(prompt)
+        if answer is EOFError:
+            raise EOFError
+        return answer
+
+    fingertip_session._s.scenarios = OperatorScenarios(ask)
+    res = App(fingertip_session, _heuristic(fingertip_session), RunOptions(episodes=3, verbose=False)).run()
+    assert res.exit_code == 0 and res.status == "stopped" and res.episodes == []
+    assert len(prompts) == 1 and "reset the table" in prompts[0] and "1/3" in prompts[0]
+
+
+def test_a_full_disk_leaves_valid_json_and_exits_3(tmp_path, capsys, monkeypatch):
+    from tso_app import record
+
+    real = record._write_file
+    calls = {"n": 0}
+
+    def filling_up(f, data):
+        calls["n"] += 1
+        if calls["n"] > 12:  # the disk is full from the 13th write on
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(f, data)
+
+    monkeypatch.setattr(record, "_write_file", filling_up)
+    out = tmp_path / "rec"
+    rc = main(_fingertip("--episodes", "3", "--out", str(out)))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 3, err
+    assert calls["n"] > 12  # the disk did fill up during the run
+    assert any("No space left on device" in line for line in err) and not any("Traceback" in x for x in err)
+    for p in out.rglob("*"):
+        assert not p.name.endswith(".tmp"), p  # no temporary file left
+        if p.is_file() and p.suffix != ".jsonl":  # a .jsonl may hold no line yet
+            assert p.stat().st_size > 0, p
+        if p.suffix == ".json":
+            json.loads(p.read_text())
+        if p.suffix == ".jsonl":
+            for line in p.read_text().splitlines():
+                json.loads(line)
+
+
+def test_exit_codes_are_documented_in_the_readme():
+    text = (REPO / "README.md").read_text()
+    for code in ("`0`", "`1`", "`2`", "`3`", "`4`", "`130`", "`143`", "`129`"):
+        assert code in text, code
