@@ -14,7 +14,14 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics in pixels (OpenCV convention, no distortion)."""
+    """Pinhole intrinsics in pixels (OpenCV convention), with the lens distortion when the
+    source knows it.
+
+    ``distortion``: the coefficients as the camera reports them, for the Brown-Conrady family
+    in OpenCV's order (k1, k2, p1, p2, k3); ``distortion_model`` names the model as
+    librealsense does ("brown_conrady", "inverse_brown_conrady", "modified_brown_conrady",
+    "kannala_brandt4", "ftheta"). Both empty: no distortion (the twin renders a pinhole).
+    """
 
     width: int
     height: int
@@ -22,13 +29,23 @@ class Intrinsics:
     fy: float
     cx: float
     cy: float
+    distortion: tuple[float, ...] = ()
+    distortion_model: str = ""
 
     def matrix(self) -> np.ndarray:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     def scaled(self, width: int, height: int) -> "Intrinsics":
+        # The coefficients act on normalised image coordinates, so a resize keeps them.
         sx, sy = width / self.width, height / self.height
-        return Intrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+        return Intrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy,
+                          self.distortion, self.distortion_model)
+
+    def to_dict(self) -> dict:
+        """Plain JSON-ready values (for run records and exported scenes)."""
+        return {"width": int(self.width), "height": int(self.height), "fx": float(self.fx), "fy": float(self.fy),
+                "cx": float(self.cx), "cy": float(self.cy), "distortion": [float(k) for k in self.distortion],
+                "distortion_model": self.distortion_model}
 
 
 @dataclass

@@ -49,6 +49,35 @@ def twin_camera_settings(cfg: AppConfig, camera: str = "wrist_camera", size: tup
                               depth_max=cfg.camera.depth_max, depth_noise=0.0, show_robot=show_robot)
 
 
+# [camera] keys the RealSense driver needs that the config does not have yet, with the values
+# to give them there (a D415 at full resolution). Until the schema has them, these stand in;
+# once it does, the config's values win and this table can go.
+REALSENSE_KEYS_NOT_IN_CONFIG_YET: dict[str, object] = {
+    "fps": 30,
+    "depth_width": 1280,
+    "depth_height": 720,
+    "warmup_frames": 30,  # 1 s at 30 fps for auto-exposure to settle
+    "filters": (),  # any of "spatial", "temporal", "hole_filling"
+    "intrinsics_tolerance": 15.0,  # px; a D415's colour fx differs by a few % unit to unit
+    "playback_file": "",
+    "record_file": "",
+}
+
+
+def realsense_settings(cfg: AppConfig, **override):
+    """The D415 driver's settings from [camera]; ``override`` replaces single fields (tests,
+    ``replay`` naming its recording)."""
+    from hardware.realsense.settings import RealSenseSettings
+
+    c = cfg.camera
+    extra = {k: getattr(c, k, v) for k, v in REALSENSE_KEYS_NOT_IN_CONFIG_YET.items()}
+    extra["filters"] = tuple(extra["filters"])
+    values = dict(serial=c.serial, width=c.width, height=c.height, depth_min=c.depth_min, depth_max=c.depth_max,
+                  timeout_s=c.timeout_s, fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, **extra)
+    values.update(override)
+    return RealSenseSettings(**values)
+
+
 def twin_robot_settings(cfg: AppConfig):
     from hardware.sim.robot import TwinRobotSettings
 

@@ -76,11 +76,10 @@ def export_scene(twin, out_dir: Path, camera: TwinCameraSettings, view: TwinCame
     rec = scene_record(twin, d_sing)
     rec["camera"] = {
         "name": camera.camera,
-        "intrinsics": vars(frame.intrinsics) | {},
+        "intrinsics": frame.intrinsics.to_dict(),
         "T_base_camera": frame.T_base_camera.tolist(),
         "depth_png": "uint16 millimetres, 0 = no reading",
     }
-    rec["camera"]["intrinsics"] = {k: float(v) for k, v in rec["camera"]["intrinsics"].items()}
     (out_dir / "scene.json").write_text(json.dumps(rec, indent=2))
     written.append(out_dir / "scene.json")
     return written
