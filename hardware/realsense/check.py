@@ -3,7 +3,8 @@
 Lists the connected RealSense devices (serial, USB type, firmware), opens the stream through
 the driver, grabs a few frames and prints the colour intrinsics and distortion (the values
 for config.toml [camera] fx, fy, cx, cy), the depth scale, the depth range seen and the frame
-rate measured. It only streams: no option is changed on the camera and nothing is written.
+rate measured. It only streams: nothing is written, and the one option set is the SDK's
+host-side global time (timestamps on the host clock), as the driver always does.
 """
 
 from __future__ import annotations

@@ -122,11 +122,16 @@ class RealSenseCamera:
             self.stop()
             raise
 
-    def capture(self, timeout_s: float = 2.0) -> RGBDFrame:
+    def capture(self, timeout_s: float | None = None) -> RGBDFrame:
         """One depth-aligned RGB-D frame taken after this call began (live) or the next frame
-        of the recording (playback). Raises CameraTimeout, RecordingEnded or StreamStopped."""
+        of the recording (playback); ``timeout_s`` per wait, default the settings' timeout_s.
+        Raises CameraTimeout, RecordingEnded or StreamStopped.
+
+        ``timestamp``: the colour frame's SDK time in seconds (live: the host clock, as the
+        driver turns the SDK's global time on; playback: the time recorded)."""
         if self._pipeline is None:
             raise StreamStopped(f"{self.source}: not started; call start() first")
+        timeout_s = self.settings.timeout_s if timeout_s is None else timeout_s
         if self.settings.live:
             self._drop_stale()
         burst = TEMPORAL_FRAMES if "temporal" in self.settings.filters else 1

@@ -32,7 +32,8 @@ class RealSenseSettings:
     refused, listing them). ``width`` x ``height`` at ``fps``: the colour stream, which the
     frames are delivered in (depth is aligned to it). ``depth_width`` x ``depth_height``: the
     depth stream (a D415: 1280x720 or 848x480). Depth outside [``depth_min``, ``depth_max``] m
-    reads 0 (no reading). ``timeout_s``: the longest wait for a frame when starting.
+    reads 0 (no reading). ``timeout_s``: the longest wait for a frame (starting, and a capture
+    not given its own).
     ``warmup_frames``: frames dropped after a live start while auto-exposure settles.
     ``filters``: SDK post-processing of depth, names from ``FILTERS``.
     ``fx``, ``fy``, ``cx``, ``cy``: the colour intrinsics the config expects at width x height;
