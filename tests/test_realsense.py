@@ -110,8 +110,8 @@ def test_settings_from_the_config(cfg):
 
     s = realsense_settings(cfg)
     c = cfg.camera
-    assert (s.serial, s.width, s.height, s.fx, s.fy, s.cx, s.cy) == (c.serial, c.width, c.height, c.fx, c.fy, c.cx, c.cy)
-    assert (s.depth_min, s.depth_max, s.timeout_s) == (c.depth_min, c.depth_max, c.timeout_s)
+    fields = ("serial", "width", "height", "fx", "fy", "cx", "cy", "depth_min", "depth_max", "timeout_s")
+    assert [getattr(s, f) for f in fields] == [getattr(c, f) for f in fields]
     assert s.live and realsense_settings(cfg, playback_file="x.db3").playback_file == "x.db3"
 
 

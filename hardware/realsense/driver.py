@@ -73,7 +73,8 @@ class RealSenseCamera:
         self._depth_intrinsics: Intrinsics | None = None
         self.device: DeviceInfo | None = None
         self.recordings: list[Path] = []  # files this camera has written (a reset starts a new one)
-        self.frames_delivered = 0
+        self.frames_delivered = 0  # captures returned
+        self._frames_read = 0  # framesets taken from the pipeline (a temporal burst takes several)
 
     # ------------------------------------------------------------------ what the camera says
 
@@ -137,7 +138,7 @@ class RealSenseCamera:
         burst = TEMPORAL_FRAMES if "temporal" in self.settings.filters else 1
         chain = self._filter_chain()
         filtered = None
-        for i in range(burst):
+        for _ in range(burst):
             try:
                 frameset = self._next_frameset(timeout_s)
             except RecordingEnded:
@@ -295,7 +296,10 @@ class RealSenseCamera:
             raise PlaybackUnavailable(f"{path}: {self._why_unplayable(path, e)}") from None
         self.device = device_info(rs, device)
         device.as_playback().set_real_time(False)
-        profile = pipeline.start(config)
+        try:
+            profile = pipeline.start(config)
+        except RuntimeError as e:
+            raise PlaybackUnavailable(f"{path}: the SDK could not start playing it ({e})") from None
         self._pipeline = pipeline
         self._playback = profile.get_device().as_playback()
         self._read_streams(profile)
@@ -313,8 +317,12 @@ class RealSenseCamera:
         """The next frameset holding colour and depth; live: two tries then recovery."""
         if self.settings.live:
             for _ in range(2):
-                ok, frames = self._pipeline.try_wait_for_frames(_ms(timeout_s))
+                try:
+                    ok, frames = self._pipeline.try_wait_for_frames(_ms(timeout_s))
+                except RuntimeError as e:  # the SDK lost the device under the pipeline
+                    raise StreamStopped(f"{self.source} stopped streaming ({e}); check the USB cable") from None
                 if ok and frames.get_color_frame() and frames.get_depth_frame():
+                    self._frames_read += 1
                     return frames
             self._recover_and_raise(timeout_s)
         deadline = time.monotonic() + timeout_s
@@ -322,9 +330,10 @@ class RealSenseCamera:
         while True:
             ok, frames = self._pipeline.try_wait_for_frames(_ms(PLAYBACK_POLL_S))
             if ok and frames.get_color_frame() and frames.get_depth_frame():
+                self._frames_read += 1
                 return frames
             if ended:  # one more look after the end: the last frame may still have been in flight
-                raise RecordingEnded(f"{self.source} ended after {self.frames_delivered} frames")
+                raise RecordingEnded(f"{self.source} ended after {self._frames_read} frames")
             ended = self._playback.current_status() == self._rs.playback_status.stopped
             if not ended and time.monotonic() > deadline:
                 raise CameraTimeout(f"{self.source}: no frame within {timeout_s:.1f} s while playing")
