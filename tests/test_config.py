@@ -108,7 +108,7 @@ ERROR_CASES = {
         r":\d+:\d+: TOML syntax error: .+",
     ),
     "unknown_key": (
-        "width = 1280", "widht = 1280",
+        "\nwidth = 1280", "\nwidht = 1280",
         r": \[camera\] widht: unknown key; allowed: driver, mount, serial, width, height, .*",
     ),
     "unknown_section": (
@@ -186,7 +186,7 @@ def test_several_problems_report_the_first_and_a_count(config_file, tmp_path):
 
 CLI_CASES = [
     ("max_steps = 15", "max_steps = = 15", "TOML syntax error"),
-    ("width = 1280", "widht = 1280", "[camera] widht: unknown key"),
+    ("\nwidth = 1280", "\nwidht = 1280", "[camera] widht: unknown key"),
     ("crop_px = 256", "crop_px = 256.5", "[features] crop_px = 256.5: must be a whole number"),
     ("table_clearance = 0.02", "table_clearance = -1", "[safety] table_clearance = -1: must be >= 0"),
     (None, None, "config file not found"),

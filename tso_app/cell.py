@@ -77,10 +77,17 @@ def ur5e_settings(cfg: AppConfig):
     raise DriverUnavailable("driver 'ur5e' is not built yet; use the twin (driver = \"twin\", or --fake)")
 
 
-def realsense_settings(cfg: AppConfig):
-    from hardware.errors import DriverUnavailable
+def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: str = ""):
+    """The D415 driver's settings from [camera]. ``playback_file``: play a recording instead of
+    the live camera (``replay``); ``record_file``: record the live run (``run --record-camera``)."""
+    from hardware.realsense.settings import RealSenseSettings
 
-    raise DriverUnavailable("driver 'realsense' is not built yet; use the twin (driver = \"twin\", or --fake)")
+    c = cfg.camera
+    return RealSenseSettings(serial=c.serial, width=c.width, height=c.height, fps=c.fps, depth_width=c.depth_width,
+                             depth_height=c.depth_height, depth_min=c.depth_min, depth_max=c.depth_max,
+                             timeout_s=c.timeout_s, warmup_frames=c.warmup_frames, filters=tuple(c.filters),
+                             fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, intrinsics_tolerance=c.intrinsics_tolerance_px,
+                             playback_file=playback_file, record_file=record_file)
 
 
 def twin_robot_settings(cfg: AppConfig):

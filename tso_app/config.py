@@ -157,6 +157,9 @@ class CameraConfig(_Section):
     serial: str
     width: int = Field(ge=64, le=4096)
     height: int = Field(ge=48, le=4096)
+    fps: Literal[6, 15, 30, 60, 90]  # the D415's frame rates
+    depth_width: int = Field(ge=64, le=4096)
+    depth_height: int = Field(ge=48, le=4096)
     fx: float = Field(gt=0, le=100_000)
     fy: float = Field(gt=0, le=100_000)
     cx: float = Field(ge=0)
@@ -164,6 +167,16 @@ class CameraConfig(_Section):
     depth_min: float = Field(ge=0, le=5)
     depth_max: float = Field(gt=0, le=10)
     timeout_s: float = Field(ge=0.05, le=60)
+    warmup_frames: int = Field(ge=0, le=300)
+    filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...]
+    intrinsics_tolerance_px: float = Field(gt=0, le=100)
+
+    @field_validator("filters")
+    @classmethod
+    def _filters_once(cls, v: tuple) -> tuple:
+        if len(set(v)) != len(v):
+            raise _custom("names a filter twice")
+        return v
 
     @field_validator("fx", "fy")
     @classmethod
