@@ -13,6 +13,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from hardware.sim.calibration_board import (
+    GEOM_PREFIX as BOARD_GEOM_PREFIX,
+    BoardTexture,
+    board_asset_xml,
+    board_geom_xml,
+    fill_texture,
+)
 from hardware.sim.cell import TABLE_THICKNESS, CellSpec, matrix_quat, pose_matrix
 from hardware.sim.scene import SceneSpec
 
@@ -33,6 +40,15 @@ class WorldOptions:
     arm_spec: object | None = None  # hardware.ur5e.model.ArmSpec in arm mode
     home_joints: np.ndarray | None = None
     extra_worldbody: list[str] = field(default_factory=list)
+    # Calibration worlds only (all off by default, leaving the model as it was):
+    # multisample anti-aliasing of offscreen renders (board corners do not alias), a printed
+    # board on the table or held by the flange (visual only; see calibration_board.py), and
+    # an offset of the overhead camera from its nominal pose (OpenCV camera frame,
+    # T_nominal_true), so a fixed camera's true pose can differ from the nominal one.
+    offsamples: int = 0
+    calibration_board: BoardTexture | None = None
+    held_board: BoardTexture | None = None
+    overhead_offset: np.ndarray | None = None
 
 
 def _fmt(v) -> str:
@@ -63,7 +79,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     ow, oh = opts.offscreen_size
     top.append(
         f'<visual><global offwidth="{ow}" offheight="{oh}"/>'
-        '<quality shadowsize="0" offsamples="0"/><map znear="0.01" zfar="5"/>'
+        f'<quality shadowsize="0" offsamples="{int(opts.offsamples)}"/><map znear="0.01" zfar="5"/>'
         '<headlight ambient="0.35 0.35 0.35" diffuse="0.25 0.25 0.25" specular="0 0 0"/></visual>'
     )
     top.append(
@@ -76,7 +92,8 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
         '<texture name="grid" type="2d" builtin="checker" rgb1="0.35 0.35 0.35" rgb2="0.3 0.3 0.3" width="64" height="64"/>'
         '<material name="floor" texture="grid" texrepeat="8 8" reflectance="0"/>'
         '<material name="table" rgba="0.78 0.78 0.76 1" reflectance="0"/>'
-        "</asset>"
+        + "".join(board_asset_xml(n, b) for n, b in _boards(opts))
+        + "</asset>"
     )
     if opts.mode == "arm" and opts.arm_spec is not None:
         from hardware.ur5e import model as ur5e_model
@@ -97,8 +114,19 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
             wb.append(f'<geom name="wall_{i}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}" rgba="0.55 0.45 0.35 1" group="0"/>')
     # The paper's simulated camera: straight down from 0.75 m, 640x480, fovy 45 deg.
     # MuJoCo cameras look along their -z with +y up; this one has image up = table +y.
-    if opts.overhead_camera:
+    if opts.overhead_camera and opts.overhead_offset is None:
         wb.append(f'<camera name="overhead" pos="0 0 0.75" xyaxes="1 0 0 0 1 0" fovy="{opts.paper_camera_fovy_deg}"/>')
+    elif opts.overhead_camera:
+        # OpenCV frame of the nominal overhead camera (x = table x, y = -table y, z down), moved
+        # by the offset; MuJoCo's camera frame is that one turned by pi about its x axis.
+        T_cv = np.eye(4)
+        T_cv[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        T_cv[2, 3] = 0.75
+        T_cv = T_cv @ np.asarray(opts.overhead_offset, dtype=float)
+        q = matrix_quat(T_cv[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
+        wb.append(f'<camera name="overhead" pos="{_fmt(T_cv[:3, 3])}" quat="{_fmt(q)}" fovy="{opts.paper_camera_fovy_deg}"/>')
+    if opts.calibration_board is not None:
+        wb.append(board_geom_xml(BOARD_GEOM_PREFIX, opts.calibration_board, _fmt, matrix_quat))
     wb.append('<site name="table_frame" pos="0 0 0" size="0.005" rgba="0 0 0 0" group="5"/>')
     wb.append("</body>")
     # A view of the whole cell for people (scene export, records); not used by the app.
@@ -139,7 +167,9 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
             raise ValueError("arm mode needs WorldOptions.arm_spec (hardware.ur5e.model.ArmSpec)")
         from hardware.ur5e import model as ur5e_model
 
-        wb.append(ur5e_model.arm_body_xml(opts.arm_spec))
+        held = "" if opts.held_board is None else board_geom_xml(
+            BOARD_GEOM_PREFIX + "_held", opts.held_board, _fmt, matrix_quat)
+        wb.append(ur5e_model.arm_body_xml(opts.arm_spec, flange_attachments=held))
         actuators.append(ur5e_model.arm_actuators_xml(opts.arm_spec))
     else:
         raise ValueError(f"unknown twin mode {opts.mode!r}; choose 'arm' or 'fingertip'")
@@ -152,6 +182,15 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     return "\n".join(body)
 
 
+def _boards(opts: WorldOptions) -> list[tuple[str, BoardTexture]]:
+    out = []
+    if opts.calibration_board is not None:
+        out.append((BOARD_GEOM_PREFIX, opts.calibration_board))
+    if opts.held_board is not None and opts.mode == "arm":
+        out.append((BOARD_GEOM_PREFIX + "_held", opts.held_board))
+    return out
+
+
 class TwinWorld:
     """A compiled twin: model, data and named handles, plus table-frame helpers."""
 
@@ -161,6 +200,8 @@ class TwinWorld:
         self.opts = opts
         self.xml = build_world_xml(scene, cell, opts)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
+        for name, board in _boards(opts):
+            fill_texture(self.model, name, board)
         self.data = mujoco.MjData(self.model)
         self.T_base_table = cell.T_base_table.copy()
         self.T_table_base = np.linalg.inv(self.T_base_table)
@@ -172,8 +213,10 @@ class TwinWorld:
             n: m.jnt_qposadr[m.body_jntadr[b]] for n, b in self.object_body.items()
         }
         self.object_dadr = {n: m.jnt_dofadr[m.body_jntadr[b]] for n, b in self.object_body.items()}
-        self.target_name = scene.target.name
-        self.target_geom = self.object_geom[self.target_name]
+        # A calibration world has an empty table: no target.
+        has_target = any(o.is_target for o in scene.objects)
+        self.target_name = scene.target.name if has_target else None
+        self.target_geom = self.object_geom[self.target_name] if has_target else None
         self.table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table_top")
         self.wall_geoms = [
             g for g in range(m.ngeom) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith("wall_")
@@ -184,6 +227,7 @@ class TwinWorld:
             g for g in range(m.ngeom)
             if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(("ur5e_", "fingertip"))
             or m.body_rootid[m.geom_bodyid[g]] in self._robot_roots()
+            if not (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(BOARD_GEOM_PREFIX)
         ], dtype=int)
         m.geom_group[self.robot_geoms] = ROBOT_GROUP
         self.robot_geom_set = set(int(g) for g in self.robot_geoms)

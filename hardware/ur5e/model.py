@@ -131,12 +131,18 @@ class ArmSpec:
     flange's -y, so the rod is 7 cm to the camera's +y (down in the image): at a depth of
     ~0.12 m that is ~40 deg off axis, outside the D415's ~22 deg half field of view, so the
     rod never shows in the image.
+
+    mount_offset_xyz (m) / mount_offset_rpy (rad, R = Rz(yaw) Ry(pitch) Rx(roll)): how far the
+    real mount is from that nominal one, in the nominal camera frame (twin only: the true
+    camera is nominal @ offset, see ``T_flange_camera``). Zero by default.
     """
 
     rod_length: float = 0.15
     fingertip_radius: float = 0.005
     camera_fovy_deg: float = fovy_from_intrinsics(720, 894.0)
     camera_offset: tuple[float, float, float] = (0.0, -0.07, 0.03)
+    mount_offset_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_offset_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not 0.02 <= self.rod_length <= 0.5:
@@ -145,6 +151,9 @@ class ArmSpec:
             raise ValueError(f"ArmSpec.fingertip_radius must be in ({_ROD_RADIUS}, 0.03] m, got {self.fingertip_radius}")
         if not 1.0 < self.camera_fovy_deg < 170.0:
             raise ValueError(f"ArmSpec.camera_fovy_deg must be in (1, 170), got {self.camera_fovy_deg}")
+        offsets = (*self.mount_offset_xyz, *self.mount_offset_rpy)
+        if len(offsets) != 6 or not all(math.isfinite(v) for v in offsets):
+            raise ValueError("ArmSpec.mount_offset_xyz / mount_offset_rpy must be 3 finite values each")
 
     @property
     def rod_tip_length(self) -> float:
@@ -152,11 +161,29 @@ class ArmSpec:
         return self.fingertip_radius + 0.01
 
 
+def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll), radians."""
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    return (np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+            @ np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+            @ np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]]))
+
+
+def offset_transform(xyz, rpy) -> np.ndarray:
+    """H(xyz, Rz(yaw) Ry(pitch) Rx(roll)) as a 4x4."""
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(*rpy)
+    T[:3, 3] = xyz
+    return T
+
+
 def T_flange_camera(spec: ArmSpec) -> np.ndarray:
-    """Camera pose (OpenCV axes) in the flange frame: the twin's true hand-eye transform."""
+    """Camera pose (OpenCV axes) in the flange frame: the twin's true hand-eye transform,
+    the nominal mount (camera_offset, flange axes) times the spec's mount offset."""
     T = np.eye(4)
     T[:3, 3] = spec.camera_offset
-    return T
+    return T @ offset_transform(spec.mount_offset_xyz, spec.mount_offset_rpy)
 
 
 def T_flange_fingertip(spec: ArmSpec) -> np.ndarray:
@@ -229,11 +256,14 @@ def arm_body_xml(
     *,
     base_quat: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0),
     angle: str = "radian",
+    flange_attachments: str = "",
 ) -> str:
     """``<body name="ur5e_base">...</body>`` for a worldbody; the base frame is the UR base.
 
     ``angle`` must match the enclosing model's ``<compiler angle=...>`` (it only affects the
     joint ranges; MuJoCo's default is "degree", this package's models use "radian").
+    ``flange_attachments``: extra XML placed in the flange body (e.g. a calibration board the
+    tool holds, in the twin); the flange's explicit inertia ignores it.
     """
     if angle not in ("radian", "degree"):
         raise ValueError(f"angle must be 'radian' or 'degree', got {angle!r}")
@@ -245,7 +275,7 @@ def arm_body_xml(
     A6 = fixed_transform(UR5E_DH[5])
     inner = (
         f'<body name="{FLANGE_BODY}" pos="{_vec(A6[:3, 3])}" quat="{_vec(_quat_from_matrix(A6[:3, :3]))}" '
-        f'gravcomp="1">\n{_tool_xml(spec)}\n</body>'
+        f'gravcomp="1">\n{_tool_xml(spec)}{flange_attachments}\n</body>'
     )
     # Build from the wrist outwards: body i wraps body i+1. Body i sits at the parent's DH
     # fixed part (frame i-1), turns about its own z, and holds link i's geometry.
@@ -298,6 +328,11 @@ def _tool_xml(spec: ArmSpec) -> str:
     z_split = L - spec.rod_tip_length
     cx, cy, cz = spec.camera_offset
     hx, hy, hz = _D415_HALF
+    T_cam = T_flange_camera(spec)  # the true camera (nominal unless the spec has a mount offset)
+    # The D415 body moves with the camera: its centre sits hz behind the optical centre.
+    body_pos = T_cam[:3, :3] @ np.array([0.0, 0.0, -hz]) + T_cam[:3, 3]
+    body_quat = _quat_from_matrix(T_cam[:3, :3])
+    cam_quat = _quat_from_matrix(T_cam[:3, :3] @ np.diag([1.0, -1.0, -1.0]))
     # Bracket: a plate on the flange face from the rod to the camera's body.
     by0, by1 = sorted((0.0, cy))
     bracket_c = (cx, 0.5 * (by0 + by1), 0.5 * max(cz - 2 * hz, 0.004))
@@ -317,12 +352,12 @@ def _tool_xml(spec: ArmSpec) -> str:
             f'<geom name="ur5e_camera_bracket" type="box" pos="{_vec(bracket_c)}" size="{_vec(bracket_h)}" '
             f'{_geom_attrs()} rgba="0.3 0.3 0.3 1"/>',
             # The box's front face is the optical centre's plane; its body extends behind it.
-            f'<geom name="{CAMERA_GEOM}" type="box" pos="{_f(cx)} {_f(cy)} {_f(cz - hz)}" '
+            f'<geom name="{CAMERA_GEOM}" type="box" pos="{_vec(body_pos)}" quat="{_vec(body_quat)}" '
             f'size="{_vec(_D415_HALF)}" {_geom_attrs()} rgba="0.15 0.15 0.17 1"/>',
             # MuJoCo cameras look along their -z with +y up; OpenCV looks along +z with +y down.
-            # The OpenCV frame equals the flange axes, so the MuJoCo camera is that frame turned
-            # by pi about x: quat (0, 1, 0, 0).
-            f'<camera name="{CAMERA_NAME}" pos="{_vec(spec.camera_offset)}" quat="0 1 0 0" '
+            # The OpenCV frame is the flange axes (times the mount offset, if any), so the MuJoCo
+            # camera is that frame turned by pi about x: quat (0, 1, 0, 0) for the nominal mount.
+            f'<camera name="{CAMERA_NAME}" pos="{_vec(T_cam[:3, 3])}" quat="{_vec(cam_quat)}" '
             f'fovy="{_f(spec.camera_fovy_deg)}"/>',
         ]
     )
