@@ -12,7 +12,7 @@ from hardware.errors import CameraTimeout, DriverUnavailable
 from tso_app import cli, glsetup
 from tso_app.config import AppConfig
 
-NOT_BUILT = ["calibrate", "check"]
+NOT_BUILT = ["check"]
 # The least each command needs on its command line to parse.
 MINIMAL_ARGS = {"train": ["ae"]}
 

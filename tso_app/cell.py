@@ -7,6 +7,7 @@ so those packages never see the app's config schema.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -57,6 +58,7 @@ def twin_robot_settings(cfg: AppConfig):
 
 
 def arm_spec(cfg: AppConfig):
+    """The nominal arm + tool + wrist camera: what the app plans with."""
     from hardware.ur5e.model import ArmSpec, fovy_from_intrinsics
 
     return ArmSpec(
@@ -67,9 +69,99 @@ def arm_spec(cfg: AppConfig):
 
 
 def cell_spec(cfg: AppConfig):
+    """The nominal cell (table pose from [table])."""
     from hardware.sim.cell import CellSpec
 
     return CellSpec(cfg.table.T_base_table, cfg.table.size_x, cfg.table.size_y)
+
+
+# --- the twin's true camera mount and table (calibration against known truth) -------------
+
+
+class TwinOffsets(NamedTuple):
+    """[sim] mount_offset_* / table_offset_*: the twin's true poses are nominal @ offset."""
+
+    mount_xyz: tuple[float, float, float]
+    mount_rpy: tuple[float, float, float]  # rad
+    table_xyz: tuple[float, float, float]
+    table_yaw: float  # rad
+
+    @property
+    def T_mount(self) -> np.ndarray:
+        """T_nominal-camera_true-camera."""
+        from hardware.ur5e.model import offset_transform
+
+        return offset_transform(self.mount_xyz, self.mount_rpy)
+
+    @property
+    def T_table(self) -> np.ndarray:
+        """T_nominal-table_true-table."""
+        from hardware.ur5e.model import offset_transform
+
+        return offset_transform(self.table_xyz, (0.0, 0.0, self.table_yaw))
+
+
+def twin_offsets(cfg: AppConfig, *, mount_xyz=None, mount_rpy_deg=None, table_xyz=None,
+                 table_yaw_deg=None) -> TwinOffsets:
+    """The offsets from [sim] (zero where a key is absent); any argument given wins."""
+
+    def pick(value, key, zero):
+        return tuple(getattr(cfg.sim, key, zero)) if value is None else value
+
+    mxyz = pick(mount_xyz, "mount_offset_xyz_m", (0.0, 0.0, 0.0))
+    mrpy = pick(mount_rpy_deg, "mount_offset_rpy_deg", (0.0, 0.0, 0.0))
+    txyz = pick(table_xyz, "table_offset_xyz_m", (0.0, 0.0, 0.0))
+    tyaw = float(getattr(cfg.sim, "table_yaw_deg", 0.0) if table_yaw_deg is None else table_yaw_deg)
+    return TwinOffsets(tuple(float(v) for v in mxyz), tuple(float(np.radians(v)) for v in mrpy),
+                       tuple(float(v) for v in txyz), float(np.radians(tyaw)))
+
+
+def true_arm_spec(cfg: AppConfig, offsets: TwinOffsets | None = None):
+    """The twin's arm: the nominal one with its wrist camera moved by the mount offset."""
+    import dataclasses
+
+    o = offsets or twin_offsets(cfg)
+    return dataclasses.replace(arm_spec(cfg), mount_offset_xyz=o.mount_xyz, mount_offset_rpy=o.mount_rpy)
+
+
+def true_T_base_table(cfg: AppConfig, offsets: TwinOffsets | None = None) -> np.ndarray:
+    """The twin's table: the nominal [table] pose moved by the table offset."""
+    return cfg.table.T_base_table @ (offsets or twin_offsets(cfg)).T_table
+
+
+def true_cell_spec(cfg: AppConfig, offsets: TwinOffsets | None = None):
+    from hardware.sim.cell import CellSpec
+
+    return CellSpec(true_T_base_table(cfg, offsets), cfg.table.size_x, cfg.table.size_y)
+
+
+def board_spec(cfg: AppConfig):
+    """The ChArUco board of [calibration], lying where the config says on the table."""
+    from calibration.board import BoardSpec, board_on_table
+
+    c = cfg.calibration
+    sx, sy = c.board_squares
+    T = board_on_table(sx, sy, c.board_square_m, c.board_center_m, c.board_yaw, c.board_thickness_m)
+    return BoardSpec(sx, sy, c.board_square_m, c.board_marker_m, c.board_dictionary, T, c.board_legacy_pattern)
+
+
+def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
+    """The calibration file ([calibration] file, or ``path``) loaded and checked against this
+    config's table, camera and mount: a ``calibration.file.LoadedCalibration`` (transforms,
+    sha256, path). A file the app must not use raises BadInput (exit 2) naming the file and
+    the field. ``intrinsics``: the camera's own, when a driver reports them (default: [camera])."""
+    from calibration.file import CalibrationError, load_calibration
+    from tso_app.errors import BadInput
+
+    if path is None:
+        if cfg.calibration.path is None:
+            raise BadInput("no calibration file set", file=cfg.source or "config.toml", field="[calibration] file")
+        path = cfg.resolve_path(cfg.calibration.path)
+    try:
+        return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table,
+                                camera_intrinsics=intrinsics or cfg.camera.intrinsics, mount=cfg.camera.mount)
+    except CalibrationError as e:
+        raise BadInput(e.problem, file=e.file, field=e.field) from None
 
 
 def twin_settings(cfg: AppConfig, mode: str | None = None):
@@ -78,11 +170,11 @@ def twin_settings(cfg: AppConfig, mode: str | None = None):
 
     mode = mode or cfg.sim.mode
     return TwinSettings(
-        cell=cell_spec(cfg),
+        cell=true_cell_spec(cfg),  # the twin is the truth: nominal unless [sim] sets offsets
         mode=mode,
         timestep=cfg.sim.timestep,
         fingertip_radius=cfg.robot.fingertip_radius,
-        arm_spec=arm_spec(cfg) if mode == "arm" else None,
+        arm_spec=true_arm_spec(cfg) if mode == "arm" else None,
         home_joints=cfg.robot.home_joints,
         overhead_camera=cfg.sim.overhead_camera,
         offscreen_size=(max(cfg.camera.width, 960), max(cfg.camera.height, 720)),
@@ -122,9 +214,10 @@ class TrueCalibration:
 
 
 def twin_calibration(cfg: AppConfig) -> TrueCalibration:
+    """The twin's true table and wrist camera (the nominal ones unless [sim] sets offsets)."""
     from hardware.ur5e.model import T_flange_camera
 
-    return TrueCalibration(cfg.table.T_base_table, T_flange_camera(arm_spec(cfg)), None, "twin ground truth")
+    return TrueCalibration(true_T_base_table(cfg), T_flange_camera(true_arm_spec(cfg)), None, "twin ground truth")
 
 
 def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
@@ -133,4 +226,5 @@ def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
     T_table_cam = np.eye(4)
     T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T_table_cam[2, 3] = 0.75
-    return TrueCalibration(cfg.table.T_base_table, None, cfg.table.T_base_table @ T_table_cam, "twin ground truth (overhead)")
+    T = true_T_base_table(cfg)  # the camera is fixed to the twin's table
+    return TrueCalibration(T, None, T @ T_table_cam, "twin ground truth (overhead)")

@@ -207,13 +207,45 @@ class TableConfig(_Section):
         return T
 
 
+# ArUco dictionaries of OpenCV (cv2.aruco.DICT_*), named here so the schema needs no cv2.
+ArucoDictionary = Literal[
+    "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000", "DICT_5X5_50", "DICT_5X5_100",
+    "DICT_5X5_250", "DICT_5X5_1000", "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
+    "DICT_7X7_50", "DICT_7X7_100", "DICT_7X7_250", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+    "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10", "DICT_APRILTAG_36h11",
+]
+
+
 class CalibrationConfig(_Section):
     file: str
+    # --- the ChArUco board (tso-app calibrate) ---
+    board_squares: _vector(2, Annotated[int, Field(ge=2, le=40)])
+    board_square_m: float = Field(gt=0, le=0.5)
+    board_marker_m: float = Field(gt=0, le=0.5)
+    board_dictionary: ArucoDictionary
+    board_legacy_pattern: bool
+    board_center_m: _vector(2, Annotated[float, Field(ge=-2.0, le=2.0)])
+    board_yaw_deg: float = Field(ge=-360, le=360)
+    board_thickness_m: float = Field(ge=0, le=0.05)
+    poses: int = Field(ge=3, le=100)
 
     @property
     def path(self) -> Path | None:
         """The calibration file, or None for the twin's ground truth."""
         return Path(self.file) if self.file.strip() else None
+
+    @field_validator("board_marker_m")
+    @classmethod
+    def _marker_in_square(cls, v: float, info: ValidationInfo) -> float:
+        sq = info.data.get("board_square_m")
+        if sq is not None and v >= sq:
+            raise _custom("must be < board_square_m = {sq} (the marker sits inside a square)", sq=sq)
+        return v
+
+    @property
+    def board_yaw(self) -> float:
+        """rad"""
+        return math.radians(self.board_yaw_deg)
 
 
 class FeaturesConfig(_Section):
@@ -346,6 +378,11 @@ class SimConfig(_Section):
     hug_probability: float = Field(ge=0, le=1)
     gl_backend: Literal["auto", "egl", "osmesa", "glfw"]
     overhead_camera: bool
+    # --- the twin's true camera mount and table vs the nominal ones (calibration checks) ---
+    mount_offset_xyz_m: _vector(3, Annotated[float, Field(ge=-0.05, le=0.05)])
+    mount_offset_rpy_deg: _vector(3, Annotated[float, Field(ge=-10.0, le=10.0)])
+    table_offset_xyz_m: _vector(3, Annotated[float, Field(ge=-0.05, le=0.05)])
+    table_yaw_deg: float = Field(ge=-5.0, le=5.0)
 
 
 class RunConfig(_Section):

@@ -1,22 +1,409 @@
 """``tso-app calibrate``: camera-to-table calibration with a ChArUco board.
 
-Not built yet; replace ``run`` (and extend ``add_arguments``) when it lands.
+Modes (one per call):
+
+- default: the robot visits ``--poses`` poses around the observation pose (each one planned
+  and gated like a push; ``--manual``: a person moves the arm and presses Enter), the board is
+  detected in each frame, the mount comes from hand-eye calibration (eye-in-hand for the
+  wrist D415; ``--mount fixed``: eye-to-hand with the board held by the tool, then one frame
+  of the board lying on the table) and the table from the board plus a depth-plane fit. The
+  calibration file goes to ``--out`` (an existing one is kept as a backup), its report beside
+  it. ``--fake`` (or twin drivers in the config) calibrates the twin, starting from the nominal
+  values only, and says how far the result is from the twin's truth.
+- ``--print-board FILE.png``: a printable board at true scale (never overwrites).
+- ``--target-color``: the target's HSV ranges from a frame with it on the table, written into
+  a copy of the config (never the config itself), with a mask picture to check.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
+import re
+import sys
+import time
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tso_app.commands import not_built
+from tso_app.commands import positive, seed
+from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
+EXIT_STOPPED = 4  # DESIGN.md: stopped for a person to look
+TWIN_DEPTH_NOISE = 0.002  # m; --fake renders depth with this much noise unless told otherwise
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"{v} must be finite and >= 0")
+    return v
+
+
+def _pixel(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*,\s*(\d+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected U,V (pixel column, row), e.g. 640,360")
+    return int(m.group(1)), int(m.group(2))
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """No options of its own yet."""
+    what = parser.add_mutually_exclusive_group()
+    what.add_argument("--print-board", metavar="FILE.png", default=None,
+                      help="write a printable board at true scale (never overwrites) and stop")
+    what.add_argument("--target-color", action="store_true",
+                      help="find the target's colour on the table and write its HSV ranges into a config copy")
+    parser.add_argument("--dpi", type=_nonnegative_float, default=300.0, help="--print-board resolution (default 300)")
+    parser.add_argument("--fake", action="store_true", help="calibrate the MuJoCo twin instead of the real cell")
+    parser.add_argument("--mount", choices=("wrist", "fixed"), default=None,
+                        help="camera mount (default: [camera] mount)")
+    parser.add_argument("--poses", type=positive, default=None, help="robot poses to visit (default: [calibration] poses)")
+    parser.add_argument("--manual", action="store_true",
+                        help="a person moves the arm to each pose and presses Enter (twin: simulated)")
+    parser.add_argument("--out", metavar="FILE", default=None,
+                        help="calibration file (default: [calibration] file, else ./calibration.json); "
+                             "an existing one is kept as a backup")
+    parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of the results")
+    parser.add_argument("--no-plane", action="store_true", help="take the table from the board alone (no depth plane)")
+    parser.add_argument("--depth-noise", type=_nonnegative_float, default=None,
+                        help=f"twin: depth noise standard deviation, m (default {TWIN_DEPTH_NOISE})")
+    parser.add_argument("--seed", type=seed, default=0, help="twin: noise and view jitter seed (default 0)")
+    parser.add_argument("--config-out", metavar="FILE", default=None,
+                        help="--target-color: the config copy (default: <config>.target.toml beside the config)")
+    parser.add_argument("--pixel", type=_pixel, default=None,
+                        help="--target-color: a pixel U,V on the target (instead of a click or the automatic pick)")
+    parser.add_argument("--yes", action="store_true", help="--target-color: accept the target found without asking")
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    return not_built("calibrate")
+    if args.print_board:
+        return _print_board(args, cfg)
+    if args.target_color:
+        return _target_color(args, cfg)
+    return _calibrate(args, cfg)
+
+
+# --------------------------------------------------------------------------- board
+
+
+def _print_board(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from calibration.board import write_printable_board
+    from tso_app.cell import board_spec
+
+    path = Path(args.print_board)
+    if path.suffix.lower() != ".png":
+        raise BadInput("must end in .png", field="--print-board", value=str(path))
+    if path.exists():
+        raise BadInput("exists; a board file is never overwritten, choose another name", file=path)
+    if not 50 <= args.dpi <= 2400:
+        raise BadInput("must be in [50, 2400]", field="--dpi", value=str(args.dpi))
+    spec = board_spec(cfg)
+    try:
+        info = write_printable_board(spec, path, args.dpi)
+    except FileExistsError:
+        raise BadInput("exists; a board file is never overwritten, choose another name", file=path) from None
+    print(f"tso-app calibrate: {spec.describe()} -> {path}")
+    print(f"  print at 100 % ({info['dpi']:.1f} dpi): sheet {info['width_mm']:.0f} x {info['height_mm']:.0f} mm, "
+          f"squares {spec.size[0] * 1000:.0f} x {spec.size[1] * 1000:.0f} mm; measure a square and set "
+          "[calibration] board_square_m to what you measure")
+    if args.json:
+        print(json.dumps(info))
+    return 0
+
+
+# --------------------------------------------------------------------------- calibration
+
+
+def _fake(args, cfg) -> bool:
+    return args.fake or (cfg.robot.driver == "twin" and cfg.camera.driver == "twin")
+
+
+def _out_path(args, cfg) -> Path:
+    if args.out:
+        return Path(args.out)
+    if cfg.calibration.path is not None:
+        return cfg.resolve_path(cfg.calibration.path)
+    return Path("calibration.json")
+
+
+def _truth_errors(result, truth: dict) -> dict:
+    from calibration.transforms import pose_difference
+
+    out = {}
+    for key, T, T_true in (("mount", result.T_mount, truth["T_mount"]),
+                           ("table", result.T_base_table, truth["T_base_table"]),
+                           ("table_board_only", result.T_base_table_board, truth["T_base_table"])):
+        dp, dr = pose_difference(T, T_true)
+        out[key] = {"mm": round(dp * 1000, 4), "deg": round(math.degrees(dr), 4)}
+    return out
+
+
+def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from calibration.file import CalibrationError, calibration_document, load_calibration, write_calibration
+    from calibration.report import write_report
+    from calibration.solve import CalibrationFailed, SolveOptions, calibrate
+    from tso_app import calibration_procedure as proc
+    from tso_app.cell import board_spec
+    from tso_app.motion_setup import make_planner
+
+    t_start = time.perf_counter()
+    mount = args.mount or cfg.camera.mount
+    want = args.poses or cfg.calibration.poses
+    if want < 3:
+        raise BadInput("must be >= 3 (hand-eye calibration needs three poses)", field="--poses", value=str(want))
+    fake = _fake(args, cfg)
+    if not fake and args.depth_noise is not None:
+        raise BadInput("is for the twin; add --fake", field="--depth-noise")
+    if args.manual and not fake and not sys.stdin.isatty():
+        raise BadInput("needs a terminal to answer the prompts (stdin is not a TTY)", field="--manual")
+    out_path = _out_path(args, cfg)
+    if out_path.is_dir():
+        raise BadInput("is a folder; give a file name for the calibration", file=out_path)
+    spec = board_spec(cfg)
+    stream = sys.stderr if args.json else sys.stdout
+
+    def log(text: str) -> None:
+        print(text, file=stream, flush=True)
+
+    noise = TWIN_DEPTH_NOISE if args.depth_noise is None else args.depth_noise
+    cell = proc.twin_cell(cfg, mount, spec, depth_noise=noise, seed=args.seed) if fake else proc.real_cell(cfg, mount)
+    planner = make_planner(cfg)  # nominal table: the safety box the gate checks is drawn around it
+    q_home = cfg.robot.home_joints
+    log(f"tso-app calibrate: {mount} camera on the {'twin' if fake else 'real cell'}, {spec.describe()}, "
+        f"{want} poses{' (manual)' if args.manual else ''}")
+    t_visit = time.perf_counter()
+    try:
+        cell.robot.connect()
+        targets = proc.target_flange_poses(cfg, cell, spec, planner, want, seed=args.seed)
+        skipped: list[str] = []
+        if args.manual:
+            ask = proc.stdin_ask if sys.stdin.isatty() else (lambda prompt: "")
+            simulated = proc.simulated_manual_joints(planner, targets, want, q_home, cfg.motion) if fake else None
+            captures = proc.visit_manual(cell, want, ask, log, simulated)
+        else:
+            captures, skipped = proc.visit_generated(cell, planner, targets, want, q_home, cfg.motion,
+                                                     cfg.camera.timeout_s, log, capture_home=mount == "wrist")
+        for s in skipped:
+            log(f"  skipped {s}")
+        table_capture = None
+        if mount == "fixed":
+            if not fake:
+                proc.stdin_ask("take the board off the tool, lay it on the table where [calibration] says, move the "
+                               "arm out of the camera's view, press Enter ")
+            cell.place_board_on_table()
+            table_capture = cell.camera.capture(cfg.camera.timeout_s)
+    finally:
+        cell.robot.stop()
+        cell.camera.stop()
+    t_solve = time.perf_counter()
+    if len(captures) < 3:
+        print(f"tso-app calibrate: {len(captures)} poses captured, need at least 3 "
+              f"({len(skipped)} skipped: {'; '.join(skipped)[:300]})", file=sys.stderr)
+        return EXIT_STOPPED
+    try:
+        result = calibrate(mount, captures, spec, cell.intrinsics, cell.distortion,
+                           (cfg.table.size_x, cfg.table.size_y), table_capture=table_capture,
+                           options=SolveOptions(plane=not args.no_plane))
+    except CalibrationFailed as e:
+        print(f"tso-app calibrate: {e}", file=sys.stderr)
+        return EXIT_STOPPED
+    t_done = time.perf_counter()
+    truth = _truth_errors(result, cell.truth) if cell.truth else None
+    timings = {"total_s": round(t_done - t_start, 2), "setup_s": round(t_visit - t_start, 2),
+               "poses_s": round(t_solve - t_visit, 2), "solve_s": round(t_done - t_solve, 2)}
+    extra = {"timings": timings}
+    if truth is not None:
+        extra["twin"] = {"truth_error": truth, "depth_noise_m": noise, "T_mount_true": cell.truth["T_mount"].tolist(),
+                         "T_base_table_true": cell.truth["T_base_table"].tolist()}
+    doc = calibration_document(result, serial=cell.serial, board=spec, source="twin" if fake else "real cell",
+                               poses_T_base_flange=[c.T_base_flange for c in captures], extra=extra)
+    backup = write_calibration(out_path, doc)
+    mount_key = "T_flange_camera" if mount == "wrist" else "T_base_camera"
+    header = [f"calibration file: {out_path}", f"created: {doc['created']}  source: {doc['source']}  mount: {mount}",
+              f"camera: {cell.serial}, {cell.intrinsics.width}x{cell.intrinsics.height}",
+              f"board: {spec.describe()}", f"method: {json.dumps(result.method)}"]
+    footer = []
+    if result.plane is not None:
+        dp, dr = result.plane_correction()
+        footer.append(f"table plane: {result.plane.inliers} of {result.plane.points} depth points, RMS "
+                      f"{result.plane.rms * 1000:.2f} mm; moved the board's table pose by {dp * 1000:.2f} mm / "
+                      f"{math.degrees(dr):.3f} deg")
+    footer += [f"skipped: {s}" for s in skipped] + list(result.notes)
+    if truth is not None:
+        footer.append("twin truth error: " + "; ".join(f"{k} {v['mm']:.3f} mm / {v['deg']:.4f} deg"
+                                                       for k, v in truth.items()))
+    report = write_report(out_path, result, spec, cfg.safety.workspace_box, header, footer)
+
+    px, mm, deg = result.rms("residual_px"), result.rms("residual_mm"), result.rms("residual_deg")
+    log(f"tso-app calibrate: {result.poses_used} of {len(captures)} poses used, residual {px:.3f} px / {mm:.3f} mm / "
+        f"{deg:.4f} deg (hand-eye {result.hand_eye.method} + refinement)")
+    if backup is not None:
+        log(f"tso-app calibrate: the previous {out_path.name} is kept as {backup}")
+    log(f"tso-app calibrate: wrote {out_path} (report in {report})")
+    if truth is not None:
+        log("tso-app calibrate: against the twin's truth: " + "; ".join(
+            f"{k} {v['mm']:.3f} mm / {v['deg']:.4f} deg" for k, v in truth.items() if k != "table_board_only"))
+    code = 0
+    try:  # the file must be one the app accepts for this config
+        load_calibration(out_path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.intrinsics,
+                         mount=cfg.camera.mount if args.mount is None else mount)
+    except CalibrationError as e:
+        print(f"tso-app calibrate: the app will refuse this file: {e.line()}", file=sys.stderr)
+        code = EXIT_STOPPED
+    if args.json:
+        summary = {"file": str(out_path), mount_key: result.T_mount.tolist(), "T_base_table": result.T_base_table.tolist(),
+                   "poses_used": result.poses_used, "residual_px": round(px, 4), "residual_mm": round(mm, 4),
+                   "residual_deg": round(deg, 5), "backup": None if backup is None else str(backup),
+                   "report": str(report), "timings": timings}
+        if truth is not None:
+            summary["twin_truth_error"] = truth
+        print(json.dumps(summary))
+    return code
+
+
+# --------------------------------------------------------------------------- target colour
+
+
+_HSV_KEYS = ("target_hsv_low", "target_hsv_high", "target_hsv_low2", "target_hsv_high2")
+
+
+def config_with_hsv(text: str, ranges) -> str:
+    """The config text with the four [features] target_hsv_* values replaced (comments and
+    everything else kept)."""
+    values = dict(zip(_HSV_KEYS, (ranges.low, ranges.high, ranges.low2, ranges.high2)))
+    for key, v in values.items():
+        pattern = re.compile(rf"^(\s*{key}\s*=\s*)\[[^\]]*\]", re.MULTILINE)
+        text, n = pattern.subn(lambda m: f"{m.group(1)}[{v[0]}, {v[1]}, {v[2]}]", text, count=1)
+        if n != 1:
+            raise BadInput("has no [features] line to replace", field=key)
+    return text
+
+
+def _click(color_rgb) -> tuple[int, int] | None:
+    """A click on the image in a window (tkinter), or None when there is no display."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return None
+    try:
+        import tkinter as tk
+    except ImportError:
+        return None
+    import tempfile
+
+    import cv2
+
+    h, w = color_rgb.shape[:2]
+    scale = min(1.0, 1200 / w)
+    img = cv2.resize(color_rgb, (int(w * scale), int(h * scale)))
+    with tempfile.NamedTemporaryFile(suffix=".png", delete=False) as f:
+        cv2.imwrite(f.name, cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        name = f.name
+    picked: list[tuple[int, int]] = []
+    try:
+        root = tk.Tk()
+    except tk.TclError:
+        return None
+    root.title("click on the target (close the window to pick automatically)")
+    photo = tk.PhotoImage(file=name)
+    label = tk.Label(root, image=photo)
+    label.pack()
+
+    def on_click(event):
+        picked.append((int(event.x / scale), int(event.y / scale)))
+        root.destroy()
+
+    label.bind("<Button-1>", on_click)
+    root.mainloop()
+    os.unlink(name)
+    return picked[0] if picked else None
+
+
+def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
+    import cv2
+    import numpy as np
+
+    from calibration.target_color import TargetNotFound, find_target, hsv_ranges, mask_of, mask_picture
+    from tso_app.config import load_config
+
+    src = cfg.source
+    if src is None:
+        raise BadInput("the config has no file to copy; pass --config PATH", field="--target-color")
+    out = Path(args.config_out) if args.config_out else src.with_name(f"{src.stem}.target.toml")
+    if src.name == "default_config.toml" and not args.config_out:
+        out = Path.cwd() / "config.target.toml"
+    if out.exists():
+        raise BadInput("exists; the config copy is never written over an existing file, choose another name",
+                       file=out, field="--config-out")
+    if out.resolve() == src.resolve():
+        raise BadInput("is the config itself; the config is never overwritten", file=out, field="--config-out")
+    fake = _fake(args, cfg)
+    if fake:
+        from tso_app.session import TwinSession
+
+        session = TwinSession(cfg, "arm", cfg.episode.env)
+        try:
+            session.connect()
+            session.begin_episode(cfg.episode.env, args.seed)
+            session.go_home()
+            frame = session.camera.capture(cfg.camera.timeout_s)
+            T_table_camera = session.perception.camera_pose_in_table()
+            # The twin's stand-in for a person clicking on the target: its top face's centre.
+            w = session.twin.world
+            T_obj = w.object_pose(w.target_name)
+            top = T_obj[:3, 3] + T_obj[:3, 2] * w.scene.target.half_size[2]
+            p_cam = np.linalg.inv(T_table_camera) @ np.append(top, 1.0)
+            uv = frame.intrinsics.matrix() @ p_cam[:3]
+            twin_click = (int(round(uv[0] / uv[2])), int(round(uv[1] / uv[2])))
+        finally:
+            session.close()
+    else:
+        from hardware.errors import DriverUnavailable
+        from hardware.factory import camera_entry
+
+        camera_entry(cfg.camera.driver).driver_class()
+        raise DriverUnavailable("the real camera driver is not built yet; use --fake for the twin")
+    # The table's outline in the image: the target is looked for there only.
+    from calibration.plane import depth_points
+
+    K = frame.intrinsics.matrix()
+    P = depth_points(frame.depth, K, T_table_camera, stride=1).reshape(-1, 3)
+    valid = np.zeros(frame.depth.shape, bool)
+    ok = frame.depth > 0
+    inside = (np.abs(P[:, 0]) < cfg.table.size_x / 2) & (np.abs(P[:, 1]) < cfg.table.size_y / 2)
+    valid[ok] = inside
+    pixel = args.pixel or (twin_click if fake else None if args.yes else _click(frame.color))
+    try:
+        mask = find_target(frame.color, valid=valid if pixel is None else None, pixel=pixel)
+    except TargetNotFound as e:
+        print(f"tso-app calibrate: {e}", file=sys.stderr)
+        return EXIT_STOPPED
+    ranges = hsv_ranges(frame.color, mask)
+    found = mask_of(frame.color, ranges) & valid
+    picture_path = out.with_name(f"{out.stem}_mask.png")
+    cv2.imwrite(str(picture_path), mask_picture(frame.color, found, ranges, "target mask with the new ranges"))
+    print(f"tso-app calibrate: target found ({int(mask.sum())} pixels); with the new ranges the mask has "
+          f"{int(found.sum())} pixels; check {picture_path}")
+    if not (args.yes or fake or args.pixel):
+        if not sys.stdin.isatty():
+            raise BadInput("needs a terminal to confirm the target (or pass --yes / --pixel)", field="--target-color")
+        answer = input(f"is the green outline in {picture_path} the target? [y/N] ")
+        if answer.strip().lower() not in ("y", "yes"):
+            print("tso-app calibrate: not written; try again with --pixel U,V on the target", file=sys.stderr)
+            return EXIT_STOPPED
+    text = config_with_hsv(src.read_text(), ranges)
+    with open(out, "x") as f:  # "x": never over an existing file
+        f.write(text)
+    load_config(out)  # the copy must load (ranges valid, nothing else changed)
+    print(f"tso-app calibrate: wrote {out} ([features] target_hsv_*: {list(ranges.low)}..{list(ranges.high)}, "
+          f"{list(ranges.low2)}..{list(ranges.high2)}); use it with --config {out}")
+    if args.json:
+        print(json.dumps({"config": str(out), "mask_picture": str(picture_path), "target_hsv_low": ranges.low,
+                          "target_hsv_high": ranges.high, "target_hsv_low2": ranges.low2,
+                          "target_hsv_high2": ranges.high2, "pixels": int(found.sum())}))
+    return 0
