@@ -170,7 +170,7 @@ def write_printable_board(spec: BoardSpec, path: str | Path, dpi: float = 300.0)
     scale = line_h / 30.0
     thick = max(1, int(round(line_h / 12)))
     texts = [spec.describe(),
-             f"print at 100 % ({px_per_m * INCH:.1f} dpi): squares {spec.board().getChessboardSize()} "
+             f"print at 100 % ({px_per_m * INCH:.1f} dpi): {spec.squares_x} x {spec.squares_y} squares "
              f"= {spec.size[0] * 1000:.0f} x {spec.size[1] * 1000:.0f} mm; check the bar below is 100 mm",
              "origin: top-left corner of the squares; x to the right, y down; lay it face up, x along the table's x"]
     for k, text in enumerate(texts):
