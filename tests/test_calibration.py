@@ -3,7 +3,6 @@ checks, and end to end on the twin against its (perturbed) truth."""
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 
@@ -304,6 +303,28 @@ def test_manual_poses_on_the_twin(tmp_path, capsys):
     assert summary["poses_used"] == 5
     assert json.loads(out.read_text())["poses"][1]["label"] == "manual 1"
     assert summary["twin_truth_error"]["mount"]["mm"] < BOUND_MM
+
+
+def test_poses_the_gate_refuses_are_skipped(tmp_path, capsys, cfg):
+    out = tmp_path / "small_box.json"
+    box = ["--set", "safety.workspace_min=[-0.15, -0.15, -0.001]", "--set", "safety.workspace_max=[0.15, 0.15, 0.8]"]
+    assert cli.main(["calibrate", "--fake", "--poses", "6", "--out", str(out), "--json", *box]) == 0
+    captured = capsys.readouterr()
+    assert "refused (gate): workspace" in captured.err
+    doc = json.loads(out.read_text())
+    assert doc["residuals"]["poses_used"] == 6
+    T_table_base = invert(cfg.table.T_base_table)  # the box is drawn around the nominal table
+    for p in doc["poses"]:  # every pose the robot went to is inside the box
+        flange = T_table_base @ np.array(p["T_base_flange"])
+        assert np.all(np.abs(flange[:2, 3]) <= 0.15 + 1e-4)
+
+
+def test_a_result_the_app_would_refuse_exits_4(tmp_path, capsys):
+    out = tmp_path / "far.json"
+    code = cli.main(["calibrate", "--fake", "--poses", "4", "--out", str(out), "--set",
+                     "sim.table_offset_xyz_m=[0.05, 0.05, 0.0]"])
+    assert code == 4 and out.is_file()  # written (it is the measurement), and said why it cannot be used
+    assert f"the app will refuse this file: {out}: T_base_table: the table is 7.1 cm" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- loading

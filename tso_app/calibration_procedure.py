@@ -99,12 +99,12 @@ def _twin_world(cfg: AppConfig, spec: BoardSpec, *, held: bool, fixed_camera: bo
     return TwinWorld(SceneSpec("calibration", 0, []), twin.settings.cell, opts)
 
 
-def twin_cell(cfg: AppConfig, mount: str, spec: BoardSpec, *, depth_noise: float, seed: int = 0,
-              offsets=None) -> CalibrationCell:
+def twin_cell(cfg: AppConfig, mount: str, spec: BoardSpec, *, depth_noise: float, color_noise: float = 0.0,
+              seed: int = 0, offsets=None) -> CalibrationCell:
     """The twin built for calibrating: an empty table with the board on it (wrist) or held by
     the flange in front of the fixed camera (fixed), anti-aliased renders, depth noise."""
-    from hardware.factory import make_camera, make_robot
-    from hardware.sim.camera import camera_pose
+    from hardware.factory import make_robot
+    from hardware.sim.camera import TwinCamera, camera_pose
     from hardware.ur5e.model import T_flange_camera
     from tso_app.cell import arm_spec, true_T_base_table, twin_camera_settings, twin_offsets, twin_robot_settings
 
@@ -113,10 +113,8 @@ def twin_cell(cfg: AppConfig, mount: str, spec: BoardSpec, *, depth_noise: float
     holder = _Holder(_twin_world(cfg, spec, held=fixed, fixed_camera=fixed, offsets=offsets))
     name = "wrist_camera" if mount == "wrist" else "overhead"
     settings = dataclasses.replace(twin_camera_settings(cfg, name, size=(cfg.camera.width, cfg.camera.height)),
-                                   depth_noise=depth_noise)
-    from hardware.sim.camera import TwinCamera
-
-    camera = TwinCamera(holder, settings, seed=seed)
+                                   depth_noise=depth_noise, color_noise=color_noise)
+    camera = TwinCamera(holder, settings, seed=seed)  # built here for the noise seed
     robot = make_robot("twin", twin_robot_settings(cfg), twin=holder)
     T_base_table = true_T_base_table(cfg, offsets)
     if mount == "wrist":
@@ -193,10 +191,14 @@ def visit_generated(cell: CalibrationCell, planner, targets: list[np.ndarray], w
     captures: list[Capture] = []
     skipped: list[str] = []
 
+    def skip(text: str) -> None:
+        skipped.append(text)
+        log(f"  skipped {text}")
+
     def move_to(q_goal: np.ndarray, what: str) -> bool:
         plan = planner.plan_joint_move(robot.joint_positions(), q_goal)
         if not plan.ok:
-            skipped.append(f"{what}: {plan.reason}")
+            skip(f"{what}: {plan.reason}")
             return False
         robot.execute(plan.trajectory)
         return True
@@ -212,15 +214,13 @@ def visit_generated(cell: CalibrationCell, planner, targets: list[np.ndarray], w
         r = ik.solve(T_flange @ T_ff, q_home, q_posture=q_home, position_tolerance=motion.ik_position_tolerance,
                      orientation_tolerance_deg=motion.ik_orientation_tolerance_deg)
         if not r.ok:
-            skipped.append(f"view {k}: out of reach (IK {r.position_error * 1000:.1f} mm / "
-                           f"{r.orientation_error_deg:.2f} deg)")
+            skip(f"view {k}: out of reach (IK {r.position_error * 1000:.1f} mm / {r.orientation_error_deg:.2f} deg)")
             continue
         if not move_to(r.q, f"view {k}"):
             continue
         captures.append(Capture(robot.flange_pose(), camera.capture(timeout_s), f"view {k}"))
         log(f"  pose {len(captures) - 1:2d}: view {k}")
-    if not move_to(q_home, "back to the observation pose"):
-        log(f"  could not plan the way back to the observation pose: {skipped[-1]}")
+    move_to(q_home, "the way back to the observation pose")
     return captures, skipped
 
 

@@ -40,7 +40,9 @@ class TwinCameraSettings:
     """Everything the twin camera's driver needs; built from the config in one place
     (tso_app.cell). ``camera``: the MJCF camera ("wrist_camera", "overhead", "cell_view").
     Depth outside [depth_min, depth_max] m reads 0 (no reading), as on a D415.
-    ``depth_noise``: standard deviation of Gaussian depth noise, m (0: exact)."""
+    ``depth_noise``: standard deviation of Gaussian depth noise, m (0: exact).
+    ``color_noise``: standard deviation of Gaussian noise on each colour channel, grey levels
+    (0: exact; a real sensor's image noise, for checks of what reads the image)."""
 
     camera: str
     width: int
@@ -49,11 +51,12 @@ class TwinCameraSettings:
     depth_max: float
     depth_noise: float
     show_robot: bool = False  # people's views of the cell only; the app's cameras never do
+    color_noise: float = 0.0
 
     def __post_init__(self) -> None:
         if not (0 < self.width <= 4096 and 0 < self.height <= 4096):
             raise ValueError(f"TwinCameraSettings: image size {self.width}x{self.height} out of range")
-        for name in ("depth_min", "depth_max", "depth_noise"):
+        for name in ("depth_min", "depth_max", "depth_noise", "color_noise"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TwinCameraSettings.{name} must be finite and >= 0, got {v!r}")
@@ -146,6 +149,9 @@ class TwinCamera:
         if saved_rgba is not None:
             m.geom_rgba[self.world.target_geom] = saved_rgba
         depth[depth >= m.vis.map.zfar * m.stat.extent * 0.99] = 0.0
+        if self.settings.color_noise > 0:
+            noisy = color + self._rng.normal(0, self.settings.color_noise, color.shape)
+            color = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
         if self.depth_noise > 0:
             depth = depth + self._rng.normal(0, self.depth_noise, depth.shape).astype(np.float32) * (depth > 0)
         depth[(depth < self.settings.depth_min) | (depth > self.settings.depth_max)] = 0.0

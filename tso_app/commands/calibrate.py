@@ -74,6 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plane", action="store_true", help="take the table from the board alone (no depth plane)")
     parser.add_argument("--depth-noise", type=_nonnegative_float, default=None,
                         help=f"twin: depth noise standard deviation, m (default {TWIN_DEPTH_NOISE})")
+    parser.add_argument("--image-noise", type=_nonnegative_float, default=0.0,
+                        help="twin: colour noise standard deviation, grey levels (default 0)")
     parser.add_argument("--seed", type=seed, default=0, help="twin: noise and view jitter seed (default 0)")
     parser.add_argument("--config-out", metavar="FILE", default=None,
                         help="--target-color: the config copy (default: <config>.target.toml beside the config)")
@@ -159,8 +161,9 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     if want < 3:
         raise BadInput("must be >= 3 (hand-eye calibration needs three poses)", field="--poses", value=str(want))
     fake = _fake(args, cfg)
-    if not fake and args.depth_noise is not None:
-        raise BadInput("is for the twin; add --fake", field="--depth-noise")
+    if not fake and (args.depth_noise is not None or args.image_noise):
+        raise BadInput("is for the twin; add --fake", field="--depth-noise" if args.depth_noise is not None
+                       else "--image-noise")
     if args.manual and not fake and not sys.stdin.isatty():
         raise BadInput("needs a terminal to answer the prompts (stdin is not a TTY)", field="--manual")
     out_path = _out_path(args, cfg)
@@ -173,7 +176,8 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(text, file=stream, flush=True)
 
     noise = TWIN_DEPTH_NOISE if args.depth_noise is None else args.depth_noise
-    cell = proc.twin_cell(cfg, mount, spec, depth_noise=noise, seed=args.seed) if fake else proc.real_cell(cfg, mount)
+    cell = proc.twin_cell(cfg, mount, spec, depth_noise=noise, color_noise=args.image_noise,
+                                                      seed=args.seed) if fake else proc.real_cell(cfg, mount)
     planner = make_planner(cfg)  # nominal table: the safety box the gate checks is drawn around it
     q_home = cfg.robot.home_joints
     log(f"tso-app calibrate: {mount} camera on the {'twin' if fake else 'real cell'}, {spec.describe()}, "
@@ -190,8 +194,6 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         else:
             captures, skipped = proc.visit_generated(cell, planner, targets, want, q_home, cfg.motion,
                                                      cfg.camera.timeout_s, log, capture_home=mount == "wrist")
-        for s in skipped:
-            log(f"  skipped {s}")
         table_capture = None
         if mount == "fixed":
             if not fake:
@@ -220,7 +222,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
                "poses_s": round(t_solve - t_visit, 2), "solve_s": round(t_done - t_solve, 2)}
     extra = {"timings": timings}
     if truth is not None:
-        extra["twin"] = {"truth_error": truth, "depth_noise_m": noise, "T_mount_true": cell.truth["T_mount"].tolist(),
+        extra["twin"] = {"truth_error": truth, "depth_noise_m": noise, "image_noise": args.image_noise, "T_mount_true": cell.truth["T_mount"].tolist(),
                          "T_base_table_true": cell.truth["T_base_table"].tolist()}
     doc = calibration_document(result, serial=cell.serial, board=spec, source="twin" if fake else "real cell",
                                poses_T_base_flange=[c.T_base_flange for c in captures], extra=extra)
