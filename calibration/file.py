@@ -11,7 +11,8 @@ Layout (format_version 1)::
      "method": {...}, "board": {...}, "table_plane": {...} | null,
      "residuals": {"px", "mm", "deg"}  (RMS over the poses used),
      "poses": [{"index", "label", "used", "corners", "pnp_px", "residual_px", "residual_mm",
-                "residual_deg", "note", "T_base_flange"}]}
+                "residual_deg", "note", "T_base_flange", "T_camera_board", "corner_ids",
+                "corners_px" (u0, v0, u1, v1, ...)}]}
 
 4x4 matrices are nested lists, rows first, metres. ``write_calibration`` never silently
 replaces a file: an existing one is kept as ``<stem>.<time>.bak<suffix>`` beside it.
@@ -125,6 +126,11 @@ def calibration_document(result, *, serial: str, board, source: str, created: da
                  "residual_deg": _num(p.residual_deg), "note": p.note}
         if poses_T_base_flange is not None:
             entry["T_base_flange"] = _matrix(poses_T_base_flange[p.index])
+        obs = result.observations[p.index]
+        if obs is not None:  # enough to solve again offline, without the images
+            entry["T_camera_board"] = _matrix(obs.T_camera_board)
+            entry["corner_ids"] = [int(i) for i in obs.corner_ids]
+            entry["corners_px"] = [round(float(v), 3) for v in obs.image_points.ravel()]
         poses.append(entry)
     doc = {
         "format": FORMAT, "format_version": FORMAT_VERSION, "created": created.isoformat(timespec="seconds"),
