@@ -243,14 +243,16 @@ def visit_manual(cell: CalibrationCell, want: int, ask: Callable[[str], str], lo
     return captures
 
 
-def simulated_manual_joints(planner, targets: list[np.ndarray], want: int, q_home: np.ndarray, motion) -> list[np.ndarray]:
-    """Joint vectors a person might have moved the twin to: IK solutions of the targets."""
+def simulated_manual_joints(planner, targets: list[np.ndarray], want: int, q_home: np.ndarray, motion,
+                            include_home: bool = True) -> list[np.ndarray]:
+    """Joint vectors a person might have moved the twin to: the observation pose (with
+    ``include_home``), then IK solutions of the targets."""
     from hardware.ur5e.model import T_flange_fingertip
     from tso_app.ik import IkSolver
 
     ik = IkSolver(planner.arm)
     T_ff = T_flange_fingertip(planner.arm.spec)
-    out = [np.asarray(q_home, float)]
+    out = [np.asarray(q_home, float)] if include_home else []
     for T in targets:
         if len(out) >= want:
             break

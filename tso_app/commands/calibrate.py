@@ -189,7 +189,8 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         skipped: list[str] = []
         if args.manual:
             ask = proc.stdin_ask if sys.stdin.isatty() else (lambda prompt: "")
-            simulated = proc.simulated_manual_joints(planner, targets, want, q_home, cfg.motion) if fake else None
+            simulated = proc.simulated_manual_joints(planner, targets, want, q_home, cfg.motion,
+                                                     include_home=mount == "wrist") if fake else None
             captures = proc.visit_manual(cell, want, ask, log, simulated)
         else:
             captures, skipped = proc.visit_generated(cell, planner, targets, want, q_home, cfg.motion,
@@ -336,9 +337,14 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
     src = cfg.source
     if src is None:
         raise BadInput("the config has no file to copy; pass --config PATH", field="--target-color")
-    out = Path(args.config_out) if args.config_out else src.with_name(f"{src.stem}.target.toml")
-    if src.name == "default_config.toml" and not args.config_out:
+    from tso_app.config import default_config_path
+
+    if args.config_out:
+        out = Path(args.config_out)
+    elif src == default_config_path().resolve():  # the packaged default: not beside the install
         out = Path.cwd() / "config.target.toml"
+    else:
+        out = src.with_name(f"{src.stem}.target.toml")
     if out.exists():
         raise BadInput("exists; the config copy is never written over an existing file, choose another name",
                        file=out, field="--config-out")
