@@ -34,12 +34,15 @@ from pathlib import Path
 
 import numpy as np
 
-from calibration.transforms import is_rigid, pose_difference
+from calibration.transforms import is_rigid, nearest_rotation, pose_difference
 from hardware.types import Intrinsics
 
 FORMAT = "tso-app camera calibration"
 FORMAT_VERSION = 1
 MOUNTS = ("wrist", "fixed")
+# A rotation read from a file may be this far from orthonormal (|R^T R - I|, entry-wise): the
+# app writes full precision, a person editing the file rounds to ~5 digits.
+_ROTATION_TOL = 1e-4
 
 
 class CalibrationError(Exception):
@@ -234,9 +237,11 @@ def _read_matrix(doc: dict, key: str, file: str) -> np.ndarray:
     if not ok:
         raise CalibrationError("must be a 4x4 array of numbers (rows first)", file, key)
     T = np.array(raw, dtype=float)
-    problem = is_rigid(T)
+    problem = is_rigid(T, tol=_ROTATION_TOL)
     if problem:
         raise CalibrationError(problem, file, key)
+    T[:3, :3] = nearest_rotation(T[:3, :3])  # exact from here on (a hand-edited file is rounded)
+    T[3] = (0.0, 0.0, 0.0, 1.0)
     return T
 
 
