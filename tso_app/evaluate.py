@@ -24,13 +24,14 @@ class EvalJob:
     policy: str | None
     baseline: str | None
     max_steps: int
+    calibration: str | None = None  # arm mode: the calibration file to perceive and plan with
 
 
 def _setup(job: EvalJob):
     from tso_app.agent_setup import make_agent
     from tso_app.session import build_session
 
-    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env)
+    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env, calibration=job.calibration)
     agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed)
     return session, agent, desc
 

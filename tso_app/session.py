@@ -103,12 +103,16 @@ class CellSession:
 
 def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
-                  planner_offset: float = 0.0, robot: str | None = None, ask=input) -> CellSession:
+                  planner_offset: float = 0.0, robot: str | None = None, calibration: str | None = None,
+                  ask=input) -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used, and
     --robot ur5e picks the real arm (with the config's camera driver, the D415 by default).
 
-    ``planner_offset`` (m, fault drills only) shifts the table the planner believes in, as a
-    calibration that is far off would. ``ask`` is how the real cell's person is prompted."""
+    Where the camera and the table are comes from ``calibration`` (a file, as --calibration
+    gives it), else [calibration] file, else (the twin only) the twin's own truth; the real
+    cell refuses to run without a calibration file. ``planner_offset`` (m, fault drills only)
+    shifts the table the planner believes in, as a calibration that is far off would. ``ask``
+    is how the real cell's person is prompted."""
     from tso_app import cell
 
     env = env or cfg.episode.env
@@ -125,26 +129,42 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     from tso_app.perception import CameraPerception
     from tso_app.scenarios import OperatorScenarios, TwinScenarios
 
+    calibration_used = _calibration(cfg, real=robot_driver != "twin", path=calibration)
     twin = cell.make_twin(cfg, "arm", env) if "twin" in (robot_driver, camera_driver) else None
     robot_obj = make_robot(robot_driver, cell.robot_settings(cfg, robot_driver), twin=twin, faults=robot_faults)
     camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver), twin=twin, faults=camera_faults)
-    calibration = cell.twin_calibration(cfg)
-    planner = cell.make_planner(cfg)
-    problem = planner.observation_pose_problem(cfg.robot.home_joints, calibration.T_flange_camera)
-    if problem:
-        raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
-                       field="[robot] home_joints_deg")
+    T_plan = calibration_used.T_base_table.copy()
     if planner_offset:
-        T_plan = cfg.table.T_base_table.copy()
         T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
-        planner = cell.make_planner(cfg, T_plan)
-    perception = CameraPerception(camera_obj, robot_obj, calibration, spec, cfg.camera.mount, cfg.camera.timeout_s,
-                                  walls=cell.cell_walls(cfg, env))
+    planner = cell.make_planner(cfg, T_plan)
+    if cfg.camera.mount == "wrist":
+        problem = planner.observation_pose_problem(cfg.robot.home_joints, calibration_used.T_flange_camera)
+        if problem and not planner_offset:
+            raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
+                           field="[robot] home_joints_deg")
+    perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
+                                  cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env))
     scenarios = TwinScenarios(twin) if robot_driver == "twin" else OperatorScenarios(ask)
     return CellSession(spec=spec, mode="arm", perception=perception,
                        execution=ArmExecution(robot_obj, planner, cfg.robot.home_joints), scenarios=scenarios,
-                       d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration,
+                       d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration_used,
                        twin=twin, description=f"robot {robot_driver}, camera {camera_driver}")
+
+
+def _calibration(cfg: AppConfig, *, real: bool, path: str | None):
+    """The calibration the session perceives and plans with (see build_session)."""
+    from pathlib import Path
+
+    from tso_app import cell
+
+    if path:
+        return cell.calibration_from_file(cfg, Path(path))
+    if cfg.calibration.path is not None:
+        return cell.calibration_from_file(cfg)
+    if real:
+        raise BadInput("the real cell needs a calibration file: run tso-app calibrate, then set it here or pass "
+                       "--calibration FILE", file=cfg.source or "config.toml", field="[calibration] file")
+    return cell.twin_calibration(cfg) if cfg.camera.mount == "wrist" else cell.overhead_calibration(cfg)
 
 
 def _fingertip_session(cfg: AppConfig, spec, env: str) -> CellSession:

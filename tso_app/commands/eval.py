@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.commands.run import add_common
+from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -41,7 +42,9 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"tso-app eval: --workers {args.workers} capped at this machine's {cores} cores", file=sys.stderr)
     workers = min(args.workers or cores, cores, episodes)
     out_dir = claim_out_dir(args.out) if args.out else None
-    job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps)
+    if args.calibration and args.mode != "arm":
+        raise BadInput("fingertip mode has no camera to calibrate; use it with --mode arm", field="--calibration")
+    job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps, args.calibration)
     progress = Progress(episodes, enabled=True)
 
     def on_episode(e):

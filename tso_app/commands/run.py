@@ -28,6 +28,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
     parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="use a baseline instead of a policy")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of results")
+    parser.add_argument("--calibration", metavar="FILE", default=None,
+                        help="camera-to-table calibration file (default: [calibration] file; on the twin, "
+                        "empty means the twin's truth)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -96,7 +99,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
-                            planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot)
+                            planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
+                            calibration=args.calibration)
     try:
         agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
         path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")

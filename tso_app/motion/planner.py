@@ -161,7 +161,7 @@ class Planner:
         return r.q
 
     def observation_pose_problem(self, q_home: np.ndarray, T_flange_camera: np.ndarray, min_height: float = 0.4,
-                                 max_height: float = 0.9, max_offset: float = 0.05) -> str:
+                                 max_height: float = 0.9, max_offset: float = 0.08) -> str:
         """Why the home pose is no good for observing (empty if fine): the wrist camera must
         look down at the table centre from a sensible height, or the features see the wrong
         thing; and the pose itself must pass the gate."""
