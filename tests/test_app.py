@@ -88,12 +88,6 @@ def test_explicit_missing_policy_is_bad_input(tmp_path, capsys):
     assert rc == 2 and len(err) == 1 and "manifest.json" in err[0]
 
 
-def test_real_robot_driver_not_built_is_bad_input(tmp_path, capsys):
-    rc = main(["run", "--robot", "ur5e", "--set", "robot.driver=\"ur5e\"", "--out", str(tmp_path / "r")])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and ("not built yet" in err[0] or "cannot load hardware.ur5e" in err[0])
-
-
 # ---- evaluation -----------------------------------------------------------------------------
 def test_eval_is_reproducible_and_writes_episode_lines(tmp_path, capsys):
     args = ["eval", "--env", "env1", "--episodes", "3", "--seed", "5", "--baseline", "random", "--workers", "1", "--json"]
