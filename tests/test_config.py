@@ -31,7 +31,7 @@ from conftest import DEFAULT_CONFIG, REPO_ROOT
 def test_default_config_loads(cfg):
     assert isinstance(cfg, AppConfig)
     assert cfg.source == DEFAULT_CONFIG.resolve()
-    assert cfg.robot.driver == "twin" and cfg.camera.driver == "twin"
+    assert cfg.robot.driver == "twin" and cfg.camera.driver == "realsense"  # --fake uses the twin for both
     assert cfg.episode.env == "env1"
 
 

@@ -103,10 +103,10 @@ class CellSession:
 
 def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
-                  planner_offset: float = 0.0, robot: str | None = None, calibration: str | None = None,
-                  ask=input) -> CellSession:
-    """--fake replaces both drivers by the twin's; otherwise the config's drivers are used, and
-    --robot ur5e picks the real arm (with the config's camera driver, the D415 by default).
+                  planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
+                  calibration: str | None = None, ask=input) -> CellSession:
+    """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
+    ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 
     Where the camera and the table are comes from ``calibration`` (a file, as --calibration
     gives it), else [calibration] file, else (the twin only) the twin's own truth; the real
@@ -119,9 +119,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     mode = mode or cfg.sim.mode
     spec = cell.feature_spec(cfg)
     robot_driver = "twin" if fake else (robot or cfg.robot.driver)
-    camera_driver = "twin" if fake else cfg.camera.driver
-    if robot_driver != "twin" and camera_driver == "twin" and not fake:
-        camera_driver = "realsense"  # --robot ur5e with the packaged config: the real D415
+    camera_driver = "twin" if fake else (camera or cfg.camera.driver)
     if robot_driver == "twin" and mode == "fingertip":
         return _fingertip_session(cfg, spec, env)
     from hardware.factory import make_camera, make_robot
@@ -129,7 +127,8 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     from tso_app.perception import CameraPerception
     from tso_app.scenarios import OperatorScenarios, TwinScenarios
 
-    calibration_used = _calibration(cfg, real=robot_driver != "twin", path=calibration)
+    # A twin camera has the twin's truth to fall back on; a real one needs its calibration.
+    calibration_used = _calibration(cfg, real=camera_driver != "twin", path=calibration)
     twin = cell.make_twin(cfg, "arm", env) if "twin" in (robot_driver, camera_driver) else None
     robot_obj = make_robot(robot_driver, cell.robot_settings(cfg, robot_driver), twin=twin, faults=robot_faults)
     camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver), twin=twin, faults=camera_faults)
@@ -144,7 +143,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                            field="[robot] home_joints_deg")
     perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
                                   cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env))
-    scenarios = TwinScenarios(twin) if robot_driver == "twin" else OperatorScenarios(ask)
+    scenarios = TwinScenarios(twin) if twin is not None else OperatorScenarios(ask)
     return CellSession(spec=spec, mode="arm", perception=perception,
                        execution=ArmExecution(robot_obj, planner, cfg.robot.home_joints), scenarios=scenarios,
                        d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration_used,

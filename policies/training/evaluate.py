@@ -1,8 +1,9 @@
-"""The training package's own evaluation loop (used when ``tso-app eval`` is not available).
+"""The training package's own evaluation loop, on the training environment.
 
-Episode k runs on scene seed ``seed0 + k``. Success: ground-truth singulated within max_steps
-(15). Failure: the target fell off the table, a finger collision at a push start, the target
-no longer visible, or max_steps without success. Mean / std of actions are over successful
+Episode k runs on scene seed ``seed0 + k``. It ends by the one outcome rule
+(``policies.outcome``, judged by ground truth) that ``tso-app eval`` uses too, so both give the
+same outcome for the same agent and seed. A scene whose target is hidden from the start
+counts as "lost" (tso-app eval sees the same). Mean / std of actions are over successful
 episodes (as in the paper's Table I).
 """
 
@@ -13,53 +14,47 @@ import time
 import numpy as np
 
 from policies.mask import TargetNotVisible
+from policies.outcome import OUTCOMES
 
 
 def evaluate(env, agent, episodes: int, seed0: int = 0, log=print, log_every: int = 50) -> dict:
     t0 = time.time()
-    outcomes = {"singulated": 0, "fell": 0, "collision": 0, "hidden": 0, "timeout": 0, "skipped": 0}
-    actions, primitives = [], {}
+    outcomes = {k: 0 for k in OUTCOMES}
+    actions, primitives, per_episode = [], {}, []
     for k in range(episodes):
+        seed = seed0 + k
         if hasattr(agent, "reseed"):
-            agent.reseed(seed0 + k)
+            agent.reseed(seed)
+        steps, outcome = 0, "lost"
         try:
-            obs, _ = env.reset(seed0 + k)
+            obs, _ = env.reset(seed)
         except TargetNotVisible:
-            outcomes["skipped"] += 1
-            continue
-        steps = 0
-        while True:
+            obs = None
+        while obs is not None:
             dec = agent.decide(obs)
             primitives[dec.primitive] = primitives.get(dec.primitive, 0) + 1
             r = env.step(dec.push)
             steps += 1
             if r.done:
+                outcome = r.info["outcome"]
                 break
             obs = r.obs
-        if r.info["singulated"]:
-            outcomes["singulated"] += 1
+        outcomes[outcome] += 1
+        per_episode.append({"episode": k, "seed": seed, "outcome": outcome, "actions": steps})
+        if outcome == "singulated":
             actions.append(steps)
-        elif r.info["fell"]:
-            outcomes["fell"] += 1
-        elif r.info["collision"]:
-            outcomes["collision"] += 1
-        elif r.info.get("hidden"):
-            outcomes["hidden"] += 1
-        else:
-            outcomes["timeout"] += 1
         if log is not None and ((k + 1) % log_every == 0 or k + 1 == episodes):
-            n = k + 1 - outcomes["skipped"]
-            log(f"eval {getattr(agent, 'name', '?')} {k + 1}/{episodes}: success {outcomes['singulated'] / max(n, 1):.3f}, "
+            log(f"eval {getattr(agent, 'name', '?')} {k + 1}/{episodes}: success {outcomes['singulated'] / (k + 1):.3f}, "
                 f"{time.time() - t0:.0f} s")
-    n = episodes - outcomes["skipped"]
     return {
-        "episodes": n,
+        "episodes": episodes,
         "seed0": seed0,
-        "success_rate": outcomes["singulated"] / max(n, 1),
+        "success_rate": outcomes["singulated"] / max(episodes, 1),
         "mean_actions": float(np.mean(actions)) if actions else None,
         "std_actions": float(np.std(actions)) if actions else None,
         "outcomes": outcomes,
         "primitives": primitives,
         "max_steps": env.max_steps,
         "seconds": round(time.time() - t0, 1),
+        "per_episode": per_episode,
     }

@@ -124,7 +124,7 @@ def _print_board(args: argparse.Namespace, cfg: AppConfig) -> int:
 
 
 def _fake(args, cfg) -> bool:
-    return args.fake or (cfg.robot.driver == "twin" and cfg.camera.driver == "twin")
+    return args.fake or cfg.robot.driver == "twin"  # as run decides: the twin cell unless a real robot is named
 
 
 def _out_path(args, cfg) -> Path:
