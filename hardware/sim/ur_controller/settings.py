@@ -1,0 +1,112 @@
+"""What the UR controller emulator is built with; travels to its process as JSON.
+
+The cell and arm values are the twin's (table pose and size, push rod, wrist camera, home
+joints, physics step); the rest describes the emulated controller: its protective-stop
+force limit, the TCP offset and payload it is configured with (what a driver reads back and
+checks against its own push rod), the ports it serves, the software version it claims, and
+how long after a protective stop it refuses an unlock (5 s on a real e-Series).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+# The control cycle of an e-Series controller: RTDE and the servo loop run at 500 Hz.
+CONTROL_PERIOD_S = 0.002
+
+
+class Ports(NamedTuple):
+    """TCP ports. ur-rtde's are fixed (the library has no setting for them); the side
+    channel's is this emulator's own."""
+
+    rtde: int = 30004
+    dashboard: int = 29999
+    script: int = 30003
+    side: int = 30100
+
+
+@dataclass(frozen=True, kw_only=True)
+class EmulatorSettings:
+    T_base_table: tuple[tuple[float, ...], ...]  # 4x4, the table frame in the UR base frame
+    table_size: tuple[float, float]  # full extents, m
+    rod_length: float  # flange to fingertip centre, m
+    fingertip_radius: float
+    camera_fovy_deg: float
+    camera_offset: tuple[float, float, float]
+    home_joints: tuple[float, ...]  # where the arm starts, rad
+    timestep: float  # physics step, s; a whole fraction of the 2 ms control cycle
+    force_limit: float  # N: a robot contact above this is a protective stop
+    tcp_offset: tuple[float, ...]  # the controller's TCP setting [x, y, z, rx, ry, rz] (m, rad)
+    payload_mass: float  # kg, the controller's payload setting
+    payload_cog: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ports: Ports = field(default_factory=Ports)
+    controller_version: tuple[int, int, int, int] = (5, 15, 0, 0)
+    serial_number: str = "20235500001"
+    unlock_delay_s: float = 5.0
+    scene: dict | None = None  # a SceneSpec as a dict; None: one target box at the table centre
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.T_base_table, dtype=float)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError("EmulatorSettings.T_base_table must be a finite 4x4 matrix")
+        if len(self.home_joints) != 6 or not all(math.isfinite(v) for v in self.home_joints):
+            raise ValueError("EmulatorSettings.home_joints must be 6 finite angles (rad)")
+        if len(self.tcp_offset) != 6 or not all(math.isfinite(v) for v in self.tcp_offset):
+            raise ValueError("EmulatorSettings.tcp_offset must be 6 finite values [x, y, z, rx, ry, rz]")
+        for name in ("rod_length", "fingertip_radius", "timestep", "force_limit"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"EmulatorSettings.{name} must be finite and > 0, got {v!r}")
+        steps = CONTROL_PERIOD_S / self.timestep
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError(f"EmulatorSettings.timestep must divide the {CONTROL_PERIOD_S * 1000:.0f} ms control "
+                             f"cycle into whole steps, got {self.timestep}")
+        for name in ("payload_mass", "unlock_delay_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"EmulatorSettings.{name} must be finite and >= 0, got {v!r}")
+        if len(set(self.ports)) != len(self.ports) or not all(0 < p < 65536 for p in self.ports):
+            raise ValueError(f"EmulatorSettings.ports must be distinct TCP ports, got {tuple(self.ports)}")
+        object.__setattr__(self, "ports", Ports(*self.ports))
+
+    @property
+    def steps_per_cycle(self) -> int:
+        return int(round(CONTROL_PERIOD_S / self.timestep))
+
+    def to_json(self) -> str:
+        d = asdict(self)
+        d["ports"] = dict(self.ports._asdict())
+        return json.dumps(d)
+
+    @classmethod
+    def from_json(cls, text: str) -> "EmulatorSettings":
+        d = json.loads(text)
+        d["ports"] = Ports(**d.get("ports", {}))
+        for k in ("T_base_table",):
+            d[k] = tuple(tuple(float(x) for x in row) for row in d[k])
+        for k in ("table_size", "camera_offset", "home_joints", "tcp_offset", "payload_cog", "controller_version"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+    @classmethod
+    def for_twin(cls, twin_settings, *, force_limit: float, tcp_offset, payload_mass: float, **extra) -> "EmulatorSettings":
+        """From a ``hardware.sim.twin.TwinSettings`` in arm mode (the twin the app would build)."""
+        spec = twin_settings.arm_spec
+        if spec is None or twin_settings.home_joints is None:
+            raise ValueError("the UR controller emulator needs an arm-mode twin (arm_spec and home_joints)")
+        cell = twin_settings.cell
+        return cls(
+            T_base_table=tuple(tuple(float(x) for x in row) for row in np.asarray(cell.T_base_table)),
+            table_size=(float(cell.size_x), float(cell.size_y)),
+            rod_length=float(spec.rod_length), fingertip_radius=float(spec.fingertip_radius),
+            camera_fovy_deg=float(spec.camera_fovy_deg), camera_offset=tuple(float(x) for x in spec.camera_offset),
+            home_joints=tuple(float(x) for x in twin_settings.home_joints), timestep=float(twin_settings.timestep),
+            force_limit=float(force_limit), tcp_offset=tuple(float(x) for x in tcp_offset),
+            payload_mass=float(payload_mass), **extra,
+        )

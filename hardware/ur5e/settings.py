@@ -1,0 +1,77 @@
+"""UR5eSettings: everything the UR5e driver is built with, from the config in one place
+(``tso_app.cell``). No field has a default: the config is where defaults live.
+
+Units: metres, radians, seconds, newtons, kilograms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hardware.types import JointLimits
+
+# Ranges every value must lie in (what a UR5e and ur-rtde can do, and what is sane).
+MAX_CONNECT_TIMEOUT_S = 120.0
+MAX_RTDE_FREQUENCY_HZ = 500.0  # e-Series RTDE
+MAX_START_TOLERANCE = math.radians(5.0)
+MAX_CONTACT_FORCE_LIMIT = 250.0  # N; the UR5e's own protective-stop force limit tops out here
+MAX_PAYLOAD = 5.0  # kg, the UR5e's rated payload
+MAX_TCP_TOLERANCE = 0.05  # m
+MAX_TCP_ROTATION_TOLERANCE = math.radians(10.0)
+
+
+def push_rod_tcp(rod_length: float) -> tuple[float, float, float, float, float, float]:
+    """The TCP offset a controller must have for the push rod: ``rod_length`` along the
+    flange z axis, no rotation (UR's [x, y, z, rx, ry, rz], metres and radians)."""
+    return (0.0, 0.0, float(rod_length), 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class UR5eSettings:
+    host: str  # controller address ([robot] host)
+    connect_timeout_s: float  # a controller that does not answer fails after this ([robot])
+    rtde_frequency_hz: float  # servo and RTDE rate ([robot])
+    limits: JointLimits  # what execute() accepts ([safety] speeds, the UR5e's joint range)
+    start_tolerance: float  # rad: first trajectory point vs the measured joints ([robot])
+    contact_force_limit: float  # N: TCP force that stops a motion ([safety])
+    tcp_offset: tuple[float, ...]  # the TCP the controller must be set to: push_rod_tcp(tool_rod_length)
+    tcp_tolerance: float  # m: how far the controller's TCP position may be from tcp_offset
+    tcp_rotation_tolerance: float  # rad: how far its TCP rotation may be
+    payload_mass: float  # kg: the payload the controller must be set to (rod + camera + bracket)
+    payload_tolerance: float  # kg
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.host, str) or not self.host.strip() or any(c.isspace() for c in self.host.strip()):
+            raise ValueError(f"UR5eSettings.host must name the controller (an IP address or host name), got {self.host!r}")
+        object.__setattr__(self, "host", self.host.strip())
+        _ranged("connect_timeout_s", self.connect_timeout_s, 0.0, MAX_CONNECT_TIMEOUT_S, low_open=True)
+        _ranged("rtde_frequency_hz", self.rtde_frequency_hz, 0.0, MAX_RTDE_FREQUENCY_HZ, low_open=True)
+        if not isinstance(self.limits, JointLimits) or self.limits.dof != 6:
+            raise ValueError("UR5eSettings.limits must be JointLimits for 6 joints")
+        _ranged("start_tolerance", self.start_tolerance, 0.0, MAX_START_TOLERANCE)
+        _ranged("contact_force_limit", self.contact_force_limit, 0.0, MAX_CONTACT_FORCE_LIMIT, low_open=True)
+        tcp = tuple(self.tcp_offset)
+        if len(tcp) != 6 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in tcp):
+            raise ValueError(f"UR5eSettings.tcp_offset must be 6 finite numbers [x, y, z, rx, ry, rz], got {tcp!r}")
+        if math.hypot(*tcp[:3]) > 1.0:
+            raise ValueError(f"UR5eSettings.tcp_offset must be within 1 m of the flange, got {tcp[:3]}")
+        if math.hypot(*tcp[3:]) > math.pi:
+            raise ValueError(f"UR5eSettings.tcp_offset rotation must be at most pi rad, got {tcp[3:]}")
+        object.__setattr__(self, "tcp_offset", tuple(float(v) for v in tcp))
+        _ranged("tcp_tolerance", self.tcp_tolerance, 0.0, MAX_TCP_TOLERANCE)
+        _ranged("tcp_rotation_tolerance", self.tcp_rotation_tolerance, 0.0, MAX_TCP_ROTATION_TOLERANCE)
+        _ranged("payload_mass", self.payload_mass, 0.0, MAX_PAYLOAD)
+        _ranged("payload_tolerance", self.payload_tolerance, 0.0, MAX_PAYLOAD)
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rtde_frequency_hz
+
+
+def _ranged(name: str, v, lo: float, hi: float, *, low_open: bool = False) -> None:
+    ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    ok = ok and (v > lo if low_open else v >= lo) and v <= hi
+    if not ok:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"UR5eSettings.{name} must be a finite number in {bracket}{lo:g}, {hi:g}], got {v!r}")
