@@ -134,3 +134,48 @@ def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
     T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T_table_cam[2, 3] = 0.75
     return TrueCalibration(cfg.table.T_base_table, None, cfg.table.T_base_table @ T_table_cam, "twin ground truth (overhead)")
+
+
+# [robot] keys the UR5e driver's tool check needs that the config does not have yet. Until the
+# config schema has them (payload_kg, payload_tolerance_kg, tcp_tolerance_mm,
+# tcp_rotation_tolerance_deg), these values stand in; they are here, in the one place that
+# maps the config, and nowhere else.
+PENDING_ROBOT_KEYS = {
+    "payload_kg": 0.15,  # push rod + bracket + D415 (the twin's tool mass)
+    "payload_tolerance_kg": 0.05,
+    "tcp_tolerance_mm": 1.0,
+    "tcp_rotation_tolerance_deg": 1.0,
+}
+
+
+def _robot_key(cfg: AppConfig, name: str) -> float:
+    return float(getattr(cfg.robot, name, PENDING_ROBOT_KEYS[name]))
+
+
+def ur5e_settings(cfg: AppConfig):
+    """The real UR5e driver's settings: [robot] and [safety]."""
+    import math
+
+    from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+
+    r = cfg.robot
+    return UR5eSettings(
+        host=r.host, connect_timeout_s=r.connect_timeout_s, rtde_frequency_hz=r.rtde_frequency_hz,
+        limits=joint_limits(cfg), start_tolerance=r.start_tolerance,
+        contact_force_limit=cfg.safety.contact_force_limit, tcp_offset=push_rod_tcp(r.tool_rod_length),
+        tcp_tolerance=_robot_key(cfg, "tcp_tolerance_mm") / 1000.0,
+        tcp_rotation_tolerance=math.radians(_robot_key(cfg, "tcp_rotation_tolerance_deg")),
+        payload_mass=_robot_key(cfg, "payload_kg"), payload_tolerance=_robot_key(cfg, "payload_tolerance_kg"),
+    )
+
+
+def ur_emulator_settings(cfg: AppConfig, **extra):
+    """The UR controller emulator for this config: the arm-mode twin, configured with the push
+    rod's TCP and payload (so the driver's tool check passes) and [safety]'s force limit;
+    ``extra`` overrides any EmulatorSettings field."""
+    from hardware.sim.ur_controller.settings import EmulatorSettings
+    from hardware.ur5e.settings import push_rod_tcp
+
+    values = {"force_limit": cfg.safety.contact_force_limit, "tcp_offset": push_rod_tcp(cfg.robot.tool_rod_length),
+              "payload_mass": _robot_key(cfg, "payload_kg"), **extra}
+    return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm"), **values)

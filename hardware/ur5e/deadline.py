@@ -4,9 +4,9 @@ returning False or by returning stale values, so the driver never waits on it un
 Every call runs on one worker thread (ur-rtde's methods release the GIL while they block) and
 the caller waits at most the call's deadline. A call that overruns leaves the worker stuck in
 the library: the caller is then "wedged" and refuses further calls at once, and the driver
-treats the controller as lost. Its library objects are kept alive for good
-(``keep_forever``): their C++ destructors join threads that may never end, and would hang
-the interpreter at exit.
+treats the controller as lost. Library objects the driver is done with are kept alive for
+good (``keep_forever``): their C++ destructors call disconnect again, which sleeps 0.5 s
+holding the GIL and joins threads that may never end (a hang at interpreter exit).
 
 ur-rtde's constructors are the exception: they hold the GIL, so nothing in the process runs
 until they return and no deadline can cut them short. The driver probes the controller with

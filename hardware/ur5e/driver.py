@@ -27,6 +27,7 @@ control script and streams servoJ). Safety contract:
 from __future__ import annotations
 
 import math
+import threading
 import time
 from typing import Any, NamedTuple
 
@@ -63,7 +64,7 @@ CALL_TIMEOUT_S = 1.0
 CYCLE_TIMEOUT_S = 0.5
 COMMAND_TIMEOUT_S = 5.0
 PROGRAM_START_TIMEOUT_S = 8.0  # ur-rtde waits 5 s for its script to run, then throws
-DISCONNECT_TIMEOUT_S = 3.0  # each interface's disconnect sleeps 0.5 s
+DISCONNECT_TIMEOUT_S = 1.5  # each interface's disconnect sleeps 0.5 s
 # The controller's timestamp not advancing this long means the data stream stopped.
 STALE_DATA_S = 0.1
 # After the last point: keep streaming it until the arm is there and still, at most this long.
@@ -130,6 +131,13 @@ def _vec(value: Any, n: int, what: str) -> np.ndarray:
     if v.shape != (n,) or not np.all(np.isfinite(v)):
         raise RobotDisconnected(f"UR5e: {what} returned {value!r}, not {n} finite numbers")
     return v
+
+
+def _disconnect_quietly(obj) -> None:
+    try:
+        obj.disconnect()
+    except Exception:  # noqa: BLE001 - closing a link that may already be gone
+        pass
 
 
 def _fmt(v) -> str:
@@ -296,13 +304,19 @@ class UR5eRobot:
         self._message = ""
 
     def _close_quietly(self) -> None:
-        for obj in (self._ctrl, self._recv, self._dash):
-            if obj is None or self._calls is None:
-                continue
-            try:
-                self._call(obj.disconnect, timeout=DISCONNECT_TIMEOUT_S, what=f"{type(obj).__name__}.disconnect")
-            except HardwareFault:
-                pass
+        """Disconnect every ur-rtde object, all at once (each disconnect sleeps 0.5 s), each
+        bounded. The objects are then never freed: their C++ destructors disconnect again,
+        sleeping another 0.5 s with the GIL held (and one whose disconnect did not return
+        would hang the interpreter at exit)."""
+        objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
+        threads = [threading.Thread(target=_disconnect_quietly, args=(o,), daemon=True, name="ur5e-disconnect")
+                   for o in objects]
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + DISCONNECT_TIMEOUT_S
+        for t in threads:
+            t.join(max(deadline - time.monotonic(), 0.0))
+        keep_forever(*objects)
         if self._calls is not None:
             self._calls.close()
         self._dash = self._recv = self._ctrl = None
@@ -404,10 +418,11 @@ class UR5eRobot:
         self._moving = True
         try:
             return self._stream(stream, trajectory.positions[-1])
-        except RobotDisconnected:
-            # The link is gone: stop commands would wait on stale state. The controller stops
-            # the arm on its own: it holds the last servo target.
+        except RobotDisconnected as lost:
+            # The link is gone: stop commands would only wait on stale state. The controller
+            # holds the arm at the last servo target (ur-rtde's script keeps servoing it).
             self._close_quietly()
+            self._message = str(lost)
             raise
         except HardwareFault as fault:
             self._safe_stop()

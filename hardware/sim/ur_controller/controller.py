@@ -38,6 +38,8 @@ class Controller:
         self.script = ControlScript(self)
         self.inputs: dict = {}
         self.outputs: dict = {STATE: 0}
+        self.force_limit = float(settings.force_limit)  # the side channel may change it
+        self.unlock_delay_s = float(settings.unlock_delay_s)
         self.tcp_offset = np.asarray(settings.tcp_offset, dtype=float)
         self.payload_mass = float(settings.payload_mass)
         self.payload_cog = np.asarray(settings.payload_cog, dtype=float)
@@ -68,8 +70,8 @@ class Controller:
             self.arm.step(self.reference.q, self.reference.qd, self.settings.steps_per_cycle)
             force, what = self.arm.worst_contact()
             self.max_contact_force = max(self.max_contact_force, force)
-            if force > self.settings.force_limit:
-                self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.settings.force_limit:.0f} N)")
+            if force > self.force_limit:
+                self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.force_limit:.0f} N)")
             self.cycles += 1
             tcp = self.arm.tcp_pose(self.tcp_offset)
             self._publish(tcp)
@@ -158,7 +160,7 @@ class Controller:
 
     def unlock_protective_stop(self) -> str:
         with self.lock:
-            return self.safety.unlock(self.now, self.settings.unlock_delay_s)
+            return self.safety.unlock(self.now, self.unlock_delay_s)
 
     def power(self, on: bool) -> None:
         with self.lock:
@@ -217,4 +219,5 @@ class Controller:
                 "program_running": self.script.running, "programs_started": self.programs_started,
                 "commands": dict(self.script.counts), "messages": list(self.script.messages),
                 "tcp_offset": [float(x) for x in self.tcp_offset], "payload_mass": self.payload_mass,
+                "force_limit": self.force_limit, "unlock_delay_s": self.unlock_delay_s,
             }

@@ -355,6 +355,28 @@ class EmulatorServer:
                 self.shutdown()
                 return
 
+    def _configure(self, req: dict) -> dict:
+        """The controller's settings a test may change: force_limit (N), unlock_delay_s, and the
+        TCP offset / payload it is configured with (as if set on the teach pendant)."""
+        ctl = self.ctl
+        with ctl.lock:
+            if "force_limit" in req:
+                v = float(req["force_limit"])
+                if not v > 0:
+                    return {"ok": False, "error": "configure: force_limit must be > 0"}
+                ctl.force_limit = v
+            if "unlock_delay_s" in req:
+                ctl.unlock_delay_s = max(float(req["unlock_delay_s"]), 0.0)
+            if "tcp_offset" in req:
+                tcp = np.asarray(req["tcp_offset"], dtype=float)
+                if tcp.shape != (6,) or not np.all(np.isfinite(tcp)):
+                    return {"ok": False, "error": "configure: tcp_offset must be 6 finite numbers"}
+                ctl.tcp_offset = tcp
+            if "payload_mass" in req:
+                ctl.payload_mass = float(req["payload_mass"])
+            return {"ok": True, "force_limit": ctl.force_limit, "unlock_delay_s": ctl.unlock_delay_s,
+                    "tcp_offset": [float(x) for x in ctl.tcp_offset], "payload_mass": ctl.payload_mass}
+
     def _side_request(self, req: dict) -> dict:
         cmd = req.get("cmd")
         ctl = self.ctl
@@ -384,12 +406,17 @@ class EmulatorServer:
         if cmd == "clear":
             ctl.clear(parse_fault(req["fault"]))
             return {"ok": True, "faults": ctl.safety.active()}
+        if cmd == "configure":
+            return self._configure(req)
         if cmd == "reset_stats":
             with ctl.lock:
                 ctl.max_contact_force = ctl.max_tcp_force = 0.0
+                ctl.safety.protective_stops = ctl.programs_started = 0
+                ctl.script.counts.clear()
+                ctl.script.messages.clear()
                 self.late_cycles, self.worst_lateness_s = 0, 0.0
             return {"ok": True}
         if cmd == "shutdown":
             return {"ok": True, "shutdown": True}
         return {"ok": False, "error": f"unknown command {cmd!r}; choose ping, state, scene, load_scene, set_joints, "
-                                      f"inject, clear, reset_stats or shutdown"}
+                                      f"inject, clear, configure, reset_stats or shutdown"}

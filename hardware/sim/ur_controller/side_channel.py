@@ -20,7 +20,10 @@ is false). Requests:
 - ``{"cmd": "inject", "fault": NAME, "reason": "..."}`` / ``{"cmd": "clear", "fault": NAME}``
   with NAME one of protective_stop, emergency_stop, remote_off, drop, silent
   (``hardware.sim.ur_controller.faults``).
-- ``{"cmd": "reset_stats"}``; ``{"cmd": "shutdown"}``.
+- ``{"cmd": "configure", "force_limit": N, "unlock_delay_s": s, "tcp_offset": [6],
+  "payload_mass": kg}`` (any of them): change the controller's settings, as on its pendant.
+- ``{"cmd": "reset_stats"}``: zero the maxima, counters (protective_stops, programs_started,
+  commands), messages and the loop's overrun count. ``{"cmd": "shutdown"}``.
 
 ``mirror_world`` applies a ``state`` reply to a local ``TwinWorld`` built from the same scene,
 so another process (a twin camera, ground truth) sees what the emulator's arm sees.
@@ -101,6 +104,9 @@ class SideChannel:
 
     def clear(self, fault: str) -> list[str]:
         return self.request(cmd="clear", fault=fault)["faults"]
+
+    def configure(self, **values) -> dict:
+        return self.request(cmd="configure", **values)
 
     def reset_stats(self) -> None:
         self.request(cmd="reset_stats")

@@ -1,0 +1,440 @@
+"""The UR5e driver through the real ur-rtde 1.6.5 client, against the UR controller emulator
+backed by the twin (one emulator process for the module; the ports are fixed, so these run
+serially)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import socket
+import threading
+import time
+from importlib import metadata
+
+import numpy as np
+import pytest
+
+from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.types import JointTrajectory, RobotMode
+from hardware.ur5e.dh import fk_dh
+from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+
+pytestmark = pytest.mark.ur_emulator
+
+HOST = "127.0.0.1"
+
+
+# --------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def app_cfg():
+    from tso_app.config import load_config
+
+    return load_config(None)
+
+
+@pytest.fixture(scope="module")
+def emulator(app_cfg):
+    from hardware.sim.ur_controller import start_emulator
+    from tso_app.cell import ur_emulator_settings
+
+    # A short unlock delay (a real controller waits 5 s) keeps the tests quick.
+    with start_emulator(ur_emulator_settings(app_cfg, unlock_delay_s=0.3)) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator, app_cfg):
+    """The emulator reset: no faults, the default table, the arm at home."""
+    from hardware.sim.ur_controller.arm import default_scene
+
+    for fault in ("protective_stop", "emergency_stop", "reduced_mode", "remote_off", "drop", "silent"):
+        emulator.side.clear(fault)
+    s = emulator.settings
+    emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s, tcp_offset=list(s.tcp_offset),
+                            payload_mass=s.payload_mass)
+    emulator.side.load_scene(default_scene(), joints=app_cfg.robot.home_joints)
+    emulator.side.reset_stats()
+    return emulator
+
+
+def settings(app_cfg, **changes) -> UR5eSettings:
+    from tso_app.cell import ur5e_settings
+
+    changes.setdefault("host", HOST)
+    return dataclasses.replace(ur5e_settings(app_cfg), **changes)
+
+
+@pytest.fixture
+def robot(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg))
+    r.connect()
+    yield r
+    r.disconnect()
+
+
+# --------------------------------------------------------------------------- helpers
+
+def smooth_move(q0, q1, duration: float, label: str = "transfer", n: int = 101) -> JointTrajectory:
+    t = np.linspace(0.0, duration, n)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / duration)
+    return JointTrajectory(t, np.asarray(q0) + np.outer(s, np.asarray(q1) - np.asarray(q0)), [label] * n)
+
+
+def fingertip(q, rod: float) -> np.ndarray:
+    T = fk_dh(q)
+    return T[:3, 3] + rod * T[:3, 2]
+
+
+def ik_fingertip(q_seed, p_target, R_target, rod: float) -> np.ndarray:
+    """Joints putting the fingertip at p_target with the flange at R_target (damped least
+    squares on the nominal DH chain; enough for a few test poses)."""
+    q = np.asarray(q_seed, dtype=float).copy()
+
+    def err(q):
+        T = fk_dh(q)
+        dp = p_target - (T[:3, 3] + rod * T[:3, 2])
+        Re = R_target @ T[:3, :3].T
+        dr = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
+        return np.concatenate([dp, dr])
+
+    for _ in range(200):
+        e = err(q)
+        if np.linalg.norm(e) < 1e-10:
+            break
+        J = np.column_stack([(err(q + h) - e) / -1e-6 for h in np.eye(6) * 1e-6])
+        dq = np.linalg.solve(J.T @ J + 1e-6 * np.eye(6), J.T @ e)
+        q = q + dq * min(1.0, 0.2 / float(np.max(np.abs(dq))))  # short steps: stay on the seed's branch
+    assert np.linalg.norm(err(q)) < 1e-6 and np.max(np.abs(q - q_seed)) < np.pi
+    return q
+
+
+def descent(app_cfg, depth: float, xy=(0.12, -0.12), start_height: float = 0.03, duration: float = 2.0):
+    """(q above, trajectory): the fingertip from ``start_height`` above the table straight down
+    to ``depth`` below its surface, at a table point away from the default box."""
+    rod = app_cfg.robot.tool_rod_length
+    T_bt = app_cfg.table.T_base_table
+    q_home = app_cfg.robot.home_joints
+    R = fk_dh(q_home)[:3, :3]
+    points = [T_bt[:3, :3] @ np.array([*xy, z]) + T_bt[:3, 3] for z in np.linspace(start_height, -depth, 41)]
+    qs = [ik_fingertip(q_home, points[0], R, rod)]
+    for p in points[1:]:
+        qs.append(ik_fingertip(qs[-1], p, R, rod))
+    qs = np.array(qs)
+    # One smooth rest-to-rest profile along the line of IK points.
+    t = np.linspace(0.0, duration, 201)
+    s = (0.5 - 0.5 * np.cos(np.pi * t / duration)) * (len(qs) - 1)
+    P = np.column_stack([np.interp(s, np.arange(len(qs)), qs[:, j]) for j in range(6)])
+    return qs[0], JointTrajectory(t, P, ["descend"] * len(t))
+
+
+def inject_later(emu, fault: str, delay: float) -> threading.Timer:
+    timer = threading.Timer(delay, lambda: emu.side.inject(fault))
+    timer.start()
+    return timer
+
+
+def wait_for(condition, timeout: float = 1.0) -> None:
+    """Until condition() holds: a fault injected on the side channel reaches the client in
+    the next data package (2 ms), not at once."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out waiting for the controller state"
+        time.sleep(0.005)
+
+
+def teleport(emu, robot, q) -> None:
+    """Put the twin arm at q (side channel) and wait until the driver reads it there."""
+    emu.side.set_joints(q)
+    wait_for(lambda: np.allclose(robot.joint_positions(), q, atol=1e-5))
+
+
+def commands(emu) -> dict:
+    return emu.side.state()["commands"]
+
+
+# --------------------------------------------------------------------------- the library
+
+def test_installed_ur_rtde_is_1_6_5_and_has_every_method_the_driver_calls():
+    from hardware.ur5e.library import load_ur_rtde, missing_methods
+
+    assert metadata.version("ur-rtde") == "1.6.5"
+    assert missing_methods(load_ur_rtde()) == []
+
+
+def test_settings_refuse_bad_values_naming_the_field(app_cfg):
+    good = settings(app_cfg)
+    for field, value, pattern in [
+        ("host", " ", "host"), ("connect_timeout_s", 0.0, "connect_timeout_s"),
+        ("rtde_frequency_hz", 1000.0, "rtde_frequency_hz"), ("start_tolerance", math.nan, "start_tolerance"),
+        ("contact_force_limit", -1.0, "contact_force_limit"), ("tcp_offset", (0.0, 0.0, 0.15), "tcp_offset"),
+        ("tcp_tolerance", math.inf, "tcp_tolerance"), ("payload_mass", 9.0, "payload_mass"),
+    ]:
+        with pytest.raises(ValueError, match=pattern):
+            dataclasses.replace(good, **{field: value})
+    assert good.tcp_offset == push_rod_tcp(app_cfg.robot.tool_rod_length) == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------- connect
+
+def test_connect_reports_the_arm_at_home(robot, app_cfg):
+    st = robot.status()
+    assert st.ok and st.mode == RobotMode.IDLE
+    q = robot.joint_positions()
+    assert np.allclose(q, app_cfg.robot.home_joints, atol=1e-3)
+    assert np.allclose(robot.flange_pose(), fk_dh(q), atol=1e-12)
+    assert robot.polyscope_version.startswith("5.")
+
+
+def test_connect_to_a_host_that_accepts_and_never_answers_ends_within_the_timeout(app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    silent_host = "127.0.0.2"  # a loopback address of its own: the emulator keeps 127.0.0.1
+    listeners, accepted = [], []
+    for port in (29999, 30004, 30003):
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((silent_host, port))
+        s.listen(8)
+        listeners.append(s)
+    stop = threading.Event()
+
+    def accept(sock):
+        sock.settimeout(0.1)
+        while not stop.is_set():
+            try:
+                accepted.append(sock.accept()[0])
+            except OSError:
+                pass
+
+    threads = [threading.Thread(target=accept, args=(s,), daemon=True) for s in listeners]
+    for t in threads:
+        t.start()
+    try:
+        r = UR5eRobot(settings(app_cfg, host=silent_host, connect_timeout_s=1.5))
+        t0 = time.monotonic()
+        with pytest.raises(RobotDisconnected, match=r"127\.0\.0\.2.*did not answer.*Remote Control.*cable"):
+            r.connect()
+        elapsed = time.monotonic() - t0
+        assert 1.4 < elapsed < 2.0
+        assert accepted, "the driver never even connected"
+        assert r.status().mode == RobotMode.DISCONNECTED
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+        for s in listeners + accepted:
+            s.close()
+
+
+def test_connect_to_nothing_names_the_address_at_once(app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg, host="127.0.0.3"))
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match=r"127\.0\.0\.3.*refused.*IP address"):
+        r.connect()
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_connect_refuses_a_controller_in_local_control(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    emu.side.inject("remote_off")
+    r = UR5eRobot(settings(app_cfg))
+    with pytest.raises(RobotDisconnected, match="Local Control.*Remote Control"):
+        r.connect()
+    assert r.status().mode == RobotMode.DISCONNECTED
+
+
+def test_tool_settings_that_are_not_the_push_rod_are_refused_before_moving(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    # The controller (the emulator) has the 0.15 m rod and 0.15 kg; this driver expects others.
+    r = UR5eRobot(settings(app_cfg, tcp_offset=push_rod_tcp(0.20), payload_mass=0.5))
+    r.connect()
+    try:
+        st = r.status()
+        assert st.mode == RobotMode.FAULT and not st.ok
+        assert "TCP offset" in st.message and "50.0 mm" in st.message and "payload is 0.150 kg" in st.message
+        q0 = r.joint_positions()
+        q1 = q0 + np.radians([5, 0, 0, 0, 0, 0])
+        with pytest.raises(MotionRefused, match="tool settings do not match the push rod"):
+            r.execute(smooth_move(q0, q1, 1.0))
+        assert commands(emu).get("servoj", 0) == 0
+        assert np.allclose(r.joint_positions(), q0, atol=1e-5)
+    finally:
+        r.disconnect()
+
+
+# --------------------------------------------------------------------------- refusals before moving
+
+def test_a_trajectory_not_starting_at_the_measured_joints_is_refused(robot, emu):
+    q0 = robot.joint_positions()
+    elsewhere = q0 + np.radians([3, 0, 0, 0, 0, 0])
+    with pytest.raises(MotionRefused, match="start: the first point is 3.00 deg from the measured shoulder_pan"):
+        robot.execute(smooth_move(elsewhere, elsewhere + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert commands(emu).get("servoj", 0) == 0
+    assert np.allclose(robot.joint_positions(), q0, atol=1e-5)
+    assert robot.status().ok
+
+
+def test_a_non_normal_safety_mode_is_refused(robot, emu):
+    emu.side.inject("reduced_mode")
+    wait_for(lambda: robot.status().mode == RobotMode.FAULT)
+    assert "reduced" in robot.status().message
+    q0 = robot.joint_positions()
+    with pytest.raises(MotionRefused, match="safety mode is reduced, not normal"):
+        robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert commands(emu).get("servoj", 0) == 0
+    emu.side.clear("reduced_mode")
+    wait_for(lambda: robot.status().ok)
+
+
+# --------------------------------------------------------------------------- motion
+
+@pytest.mark.slow
+def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app_cfg):
+    from policies.push import Push
+    from tso_app.motion_setup import make_planner
+
+    q_home = robot.joint_positions()
+    push = Push("push_target", (0.0, 0.05), (np.array([[-0.07, 0.0, 0.01], [0.05, 0.0, 0.01]]),))
+    plan = make_planner(app_cfg).plan_push(push, q_home)
+    assert plan.ok, plan.reason
+    traj = plan.trajectory
+    box_before = np.array(emu.side.state()["objects"]["target"]["T_table_object"])[:3, 3]
+    q_end = robot.execute(traj)
+    rep = robot.last_execution
+    # Ends at the planned last point (back at the observation pose).
+    assert np.max(np.abs(q_end - traj.positions[-1])) < math.radians(0.05)
+    assert np.allclose(q_end, q_home, atol=math.radians(0.05))
+    # Every point was sent, one per 2 ms, and the twin followed the stream closely.
+    assert rep.cycles >= len(np.arange(0.0, traj.duration, 0.002))
+    assert rep.duration_s == pytest.approx(traj.duration, rel=0.1, abs=0.3)
+    assert rep.max_tracking_error < math.radians(0.5)
+    # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
+    assert 0.1 < rep.max_contact_force < app_cfg.safety.contact_force_limit
+    st = emu.side.state()
+    box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
+    assert 0.05 < box_after[0] - box_before[0] < 0.08
+    assert st["protective_stops"] == 0 and robot.status().ok
+
+
+def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(robot, emu, app_cfg):
+    q_above, traj = descent(app_cfg, depth=0.03)
+    teleport(emu, robot, q_above)
+    with pytest.raises(ProtectiveStop, match="protective stop at t = .*descend"):
+        robot.execute(traj)
+    st = emu.side.state()
+    assert st["protective_stops"] == 1 and "N contact between fingertip and table_top" in st["reason"]
+    # Stopped near the surface (fingertip radius 5 mm), not at the end of the descent.
+    z = (np.linalg.inv(app_cfg.table.T_base_table) @ np.append(fingertip(robot.joint_positions(), 0.15), 1.0))[2]
+    assert -0.002 < z < 0.008
+    status = robot.status()
+    assert status.protective_stop and status.mode == RobotMode.PROTECTIVE_STOP
+    # Refused while stopped; the unlock needs a person's confirmation.
+    with pytest.raises(ProtectiveStop, match="refused to move"):
+        robot.execute(traj)
+    with pytest.raises(MotionRefused, match="confirm=True"):
+        robot.unlock_protective_stop(confirm=False)
+    assert robot.status().protective_stop
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+    # Usable again: lift back to where the descent began.
+    q_now = robot.joint_positions()
+    q_end = robot.execute(smooth_move(q_now, q_above, 1.0, "lift"))
+    assert np.max(np.abs(q_end - q_above)) < math.radians(0.05)
+    assert emu.side.state()["programs_started"] >= 2  # the unlock restarted the control script
+
+
+def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    # A controller whose own collision detection is far less sensitive (500 N) than the
+    # driver's limit (12 N): the driver must stop the push itself, with a protective stop.
+    emu.side.configure(force_limit=500.0)
+    r = UR5eRobot(settings(app_cfg))
+    r.connect()
+    try:
+        q_above, traj = descent(app_cfg, depth=0.03)
+        teleport(emu, r, q_above)
+        with pytest.raises(ProtectiveStop, match=r"N at the TCP while pushing at t = .* \(descend\) \(limit 12 N\): "
+                                                 r"protective stop raised on the controller"):
+            r.execute(traj)
+        st = emu.side.state()
+        assert st["protective_stops"] == 1 and "requested by the client" in st["reason"]
+        assert r.status().protective_stop
+    finally:
+        r.disconnect()
+
+
+def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
+    q0 = robot.joint_positions()
+    q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
+    timer = inject_later(emu, "protective_stop", 0.5)
+    t0 = time.monotonic()
+    with pytest.raises(ProtectiveStop, match="the controller raised a protective stop"):
+        robot.execute(smooth_move(q0, q1, 2.0))
+    timer.join()
+    assert time.monotonic() - t0 < 0.8
+    q_stop = robot.joint_positions()
+    assert 0.01 < q_stop[0] - q0[0] < math.radians(10)  # part of the way, not to the end
+    time.sleep(0.2)
+    assert np.allclose(robot.joint_positions(), q_stop, atol=1e-4)  # and it stays stopped
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+
+
+def test_an_emergency_stop_mid_motion(robot, emu):
+    q0 = robot.joint_positions()
+    q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
+    timer = inject_later(emu, "emergency_stop", 0.5)
+    with pytest.raises(EmergencyStop, match="emergency stop at t = .*release the button"):
+        robot.execute(smooth_move(q0, q1, 2.0))
+    timer.join()
+    st = robot.status()
+    assert st.emergency_stop and st.mode == RobotMode.EMERGENCY_STOP
+    with pytest.raises(EmergencyStop, match="refused to move"):
+        robot.execute(smooth_move(robot.joint_positions(), q0, 1.0))
+    with pytest.raises(EmergencyStop, match="cannot unlock"):
+        robot.unlock_protective_stop(confirm=True)
+    # A person releases the button and powers on: the driver starts its script again.
+    emu.side.clear("emergency_stop")
+    wait_for(lambda: robot.status().mode == RobotMode.FAULT)
+    assert "control script is not running" in robot.status().message
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+
+
+def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
+    q0 = robot.joint_positions()
+    timer = inject_later(emu, "drop", 0.5)
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match="127.0.0.1"):
+        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+    timer.join()
+    assert time.monotonic() - t0 < 3.0
+    assert robot.status().mode == RobotMode.DISCONNECTED
+    with pytest.raises(RobotDisconnected, match="not connected"):
+        robot.joint_positions()
+    emu.side.clear("drop")
+    time.sleep(0.3)  # the ports open again
+    robot.connect()
+    assert robot.status().ok
+
+
+def test_stop_and_disconnect_are_safe_in_any_state(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg))
+    r.stop()
+    r.disconnect()
+    assert r.status().mode == RobotMode.DISCONNECTED
+    r.connect()
+    r.stop()
+    r.disconnect()
+    r.disconnect()
+    assert r.status().mode == RobotMode.DISCONNECTED
