@@ -18,6 +18,7 @@ from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotD
 from hardware.types import JointTrajectory, RobotMode
 from hardware.ur5e.dh import fk_dh
 from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+from ur_helpers import descent, fingertip, smooth_move, wait_for
 
 pytestmark = pytest.mark.ur_emulator
 
@@ -77,72 +78,10 @@ def robot(emu, app_cfg):
 
 # --------------------------------------------------------------------------- helpers
 
-def smooth_move(q0, q1, duration: float, label: str = "transfer", n: int = 101) -> JointTrajectory:
-    t = np.linspace(0.0, duration, n)
-    s = 0.5 - 0.5 * np.cos(np.pi * t / duration)
-    return JointTrajectory(t, np.asarray(q0) + np.outer(s, np.asarray(q1) - np.asarray(q0)), [label] * n)
-
-
-def fingertip(q, rod: float) -> np.ndarray:
-    T = fk_dh(q)
-    return T[:3, 3] + rod * T[:3, 2]
-
-
-def ik_fingertip(q_seed, p_target, R_target, rod: float) -> np.ndarray:
-    """Joints putting the fingertip at p_target with the flange at R_target (damped least
-    squares on the nominal DH chain; enough for a few test poses)."""
-    q = np.asarray(q_seed, dtype=float).copy()
-
-    def err(q):
-        T = fk_dh(q)
-        dp = p_target - (T[:3, 3] + rod * T[:3, 2])
-        Re = R_target @ T[:3, :3].T
-        dr = 0.5 * np.array([Re[2, 1] - Re[1, 2], Re[0, 2] - Re[2, 0], Re[1, 0] - Re[0, 1]])
-        return np.concatenate([dp, dr])
-
-    for _ in range(200):
-        e = err(q)
-        if np.linalg.norm(e) < 1e-10:
-            break
-        J = np.column_stack([(err(q + h) - e) / -1e-6 for h in np.eye(6) * 1e-6])
-        dq = np.linalg.solve(J.T @ J + 1e-6 * np.eye(6), J.T @ e)
-        q = q + dq * min(1.0, 0.2 / float(np.max(np.abs(dq))))  # short steps: stay on the seed's branch
-    assert np.linalg.norm(err(q)) < 1e-6 and np.max(np.abs(q - q_seed)) < np.pi
-    return q
-
-
-def descent(app_cfg, depth: float, xy=(0.12, -0.12), start_height: float = 0.03, duration: float = 2.0):
-    """(q above, trajectory): the fingertip from ``start_height`` above the table straight down
-    to ``depth`` below its surface, at a table point away from the default box."""
-    rod = app_cfg.robot.tool_rod_length
-    T_bt = app_cfg.table.T_base_table
-    q_home = app_cfg.robot.home_joints
-    R = fk_dh(q_home)[:3, :3]
-    points = [T_bt[:3, :3] @ np.array([*xy, z]) + T_bt[:3, 3] for z in np.linspace(start_height, -depth, 41)]
-    qs = [ik_fingertip(q_home, points[0], R, rod)]
-    for p in points[1:]:
-        qs.append(ik_fingertip(qs[-1], p, R, rod))
-    qs = np.array(qs)
-    # One smooth rest-to-rest profile along the line of IK points.
-    t = np.linspace(0.0, duration, 201)
-    s = (0.5 - 0.5 * np.cos(np.pi * t / duration)) * (len(qs) - 1)
-    P = np.column_stack([np.interp(s, np.arange(len(qs)), qs[:, j]) for j in range(6)])
-    return qs[0], JointTrajectory(t, P, ["descend"] * len(t))
-
-
 def inject_later(emu, fault: str, delay: float) -> threading.Timer:
     timer = threading.Timer(delay, lambda: emu.side.inject(fault))
     timer.start()
     return timer
-
-
-def wait_for(condition, timeout: float = 1.0) -> None:
-    """Until condition() holds: a fault injected on the side channel reaches the client in
-    the next data package (2 ms), not at once."""
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "timed out waiting for the controller state"
-        time.sleep(0.005)
 
 
 def teleport(emu, robot, q) -> None:
@@ -438,3 +377,191 @@ def test_stop_and_disconnect_are_safe_in_any_state(emu, app_cfg):
     r.disconnect()
     r.disconnect()
     assert r.status().mode == RobotMode.DISCONNECTED
+
+
+# --------------------------------------------------------------------------- at the Python boundary
+# What the emulator cannot make the real client do on cue (a call that never returns, NaN
+# joints, a frozen clock), against fakes that carry ur-rtde 1.6.5's method names only.
+
+class _FakeDashboard:
+    def __init__(self, hostname, port=29999, verbose=False):
+        pass
+
+    def connect(self, timeout_ms=2000):
+        pass
+
+    def isConnected(self):
+        return True
+
+    def isInRemoteControl(self):
+        return True
+
+    def polyscopeVersion(self):
+        return "5.15.0.0"
+
+    def disconnect(self):
+        pass
+
+
+class _FakeReceive:
+    q = np.radians([7.3, -97.2, -51.2, -121.6, 90.0, -82.7])
+    frozen_clock = False
+    joints_value = None
+
+    def __init__(self, hostname, frequency=-1.0, variables=(), *args):
+        self.t = 0.0
+
+    def isConnected(self):
+        return True
+
+    def getTimestamp(self):
+        if not self.frozen_clock:
+            self.t += 0.002
+        return self.t
+
+    def getActualQ(self):
+        return list(self.q) if self.joints_value is None else self.joints_value
+
+    def getActualQd(self):
+        return [0.0] * 6
+
+    def getActualTCPForce(self):
+        return [0.0] * 6
+
+    def getSafetyMode(self):
+        return 1
+
+    def getRobotMode(self):
+        return 7
+
+    def isProtectiveStopped(self):
+        return False
+
+    def isEmergencyStopped(self):
+        return False
+
+    def getRuntimeState(self):
+        return 2
+
+    def getPayload(self):
+        return 0.15
+
+    def disconnect(self):
+        pass
+
+
+class _FakeControl:
+    servo_result = True
+    release = threading.Event()  # servoJ blocks on it when servo_hangs
+    servo_hangs = False
+
+    def __init__(self, hostname, frequency=-1.0, *args):
+        pass
+
+    def isProgramRunning(self):
+        return True
+
+    def isConnected(self):
+        return True
+
+    def getTCPOffset(self):
+        return [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
+
+    def zeroFtSensor(self):
+        return True
+
+    def initPeriod(self):
+        return time.monotonic()
+
+    def waitPeriod(self, t0):
+        time.sleep(max(0.002 - (time.monotonic() - t0), 0.0))
+
+    def servoJ(self, q, speed, acceleration, t, lookahead_time, gain):
+        if self.servo_hangs:
+            self.release.wait(10.0)
+        return self.servo_result
+
+    def servoStop(self, a=10.0):
+        return True
+
+    def stopJ(self, a=2.0, asynchronous=False):
+        return None
+
+    def stopScript(self):
+        pass
+
+    def disconnect(self):
+        pass
+
+
+@pytest.fixture
+def fake_robot(monkeypatch, app_cfg):
+    import types
+
+    import hardware.ur5e.driver as drv
+    from hardware.ur5e.library import UrRtde
+
+    lib = UrRtde(types.SimpleNamespace(RTDEControlInterface=_FakeControl),
+                 types.SimpleNamespace(RTDEReceiveInterface=_FakeReceive),
+                 types.SimpleNamespace(DashboardClient=_FakeDashboard))
+    monkeypatch.setattr(drv, "load_ur_rtde", lambda: lib)
+    monkeypatch.setattr(drv, "probe_dashboard", lambda host, deadline: "Connected: Universal Robots Dashboard Server")
+    monkeypatch.setattr(drv, "probe_rtde", lambda host, deadline: None)
+    for cls, name in ((_FakeReceive, "joints_value"), (_FakeReceive, "frozen_clock"), (_FakeControl, "servo_result"),
+                      (_FakeControl, "servo_hangs")):
+        monkeypatch.setattr(cls, name, getattr(cls, name))
+    r = drv.UR5eRobot(settings(app_cfg, host="fake-ur5e"))
+    r.connect()
+    yield r
+    _FakeControl.release.set()  # let a hung call return before the interpreter exits
+    r.disconnect()
+    _FakeControl.release.clear()
+
+
+def test_the_fakes_use_only_names_the_real_ur_rtde_has():
+    from hardware.ur5e.library import load_ur_rtde
+
+    lib = load_ur_rtde()
+    for fake, real in ((_FakeControl, lib.rtde_control.RTDEControlInterface),
+                       (_FakeReceive, lib.rtde_receive.RTDEReceiveInterface),
+                       (_FakeDashboard, lib.dashboard_client.DashboardClient)):
+        names = [n for n, v in vars(fake).items() if callable(v) and not n.startswith("_")]
+        assert names and [n for n in names if not hasattr(real, n)] == []
+
+
+def test_a_library_call_that_never_returns_is_cut_off_by_its_deadline(fake_robot):
+    _FakeControl.servo_hangs = True
+    q0 = fake_robot.joint_positions()
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match="servoJ cycle did not return within 0.5 s.*check the network cable"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert time.monotonic() - t0 < 1.0
+    assert fake_robot.status().mode == RobotMode.DISCONNECTED
+    fake_robot.stop()  # safe, and returns at once, with the worker stuck
+    with pytest.raises(RobotDisconnected, match="not connected"):
+        fake_robot.joint_positions()
+
+
+def test_joints_that_are_not_six_finite_numbers_are_not_trusted(fake_robot):
+    _FakeReceive.joints_value = [0.1, math.nan, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(RobotDisconnected, match="getActualQ returned .* not 6 finite numbers"):
+        fake_robot.joint_positions()
+    _FakeReceive.joints_value = []
+    with pytest.raises(RobotDisconnected, match="not 6 finite numbers"):
+        fake_robot.flange_pose()
+
+
+def test_a_frozen_controller_clock_means_the_data_stopped(fake_robot):
+    _FakeReceive.frozen_clock = True
+    q0 = fake_robot.joint_positions()
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match=r"stopped sending data \(1\d\d ms without a new state\)"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert time.monotonic() - t0 < 0.5
+
+
+def test_servoj_refused_stops_the_motion(fake_robot):
+    _FakeControl.servo_result = False
+    q0 = fake_robot.joint_positions()
+    with pytest.raises(RobotDisconnected, match="servoJ was refused at t = 0.00 s"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))

@@ -15,10 +15,18 @@ its own sockets just before each constructor (``hardware.ur5e.probe``) instead.
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import queue
 import threading
+import time
 from typing import Any, Callable
+
+# At exit, wait this long (in all) for workers still inside a ur-rtde call. A call that
+# returns while the interpreter is finalizing kills the process (pybind11 re-takes the GIL
+# in a noexcept destructor and the thread is terminated there: std::terminate).
+EXIT_WAIT_S = 5.0
+_stuck: list[threading.Thread] = []
 
 
 class CallTimedOut(Exception):
@@ -54,6 +62,7 @@ class DeadlineCaller:
         self._jobs.put((fn, args, box, done))
         if not done.wait(timeout):
             self.wedged = what
+            _stuck.append(self._thread)
             raise CallTimedOut(f"{what} did not return within {timeout:.1f} s")
         ok, value = box[0]
         if ok:
@@ -63,6 +72,13 @@ class DeadlineCaller:
     def close(self) -> None:
         """Let the worker end (after the job it is on, if it is stuck in one)."""
         self._jobs.put(None)
+
+
+@atexit.register
+def _wait_for_stuck_calls() -> None:
+    deadline = time.monotonic() + EXIT_WAIT_S
+    for t in _stuck:
+        t.join(max(deadline - time.monotonic(), 0.0))
 
 
 def keep_forever(*objects: Any) -> None:

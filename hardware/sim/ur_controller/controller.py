@@ -71,7 +71,7 @@ class Controller:
             force, what = self.arm.worst_contact()
             self.max_contact_force = max(self.max_contact_force, force)
             if force > self.force_limit:
-                self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.force_limit:.0f} N)")
+                self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.force_limit:g} N)")
             self.cycles += 1
             tcp = self.arm.tcp_pose(self.tcp_offset)
             self._publish(tcp)

@@ -91,8 +91,9 @@ class EmulatorHandle:
                 self.process.kill()
                 self.process.wait(timeout_s)
         self.side.close()
-        if self.process.stdout is not None:
-            self.process.stdout.close()
+        for pipe in (self.process.stdin, self.process.stdout):
+            if pipe is not None:
+                pipe.close()
 
     def __enter__(self) -> "EmulatorHandle":
         return self
@@ -117,8 +118,9 @@ def start_emulator(settings: EmulatorSettings, host: str = "127.0.0.1", *, ready
     env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
     with open(log, "wb") as log_file:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "hardware.sim.ur_controller", "--settings", str(settings_path), "--host", host],
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=log_file, env=env, cwd=str(_ROOT),
+            [sys.executable, "-m", "hardware.sim.ur_controller", "--settings", str(settings_path), "--host", host,
+             "--exit-with-stdin"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log_file, env=env, cwd=str(_ROOT),
         )
     handle = EmulatorHandle(proc, settings, host, log)
     deadline = time.monotonic() + ready_timeout_s

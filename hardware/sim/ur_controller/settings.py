@@ -101,12 +101,14 @@ class EmulatorSettings:
         if spec is None or twin_settings.home_joints is None:
             raise ValueError("the UR controller emulator needs an arm-mode twin (arm_spec and home_joints)")
         cell = twin_settings.cell
-        return cls(
+        values = dict(
             T_base_table=tuple(tuple(float(x) for x in row) for row in np.asarray(cell.T_base_table)),
             table_size=(float(cell.size_x), float(cell.size_y)),
             rod_length=float(spec.rod_length), fingertip_radius=float(spec.fingertip_radius),
             camera_fovy_deg=float(spec.camera_fovy_deg), camera_offset=tuple(float(x) for x in spec.camera_offset),
             home_joints=tuple(float(x) for x in twin_settings.home_joints), timestep=float(twin_settings.timestep),
             force_limit=float(force_limit), tcp_offset=tuple(float(x) for x in tcp_offset),
-            payload_mass=float(payload_mass), **extra,
+            payload_mass=float(payload_mass),
         )
+        values.update(extra)  # any field may be overridden (ports, unlock delay, a scene ...)
+        return cls(**values)

@@ -1,0 +1,369 @@
+"""The UR controller emulator: its protocol pieces without sockets, then the process through
+the real ur-rtde 1.6.5 client and the side channel (one emulator for the module; fixed
+ports, so these run serially)."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from hardware.sim.ur_controller import rtde
+from hardware.sim.ur_controller.reference import JointReference
+from hardware.sim.ur_controller.script import DONE, READY, ControlScript
+from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED, fk_dh
+from ur_helpers import descent, wait_for
+
+HOST = "127.0.0.1"
+
+
+# --------------------------------------------------------------------------- without a process
+
+def _msg(kind: str, payload: bytes = b"") -> tuple[int, bytes]:
+    return ord(kind), payload
+
+
+def test_rtde_session_negotiates_and_packs_what_the_client_asked_for():
+    written = []
+    s = rtde.RtdeSession((5, 15, 0, 0), written.append)
+    reply = s.handle(*_msg("V", struct.pack(">H", 2)))
+    assert reply == rtde.encode(ord("V"), b"\x01")
+    assert struct.unpack(">HBIIII", s.handle(*_msg("v")))[2:] == (5, 15, 0, 0)
+    # An unknown variable is answered NOT_FOUND (ur-rtde then refuses the recipe by name).
+    bad = s.handle(*_msg("O", struct.pack(">d", 500.0) + b"actual_q,no_such_variable,"))
+    assert bad[3:] == b"\x01VECTOR6D,NOT_FOUND"
+    assert s.outputs is None
+    ok = s.handle(*_msg("O", struct.pack(">d", 500.0) + b"timestamp,actual_q,robot_mode,runtime_state,"))
+    assert ok[3:] == b"\x01DOUBLE,VECTOR6D,INT32,UINT32"
+    # Input recipes get ids 1, 2, 3 in order.
+    ids = [s.handle(*_msg("I", names))[3] for names in (b"input_int_register_0,input_double_register_0,",
+                                                        b"input_int_register_0,", b"input_int_register_0,input_int_register_1,")]
+    assert ids == [1, 2, 3]
+    s.handle(*_msg("U", bytes([1]) + struct.pack(">id", 11, 0.25)))
+    assert written == [{"input_int_register_0": 11, "input_double_register_0": 0.25}]
+    assert s.data({"timestamp": 1.0}) is None  # not started yet
+    assert s.handle(*_msg("S")) == rtde.encode(ord("S"), b"\x01")
+    pkg = s.data({"timestamp": 1.5, "actual_q": (1, 2, 3, 4, 5, 6), "runtime_state": 2})
+    size, kind, rid, t, *rest = struct.unpack(">HBBd6diI", pkg)
+    assert (size, kind, rid, t) == (len(pkg), ord("U"), 1, 1.5)
+    assert rest == [1, 2, 3, 4, 5, 6, 0, 2]  # robot_mode missing: sent as zero
+
+
+class _Host:
+    def __init__(self):
+        self.reference = JointReference(np.zeros(6), JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED)
+        self.tcp_offset = np.array([0, 0, 0.15, 0, 0, 0.0])
+        self.stops = []
+
+    def zero_ft_sensor(self):
+        pass
+
+    def set_payload(self, mass, cog):
+        pass
+
+    def trigger_protective_stop(self, reason):
+        self.stops.append(reason)
+
+
+def test_control_script_answers_ready_then_done_as_ur_rtde_expects():
+    host = _Host()
+    script = ControlScript(host)
+    out, regs = {}, {}
+    script.start(out)
+    assert out["output_int_register_0"] == READY
+    # A blocking movej: the program is busy until the reference arrives, then says done.
+    regs.update({"input_int_register_0": 1, "input_int_register_1": 0, "input_double_register_0": 0.1,
+                 "input_double_register_6": 1.0, "input_double_register_7": 4.0})
+    ticks = 0
+    while out["output_int_register_0"] != DONE:
+        script.tick(regs, out)
+        host.reference.advance(0.002)
+        ticks += 1
+        assert ticks < 1000
+    assert host.reference.q[0] == pytest.approx(0.1) and script.counts["movej"] == 1
+    # Expected time of the trapezoid: 0.1 rad at 1 rad/s, 4 rad/s^2 -> 0.1 / 1 + 1 / 4 (triangle: 2 sqrt(d/a)).
+    assert ticks * 0.002 == pytest.approx(2 * math.sqrt(0.1 / 4.0), abs=0.01)
+    regs["input_int_register_0"] = 0
+    script.tick(regs, out)
+    assert out["output_int_register_0"] == READY
+    regs["input_int_register_0"] = 40  # get_tcp_offset: the answer in the output doubles
+    script.tick(regs, out)
+    assert out["output_int_register_0"] == DONE and out["output_double_register_2"] == 0.15
+    regs["input_int_register_0"] = 0
+    script.tick(regs, out)
+    regs["input_int_register_0"] = 3  # movel: not emulated, so the program stops
+    script.tick(regs, out)
+    assert not script.running and "command 3 is not emulated" in script.messages[-1]
+
+
+def test_emulator_settings_travel_as_json_and_are_checked(cfg):
+    from hardware.sim.ur_controller import EmulatorSettings
+    from tso_app.cell import ur_emulator_settings
+
+    s = ur_emulator_settings(cfg)
+    assert EmulatorSettings.from_json(s.to_json()) == s
+    assert s.tcp_offset == (0.0, 0.0, cfg.robot.tool_rod_length, 0.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="timestep must divide the 2 ms control cycle"):
+        ur_emulator_settings(cfg, timestep=0.003)
+    with pytest.raises(ValueError, match="ports must be distinct"):
+        ur_emulator_settings(cfg, ports=(30004, 30004, 30003, 30100))
+
+
+# --------------------------------------------------------------------------- the process
+
+@pytest.fixture(scope="module")
+def emulator():
+    from hardware.sim.ur_controller import start_emulator
+    from tso_app.cell import ur_emulator_settings
+    from tso_app.config import load_config
+
+    with start_emulator(ur_emulator_settings(load_config(None), unlock_delay_s=0.4)) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator):
+    from hardware.sim.ur_controller.arm import default_scene
+
+    for fault in ("protective_stop", "emergency_stop", "reduced_mode", "remote_off", "drop", "silent"):
+        emulator.side.clear(fault)
+    s = emulator.settings
+    emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s)
+    emulator.side.load_scene(default_scene(), joints=np.asarray(s.home_joints))
+    emulator.side.reset_stats()
+    return emulator
+
+
+@pytest.fixture
+def receive(emu):
+    import rtde_receive
+
+    from hardware.ur5e.deadline import keep_forever
+
+    r = rtde_receive.RTDEReceiveInterface(HOST, 500.0)  # the default recipe: every variable it knows
+    yield r
+    r.disconnect()
+    keep_forever(r)  # its destructor would sleep another 0.5 s
+
+
+@pytest.fixture
+def control(emu):
+    import rtde_control
+
+    from hardware.ur5e.deadline import keep_forever
+
+    c = rtde_control.RTDEControlInterface(HOST, 500.0)  # uploads ur-rtde's control script
+    yield c
+    c.stopScript()
+    c.disconnect()
+    keep_forever(c)
+
+
+@pytest.mark.ur_emulator
+def test_a_second_emulator_on_the_same_ports_is_refused_in_one_line(emu):
+    from hardware.sim.ur_controller import EmulatorPortsBusy, start_emulator
+
+    with pytest.raises(EmulatorPortsBusy, match=r"ports 30004, 29999, 30003, 30100 already in use on 127\.0\.0\.1") as e:
+        start_emulator(emu.settings)
+    assert "\n" not in str(e.value)
+    emu.side.ping()  # the first one is untouched
+
+
+@pytest.mark.ur_emulator
+def test_the_default_receive_recipe_streams_the_twin_in_real_time(receive, emu):
+    q = np.array(receive.getActualQ())
+    assert np.allclose(q, emu.settings.home_joints, atol=1e-6)
+    assert receive.getSafetyMode() == 1 and receive.getRobotMode() == 7 and not receive.isProtectiveStopped()
+    T_tcp = fk_dh(q)
+    tcp = np.array(receive.getActualTCPPose())
+    assert np.allclose(tcp[:3], T_tcp[:3, 3] + 0.15 * T_tcp[:3, 2], atol=1e-6)  # the TCP is the rod's tip
+    assert receive.getPayload() == pytest.approx(emu.settings.payload_mass)
+    t0, w0 = receive.getTimestamp(), time.monotonic()
+    time.sleep(0.5)
+    rate = (receive.getTimestamp() - t0) / (time.monotonic() - w0)
+    assert rate == pytest.approx(1.0, abs=0.05)  # controller time keeps wall time
+
+
+@pytest.mark.ur_emulator
+def test_movej_blocking_and_async_with_stopj(control, receive):
+    q0 = np.array(receive.getActualQ())
+    q1 = q0 + np.array([0.2, 0, 0, 0, 0, 0])
+    t0 = time.monotonic()
+    assert control.moveJ(list(q1), 1.0, 2.0) is True
+    # 0.2 rad at 1 rad/s, 2 rad/s^2: 0.2 + 0.5 s along a trapezoid (a triangle: 2 sqrt(0.1)).
+    assert time.monotonic() - t0 == pytest.approx(2 * math.sqrt(0.2 / 2.0), abs=0.1)
+    assert np.allclose(receive.getActualQ(), q1, atol=2e-4)
+    assert control.moveJ(list(q0), 0.5, 1.0, True) is True  # async: returns at once
+    time.sleep(0.4)
+    control.stopJ(4.0)
+    time.sleep(0.1)
+    q_stop = np.array(receive.getActualQ())
+    assert q0[0] + 0.02 < q_stop[0] < q1[0] - 0.02  # stopped on the way
+    time.sleep(0.2)
+    assert np.allclose(receive.getActualQ(), q_stop, atol=2e-4)
+
+
+@pytest.mark.ur_emulator
+def test_speedj_then_speed_stop(control, receive):
+    q0 = np.array(receive.getActualQ())
+    assert control.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.3], 3.0, 0.002) is True
+    time.sleep(0.5)
+    assert control.speedStop(10.0) is True
+    time.sleep(0.05)
+    moved = receive.getActualQ()[5] - q0[5]
+    # 0.3 rad/s for ~0.5 s, less the ramp up (0.1 s at 3 rad/s^2): about 0.14 rad.
+    assert 0.11 < moved < 0.17
+
+
+@pytest.mark.ur_emulator
+def test_servoj_stream_is_followed_closely(control, receive):
+    q0 = np.array(receive.getActualQ())
+    errors = []
+    q_prev = q0
+    for k in range(500):
+        t = control.initPeriod()
+        q = q0 + np.array([0.15, -0.1, 0.1, 0.0, 0.0, 0.2]) * math.sin(math.pi * k / 500) ** 2
+        assert control.servoJ(list(q), 0.0, 0.0, 0.002, 0.1, 300) is True
+        errors.append(np.max(np.abs(np.array(receive.getActualQ()) - q_prev)))
+        q_prev = q
+        control.waitPeriod(t)
+    assert control.servoStop(10.0) is True
+    # The measured joints trail the point sent one cycle earlier by a fraction of a degree.
+    assert math.degrees(max(errors)) < 0.3
+
+
+@pytest.mark.ur_emulator
+def test_a_command_the_emulator_does_not_carry_out_stops_the_program(control, emu):
+    pose = [0.3, 0.0, 0.3, 0.0, math.pi, 0.0]
+    assert control.moveL(pose, 0.1, 0.5) is False  # not emulated: nothing moved, the client is told
+    st = emu.side.state()
+    assert not st["program_running"] and "command 3 is not emulated" in st["messages"][-1]
+    assert control.reuploadScript() is True
+    wait_for(control.isProgramRunning)
+
+
+@pytest.mark.ur_emulator
+def test_dashboard_through_ur_rtde(emu):
+    import dashboard_client
+
+    d = dashboard_client.DashboardClient(HOST)
+    d.connect(1000)
+    try:
+        assert d.polyscopeVersion() == "5.15.0.0"
+        assert d.getSerialNumber() == emu.settings.serial_number
+        assert d.isInRemoteControl() is True
+        assert "NORMAL" in d.safetymode()
+        emu.side.inject("protective_stop")
+        with pytest.raises(RuntimeError, match="Cannot unlock protective stop until 5s"):
+            d.unlockProtectiveStop()
+        time.sleep(emu.settings.unlock_delay_s)
+        d.unlockProtectiveStop()
+        d.closeSafetyPopup()
+        assert "NORMAL" in d.safetymode()
+        emu.side.inject("remote_off")
+        assert d.isInRemoteControl() is False
+    finally:
+        d.disconnect()
+
+
+@pytest.mark.ur_emulator
+def test_tcp_force_and_protective_stop_from_the_rod_on_the_table(receive, emu):
+    """The rod's tip held 0.5 mm into the table: the TCP force says the table pushes it up; a
+    protective stop follows as soon as the controller's limit is below that force."""
+    from tso_app.config import load_config
+
+    emu.side.configure(force_limit=1000.0)
+    q_press, _ = descent(load_config(None), depth=0.0, start_height=0.005 - 0.0005, duration=1.0)
+    emu.side.set_joints(q_press)
+    time.sleep(0.3)  # the servos settle against the table
+    f = np.mean([receive.getActualTCPForce() for _ in range(20) if time.sleep(0.004) is None], axis=0)
+    # Up, along the base z (the table is level), tens of newtons for half a millimetre; about
+    # the TCP (the fingertip centre) the contact 5 mm below it has almost no moment.
+    assert 30.0 < f[2] < 100.0 and np.linalg.norm(f[:2]) < 0.2 * f[2]
+    assert np.linalg.norm(f[3:]) < 0.5
+    assert not receive.isProtectiveStopped()
+    emu.side.configure(force_limit=10.0)
+    wait_for(receive.isProtectiveStopped)
+    assert receive.getSafetyMode() == 3
+    assert "N contact between fingertip and table_top (limit 10 N)" in emu.side.state()["reason"]
+
+
+@pytest.mark.ur_emulator
+def test_emergency_stop_and_reduced_mode_as_ur_rtde_reads_them(receive, emu):
+    emu.side.inject("emergency_stop")
+    wait_for(receive.isEmergencyStopped)
+    assert receive.getSafetyMode() == 7 and receive.getRobotMode() == 3 and receive.getRuntimeState() == 1
+    emu.side.clear("emergency_stop")
+    wait_for(lambda: receive.getSafetyMode() == 1)
+    assert receive.getRobotMode() == 7 and not receive.isEmergencyStopped()
+    emu.side.inject("reduced_mode")
+    wait_for(lambda: receive.getSafetyMode() == 2)
+    assert receive.getSafetyStatusBits() == 0b10
+
+
+@pytest.mark.ur_emulator
+def test_drop_closes_the_ports_and_silent_accepts_without_answering(emu):
+    from hardware.ur5e.probe import ProbeFailed, probe_controller
+
+    emu.side.inject("drop")
+    time.sleep(0.3)
+    with pytest.raises(OSError):
+        socket.create_connection((HOST, 30004), timeout=0.5).close()
+    emu.side.ping()  # the side channel stays up
+    emu.side.clear("drop")
+    time.sleep(0.3)
+    probe_controller(HOST, time.monotonic() + 1.0)
+    emu.side.inject("silent")
+    t0 = time.monotonic()
+    with pytest.raises(ProbeFailed, match="accepted the connection but did not answer"):
+        probe_controller(HOST, time.monotonic() + 0.5)
+    assert time.monotonic() - t0 < 0.8
+    emu.side.clear("silent")
+    probe_controller(HOST, time.monotonic() + 1.0)
+
+
+@pytest.mark.ur_emulator
+def test_local_control_ignores_uploaded_programs(emu):
+    emu.side.inject("remote_off")
+    with socket.create_connection((HOST, 30003), timeout=1.0) as s:
+        s.sendall(b"def rtde_control():\n  textmsg(\"hello\")\nend\n")
+        wait_for(lambda: any("local control" in m for m in emu.side.state()["messages"]))
+    assert not emu.side.state()["program_running"]
+
+
+@pytest.mark.ur_emulator
+def test_side_channel_loads_a_scene_and_its_state_mirrors_the_world(emu):
+    from hardware.sim.cell import CellSpec
+    from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
+    from hardware.sim.ur_controller import mirror_world
+    from hardware.sim.world import TwinWorld, WorldOptions
+    from hardware.ur5e.model import ArmSpec
+
+    s = emu.settings
+    scene = SceneSpec("custom", 7, [
+        ObjectSpec("target", (0.015, 0.01, 0.01), (0.05, 0.02, 0.01), yaw_quat(0.3), True, (0.9, 0.1, 0.1, 1)),
+        ObjectSpec("obs_0", (0.02, 0.02, 0.015), (-0.08, 0.05, 0.015), yaw_quat(-0.5)),
+    ])
+    q = np.asarray(s.home_joints) + np.radians([10, 0, 0, 0, 0, 0])
+    emu.side.load_scene(scene, joints=q)
+    assert emu.side.scene().objects[1].half_size == (0.02, 0.02, 0.015)
+    time.sleep(0.3)  # the boxes settle on the table
+    st = emu.side.state()
+    assert (st["scene_env"], st["scene_seed"]) == ("custom", 7)
+    assert np.allclose(st["joints"], q, atol=1e-4)
+    for o in scene.objects:
+        T = np.array(st["objects"][o.name]["T_table_object"])
+        assert np.allclose(T[:3, 3], o.pos, atol=2e-3)
+    # Another process's world, built from the same scene, put in the emulator's state.
+    world = TwinWorld(scene, CellSpec(np.asarray(s.T_base_table), *s.table_size),
+                      WorldOptions(mode="arm", arm_spec=ArmSpec(rod_length=s.rod_length), home_joints=np.asarray(s.home_joints)))
+    mirror_world(world, st)
+    for o in scene.objects:
+        assert np.allclose(world.object_pose(o.name), st["objects"][o.name]["T_table_object"], atol=1e-9)
+    assert np.allclose(fk_dh(np.array(st["joints"])), st["T_base_flange"], atol=1e-9)
+    json.dumps(st)  # plain JSON all the way
