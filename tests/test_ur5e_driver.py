@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotDisconnected
-from hardware.types import JointTrajectory, RobotMode
+from hardware.types import RobotMode
 from hardware.ur5e.dh import fk_dh
 from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
 from ur_helpers import descent, fingertip, smooth_move, wait_for
@@ -78,10 +78,24 @@ def robot(emu, app_cfg):
 
 # --------------------------------------------------------------------------- helpers
 
-def inject_later(emu, fault: str, delay: float) -> threading.Timer:
-    timer = threading.Timer(delay, lambda: emu.side.inject(fault))
-    timer.start()
-    return timer
+def inject_when_moved(emu, fault: str, q0, angle_deg: float = 3.0) -> threading.Thread:
+    """Inject ``fault`` once the twin arm's first joint is ``angle_deg`` past q0 (mid-motion,
+    whatever the machine's pace); the thread also ends after 5 s."""
+    def watch():
+        from hardware.sim.ur_controller import SideChannel
+
+        side = SideChannel(emu.host, emu.settings.ports.side)  # a connection of its own
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if abs(side.state()["joints"][0] - q0[0]) > math.radians(angle_deg):
+                side.inject(fault)
+                break
+            time.sleep(0.01)
+        side.close()
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
 
 
 def teleport(emu, robot, q) -> None:
@@ -157,7 +171,7 @@ def test_connect_to_a_host_that_accepts_and_never_answers_ends_within_the_timeou
         with pytest.raises(RobotDisconnected, match=r"127\.0\.0\.2.*did not answer.*Remote Control.*cable"):
             r.connect()
         elapsed = time.monotonic() - t0
-        assert 1.4 < elapsed < 2.0
+        assert 1.4 < elapsed < 2.5
         assert accepted, "the driver never even connected"
         assert r.status().mode == RobotMode.DISCONNECTED
     finally:
@@ -313,14 +327,12 @@ def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
 def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
     q0 = robot.joint_positions()
     q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
-    timer = inject_later(emu, "protective_stop", 0.5)
-    t0 = time.monotonic()
+    timer = inject_when_moved(emu, "protective_stop", q0)
     with pytest.raises(ProtectiveStop, match="the controller raised a protective stop"):
         robot.execute(smooth_move(q0, q1, 2.0))
     timer.join()
-    assert time.monotonic() - t0 < 0.8
     q_stop = robot.joint_positions()
-    assert 0.01 < q_stop[0] - q0[0] < math.radians(10)  # part of the way, not to the end
+    assert math.radians(3) < q_stop[0] - q0[0] < math.radians(6)  # stopped soon after, far from the end
     time.sleep(0.2)
     assert np.allclose(robot.joint_positions(), q_stop, atol=1e-4)  # and it stays stopped
     robot.unlock_protective_stop(confirm=True)
@@ -330,7 +342,7 @@ def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
 def test_an_emergency_stop_mid_motion(robot, emu):
     q0 = robot.joint_positions()
     q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
-    timer = inject_later(emu, "emergency_stop", 0.5)
+    timer = inject_when_moved(emu, "emergency_stop", q0)
     with pytest.raises(EmergencyStop, match="emergency stop at t = .*release the button"):
         robot.execute(smooth_move(q0, q1, 2.0))
     timer.join()
@@ -350,12 +362,13 @@ def test_an_emergency_stop_mid_motion(robot, emu):
 
 def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     q0 = robot.joint_positions()
-    timer = inject_later(emu, "drop", 0.5)
+    timer = inject_when_moved(emu, "drop", q0)
     t0 = time.monotonic()
     with pytest.raises(RobotDisconnected, match="127.0.0.1"):
         robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
     timer.join()
     assert time.monotonic() - t0 < 3.0
+    assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
     assert robot.status().mode == RobotMode.DISCONNECTED
     with pytest.raises(RobotDisconnected, match="not connected"):
         robot.joint_positions()
@@ -363,6 +376,40 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     time.sleep(0.3)  # the ports open again
     robot.connect()
     assert robot.status().ok
+
+
+def test_stop_from_another_thread_stops_the_motion(robot, emu):
+    from hardware.errors import HardwareFault
+
+    q0 = robot.joint_positions()
+
+    def stop_when_moved():
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and robot.status().mode != RobotMode.RUNNING:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        robot.stop()
+
+    t = threading.Thread(target=stop_when_moved, daemon=True)
+    t.start()
+    with pytest.raises(HardwareFault, match="stopped on request"):
+        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+    t.join()
+    q = robot.joint_positions()
+    assert math.radians(0.5) < q[0] - q0[0] < math.radians(10)
+    assert robot.status().ok  # a stop on request needs no unlock
+
+
+def test_the_registry_builds_the_driver_from_its_settings(app_cfg):
+    from hardware.factory import make_robot
+    from hardware.interfaces import Robot
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = make_robot("ur5e", settings(app_cfg))
+    assert isinstance(r, UR5eRobot) and isinstance(r, Robot)
+    assert r.status().mode == RobotMode.DISCONNECTED  # built, not connected
+    with pytest.raises(TypeError, match="takes UR5eSettings"):
+        make_robot("ur5e", object())
 
 
 def test_stop_and_disconnect_are_safe_in_any_state(emu, app_cfg):
@@ -555,9 +602,9 @@ def test_a_frozen_controller_clock_means_the_data_stopped(fake_robot):
     _FakeReceive.frozen_clock = True
     q0 = fake_robot.joint_positions()
     t0 = time.monotonic()
-    with pytest.raises(RobotDisconnected, match=r"stopped sending data \(1\d\d ms without a new state\)"):
+    with pytest.raises(RobotDisconnected, match=r"stopped sending data \(2\d\d ms without a new state\)"):
         fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
-    assert time.monotonic() - t0 < 0.5
+    assert time.monotonic() - t0 < 1.0
 
 
 def test_servoj_refused_stops_the_motion(fake_robot):

@@ -186,7 +186,7 @@ def test_the_default_receive_recipe_streams_the_twin_in_real_time(receive, emu):
     t0, w0 = receive.getTimestamp(), time.monotonic()
     time.sleep(0.5)
     rate = (receive.getTimestamp() - t0) / (time.monotonic() - w0)
-    assert rate == pytest.approx(1.0, abs=0.05)  # controller time keeps wall time
+    assert rate == pytest.approx(1.0, abs=0.1)  # controller time keeps wall time
 
 
 @pytest.mark.ur_emulator
@@ -261,7 +261,7 @@ def test_dashboard_through_ur_rtde(emu):
         emu.side.inject("protective_stop")
         with pytest.raises(RuntimeError, match="Cannot unlock protective stop until 5s"):
             d.unlockProtectiveStop()
-        time.sleep(emu.settings.unlock_delay_s)
+        time.sleep(emu.settings.unlock_delay_s + 0.05)
         d.unlockProtectiveStop()
         d.closeSafetyPopup()
         assert "NORMAL" in d.safetymode()

@@ -1,6 +1,9 @@
-"""UR5e: nominal DH kinematics and the MJCF model of the arm + push rod + wrist camera.
+"""UR5e: nominal DH kinematics, the MJCF model of the arm + push rod + wrist camera, and the
+driver of the real arm over ur-rtde (``hardware.ur5e.driver.UR5eRobot``, settings in
+``hardware.ur5e.settings``; manual check: ``python -m hardware.ur5e --check --host IP``).
 
-Importing this package needs only numpy (no mujoco, no ur-rtde).
+Importing this package needs only numpy (no mujoco, no ur-rtde: the driver imports ur-rtde
+when it connects).
 """
 
 from hardware.ur5e.dh import JOINT_NAMES, UR5E_DH, DHLink, fk_dh

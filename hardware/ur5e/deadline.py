@@ -74,6 +74,11 @@ class DeadlineCaller:
         self._jobs.put(None)
 
 
+def track_stuck(thread: threading.Thread) -> None:
+    """A thread that may still be inside ur-rtde: waited for at exit (EXIT_WAIT_S in all)."""
+    _stuck.append(thread)
+
+
 @atexit.register
 def _wait_for_stuck_calls() -> None:
     deadline = time.monotonic() + EXIT_WAIT_S

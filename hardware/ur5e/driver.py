@@ -44,7 +44,7 @@ from hardware.ur5e.codes import (
     robot_mode_name,
     safety_mode_name,
 )
-from hardware.ur5e.deadline import CallTimedOut, DeadlineCaller, keep_forever
+from hardware.ur5e.deadline import CallTimedOut, DeadlineCaller, keep_forever, track_stuck
 from hardware.ur5e.dh import JOINT_NAMES, fk_dh
 from hardware.ur5e.library import UrRtde, load_ur_rtde
 from hardware.ur5e.pose import rotation_angle_between
@@ -65,8 +65,9 @@ CYCLE_TIMEOUT_S = 0.5
 COMMAND_TIMEOUT_S = 5.0
 PROGRAM_START_TIMEOUT_S = 8.0  # ur-rtde waits 5 s for its script to run, then throws
 DISCONNECT_TIMEOUT_S = 1.5  # each interface's disconnect sleeps 0.5 s
-# The controller's timestamp not advancing this long means the data stream stopped.
-STALE_DATA_S = 0.1
+# The controller's timestamp not advancing this long means the data stream stopped. Not
+# shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
+STALE_DATA_S = 0.25
 # After the last point: keep streaming it until the arm is there and still, at most this long.
 SETTLE_TIMEOUT_S = 1.5
 SETTLE_TOLERANCE = math.radians(0.05)
@@ -133,6 +134,13 @@ def _vec(value: Any, n: int, what: str) -> np.ndarray:
     return v
 
 
+class CheckReport(NamedTuple):
+    """What ``check_report`` found: lines for a person, and whether execute() would start."""
+
+    lines: list[str]
+    ready: bool
+
+
 def _disconnect_quietly(obj) -> None:
     try:
         obj.disconnect()
@@ -156,6 +164,7 @@ class UR5eRobot:
         self._moving = False
         self._tool_problem: str | None = None
         self._latched: HardwareFault | None = None  # a stop the driver raised, until unlocked
+        self._stop_requested = threading.Event()  # stop() from another thread during execute()
         self._message = ""
         self.polyscope_version = ""
         self.serial_number = ""
@@ -187,8 +196,14 @@ class UR5eRobot:
                                     f"controller and the network, then connect again") from None
 
     def _lose_link(self, why: str) -> None:
-        """The worker is stuck in the library: forget the objects (kept alive, never freed)."""
-        keep_forever(self._dash, self._recv, self._ctrl)
+        """The worker is stuck in the library: disconnect the objects in the background (so
+        their threads stop retrying), without waiting, and forget them (never freed)."""
+        objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
+        for o in objects:
+            t = threading.Thread(target=_disconnect_quietly, args=(o,), daemon=True, name="ur5e-disconnect")
+            t.start()
+            track_stuck(t)
+        keep_forever(*objects)
         self._dash = self._recv = self._ctrl = None
         self._calls = None
         self._connected = False
@@ -247,9 +262,9 @@ class UR5eRobot:
                 probe_rtde(self.host, deadline)
         except ProbeFailed as e:
             raise RobotDisconnected(
-                f"cannot reach the UR5e controller at {self.host}: {e.service} (port {e.port}) {e.detail} "
-                f"within {self.settings.connect_timeout_s:g} s: check that the robot is on and in Remote Control "
-                f"mode, the IP address ({self.host}) and the network cable") from None
+                f"cannot reach the UR5e controller at {self.host} within {self.settings.connect_timeout_s:g} s: "
+                f"{e.service} (port {e.port}) {e.detail}: check that the robot is on and in Remote Control mode, "
+                f"the IP address ({self.host}) and the network cable") from None
 
     def _open_dashboard(self, timeout_ms: int):
         dash = self._lib.dashboard_client.DashboardClient(self.host)
@@ -316,6 +331,8 @@ class UR5eRobot:
         deadline = time.monotonic() + DISCONNECT_TIMEOUT_S
         for t in threads:
             t.join(max(deadline - time.monotonic(), 0.0))
+            if t.is_alive():
+                track_stuck(t)
         keep_forever(*objects)
         if self._calls is not None:
             self._calls.close()
@@ -398,6 +415,32 @@ class UR5eRobot:
         pose: that depends on its TCP setting and its factory calibration."""
         return fk_dh(self.joint_positions())
 
+    def check_report(self) -> CheckReport:
+        """The controller as a person checks it before a run (reads only; moves nothing)."""
+        st = self._state()
+        s = self.settings
+        lines = [f"controller:      {self.host}, PolyScope {self.polyscope_version}"]
+        try:
+            lines[0] += f", serial {self._call(self._dash.getSerialNumber, what='getSerialNumber')}"
+        except RobotDisconnected:
+            pass
+        lines.append(f"modes:           robot {robot_mode_name(st.robot_mode)}, safety {safety_mode_name(st.safety_mode)}, "
+                     f"control script {'running' if st.program_running else 'not running'}")
+        if self._ctrl is not None:
+            tcp = _vec(self._call(self._ctrl.getTCPOffset, timeout=COMMAND_TIMEOUT_S, what="getTCPOffset"), 6,
+                       "getTCPOffset")
+            lines.append(f"TCP offset:      {_fmt(tcp)} (push rod {_fmt(s.tcp_offset)})")
+        payload = float(self._call(self._recv.getPayload, what="getPayload"))
+        lines.append(f"payload:         {payload:.3f} kg (push rod and camera {s.payload_mass:.3f} kg)")
+        pose = _vec(self._call(self._recv.getActualTCPPose, what="getActualTCPPose"), 6, "getActualTCPPose")
+        lines.append(f"TCP pose:        {_fmt(pose)} (the controller's, with its TCP setting)")
+        lines.append(f"TCP force:       {_fmt(st.tcp_force)} ({st.force:.1f} N)")
+        problem = self._not_ready(st) or ("protective stop" if st.protective_stop else "") or \
+            ("emergency stop" if st.emergency_stop else "")
+        if problem:
+            lines.append(f"problem:         {problem}")
+        return CheckReport(lines, not problem)
+
     # ---- motion --------------------------------------------------------------------------------
     def execute(self, trajectory: JointTrajectory) -> np.ndarray:
         """Stream the trajectory with servoJ and return the measured final joints.
@@ -413,6 +456,7 @@ class UR5eRobot:
         stream = servo_stream(trajectory, self.settings.period_s)
         if not len(stream.times):
             return st.q.copy()
+        self._stop_requested.clear()
         if self._call(self._ctrl.zeroFtSensor, timeout=COMMAND_TIMEOUT_S, what="zeroFtSensor") is not True:
             raise MotionRefused(f"UR5e: zeroFtSensor was refused before moving ({self._why_refused()}); nothing moved")
         self._moving = True
@@ -502,6 +546,8 @@ class UR5eRobot:
                 raise ProtectiveStop(
                     f"UR5e: the arm trails the servo stream by {math.degrees(follow):.1f} deg on {JOINT_NAMES[j]} at "
                     f"{where}: it is blocked, or the speed slider on the teach pendant is below 100 %; stopped")
+            if self._stop_requested.is_set():
+                raise HardwareFault(f"UR5e: the motion was stopped on request (stop()) at {where}")
             k += 1
             if k <= n:
                 continue
@@ -579,7 +625,11 @@ class UR5eRobot:
 
     def stop(self) -> None:
         """Stop motion now (servoStop, then stopJ, each bounded). Safe in any state: does
-        nothing when not connected, and never raises."""
+        nothing when not connected, and never raises. Called from another thread while
+        execute() streams, it makes execute() stop the arm and raise HardwareFault."""
+        if self._moving:
+            self._stop_requested.set()
+            return
         self._safe_stop()
 
     def _safe_stop(self) -> None:

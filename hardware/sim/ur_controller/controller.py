@@ -11,6 +11,7 @@ network threads take to write registers, answer the dashboard or serve the side 
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -108,7 +109,8 @@ class Controller:
     # ---- safety --------------------------------------------------------------------------
     def safety_stop(self, reason: str) -> None:
         """A protective stop by the safety system: the arm holds, the program stops."""
-        if self.safety.protective_stop(self.now, reason):
+        # Wall time: the unlock delay is a person's wait, whatever the loop's pace.
+        if self.safety.protective_stop(time.monotonic(), reason):
             self._halt(f"protective stop: {reason}")
 
     def _halt(self, why: str) -> None:
@@ -119,7 +121,7 @@ class Controller:
     def inject(self, fault: Fault, reason: str = "") -> None:
         with self.lock:
             why = reason or f"{fault.value} (injected)"
-            self.safety.inject(fault, self.now, why)
+            self.safety.inject(fault, time.monotonic(), why)
             if fault is Fault.PROTECTIVE_STOP or fault is Fault.EMERGENCY_STOP:
                 self._halt(f"{fault.value.replace('_', ' ')}: {why}")
 
@@ -160,7 +162,7 @@ class Controller:
 
     def unlock_protective_stop(self) -> str:
         with self.lock:
-            return self.safety.unlock(self.now, self.unlock_delay_s)
+            return self.safety.unlock(time.monotonic(), self.unlock_delay_s)
 
     def power(self, on: bool) -> None:
         with self.lock:

@@ -54,7 +54,7 @@ class SafetyState:
     mode: SafetyMode = SafetyMode.NORMAL
     robot_mode: ControllerRobotMode = ControllerRobotMode.RUNNING
     remote_control: bool = True
-    stopped_at: float = 0.0  # controller time of the last protective stop
+    stopped_at: float = 0.0  # when the last protective stop happened (time.monotonic)
     reason: str = ""
     silent: bool = False
     dropped: bool = False

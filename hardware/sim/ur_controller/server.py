@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import socket
+import struct
 import sys
 import threading
 import time
@@ -25,9 +26,10 @@ from hardware.sim.ur_controller.faults import parse_fault
 from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S, EmulatorSettings
 from hardware.sim.ur_controller.script import CONTROL_PROGRAM
 
-# A loop that falls this far behind wall time (a scene reload, a busy machine) starts over
-# from now instead of running cycles back to back to catch up.
-_MAX_LAG_S = 0.05
+# A loop that falls behind wall time (a busy machine, a scene reload) runs cycles back to
+# back to catch up, so controller time keeps wall time; past this much it starts over from
+# now instead.
+_MAX_LAG_S = 0.5
 _ACCEPT_POLL_S = 0.1
 _SEND_TIMEOUT_S = 0.5
 
@@ -89,8 +91,8 @@ class _Listener:
             srv.track(conn)
         try:
             self.handler(conn)
-        except (OSError, ValueError, ConnectionError):
-            pass
+        except (OSError, ValueError, ConnectionError, struct.error):
+            pass  # the client went away, or sent something malformed: drop the connection
         finally:
             srv.untrack(conn)
             try:
