@@ -130,6 +130,7 @@ def start_emulator(settings: EmulatorSettings, host: str = "127.0.0.1", *, ready
         if ready:
             line = proc.stdout.readline()
             if line.startswith(b"READY"):
+                settings_path.unlink(missing_ok=True)  # read; the log stays for a post-mortem
                 return handle
         if proc.poll() is not None:
             break
