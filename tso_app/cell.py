@@ -74,12 +74,6 @@ def camera_settings(cfg: AppConfig, driver: str):
     return {"realsense": realsense_settings}[driver](cfg)
 
 
-def ur5e_settings(cfg: AppConfig):
-    from hardware.errors import DriverUnavailable
-
-    raise DriverUnavailable("driver 'ur5e' is not built yet; use the twin (driver = \"twin\", or --fake)")
-
-
 def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: str = ""):
     """The D415 driver's settings from [camera]. ``playback_file``: play a recording instead of
     the live camera (``replay``); ``record_file``: record the live run (``run --record-camera``)."""
@@ -306,3 +300,31 @@ def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
     T_table_cam[2, 3] = 0.75
     T = true_T_base_table(cfg)  # the camera is fixed to the twin's table
     return TrueCalibration(T, None, T @ T_table_cam, "twin ground truth (overhead)")
+
+
+def ur5e_settings(cfg: AppConfig):
+    """The real UR5e driver's settings: [robot] and [safety]."""
+    import math
+
+    from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+
+    r = cfg.robot
+    return UR5eSettings(
+        host=r.host, connect_timeout_s=r.connect_timeout_s, rtde_frequency_hz=r.rtde_frequency_hz,
+        limits=joint_limits(cfg), start_tolerance=r.start_tolerance,
+        contact_force_limit=cfg.safety.contact_force_limit, tcp_offset=push_rod_tcp(r.tool_rod_length),
+        tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
+        payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg,
+    )
+
+
+def ur_emulator_settings(cfg: AppConfig, **extra):
+    """The UR controller emulator for this config: the arm-mode twin, configured with the push
+    rod's TCP and payload (so the driver's tool check passes) and [safety]'s force limit;
+    ``extra`` overrides any EmulatorSettings field."""
+    from hardware.sim.ur_controller.settings import EmulatorSettings
+    from hardware.ur5e.settings import push_rod_tcp
+
+    values = {"force_limit": cfg.safety.contact_force_limit, "tcp_offset": push_rod_tcp(cfg.robot.tool_rod_length),
+              "payload_mass": cfg.robot.payload_kg, **extra}
+    return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm"), **values)

@@ -39,6 +39,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("tso_app.commands.eval", "evaluate a policy bundle or a baseline on the twin"),
     "train": ("tso_app.commands.train", "train the modular agent on the twin"),
     "bench": ("tso_app.commands.bench", "time the stages of one step"),
+    "emulate-ur": ("tso_app.commands.emulate_ur", "serve a UR controller emulator (the twin's UR5e) for ur-rtde clients"),
 }
 
 

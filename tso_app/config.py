@@ -132,6 +132,10 @@ class RobotConfig(_Section):
     tool_rod_length: float = Field(ge=0.02, le=0.5)  # the planning model's range
     fingertip_radius: float = Field(gt=0.004, le=0.03)  # thicker than the 4 mm rod
     start_tolerance_deg: float = Field(gt=0, le=5.0)
+    payload_kg: float = Field(ge=0, le=5.0)  # UR5e payload 5 kg
+    payload_tolerance_kg: float = Field(ge=0, le=5.0)
+    tcp_tolerance_mm: float = Field(ge=0, le=50)
+    tcp_rotation_tolerance_deg: float = Field(ge=0, le=10)
 
     @property
     def start_tolerance(self) -> float:

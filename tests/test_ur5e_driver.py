@@ -1,0 +1,614 @@
+"""The UR5e driver through the real ur-rtde 1.6.5 client, against the UR controller emulator
+backed by the twin (one emulator process for the module; the ports are fixed, so these run
+serially)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import socket
+import threading
+import time
+from importlib import metadata
+
+import numpy as np
+import pytest
+
+from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.types import RobotMode
+from hardware.ur5e.dh import fk_dh
+from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+from ur_helpers import descent, fingertip, smooth_move, wait_for
+
+pytestmark = pytest.mark.ur_emulator
+
+HOST = "127.0.0.1"
+
+
+# --------------------------------------------------------------------------- fixtures
+
+@pytest.fixture(scope="module")
+def app_cfg():
+    from tso_app.config import load_config
+
+    return load_config(None)
+
+
+@pytest.fixture(scope="module")
+def emulator(app_cfg):
+    from hardware.sim.ur_controller import start_emulator
+    from tso_app.cell import ur_emulator_settings
+
+    # A short unlock delay (a real controller waits 5 s) keeps the tests quick.
+    with start_emulator(ur_emulator_settings(app_cfg, unlock_delay_s=0.3)) as emu:
+        yield emu
+
+
+@pytest.fixture
+def emu(emulator, app_cfg):
+    """The emulator reset: no faults, the default table, the arm at home."""
+    from hardware.sim.ur_controller.arm import default_scene
+
+    for fault in ("protective_stop", "emergency_stop", "reduced_mode", "remote_off", "drop", "silent"):
+        emulator.side.clear(fault)
+    s = emulator.settings
+    emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s, tcp_offset=list(s.tcp_offset),
+                            payload_mass=s.payload_mass)
+    emulator.side.load_scene(default_scene(), joints=app_cfg.robot.home_joints)
+    emulator.side.reset_stats()
+    return emulator
+
+
+def settings(app_cfg, **changes) -> UR5eSettings:
+    from tso_app.cell import ur5e_settings
+
+    changes.setdefault("host", HOST)
+    return dataclasses.replace(ur5e_settings(app_cfg), **changes)
+
+
+@pytest.fixture
+def robot(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg))
+    r.connect()
+    yield r
+    r.disconnect()
+
+
+# --------------------------------------------------------------------------- helpers
+
+def inject_when_moved(emu, fault: str, q0, angle_deg: float = 3.0) -> threading.Thread:
+    """Inject ``fault`` once the twin arm's first joint is ``angle_deg`` past q0 (mid-motion,
+    whatever the machine's pace); the thread also ends after 5 s."""
+    def watch():
+        from hardware.sim.ur_controller import SideChannel
+
+        side = SideChannel(emu.host, emu.settings.ports.side)  # a connection of its own
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if abs(side.state()["joints"][0] - q0[0]) > math.radians(angle_deg):
+                side.inject(fault)
+                break
+            time.sleep(0.01)
+        side.close()
+
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
+
+
+def teleport(emu, robot, q) -> None:
+    """Put the twin arm at q (side channel) and wait until the driver reads it there."""
+    emu.side.set_joints(q)
+    wait_for(lambda: np.allclose(robot.joint_positions(), q, atol=1e-5))
+
+
+def commands(emu) -> dict:
+    return emu.side.state()["commands"]
+
+
+# --------------------------------------------------------------------------- the library
+
+def test_installed_ur_rtde_is_1_6_5_and_has_every_method_the_driver_calls():
+    from hardware.ur5e.library import load_ur_rtde, missing_methods
+
+    assert metadata.version("ur-rtde") == "1.6.5"
+    assert missing_methods(load_ur_rtde()) == []
+
+
+def test_settings_refuse_bad_values_naming_the_field(app_cfg):
+    good = settings(app_cfg)
+    for field, value, pattern in [
+        ("host", " ", "host"), ("connect_timeout_s", 0.0, "connect_timeout_s"),
+        ("rtde_frequency_hz", 1000.0, "rtde_frequency_hz"), ("start_tolerance", math.nan, "start_tolerance"),
+        ("contact_force_limit", -1.0, "contact_force_limit"), ("tcp_offset", (0.0, 0.0, 0.15), "tcp_offset"),
+        ("tcp_tolerance", math.inf, "tcp_tolerance"), ("payload_mass", 9.0, "payload_mass"),
+    ]:
+        with pytest.raises(ValueError, match=pattern):
+            dataclasses.replace(good, **{field: value})
+    assert good.tcp_offset == push_rod_tcp(app_cfg.robot.tool_rod_length) == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------- connect
+
+def test_connect_reports_the_arm_at_home(robot, app_cfg):
+    st = robot.status()
+    assert st.ok and st.mode == RobotMode.IDLE
+    q = robot.joint_positions()
+    assert np.allclose(q, app_cfg.robot.home_joints, atol=1e-3)
+    assert np.allclose(robot.flange_pose(), fk_dh(q), atol=1e-12)
+    assert robot.polyscope_version.startswith("5.")
+
+
+def test_connect_to_a_host_that_accepts_and_never_answers_ends_within_the_timeout(app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    silent_host = "127.0.0.2"  # a loopback address of its own: the emulator keeps 127.0.0.1
+    listeners, accepted = [], []
+    for port in (29999, 30004, 30003):
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((silent_host, port))
+        s.listen(8)
+        listeners.append(s)
+    stop = threading.Event()
+
+    def accept(sock):
+        sock.settimeout(0.1)
+        while not stop.is_set():
+            try:
+                accepted.append(sock.accept()[0])
+            except OSError:
+                pass
+
+    threads = [threading.Thread(target=accept, args=(s,), daemon=True) for s in listeners]
+    for t in threads:
+        t.start()
+    try:
+        r = UR5eRobot(settings(app_cfg, host=silent_host, connect_timeout_s=1.5))
+        t0 = time.monotonic()
+        with pytest.raises(RobotDisconnected, match=r"127\.0\.0\.2.*did not answer.*Remote Control.*cable"):
+            r.connect()
+        elapsed = time.monotonic() - t0
+        assert 1.4 < elapsed < 2.5
+        assert accepted, "the driver never even connected"
+        assert r.status().mode == RobotMode.DISCONNECTED
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+        for s in listeners + accepted:
+            s.close()
+
+
+def test_connect_to_nothing_names_the_address_at_once(app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg, host="127.0.0.3"))
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match=r"127\.0\.0\.3.*refused.*IP address"):
+        r.connect()
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_connect_refuses_a_controller_in_local_control(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    emu.side.inject("remote_off")
+    r = UR5eRobot(settings(app_cfg))
+    with pytest.raises(RobotDisconnected, match="Local Control.*Remote Control"):
+        r.connect()
+    assert r.status().mode == RobotMode.DISCONNECTED
+
+
+def test_tool_settings_that_are_not_the_push_rod_are_refused_before_moving(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    # The controller (the emulator) has the 0.15 m rod and 0.15 kg; this driver expects others.
+    r = UR5eRobot(settings(app_cfg, tcp_offset=push_rod_tcp(0.20), payload_mass=0.5))
+    r.connect()
+    try:
+        st = r.status()
+        assert st.mode == RobotMode.FAULT and not st.ok
+        assert "TCP offset" in st.message and "50.0 mm" in st.message and "payload is 0.150 kg" in st.message
+        q0 = r.joint_positions()
+        q1 = q0 + np.radians([5, 0, 0, 0, 0, 0])
+        with pytest.raises(MotionRefused, match="tool settings do not match the push rod"):
+            r.execute(smooth_move(q0, q1, 1.0))
+        assert commands(emu).get("servoj", 0) == 0
+        assert np.allclose(r.joint_positions(), q0, atol=1e-5)
+    finally:
+        r.disconnect()
+
+
+# --------------------------------------------------------------------------- refusals before moving
+
+def test_a_trajectory_not_starting_at_the_measured_joints_is_refused(robot, emu):
+    q0 = robot.joint_positions()
+    elsewhere = q0 + np.radians([3, 0, 0, 0, 0, 0])
+    with pytest.raises(MotionRefused, match="start: the first point is 3.00 deg from the measured shoulder_pan"):
+        robot.execute(smooth_move(elsewhere, elsewhere + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert commands(emu).get("servoj", 0) == 0
+    assert np.allclose(robot.joint_positions(), q0, atol=1e-5)
+    assert robot.status().ok
+
+
+def test_a_non_normal_safety_mode_is_refused(robot, emu):
+    emu.side.inject("reduced_mode")
+    wait_for(lambda: robot.status().mode == RobotMode.FAULT)
+    assert "reduced" in robot.status().message
+    q0 = robot.joint_positions()
+    with pytest.raises(MotionRefused, match="safety mode is reduced, not normal"):
+        robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert commands(emu).get("servoj", 0) == 0
+    emu.side.clear("reduced_mode")
+    wait_for(lambda: robot.status().ok)
+
+
+# --------------------------------------------------------------------------- motion
+
+@pytest.mark.slow
+def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app_cfg):
+    from policies.push import Push
+    from tso_app.cell import make_planner
+
+    q_home = robot.joint_positions()
+    push = Push("push_target", (0.0, 0.05), (np.array([[-0.07, 0.0, 0.01], [0.05, 0.0, 0.01]]),))
+    plan = make_planner(app_cfg).plan_push(push, q_home)
+    assert plan.ok, plan.reason
+    traj = plan.trajectory
+    box_before = np.array(emu.side.state()["objects"]["target"]["T_table_object"])[:3, 3]
+    q_end = robot.execute(traj)
+    rep = robot.last_execution
+    # Ends at the planned last point (back at the observation pose).
+    assert np.max(np.abs(q_end - traj.positions[-1])) < math.radians(0.05)
+    assert np.allclose(q_end, q_home, atol=math.radians(0.05))
+    # Every point was sent, one per 2 ms, and the twin followed the stream closely.
+    assert rep.cycles >= len(np.arange(0.0, traj.duration, 0.002))
+    assert rep.duration_s == pytest.approx(traj.duration, rel=0.1, abs=0.3)
+    assert rep.max_tracking_error < math.radians(0.5)
+    # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
+    assert 0.1 < rep.max_contact_force < app_cfg.safety.contact_force_limit
+    st = emu.side.state()
+    box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
+    assert 0.05 < box_after[0] - box_before[0] < 0.08
+    assert st["protective_stops"] == 0 and robot.status().ok
+
+
+def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(robot, emu, app_cfg):
+    q_above, traj = descent(app_cfg, depth=0.03)
+    teleport(emu, robot, q_above)
+    with pytest.raises(ProtectiveStop, match="protective stop at t = .*descend"):
+        robot.execute(traj)
+    st = emu.side.state()
+    assert st["protective_stops"] == 1 and "N contact between fingertip and table_top" in st["reason"]
+    # Stopped near the surface (fingertip radius 5 mm), not at the end of the descent.
+    z = (np.linalg.inv(app_cfg.table.T_base_table) @ np.append(fingertip(robot.joint_positions(), 0.15), 1.0))[2]
+    assert -0.002 < z < 0.008
+    status = robot.status()
+    assert status.protective_stop and status.mode == RobotMode.PROTECTIVE_STOP
+    # Refused while stopped; the unlock needs a person's confirmation.
+    with pytest.raises(ProtectiveStop, match="refused to move"):
+        robot.execute(traj)
+    with pytest.raises(MotionRefused, match="confirm=True"):
+        robot.unlock_protective_stop(confirm=False)
+    assert robot.status().protective_stop
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+    # Usable again: lift back to where the descent began.
+    q_now = robot.joint_positions()
+    q_end = robot.execute(smooth_move(q_now, q_above, 1.0, "lift"))
+    assert np.max(np.abs(q_end - q_above)) < math.radians(0.05)
+    assert emu.side.state()["programs_started"] >= 2  # the unlock restarted the control script
+
+
+def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    # A controller whose own collision detection is far less sensitive (500 N) than the
+    # driver's limit (12 N): the driver must stop the push itself, with a protective stop.
+    emu.side.configure(force_limit=500.0)
+    r = UR5eRobot(settings(app_cfg))
+    r.connect()
+    try:
+        q_above, traj = descent(app_cfg, depth=0.03)
+        teleport(emu, r, q_above)
+        with pytest.raises(ProtectiveStop, match=r"N at the TCP while pushing at t = .* \(descend\) \(limit 12 N\): "
+                                                 r"protective stop raised on the controller"):
+            r.execute(traj)
+        st = emu.side.state()
+        assert st["protective_stops"] == 1 and "requested by the client" in st["reason"]
+        assert r.status().protective_stop
+    finally:
+        r.disconnect()
+
+
+def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
+    q0 = robot.joint_positions()
+    q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
+    timer = inject_when_moved(emu, "protective_stop", q0)
+    with pytest.raises(ProtectiveStop, match="the controller raised a protective stop"):
+        robot.execute(smooth_move(q0, q1, 2.0))
+    timer.join()
+    q_stop = robot.joint_positions()
+    assert math.radians(3) < q_stop[0] - q0[0] < math.radians(6)  # stopped soon after, far from the end
+    time.sleep(0.2)
+    assert np.allclose(robot.joint_positions(), q_stop, atol=1e-4)  # and it stays stopped
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+
+
+def test_an_emergency_stop_mid_motion(robot, emu):
+    q0 = robot.joint_positions()
+    q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
+    timer = inject_when_moved(emu, "emergency_stop", q0)
+    with pytest.raises(EmergencyStop, match="emergency stop at t = .*release the button"):
+        robot.execute(smooth_move(q0, q1, 2.0))
+    timer.join()
+    st = robot.status()
+    assert st.emergency_stop and st.mode == RobotMode.EMERGENCY_STOP
+    with pytest.raises(EmergencyStop, match="refused to move"):
+        robot.execute(smooth_move(robot.joint_positions(), q0, 1.0))
+    with pytest.raises(EmergencyStop, match="cannot unlock"):
+        robot.unlock_protective_stop(confirm=True)
+    # A person releases the button and powers on: the driver starts its script again.
+    emu.side.clear("emergency_stop")
+    wait_for(lambda: robot.status().mode == RobotMode.FAULT)
+    assert "control script is not running" in robot.status().message
+    robot.unlock_protective_stop(confirm=True)
+    assert robot.status().ok
+
+
+def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
+    q0 = robot.joint_positions()
+    timer = inject_when_moved(emu, "drop", q0)
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match="127.0.0.1"):
+        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+    timer.join()
+    assert time.monotonic() - t0 < 3.0
+    assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
+    assert robot.status().mode == RobotMode.DISCONNECTED
+    with pytest.raises(RobotDisconnected, match="not connected"):
+        robot.joint_positions()
+    emu.side.clear("drop")
+    time.sleep(0.3)  # the ports open again
+    robot.connect()
+    assert robot.status().ok
+
+
+def test_stop_from_another_thread_stops_the_motion(robot, emu):
+    from hardware.errors import HardwareFault
+
+    q0 = robot.joint_positions()
+
+    def stop_when_moved():
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and robot.status().mode != RobotMode.RUNNING:
+            time.sleep(0.01)
+        time.sleep(0.3)
+        robot.stop()
+
+    t = threading.Thread(target=stop_when_moved, daemon=True)
+    t.start()
+    with pytest.raises(HardwareFault, match="stopped on request"):
+        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+    t.join()
+    q = robot.joint_positions()
+    assert math.radians(0.5) < q[0] - q0[0] < math.radians(10)
+    assert robot.status().ok  # a stop on request needs no unlock
+
+
+def test_the_registry_builds_the_driver_from_its_settings(app_cfg):
+    from hardware.factory import make_robot
+    from hardware.interfaces import Robot
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = make_robot("ur5e", settings(app_cfg))
+    assert isinstance(r, UR5eRobot) and isinstance(r, Robot)
+    assert r.status().mode == RobotMode.DISCONNECTED  # built, not connected
+    with pytest.raises(TypeError, match="takes UR5eSettings"):
+        make_robot("ur5e", object())
+
+
+def test_stop_and_disconnect_are_safe_in_any_state(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    r = UR5eRobot(settings(app_cfg))
+    r.stop()
+    r.disconnect()
+    assert r.status().mode == RobotMode.DISCONNECTED
+    r.connect()
+    r.stop()
+    r.disconnect()
+    r.disconnect()
+    assert r.status().mode == RobotMode.DISCONNECTED
+
+
+# --------------------------------------------------------------------------- at the Python boundary
+# What the emulator cannot make the real client do on cue (a call that never returns, NaN
+# joints, a frozen clock), against fakes that carry ur-rtde 1.6.5's method names only.
+
+class _FakeDashboard:
+    def __init__(self, hostname, port=29999, verbose=False):
+        pass
+
+    def connect(self, timeout_ms=2000):
+        pass
+
+    def isConnected(self):
+        return True
+
+    def isInRemoteControl(self):
+        return True
+
+    def polyscopeVersion(self):
+        return "5.15.0.0"
+
+    def disconnect(self):
+        pass
+
+
+class _FakeReceive:
+    q = np.radians([7.3, -97.2, -51.2, -121.6, 90.0, -82.7])
+    frozen_clock = False
+    joints_value = None
+
+    def __init__(self, hostname, frequency=-1.0, variables=(), *args):
+        self.t = 0.0
+
+    def isConnected(self):
+        return True
+
+    def getTimestamp(self):
+        if not self.frozen_clock:
+            self.t += 0.002
+        return self.t
+
+    def getActualQ(self):
+        return list(self.q) if self.joints_value is None else self.joints_value
+
+    def getActualQd(self):
+        return [0.0] * 6
+
+    def getActualTCPForce(self):
+        return [0.0] * 6
+
+    def getSafetyMode(self):
+        return 1
+
+    def getRobotMode(self):
+        return 7
+
+    def isProtectiveStopped(self):
+        return False
+
+    def isEmergencyStopped(self):
+        return False
+
+    def getRuntimeState(self):
+        return 2
+
+    def getPayload(self):
+        return 0.15
+
+    def disconnect(self):
+        pass
+
+
+class _FakeControl:
+    servo_result = True
+    release = threading.Event()  # servoJ blocks on it when servo_hangs
+    servo_hangs = False
+
+    def __init__(self, hostname, frequency=-1.0, *args):
+        pass
+
+    def isProgramRunning(self):
+        return True
+
+    def isConnected(self):
+        return True
+
+    def getTCPOffset(self):
+        return [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
+
+    def zeroFtSensor(self):
+        return True
+
+    def initPeriod(self):
+        return time.monotonic()
+
+    def waitPeriod(self, t0):
+        time.sleep(max(0.002 - (time.monotonic() - t0), 0.0))
+
+    def servoJ(self, q, speed, acceleration, t, lookahead_time, gain):
+        if self.servo_hangs:
+            self.release.wait(10.0)
+        return self.servo_result
+
+    def servoStop(self, a=10.0):
+        return True
+
+    def stopJ(self, a=2.0, asynchronous=False):
+        return None
+
+    def stopScript(self):
+        pass
+
+    def disconnect(self):
+        pass
+
+
+@pytest.fixture
+def fake_robot(monkeypatch, app_cfg):
+    import types
+
+    import hardware.ur5e.driver as drv
+    from hardware.ur5e.library import UrRtde
+
+    lib = UrRtde(types.SimpleNamespace(RTDEControlInterface=_FakeControl),
+                 types.SimpleNamespace(RTDEReceiveInterface=_FakeReceive),
+                 types.SimpleNamespace(DashboardClient=_FakeDashboard))
+    monkeypatch.setattr(drv, "load_ur_rtde", lambda: lib)
+    monkeypatch.setattr(drv, "probe_dashboard", lambda host, deadline: "Connected: Universal Robots Dashboard Server")
+    monkeypatch.setattr(drv, "probe_rtde", lambda host, deadline: None)
+    for cls, name in ((_FakeReceive, "joints_value"), (_FakeReceive, "frozen_clock"), (_FakeControl, "servo_result"),
+                      (_FakeControl, "servo_hangs")):
+        monkeypatch.setattr(cls, name, getattr(cls, name))
+    r = drv.UR5eRobot(settings(app_cfg, host="fake-ur5e"))
+    r.connect()
+    yield r
+    _FakeControl.release.set()  # let a hung call return before the interpreter exits
+    r.disconnect()
+    _FakeControl.release.clear()
+
+
+def test_the_fakes_use_only_names_the_real_ur_rtde_has():
+    from hardware.ur5e.library import load_ur_rtde
+
+    lib = load_ur_rtde()
+    for fake, real in ((_FakeControl, lib.rtde_control.RTDEControlInterface),
+                       (_FakeReceive, lib.rtde_receive.RTDEReceiveInterface),
+                       (_FakeDashboard, lib.dashboard_client.DashboardClient)):
+        names = [n for n, v in vars(fake).items() if callable(v) and not n.startswith("_")]
+        assert names and [n for n in names if not hasattr(real, n)] == []
+
+
+def test_a_library_call_that_never_returns_is_cut_off_by_its_deadline(fake_robot):
+    _FakeControl.servo_hangs = True
+    q0 = fake_robot.joint_positions()
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match="servoJ cycle did not return within 0.5 s.*check the network cable"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert time.monotonic() - t0 < 1.0
+    assert fake_robot.status().mode == RobotMode.DISCONNECTED
+    fake_robot.stop()  # safe, and returns at once, with the worker stuck
+    with pytest.raises(RobotDisconnected, match="not connected"):
+        fake_robot.joint_positions()
+
+
+def test_joints_that_are_not_six_finite_numbers_are_not_trusted(fake_robot):
+    _FakeReceive.joints_value = [0.1, math.nan, 0.0, 0.0, 0.0, 0.0]
+    with pytest.raises(RobotDisconnected, match="getActualQ returned .* not 6 finite numbers"):
+        fake_robot.joint_positions()
+    _FakeReceive.joints_value = []
+    with pytest.raises(RobotDisconnected, match="not 6 finite numbers"):
+        fake_robot.flange_pose()
+
+
+def test_a_frozen_controller_clock_means_the_data_stopped(fake_robot):
+    _FakeReceive.frozen_clock = True
+    q0 = fake_robot.joint_positions()
+    t0 = time.monotonic()
+    with pytest.raises(RobotDisconnected, match=r"stopped sending data \(2\d\d ms without a new state\)"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_servoj_refused_stops_the_motion(fake_robot):
+    _FakeControl.servo_result = False
+    q0 = fake_robot.joint_positions()
+    with pytest.raises(RobotDisconnected, match="servoJ was refused at t = 0.00 s"):
+        fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
