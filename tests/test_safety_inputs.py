@@ -35,15 +35,16 @@ BAD_SETTINGS = {
 
 
 @pytest.mark.parametrize("case", list(BAD_SETTINGS))
-def test_a_value_that_would_switch_safety_off_or_hang_is_refused(case, tmp_path, capsys):
+def test_a_value_that_would_switch_safety_off_or_hang_is_refused(case, tmp_path, capsys, monkeypatch):
     setting, where = BAD_SETTINGS[case]
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its MUJOCO_LOG.TXT into the working folder
     rc = main(["run", "--fake", "--mode", "fingertip", "--episodes", "1", "--dry-run", "--baseline", "heuristic",
                "--out", str(tmp_path / "r"), "--set", setting])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1, err
     assert where in err[0] and "Traceback" not in err[0]
     assert not (tmp_path / "r").exists()
-    assert not Path("MUJOCO_LOG.TXT").exists()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
 
 
 def test_every_float_in_the_config_is_refused_when_not_finite(cfg):

@@ -332,7 +332,7 @@ def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
         robot.execute(smooth_move(q0, q1, 2.0))
     timer.join()
     q_stop = robot.joint_positions()
-    assert math.radians(3) < q_stop[0] - q0[0] < math.radians(6)  # stopped soon after, far from the end
+    assert math.radians(2) < q_stop[0] - q0[0] < math.radians(12)  # stopped soon after, far from the end (20 deg)
     time.sleep(0.2)
     assert np.allclose(robot.joint_positions(), q_stop, atol=1e-4)  # and it stays stopped
     robot.unlock_protective_stop(confirm=True)

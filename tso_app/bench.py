@@ -4,6 +4,7 @@ notes report. Each returns plain dicts; `tso-app bench` prints them and can writ
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -228,6 +229,38 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
             "top_view_vs_camera_target_xy_diff_m": float(np.mean(xy_diff)) if xy_diff else None}
 
 
+def _rss_mb() -> float:
+    """This process's resident memory, MB (Linux /proc; 0 where there is none)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def soak(cfg, episodes: int = 500, warmup: int = 50) -> dict:
+    """``episodes`` fingertip-mode episodes of the shipped policy in this one process (what a
+    long eval does): no crash, and resident memory after ``warmup`` episodes against the end."""
+    from tso_app.evaluate import EvalJob, evaluate
+
+    job = EvalJob(cfg, cfg.episode.env, 0, "fingertip", None, None, cfg.episode.max_steps)
+    marks: dict[int, float] = {}
+
+    def on_episode(e):
+        n = len(marks) + 1
+        marks[n] = _rss_mb()
+
+    entries, desc, wall = evaluate(job, episodes, workers=1, on_episode=on_episode)
+    rss0, rss1 = marks[min(warmup, len(marks))], marks[len(marks)]
+    wins = sum(e["outcome"] == "singulated" for e in entries)
+    return {"episodes": len(entries), "agent": desc.split(" (")[0], "success_rate": wins / len(entries),
+            "rss_mb_after_warmup": rss0, "rss_mb_end": rss1, "rss_growth_after_warmup": (rss1 - rss0) / rss0,
+            "rss_mb_max": max(marks.values()), "wall_s": wall,
+            "rss_mb_every_50": [round(marks[k], 1) for k in sorted(marks) if k % 50 == 0]}
+
+
 def _quat(R):
     from hardware.sim.cell import matrix_quat
 
@@ -242,4 +275,5 @@ SUITES = {
     "features": features,
     "plan": planning,
     "singulation": singulation_agreement,
+    "soak": soak,
 }

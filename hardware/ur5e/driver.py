@@ -578,6 +578,9 @@ class UR5eRobot:
                                     f"connect again")
         self._raise_for_state(st, f"at {where}")
         if servo_ok is not True:
+            # The controller refuses servoJ the moment it stops itself, a cycle before this
+            # reading shows why: read again, so a protective stop is reported as one.
+            self._raise_for_state(self._state(), f"at {where}")
             raise RobotDisconnected(f"UR5e at {self.host}: servoJ was refused at {where} ({self._why_refused()}); "
                                     f"connect again")
 

@@ -20,13 +20,16 @@ from tso_app.errors import BadInput
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
-SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "singulation")
+SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "singulation", "soak")
+# Long suites, run only when named.
+LONG_SUITES = ("singulation", "soak")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("suites", nargs="*", metavar="SUITE",
-                        help=f"which to run (default: all but singulation): {', '.join(SUITE_NAMES)}")
+                        help=f"which to run (default: all but {' and '.join(LONG_SUITES)}): {', '.join(SUITE_NAMES)}")
     parser.add_argument("--scenes", type=positive, default=200, help="scenes for the singulation suite (default 200)")
+    parser.add_argument("--episodes", type=positive, default=500, help="episodes for the soak suite (default 500)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of all figures")
 
 
@@ -36,13 +39,18 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     unknown = [s for s in args.suites if s not in SUITE_NAMES]
     if unknown:
         raise BadInput(f"unknown suite {unknown[0]!r}; choose from {', '.join(SUITE_NAMES)}", field="SUITE")
-    suites = args.suites or [s for s in SUITE_NAMES if s != "singulation"]
+    suites = args.suites or [s for s in SUITE_NAMES if s not in LONG_SUITES]
     results = {}
     out = sys.stderr if args.json else sys.stdout
     for name in suites:
         t0 = time.perf_counter()
         fn = bench.SUITES[name]
-        res = fn(cfg, scenes=args.scenes) if name == "singulation" else fn(cfg)
+        if name == "singulation":
+            res = fn(cfg, scenes=args.scenes)
+        elif name == "soak":
+            res = fn(cfg, episodes=args.episodes)
+        else:
+            res = fn(cfg)
         results[name] = res
         print(f"{name} ({time.perf_counter() - t0:.0f} s):", file=out)
         for k, v in _flat(res):
