@@ -12,9 +12,8 @@ from hardware.errors import CameraTimeout, DriverUnavailable
 from tso_app import cli, glsetup
 from tso_app.config import AppConfig
 
-NOT_BUILT = ["check"]
 # The least each command needs on its command line to parse.
-MINIMAL_ARGS = {"train": ["ae"]}
+MINIMAL_ARGS = {"train": ["ae"], "replay": ["recording.db3"]}
 
 
 def test_help_lists_every_command(capsys):
@@ -29,14 +28,6 @@ def test_every_command_module_builds_its_parser():
     for name in cli.COMMANDS:
         args = parser.parse_args([name, *MINIMAL_ARGS.get(name, []), "--config", "x.toml"])
         assert args.command == name and args.config == "x.toml"
-
-
-@pytest.mark.parametrize("name", NOT_BUILT)
-def test_not_built_commands_exit_2(name, capsys):
-    argv = [name, "--fake"] if name == "run" else [name]
-    assert cli.main(argv) == 2
-    err = capsys.readouterr().err
-    assert err == f"tso-app {name}: not built yet (see the issues)\n"
 
 
 @pytest.mark.parametrize("name", list(cli.COMMANDS))

@@ -269,7 +269,7 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     assert rep.duration_s == pytest.approx(traj.duration, rel=0.1, abs=0.3)
     assert rep.max_tracking_error < math.radians(0.5)
     # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
-    assert 0.1 < rep.max_contact_force < app_cfg.safety.contact_force_limit
+    assert 0.1 < rep.max_contact_force < app_cfg.safety.push_force_limit
     st = emu.side.state()
     box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
     assert 0.05 < box_after[0] - box_before[0] < 0.08
@@ -307,15 +307,17 @@ def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
     from hardware.ur5e.driver import UR5eRobot
 
     # A controller whose own collision detection is far less sensitive (500 N) than the
-    # driver's limit (12 N): the driver must stop the push itself, with a protective stop.
+    # driver's limit while pushing ([safety] push_force_limit, 50 N): the driver must stop the
+    # push into the table itself, with a protective stop.
     emu.side.configure(force_limit=500.0)
     r = UR5eRobot(settings(app_cfg))
     r.connect()
     try:
         q_above, traj = descent(app_cfg, depth=0.03)
         teleport(emu, r, q_above)
-        with pytest.raises(ProtectiveStop, match=r"N at the TCP while pushing at t = .* \(descend\) \(limit 12 N\): "
-                                                 r"protective stop raised on the controller"):
+        limit = f"{app_cfg.safety.push_force_limit:.0f}"
+        with pytest.raises(ProtectiveStop, match=r"N at the TCP \(20 ms mean\) while pushing at t = .* \(descend\) "
+                                                 rf"\(limit {limit} N\): protective stop raised on the controller"):
             r.execute(traj)
         st = emu.side.state()
         assert st["protective_stops"] == 1 and "requested by the client" in st["reason"]

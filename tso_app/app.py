@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.errors import HardwareFault
-from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, Interrupted
+from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, Interrupted, RunStopped
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
@@ -191,6 +191,12 @@ class App:
         handler = getattr(self, self.state.value.lower())
         try:
             return handler()
+        except RunStopped as e:  # a person chose to stop at a prompt; a replayed recording ended
+            self.status = "stopped"
+            self.fault_message = str(e)
+            if self.episode is not None and self.episode.outcome is None:
+                self._end_episode("stopped", str(e))
+            return Event.QUIT
         except HardwareFault as e:
             self.fault_message = " ".join(str(e).split())
             return Event.FAULT
@@ -213,18 +219,11 @@ class App:
         return Event.OK
 
     def home(self) -> Event:
-        from tso_app.scenarios import OperatorStopped
-
         if self._next_index >= len(self._indices):
             return Event.FINISHED
         k = self._indices[self._next_index]
         seed = self.opt.seed + k
-        try:
-            info = self.session.begin_episode(self.opt.env, seed, self._next_index, len(self._indices))
-        except OperatorStopped as e:
-            self.status = "stopped"
-            self.fault_message = str(e)
-            return Event.QUIT
+        info = self.session.begin_episode(self.opt.env, seed, self._next_index, len(self._indices))
         self._next_index += 1
         if hasattr(self.agent, "reseed"):
             self.agent.reseed(seed)  # episode k gets the same random draws however runs are split

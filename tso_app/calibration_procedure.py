@@ -144,13 +144,27 @@ def twin_cell(cfg: AppConfig, mount: str, spec: BoardSpec, *, depth_noise: float
 
 
 def real_cell(cfg: AppConfig, mount: str) -> CalibrationCell:
-    """The real UR5e + D415 (their drivers are not built yet: DriverUnavailable, exit 2)."""
-    from hardware.errors import DriverUnavailable
-    from hardware.factory import camera_entry, robot_entry
+    """The real UR5e + D415 from the config's drivers: the robot connected first (a missing
+    robot is reported as such), then the camera, whose own intrinsics and distortion the
+    calibration uses."""
+    from hardware.factory import make_camera, make_robot
+    from hardware.ur5e.model import T_flange_camera
+    from tso_app import cell
 
-    robot_entry(cfg.robot.driver).driver_class()  # a driver that cannot load: one line, exit 2
-    camera_entry(cfg.camera.driver).driver_class()
-    raise DriverUnavailable("the real cell drivers are not built yet; calibrate the twin with --fake")
+    driver = cfg.robot.driver if cfg.robot.driver != "twin" else "ur5e"
+    robot = make_robot(driver, cell.robot_settings(cfg, driver))
+    camera = make_camera(cfg.camera.driver, cell.camera_settings(cfg, cfg.camera.driver))
+    robot.connect()
+    try:
+        camera.start()
+        frame = camera.capture(cfg.camera.timeout_s)
+    except BaseException:
+        robot.disconnect()
+        raise
+    k = frame.intrinsics
+    nominal = T_flange_camera(cell.arm_spec(cfg)) if mount == "wrist" else nominal_fixed_camera(cfg)
+    serial = getattr(getattr(camera, "device", None), "serial", "") or cfg.camera.serial
+    return CalibrationCell(mount, camera, robot, serial, k, np.asarray(k.distortion or np.zeros(5), float), nominal, False)
 
 
 # --------------------------------------------------------------------------- poses

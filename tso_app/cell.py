@@ -64,14 +64,15 @@ def robot_settings(cfg: AppConfig, driver: str):
     return {"twin": twin_robot_settings, "ur5e": ur5e_settings}[driver](cfg)
 
 
-def camera_settings(cfg: AppConfig, driver: str):
-    """The settings object of the camera driver registered as ``driver``."""
+def camera_settings(cfg: AppConfig, driver: str, *, playback_file: str = "", record_file: str | None = None):
+    """The settings object of the camera driver registered as ``driver`` (a D415 playing a
+    recording, or recording the run, with ``playback_file`` / ``record_file``)."""
     from hardware.factory import camera_entry
 
     camera_entry(driver).settings_class()
     if driver == "twin":  # the wrist D415, or the twin's fixed overhead camera for a fixed mount
         return twin_camera_settings(cfg, "wrist_camera" if cfg.camera.mount == "wrist" else "overhead")
-    return {"realsense": realsense_settings}[driver](cfg)
+    return realsense_settings(cfg, playback_file=playback_file, record_file=record_file or "")
 
 
 def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: str = ""):
@@ -109,13 +110,27 @@ def planning_settings(cfg: AppConfig):
     )
 
 
-def make_planner(cfg: AppConfig, T_base_table: np.ndarray | None = None):
+def make_planner(cfg: AppConfig, T_base_table: np.ndarray | None = None, speed_scale: float = 1.0):
     """The planner for this cell: the UR5e with the configured tool, on the table pose the
-    app believes in (the calibration's, or the config's nominal one)."""
+    app believes in (the calibration's, or the config's nominal one). ``speed_scale`` (0, 1]
+    plans slower: joint speeds and accelerations, and the tool's speeds, scaled by it."""
+    import dataclasses
+
     from tso_app.motion import ArmModel, Planner
 
+    if not 0.0 < speed_scale <= 1.0:
+        raise ValueError(f"speed_scale must be in (0, 1], got {speed_scale}")
     T = cfg.table.T_base_table if T_base_table is None else T_base_table
-    return Planner(ArmModel(arm_spec(cfg)), T, planning_settings(cfg))
+    settings = planning_settings(cfg)
+    if speed_scale != 1.0:
+        m, s = settings.motion, settings.safety
+        settings = dataclasses.replace(
+            settings,
+            motion=dataclasses.replace(m, push_speed=m.push_speed * speed_scale,
+                                       transfer_speed=m.transfer_speed * speed_scale),
+            safety=dataclasses.replace(s, joints=dataclasses.replace(
+                s.joints, max_speed=s.joints.max_speed * speed_scale, max_acc=s.joints.max_acc * speed_scale)))
+    return Planner(ArmModel(arm_spec(cfg)), T, settings)
 
 
 def arm_spec(cfg: AppConfig):
@@ -302,29 +317,30 @@ def overhead_calibration(cfg: AppConfig) -> TrueCalibration:
     return TrueCalibration(T, None, T @ T_table_cam, "twin ground truth (overhead)")
 
 
-def ur5e_settings(cfg: AppConfig):
-    """The real UR5e driver's settings: [robot] and [safety]."""
+def ur5e_settings(cfg: AppConfig, host: str | None = None):
+    """The real UR5e driver's settings: [robot] and [safety] (``host`` instead of [robot] host)."""
     import math
 
     from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
 
     r = cfg.robot
     return UR5eSettings(
-        host=r.host, connect_timeout_s=r.connect_timeout_s, rtde_frequency_hz=r.rtde_frequency_hz,
+        host=host or r.host, connect_timeout_s=r.connect_timeout_s, rtde_frequency_hz=r.rtde_frequency_hz,
         limits=joint_limits(cfg), start_tolerance=r.start_tolerance,
-        contact_force_limit=cfg.safety.contact_force_limit, tcp_offset=push_rod_tcp(r.tool_rod_length),
+        contact_force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
+        tcp_offset=push_rod_tcp(r.tool_rod_length),
         tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
         payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg,
     )
 
 
-def ur_emulator_settings(cfg: AppConfig, **extra):
-    """The UR controller emulator for this config: the arm-mode twin, configured with the push
-    rod's TCP and payload (so the driver's tool check passes) and [safety]'s force limit;
-    ``extra`` overrides any EmulatorSettings field."""
+def ur_emulator_settings(cfg: AppConfig, env: str | None = None, **extra):
+    """The UR controller emulator for this config: the arm-mode twin (walled for ``env`` if it
+    needs walls), configured with the push rod's TCP and payload (so the driver's tool check
+    passes) and [safety]'s force limit; ``extra`` overrides any EmulatorSettings field."""
     from hardware.sim.ur_controller.settings import EmulatorSettings
     from hardware.ur5e.settings import push_rod_tcp
 
     values = {"force_limit": cfg.safety.contact_force_limit, "tcp_offset": push_rod_tcp(cfg.robot.tool_rod_length),
               "payload_mass": cfg.robot.payload_kg, **extra}
-    return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm"), **values)
+    return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm", env=env), **values)

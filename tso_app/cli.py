@@ -33,6 +33,8 @@ LOWER_BAD_INPUT: tuple[type[Exception], ...] = (DriverUnavailable,)
 # name -> (module, one-line help). The order here is the order in --help.
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("tso_app.commands.run", "run singulation episodes on the UR5e + D415 (--fake: on the twin)"),
+    "replay": ("tso_app.commands.replay", "a camera recording through features, policy and planner, never moving"),
+    "home": ("tso_app.commands.home", "move the arm slowly to the observation pose, after a confirmation"),
     "sim": ("tso_app.commands.sim", "build a twin scene (env1/env2/env3, seed) and export it"),
     "calibrate": ("tso_app.commands.calibrate", "camera-to-table calibration with a ChArUco board"),
     "check": ("tso_app.commands.check", "check the config, calibration, policy bundle and devices"),

@@ -381,6 +381,7 @@ class SafetyConfig(_Section):
     max_joint_speed_deg_s: float = Field(gt=0, le=180)  # UR5e joint speed limit
     max_joint_acc_deg_s2: float = Field(gt=0, le=800)  # the UR5e's largest joint acceleration setting
     contact_force_limit: float = Field(gt=0, le=150)  # N
+    push_force_limit: float = Field(gt=0, le=150)  # N, the real arm's TCP limit in the contact segments
     max_joint_step_deg: float = Field(gt=0, le=45)
 
     @field_validator("workspace_min")

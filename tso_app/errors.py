@@ -23,6 +23,11 @@ EXIT_HARDWARE = 3
 EXIT_ATTENTION = 4  # stopped for a person to look (target lost, plan refused, a failed check step)
 
 
+class RunStopped(Exception):
+    """A clean end of a run that was asked for, not a failure: a person's q or Ctrl-D at a
+    prompt, the end of a recording being replayed. The App stops safely and exits 0."""
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C, SIGTERM or SIGHUP: stop safely, then exit 128 + the signal's number (130, 143,
     129). A plain KeyboardInterrupt counts as Ctrl-C."""

@@ -8,6 +8,8 @@ Both give the state machine the same two calls: ``plan(push) -> PlanResult`` and
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -40,25 +42,56 @@ class FingertipExecution:
                 "max_force": r.max_force, "sim_time": r.sim_time}
 
 
-class ArmExecution:
-    """Arm mode: push -> waypoints -> mink IK -> timed joint trajectory -> safety gate -> robot."""
+@dataclass(frozen=True)
+class FirstMotion:
+    """The real cell's first motion of a run: planned with ``planner`` (slower limits) and
+    only after ``confirm(what)`` returns (it raises tso_app.scenarios.OperatorStopped to stop)."""
 
-    def __init__(self, robot, planner, home_joints: np.ndarray):
+    planner: object  # tso_app.motion.Planner
+    confirm: Callable[[str], None]
+    scale: float  # of the configured speeds, for the prompt
+
+
+class ArmExecution:
+    """Arm mode: push -> waypoints -> mink IK -> timed joint trajectory -> safety gate -> robot.
+
+    With ``first_motion``, the run's first motion (the move home, or the first push when the
+    arm is home already) is planned slower and waits for a person's confirmation."""
+
+    def __init__(self, robot, planner, home_joints: np.ndarray, first_motion: FirstMotion | None = None):
         self.robot = robot
         self.planner = planner
         self.home_joints = np.asarray(home_joints, dtype=float)
+        self.first_motion = first_motion
+        self.moved = False
+
+    def _planner(self):
+        return self.first_motion.planner if self.first_motion is not None and not self.moved else self.planner
+
+    def _move(self, trajectory, what: str) -> np.ndarray:
+        if self.first_motion is not None and not self.moved:
+            self.first_motion.confirm(f"{what}, at {self.first_motion.scale:.0%} of the configured speeds "
+                                      f"({trajectory.duration:.1f} s)")
+        q = self.robot.execute(trajectory)
+        self.moved = True
+        return q
 
     def plan(self, push) -> PlanResult:
-        return self.planner.plan_push(push, self.robot.joint_positions())
+        return self._planner().plan_push(push, self.robot.joint_positions())
 
     def execute(self, plan: PlanResult) -> dict:
         robot = self.robot
-        q_end = robot.execute(plan.trajectory)
+        q_end = self._move(plan.trajectory, f"the first push ({len(plan.contact_paths)} contact path(s))")
         out = {"duration": plan.trajectory.duration, "final_joint_error_deg":
                float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))}
         tracking = getattr(robot, "last_tracking", None)
         if tracking:
             out["fingertip_tracking"] = plan.tracking_error(tracking)
+        report = getattr(robot, "last_execution", None)  # the UR5e driver's account of the motion
+        if report is not None:
+            out["tcp_force_max_n"] = report.max_force
+            out["tcp_force_max_pushing_n"] = report.max_contact_force
+            out["servo_late_cycles"] = report.late_cycles
         return out
 
     def go_home(self) -> None:
@@ -67,7 +100,7 @@ class ArmExecution:
         q = self.robot.joint_positions()
         if np.abs(q - self.home_joints).max() < np.radians(0.05):
             return
-        plan = self.planner.plan_joint_move(q, self.home_joints)
+        plan = self._planner().plan_joint_move(q, self.home_joints)
         if not plan.ok:
             raise HardwareFault(f"cannot move to the home pose: {plan.reason}")
-        self.robot.execute(plan.trajectory)
+        self._move(plan.trajectory, "the move to the observation pose")

@@ -8,6 +8,8 @@ from __future__ import annotations
 import sys
 from typing import Callable, Protocol
 
+from tso_app.errors import RunStopped
+
 
 class ScenarioSource(Protocol):
     def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
@@ -35,8 +37,8 @@ class TwinScenarios:
         return self.twin.ground_truth(d_sing)
 
 
-class OperatorStopped(Exception):
-    """The person at the table chose to stop (q, or Ctrl-D) instead of setting up a scene."""
+class OperatorStopped(RunStopped):
+    """The person at the table (or at a prompt) chose to stop: q, or Ctrl-D."""
 
 
 class OperatorScenarios:

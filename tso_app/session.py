@@ -21,6 +21,10 @@ from tso_app.config import AppConfig
 from tso_app.errors import BadInput
 
 
+# The real cell's first motion of a run goes at this fraction of the configured speeds.
+FIRST_MOTION_SCALE = 0.25
+
+
 class Session(Protocol):
     """What the App needs of a cell."""
 
@@ -51,7 +55,7 @@ class CellSession:
     mode has neither: the finger and the top view are parts of the twin)."""
 
     def __init__(self, *, spec, mode: str, perception, execution, scenarios, d_sing: float,
-                 robot=None, camera=None, calibration=None, twin=None, description: str = ""):
+                 robot=None, camera=None, calibration=None, twin=None, description: str = "", closers=()):
         self.spec = spec
         self.mode = mode
         self.perception = perception
@@ -63,6 +67,7 @@ class CellSession:
         self.calibration = calibration
         self.twin = twin  # the local twin where there is one (tests, the MuJoCo viewer)
         self.description = description
+        self.closers = list(closers)  # what else close() ends (the UR controller emulator)
 
     def connect(self) -> None:
         if self.robot is not None:
@@ -97,14 +102,19 @@ class CellSession:
             if self.camera is not None:
                 self.camera.stop()
         finally:
-            if self.robot is not None:
-                self.robot.disconnect()
+            try:
+                if self.robot is not None:
+                    self.robot.disconnect()
+            finally:
+                for close in self.closers:
+                    close()
 
 
 def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: str | None = None,
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
                   planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
-                  calibration: str | None = None, ask=input) -> CellSession:
+                  calibration: str | None = None, rtde: bool = False, confirm_first_motion=None,
+                  record_camera: str | None = None, ask=input) -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
     ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 
@@ -112,7 +122,14 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     gives it), else [calibration] file, else (the twin only) the twin's own truth; the real
     cell refuses to run without a calibration file. ``planner_offset`` (m, fault drills only)
     shifts the table the planner believes in, as a calibration that is far off would. ``ask``
-    is how the real cell's person is prompted."""
+    is how the real cell's person is prompted.
+
+    ``rtde`` (with ``fake``): the twin's arm runs in a UR controller emulator started here, moved
+    by the real UR5e driver over ur-rtde; the twin camera and the ground truth look at a local
+    mirror of its world. ``confirm_first_motion(what)``: the real cell's first motion of the
+    run goes at FIRST_MOTION_SCALE of the configured speeds, once this returns (it raises
+    tso_app.scenarios.OperatorStopped to stop). ``record_camera``: record the camera's frames to
+    this .db3 (the D415 through its driver; the twin camera through the SDK's recorder)."""
     from tso_app import cell
 
     env = env or cfg.episode.env
@@ -129,9 +146,24 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
 
     # A twin camera has the twin's truth to fall back on; a real one needs its calibration.
     calibration_used = _calibration(cfg, real=camera_driver != "twin", path=calibration)
-    twin = cell.make_twin(cfg, "arm", env) if "twin" in (robot_driver, camera_driver) else None
-    robot_obj = make_robot(robot_driver, cell.robot_settings(cfg, robot_driver), twin=twin, faults=robot_faults)
-    camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver), twin=twin, faults=camera_faults)
+    closers = []
+    if rtde:
+        twin, robot_obj, closers = _emulated_arm(cfg, env, robot_faults)
+        robot_driver = "ur5e (over ur-rtde to the UR controller emulator)"
+    else:
+        twin = cell.make_twin(cfg, "arm", env) if "twin" in (robot_driver, camera_driver) else None
+        robot_obj = make_robot(robot_driver, cell.robot_settings(cfg, robot_driver), twin=twin, faults=robot_faults)
+    try:
+        camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver, record_file=record_camera),
+                                 twin=twin, faults=camera_faults)
+        if record_camera and camera_driver == "twin":
+            from tso_app.camera_recording import RecordingCamera
+
+            camera_obj = RecordingCamera(camera_obj, record_camera, cfg.camera.fps)
+    except BaseException:
+        for close in closers:
+            close()
+        raise
     T_plan = calibration_used.T_base_table.copy()
     if planner_offset:
         T_plan[0, 3] += planner_offset  # fault drill: a calibration that is far off
@@ -144,10 +176,44 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
                                   cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env))
     scenarios = TwinScenarios(twin) if twin is not None else OperatorScenarios(ask)
-    return CellSession(spec=spec, mode="arm", perception=perception,
-                       execution=ArmExecution(robot_obj, planner, cfg.robot.home_joints), scenarios=scenarios,
+    first = None
+    if confirm_first_motion is not None:
+        from tso_app.execution import FirstMotion
+
+        first = FirstMotion(cell.make_planner(cfg, T_plan, FIRST_MOTION_SCALE), confirm_first_motion, FIRST_MOTION_SCALE)
+    execution = ArmExecution(robot_obj, planner, cfg.robot.home_joints, first_motion=first)
+    return CellSession(spec=spec, mode="arm", perception=perception, execution=execution, scenarios=scenarios,
                        d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration_used,
-                       twin=twin, description=f"robot {robot_driver}, camera {camera_driver}")
+                       twin=twin, description=f"robot {robot_driver}, camera {camera_driver}", closers=closers)
+
+
+def _emulated_arm(cfg: AppConfig, env: str, faults: dict | None):
+    """(mirrored twin, UR5e driver on 127.0.0.1, [stop the emulator]): the twin's arm in a UR
+    controller emulator of its own process, with a fault drill armed if asked."""
+    from hardware.factory import make_robot
+    from hardware.sim.mirror import MirroredTwin
+    from hardware.sim.ur_controller import EmulatorPortsBusy, start_emulator
+    from tso_app import cell
+
+    host = "127.0.0.1"
+    try:
+        emulator = start_emulator(cell.ur_emulator_settings(cfg, env=env), host)
+    except EmulatorPortsBusy as e:
+        raise BadInput(str(e), field="--rtde") from None
+    try:
+        twin = MirroredTwin(cell.twin_settings(cfg, "arm", env), emulator.side)
+        robot = make_robot("ur5e", cell.ur5e_settings(cfg, host=host))
+    except BaseException:
+        emulator.stop()
+        raise
+    closers = [emulator.stop]
+    if faults:
+        from tso_app.drills import EmulatorDrill
+
+        drill = EmulatorDrill(emulator, faults)
+        robot = drill.wrap(robot)
+        closers.insert(0, drill.stop)
+    return twin, robot, closers
 
 
 def _calibration(cfg: AppConfig, *, real: bool, path: str | None):

@@ -9,6 +9,7 @@ units, extrinsics and device info (serial, USB type, firmware) that the playback
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -20,6 +21,8 @@ from hardware.realsense.sdk import load_sdk
 from hardware.realsense.settings import RECORD_SUFFIX
 from hardware.types import Intrinsics
 
+# How long a pushed frame may take to reach the recorder before the write fails.
+_FRAME_HANDOVER_S = 10.0
 # Sensor names and the product id of a D415, so a recording looks like one.
 _DEPTH_SENSOR, _COLOR_SENSOR = "Stereo Module", "RGB Camera"
 _D415_PRODUCT_ID = "0AD3"
@@ -60,6 +63,21 @@ class SyntheticCamera:
             raise ValueError("SyntheticCamera.T_color_depth must be a 4x4 rigid transform")
 
 
+def recorded_frames(path: str | Path) -> tuple[int, int]:
+    """(colour, depth) image messages in a .db3 recording (it is SQLite rosbag2)."""
+    import sqlite3
+
+    con = sqlite3.connect(f"file:{Path(path)}?mode=ro", uri=True)
+    try:
+        rows = con.execute("select t.name, count(*) from messages m join topics t on m.topic_id = t.id "
+                           "group by t.name").fetchall()
+    finally:
+        con.close()
+    color = sum(n for name, n in rows if name.endswith("/image/data/compressed"))
+    depth = sum(n for name, n in rows if name.endswith("/image/data/compressedDepth"))
+    return color, depth
+
+
 def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndarray]], camera: SyntheticCamera,
                     *, paced: bool = False) -> int:
     """Write ``frames`` (colour HxWx3 uint8 RGB, depth HxW metres with 0 = no reading) as a
@@ -74,12 +92,23 @@ def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndar
     fps; otherwise they are written as fast as they come (played back not in real time, as
     the driver plays files, the pace does not matter).
     """
-    rs = load_sdk()
     path = Path(path)
     if path.suffix.lower() != RECORD_SUFFIX:
         raise ValueError(f"{path}: pyrealsense2 2.59 records only to {RECORD_SUFFIX} files")
     if path.exists():
         raise FileExistsError(f"{path} exists; recordings are never overwritten")
+    # The SDK's software sensor queues frames for the recorder's own thread and drops what it
+    # has no room for; on a loaded machine a whole recording came out empty. So each frame is
+    # handed over only once the recorder has written the one before (see _push_all).
+    count = _write(path, frames, camera, paced)
+    color, depth = recorded_frames(path)
+    if (color, depth) != (count, count):
+        raise RuntimeError(f"{path}: the SDK's recorder wrote {color} colour and {depth} depth frames of {count}")
+    return count
+
+
+def _write(path: Path, frames, camera: SyntheticCamera, paced: bool) -> int:
+    rs = load_sdk()
 
     device = rs.software_device()
     for key, value in ((rs.camera_info.name, camera.name), (rs.camera_info.serial_number, camera.serial),
@@ -98,11 +127,21 @@ def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndar
 
     recorder = rs.recorder(str(path), device)
     count = 0
+    seen = {"depth": 0, "color": 0}
+    arrived = threading.Condition()
+
+    def on_frame(kind: str):
+        def callback(frame) -> None:  # the recorder has the frame once it reaches the sensor's callback
+            with arrived:
+                seen[kind] += 1
+                arrived.notify_all()
+        return callback
+
     try:
         depth_sensor.open(depth_profile)
         color_sensor.open(color_profile)
-        depth_sensor.start(lambda f: None)
-        color_sensor.start(lambda f: None)
+        depth_sensor.start(on_frame("depth"))
+        color_sensor.start(on_frame("color"))
         start = time.monotonic()
         for color, depth in frames:
             if paced:
@@ -113,6 +152,10 @@ def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndar
             _push(rs, depth_sensor, depth_profile, np.ascontiguousarray(raw), 2, stamp_ms, count)
             _push(rs, color_sensor, color_profile, np.ascontiguousarray(rgb), 3, stamp_ms, count)
             count += 1
+            with arrived:  # hand over the next frame only once these two are through
+                if not arrived.wait_for(lambda: min(seen.values()) >= count, timeout=_FRAME_HANDOVER_S):
+                    raise RuntimeError(f"{path}: the SDK's recorder took frame {count} of "
+                                       f"{seen['color']} colour / {seen['depth']} depth within {_FRAME_HANDOVER_S} s")
         depth_sensor.stop()
         color_sensor.stop()
         depth_sensor.close()

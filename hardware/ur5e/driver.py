@@ -15,8 +15,9 @@ control script and streams servoJ). Safety contract:
   the control script runs and the tool check passed.
 - While moving it watches, every cycle: the link (both RTDE connections, and the controller's
   timestamp advancing), emergency stop, protective stop, safety and robot mode, the control
-  script, the TCP force (above ``contact_force_limit`` it triggers a protective stop on the
-  controller, in a contact segment or not), and how far the arm trails the stream. On any of
+  script, the TCP force (above ``push_force_limit`` during the contact segments, where the
+  fingertip is meant to push objects, and above ``contact_force_limit`` anywhere else, it
+  triggers a protective stop on the controller), and how far the arm trails the stream. On any of
   them it stops the arm and raises ProtectiveStop / EmergencyStop / RobotDisconnected with
   one line saying what to do.
 - A protective stop is only released by ``unlock_protective_stop(confirm=True)``.
@@ -26,6 +27,7 @@ control script and streams servoJ). Safety contract:
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -68,6 +70,9 @@ DISCONNECT_TIMEOUT_S = 1.5  # each interface's disconnect sleeps 0.5 s
 # The controller's timestamp not advancing this long means the data stream stopped. Not
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
+# The TCP force is judged over this long (a running mean): the controller's wrist-force
+# estimate is noisy, and a 2 ms spike of a stiff contact is not a push that jammed.
+FORCE_WINDOW_S = 0.02
 # After the last point: keep streaming it until the arm is there and still, at most this long.
 SETTLE_TIMEOUT_S = 1.5
 SETTLE_TOLERANCE = math.radians(0.05)
@@ -514,6 +519,7 @@ class UR5eRobot:
         t_start = time.monotonic()
         t_cycle = t_start
         st = None
+        forces: collections.deque = collections.deque(maxlen=max(1, round(FORCE_WINDOW_S / period)))
         while True:
             streaming = k < n
             q_cmd = stream.q[k] if streaming else q_final
@@ -530,12 +536,17 @@ class UR5eRobot:
                 last_stamp, last_change = st.timestamp, now
             where = f"t = {min(k, n - 1) * period + period:.2f} s" + (f" ({segment})" if segment else "")
             self._check_cycle(st, ok, now - last_change, where)
-            max_force = max(max_force, st.force)
-            if stream.in_contact(min(k, n - 1)):
-                max_contact = max(max_contact, st.force)
-            if st.force > s.contact_force_limit:
-                kind = "while pushing" if stream.in_contact(min(k, n - 1)) else "outside the contact segments (a collision)"
-                self._force_stop(f"{st.force:.1f} N at the TCP {kind} at {where} (limit {s.contact_force_limit:.0f} N)")
+            forces.append(st.force)
+            force = sum(forces) / len(forces)
+            pushing = stream.in_contact(min(k, n - 1))
+            max_force = max(max_force, force)
+            if pushing:
+                max_contact = max(max_contact, force)
+            limit = s.push_force_limit if pushing else s.contact_force_limit
+            if force > limit:
+                kind = "while pushing" if pushing else "outside the contact segments (a collision)"
+                self._force_stop(f"{force:.1f} N at the TCP ({FORCE_WINDOW_S * 1000:.0f} ms mean) {kind} at {where} "
+                                 f"(limit {limit:.0f} N)")
             if k > 0:
                 max_track = max(max_track, float(np.max(np.abs(st.q - stream.q[min(k - 1, n - 1)]))))
             ref = stream.q[max(min(k, n) - lag, 0)] if k < n + lag else q_final

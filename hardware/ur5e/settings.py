@@ -34,7 +34,9 @@ class UR5eSettings:
     rtde_frequency_hz: float  # servo and RTDE rate ([robot])
     limits: JointLimits  # what execute() accepts ([safety] speeds, the UR5e's joint range)
     start_tolerance: float  # rad: first trajectory point vs the measured joints ([robot])
-    contact_force_limit: float  # N: TCP force that stops a motion ([safety])
+    contact_force_limit: float  # N: TCP force that stops a motion outside the contact segments ([safety])
+    push_force_limit: float  # N: ... during the contact segments (descend, push, lift), where the
+    #                          fingertip is meant to push objects ([safety])
     tcp_offset: tuple[float, ...]  # the TCP the controller must be set to: push_rod_tcp(tool_rod_length)
     tcp_tolerance: float  # m: how far the controller's TCP position may be from tcp_offset
     tcp_rotation_tolerance: float  # rad: how far its TCP rotation may be
@@ -51,6 +53,7 @@ class UR5eSettings:
             raise ValueError("UR5eSettings.limits must be JointLimits for 6 joints")
         _ranged("start_tolerance", self.start_tolerance, 0.0, MAX_START_TOLERANCE)
         _ranged("contact_force_limit", self.contact_force_limit, 0.0, MAX_CONTACT_FORCE_LIMIT, low_open=True)
+        _ranged("push_force_limit", self.push_force_limit, 0.0, MAX_CONTACT_FORCE_LIMIT, low_open=True)
         tcp = tuple(self.tcp_offset)
         if len(tcp) != 6 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in tcp):
             raise ValueError(f"UR5eSettings.tcp_offset must be 6 finite numbers [x, y, z, rx, ry, rz], got {tcp!r}")

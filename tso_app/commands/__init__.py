@@ -52,10 +52,3 @@ def number(low: float, high: float, *, low_open: bool = False):
         return value
 
     return parse
-
-
-def not_built(command: str, detail: str = "") -> int:
-    """The answer of a command whose implementation has not landed yet (exit 2)."""
-    extra = f"; {detail}" if detail else ""
-    print(f"tso-app {command}: not built yet (see the issues){extra}", file=sys.stderr)
-    return 2

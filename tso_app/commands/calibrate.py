@@ -166,6 +166,9 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
                        else "--image-noise")
     if args.manual and not fake and not sys.stdin.isatty():
         raise BadInput("needs a terminal to answer the prompts (stdin is not a TTY)", field="--manual")
+    if not fake and not args.manual and not sys.stdin.isatty():
+        raise BadInput("the real arm visits the calibration poses only after a person confirms, and stdin is not a "
+                       "terminal", field="calibrate")
     out_path = _out_path(args, cfg)
     if out_path.is_dir():
         raise BadInput("is a folder; give a file name for the calibration", file=out_path)
@@ -178,7 +181,10 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     noise = TWIN_DEPTH_NOISE if args.depth_noise is None else args.depth_noise
     cell = proc.twin_cell(cfg, mount, spec, depth_noise=noise, color_noise=args.image_noise,
                                                       seed=args.seed) if fake else proc.real_cell(cfg, mount)
-    planner = make_planner(cfg)  # nominal table: the safety box the gate checks is drawn around it
+    from tso_app.session import FIRST_MOTION_SCALE
+
+    # Nominal table: the safety box the gate checks is drawn around it. The real arm goes slowly.
+    planner = make_planner(cfg, speed_scale=1.0 if fake else FIRST_MOTION_SCALE)
     q_home = cfg.robot.home_joints
     log(f"tso-app calibrate: {mount} camera on the {'twin' if fake else 'real cell'}, {spec.describe()}, "
         f"{want} poses{' (manual)' if args.manual else ''}")
@@ -186,6 +192,13 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     try:
         cell.robot.connect()
         targets = proc.target_flange_poses(cfg, cell, spec, planner, want, seed=args.seed)
+        if not fake and not args.manual:
+            answer = proc.stdin_ask(f"the arm visits up to {want} poses around the observation pose at "
+                                    f"{FIRST_MOTION_SCALE:.0%} speed, each planned and gated; keep a hand on the "
+                                    "emergency stop. Enter = go, q = stop ")
+            if answer == "" or answer.strip().lower() not in ("", "y", "yes"):  # "": Ctrl-D (end of input)
+                print("tso-app calibrate: stopped before moving", file=sys.stderr)
+                return EXIT_STOPPED
         skipped: list[str] = []
         if args.manual:
             ask = proc.stdin_ask if sys.stdin.isatty() else (lambda prompt: "")
@@ -205,6 +218,8 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     finally:
         cell.robot.stop()
         cell.camera.stop()
+        if not fake:
+            cell.robot.disconnect()
     t_solve = time.perf_counter()
     if len(captures) < 3:
         print(f"tso-app calibrate: {len(captures)} poses captured, need at least 3 "

@@ -1,22 +1,309 @@
-"""``tso-app check``: check the config, calibration file, policy bundle and devices.
+"""``tso-app check``: the hardware-in-the-loop checklist, one step at a time.
 
-Not built yet; replace ``run`` (and extend ``add_arguments``) when it lands.
+Each step does its part, says what the person must look at, and asks pass / fail; the answers
+and the pictures go into a report folder (``--out``). A failed step ends the check (exit 4)
+with the report written. The steps, in order (HIL.md is the same list for a person):
+
+1. the camera streams and the depth looks right (images saved);
+2. the robot is connected, in remote control (before the calibration: the wrist camera's pose
+   comes from the arm's joints);
+3. the calibration is loaded and its overlay is drawn on a camera image;
+4. the safety limits in force equal the config (and the controller's tool settings the rod);
+5. a slow move to the observation pose (moves);
+6. a dry-run push, planned and drawn on the image (does not move);
+7. one slow push in the air, the same push 5 cm above the table (moves);
+8. one real push (moves; only with ``--push``).
+
+``--yes`` answers every prompt on the twin (``--fake``, ``--fake --rtde``); on the real arm
+it answers only the steps that do not move it: the moving steps always ask.
 """
 
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING
+import json
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
-from tso_app.commands import not_built
+import numpy as np
+
+from tso_app.errors import EXIT_ATTENTION, BadInput
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
+AIR_HEIGHT = 0.05  # m: the in-air push runs this far above the planned one
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """No options of its own yet."""
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--fake", action="store_true", help="check the twin")
+    where.add_argument("--robot", choices=("ur5e",), default=None, help="check the real cell (default: the config's drivers)")
+    parser.add_argument("--rtde", action="store_true", help="with --fake: the twin's arm through the UR controller emulator")
+    parser.add_argument("--host", default=None, metavar="IP", help="the UR5e controller's address")
+    parser.add_argument("--calibration", metavar="FILE", default=None, help="calibration file (default: [calibration] file)")
+    parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle for the dry-run push")
+    parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="a baseline instead")
+    parser.add_argument("--push", action="store_true", help="end with one real push (step 8)")
+    parser.add_argument("--yes", action="store_true",
+                        help="answer the prompts (the twin: all; the real arm: only the steps that do not move it)")
+    parser.add_argument("--out", metavar="DIR", default=None, help="report folder (default: a new one under [run] data_dir)")
+    parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of the results")
+
+
+class Step(NamedTuple):
+    name: str
+    look: str  # what the person must look at
+    moves: bool
+    run: Callable[["Checklist"], str]  # does the step, returns what it found (raises to fail)
+
+
+class StepFailed(Exception):
+    """A step could not do its part (the message says what was wrong)."""
+
+
+class Checklist:
+    def __init__(self, session, cfg, agent, out: Path, ask, yes_static: bool, yes_moving: bool):
+        self.s, self.cfg, self.agent, self.out = session, cfg, agent, out
+        self.ask, self.yes_static, self.yes_moving = ask, yes_static, yes_moving
+        self.frame = None
+        self.observed = None
+        self.decision = None
+        self.plan = None
+
+    def save(self, name: str, rgb: np.ndarray) -> str:
+        from PIL import Image
+
+        p = self.out / name
+        Image.fromarray(rgb).save(p)
+        return name
+
+
+# ---- the steps -------------------------------------------------------------------------------------
+def _camera(c: Checklist) -> str:
+    from tso_app.visualize import depth_image
+
+    c.s.camera.start()
+    frame = c.s.camera.capture(c.cfg.camera.timeout_s)
+    c.frame = frame
+    valid = frame.depth > 0
+    if valid.mean() < 0.5:
+        raise StepFailed(f"only {valid.mean():.0%} of the depth image has readings; check the lens and the light")
+    c.save("camera_rgb.png", frame.color)
+    c.save("camera_depth.png", depth_image(frame.depth))
+    k = frame.intrinsics
+    return (f"{k.width}x{k.height}, fx {k.fx:.1f} fy {k.fy:.1f} cx {k.cx:.1f} cy {k.cy:.1f}; depth readings "
+            f"{valid.mean():.0%}, median {np.median(frame.depth[valid]):.3f} m (images camera_rgb.png, camera_depth.png)")
+
+
+def _calibration(c: Checklist) -> str:
+    from calibration.report import overlay_image
+
+    cal = c.s.calibration
+    T_base_camera = cal.T_base_table @ c.s.perception.camera_pose_in_table()
+    frame = c.frame if c.frame is not None else c.s.camera.capture(c.cfg.camera.timeout_s)
+    from tso_app.cell import board_spec
+
+    dist = np.asarray(getattr(frame.intrinsics, "distortion", ()) or np.zeros(5), float)
+    img = overlay_image(frame.color, frame.intrinsics.matrix(), dist, T_base_camera, cal.T_base_table, board_spec(c.cfg),
+                        (np.array(c.cfg.safety.workspace_min), np.array(c.cfg.safety.workspace_max)),
+                        lines=[f"calibration: {cal.to_dict().get('source')}"])
+    import cv2
+
+    cv2.imwrite(str(c.out / "calibration_overlay.png"), img)
+    return f"{cal.to_dict().get('source')}; overlay in calibration_overlay.png (table axes, workspace box, board)"
+
+
+def _robot(c: Checklist) -> str:
+    robot = c.s.robot
+    robot.connect()
+    st = robot.status()
+    if not st.connected:
+        raise StepFailed(f"not connected: {st.message}")
+    q = robot.joint_positions()
+    return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; joints " + \
+        " ".join(f"{np.degrees(v):.1f}" for v in q) + " deg"
+
+
+def _limits(c: Checklist) -> str:
+    s = c.cfg.safety
+    st = c.s.robot.status()
+    if not st.ok:
+        raise StepFailed(f"the robot is not ready: {st.mode.value} {st.message}".strip())
+    gate = c.s.execution.planner.gate.limits
+    config_box = (tuple(s.workspace_min), tuple(s.workspace_max))
+    if (gate.workspace_min, gate.workspace_max) != config_box or gate.table_clearance != s.table_clearance:
+        raise StepFailed("the gate's limits differ from the config")
+    settings = getattr(c.s.robot, "settings", None)
+    joints = getattr(settings, "limits", None)
+    if joints is not None and (abs(joints.max_speed - s.max_joint_speed) > 1e-9 or abs(joints.max_acc - s.max_joint_acc) > 1e-9):
+        raise StepFailed("the driver's joint limits differ from the config")
+    return (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
+            f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
+            f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
+            f"(pushing {s.push_force_limit:.0f} N); the driver's own checks use the same")
+
+
+def _home(c: Checklist) -> str:
+    from tso_app.session import FIRST_MOTION_SCALE
+
+    ex = c.s.execution
+    q = c.s.robot.joint_positions()
+    if np.max(np.abs(q - ex.home_joints)) < np.radians(0.05):
+        return "at the observation pose already"
+    t0 = time.monotonic()
+    ex.go_home()  # the session's first motion: planned and gated at FIRST_MOTION_SCALE
+    return (f"moved to the observation pose in {time.monotonic() - t0:.1f} s at {FIRST_MOTION_SCALE:.0%} speed, "
+            f"{np.degrees(np.max(np.abs(q - ex.home_joints))):.1f} deg at most on a joint")
+
+
+def _dry_push(c: Checklist) -> str:
+    from policies.push import Push
+    from tso_app.visualize import push_image
+
+    c.observed = c.s.perception.observe()
+    d = c.agent.decide(c.observed.obs)
+    c.decision = d
+    if not isinstance(d.push, Push):
+        raise StepFailed(f"the agent chose {d.primitive}, which is invalid here: {d.push.reason}")
+    c.plan = c.s.execution.planner.plan_push(d.push, c.s.robot.joint_positions())
+    if not c.plan.ok:
+        raise StepFailed(c.plan.reason)
+    c.save("dry_run_push.png", push_image(c.observed.obs, d.push, f"{d.primitive} (planned, not moved)"))
+    return (f"{d.primitive} {[round(float(a), 3) for a in d.action]}, planned: {c.plan.trajectory.duration:.1f} s, "
+            f"IK error {c.plan.info['ik_max_position_error_m'] * 1000:.2f} mm; picture dry_run_push.png")
+
+
+def _air_push(c: Checklist) -> str:
+    from policies.push import Push
+    from tso_app.cell import make_planner
+    from tso_app.session import FIRST_MOTION_SCALE
+
+    if c.decision is None:
+        raise StepFailed("no planned push (step 6 did not run)")
+    push = c.decision.push
+    lifted = Push(push.primitive, push.action, tuple(seg + np.array([0.0, 0.0, AIR_HEIGHT]) for seg in push.segments))
+    planner = make_planner(c.cfg, c.s.execution.planner.T_base_table, FIRST_MOTION_SCALE)
+    plan = planner.plan_push(lifted, c.s.robot.joint_positions())
+    if not plan.ok:
+        raise StepFailed(plan.reason)
+    c.s.robot.execute(plan.trajectory)
+    return f"the push {AIR_HEIGHT * 100:.0f} cm above the table, {plan.trajectory.duration:.1f} s at {FIRST_MOTION_SCALE:.0%} speed"
+
+
+def _real_push(c: Checklist) -> str:
+    c.observed = c.s.perception.observe()
+    d = c.agent.decide(c.observed.obs)
+    plan = c.s.execution.plan(d.push)
+    if not plan.ok:
+        raise StepFailed(plan.reason)
+    result = c.s.execution.execute(plan)
+    return f"{d.primitive} pushed in {result['duration']:.1f} s; final joint error {result['final_joint_error_deg']:.3f} deg"
+
+
+STEPS = (
+    Step("camera", "the RGB image shows the table; the depth image is smooth where the table is, with no large holes",
+         False, _camera),
+    Step("robot", "the controller is in Remote Control and the joints printed match the pendant", False, _robot),
+    Step("calibration", "the table axes sit on the table centre (x red, y green), the yellow box around the "
+         "workspace, the board's crosses on its corners if it lies there", False, _calibration),
+    Step("limits", "the limits printed are the ones you expect for this cell", False, _limits),
+    Step("home", "the arm moved slowly to the observation pose, camera looking straight down at the table", True, _home),
+    Step("dry_run_push", "the planned push (blue arrow) starts behind the target and goes where a push should",
+         False, _dry_push),
+    Step("air_push", "the arm traced the push in the air, clear of the objects, and came back", True, _air_push),
+    Step("real_push", "the push moved the objects as planned, and the arm came back to the observation pose",
+         True, _real_push),
+)
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    return not_built("check")
+    from tso_app.agent_setup import make_agent
+    from tso_app.record import claim_out_dir, new_run_dir
+    from tso_app.session import build_session
+
+    fake = args.fake or (args.robot is None and cfg.robot.driver == "twin")
+    if args.rtde and not fake:
+        raise BadInput("the UR controller emulator runs the twin's arm; use it with --fake", field="--rtde")
+    if args.host is not None:
+        from tso_app.config import apply_overrides
+
+        cfg = apply_overrides(cfg, "robot.host", args.host)
+    yes_static, yes_moving = args.yes, args.yes and fake
+    steps = [s for s in STEPS if args.push or s.name != "real_push"]
+    if not sys.stdin.isatty() and not (yes_static and (yes_moving or not any(s.moves for s in steps))):
+        raise BadInput("the checklist asks a person at every step, and stdin is not a terminal (on the twin, --yes "
+                       "answers for you)", field="check")
+    out = claim_out_dir(Path(args.out)) if args.out else new_run_dir(cfg.run.path, "check")
+    # The moving steps ask before they move, so the session's first motion (the move home) is
+    # slow but needs no second confirmation.
+    session = build_session(cfg, fake=fake, mode="arm", robot=args.robot, calibration=args.calibration,
+                            rtde=args.rtde, confirm_first_motion=lambda what: None)
+    results = []
+    code = 0
+    try:
+        agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
+        session.begin_episode(cfg.episode.env, 0, 0, 1)  # the twin: a scene; the real cell: a person sets one
+        checklist = Checklist(session, cfg, agent, out, input, yes_static, yes_moving)
+        for i, step in enumerate(steps, 1):
+            entry = _do(checklist, i, len(steps), step)
+            results.append(entry)
+            _write_report(out, results, session, desc)
+            if not entry["passed"]:
+                code = EXIT_ATTENTION
+                break
+    finally:
+        try:
+            if session.robot is not None:
+                session.robot.stop()
+        finally:
+            session.close()
+    passed = sum(e["passed"] for e in results)
+    print(f"tso-app check: {passed}/{len(steps)} steps passed; report in {out}", file=sys.stderr if args.json else sys.stdout)
+    if code:
+        failed = results[-1]
+        print(f"tso-app check: step {failed['step']} ({failed['name']}) failed: {failed['detail']}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"passed": passed, "steps": len(steps), "results": results, "report": str(out)}))
+    return code
+
+
+def _do(c: Checklist, i: int, n: int, step: Step) -> dict:
+    out = sys.stdout
+    print(f"[{i}/{n}] {step.name}{' (the arm moves)' if step.moves else ''}", file=out, flush=True)
+    t0 = time.monotonic()
+    if step.moves and not _ask(c, "the arm moves in this step: go?", moving=True):
+        return {"step": i, "name": step.name, "passed": False, "detail": "not run: the person said no", "look": step.look}
+    try:
+        detail = step.run(c)
+    except StepFailed as e:
+        return {"step": i, "name": step.name, "passed": False, "detail": str(e), "look": step.look,
+                "seconds": round(time.monotonic() - t0, 2)}
+    except Exception as e:  # a fault in a step fails the step; the check stops safely
+        c.s.stop_robot()
+        return {"step": i, "name": step.name, "passed": False, "detail": f"{type(e).__name__}: {' '.join(str(e).split())}",
+                "look": step.look, "seconds": round(time.monotonic() - t0, 2)}
+    print(f"      {detail}", file=out)
+    print(f"      look at: {step.look}", file=out, flush=True)
+    ok = _ask(c, "does it look right?", moving=step.moves)
+    return {"step": i, "name": step.name, "passed": ok, "detail": detail if ok else f"the person said no ({detail})",
+            "look": step.look, "seconds": round(time.monotonic() - t0, 2)}
+
+
+def _ask(c: Checklist, question: str, moving: bool) -> bool:
+    if c.yes_moving if moving else c.yes_static:
+        return True
+    try:
+        return c.ask(f"      {question} [y/N] > ").strip().lower() in ("y", "yes")
+    except EOFError:
+        return False
+
+
+def _write_report(out: Path, results: list[dict], session, agent: str) -> None:
+    from tso_app.record import atomic_write
+
+    doc = {"drivers": session.description, "agent": agent, "calibration": session.calibration_record(),
+           "steps": results, "passed": all(e["passed"] for e in results)}
+    atomic_write(out / "report.json", json.dumps(doc, indent=2, default=str).encode())

@@ -38,6 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     where.add_argument("--fake", action="store_true", help="use the MuJoCo twin instead of the real cell")
     where.add_argument("--robot", choices=("ur5e",), default=None, help="use the real robot (drivers from the config)")
     add_common(parser)
+    parser.add_argument("--host", default=None, metavar="IP", help="the UR5e controller's address (default: [robot] host)")
+    parser.add_argument("--rtde", action="store_true",
+                        help="with --fake: the twin's arm in a UR controller emulator (started here on 127.0.0.1), "
+                        "moved by the real UR5e driver over ur-rtde")
+    parser.add_argument("--record-camera", metavar="FILE.db3", default=None,
+                        help="record the camera's frames during the run (a librealsense recording; never overwritten)")
     parser.add_argument("--out", metavar="DIR", default=None, help="record folder (default: a new folder under [run] data_dir)")
     parser.add_argument("--dry-run", action="store_true", help="observe, decide and plan; never move")
     parser.add_argument("--confirm", action="store_true", help="before each motion: Enter goes, s skips, q stops")
@@ -86,6 +92,18 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     episodes = args.episodes or 1
     fake = args.fake or args.robot is None and cfg.robot.driver == "twin"
     mode = args.mode or "arm"
+    if args.rtde and not fake:
+        raise BadInput("the UR controller emulator runs the twin's arm; use it with --fake", field="--rtde")
+    if args.rtde and mode != "arm":
+        raise BadInput("the UR controller emulator runs the UR5e; fingertip mode has no arm", field="--rtde")
+    if args.host is not None:
+        if fake:
+            raise BadInput("the twin has no controller address; --host is for --robot ur5e", field="--host")
+        cfg = _with(cfg, "robot.host", args.host)
+    if args.record_camera is not None:
+        _check_new_file(args.record_camera, "--record-camera")
+        if mode != "arm":
+            raise BadInput("fingertip mode has no camera to record; use arm mode", field="--record-camera")
     drill = FAULT_DRILLS.get(args.fault) if args.fault else None
     if drill is not None:
         if not fake:
@@ -97,10 +115,18 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput(f"{args.fault} happens during or after a motion, and --dry-run never moves", field="--fault")
     if args.viewer and not fake:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
+    confirm_first = None
+    if not fake and not args.dry_run:
+        # The real arm's first motion of a run is slow and only after a person says so.
+        if not sys.stdin.isatty():
+            raise BadInput("the real arm's first motion waits for a person's confirmation, and stdin is not a "
+                           "terminal (use --dry-run to observe and plan without moving)", field="--robot")
+        confirm_first = _confirm_first_motion
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
-                            calibration=args.calibration)
+                            calibration=args.calibration, rtde=args.rtde, confirm_first_motion=confirm_first,
+                            record_camera=args.record_camera)
     try:
         agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
         path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
@@ -110,9 +136,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
                                        "episodes": episodes, "seed": args.seed, "mode": session.mode,
                                        "drivers": session.description, "dry_run": args.dry_run,
-                                       "fault_drill": args.fault})
+                                       "fault_drill": args.fault, "record_camera": args.record_camera})
         out = sys.stderr if args.json else sys.stdout
         where = f"the twin ({session.mode} mode)" if fake else f"the real cell ({session.description})"
+        if args.rtde:
+            where = f"the twin, {session.description}"
         print(f"tso-app run: {episodes} episode(s) of {env} on {where}, agent {agent_desc}", file=out)
         opts = RunOptions(episodes=episodes, seed=args.seed, env=env, max_steps=cfg.episode.max_steps,
                           dry_run=args.dry_run, confirm=args.confirm, success="visual")
@@ -131,7 +159,12 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     s = result.summary()
     from tso_app.console import table
 
-    table([{"policy": agent_desc.split(" (")[0], "env": env, **s}], stream=out)
+    row = {"policy": agent_desc.split(" (")[0], "env": "real" if not fake else env, **s}
+    table([row], stream=out)
+    if not fake:
+        from tso_app.paper import paper_row
+
+        print(f"paper (Table I, TSO on the real robot): {paper_row('TSO', 'real')}", file=out)
     if result.fault:
         print(f"tso-app run: {result.fault}", file=sys.stderr)
     print(f"tso-app run: record in {record.path}", file=out)
@@ -139,6 +172,37 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         keys = ("episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir", "status")
         print(json.dumps({k: s[k] for k in keys}))
     return result.exit_code
+
+
+def _with(cfg, key: str, value):
+    from tso_app.config import apply_overrides
+
+    return apply_overrides(cfg, key, value)
+
+
+def _check_new_file(name: str, field: str) -> None:
+    from pathlib import Path
+
+    p = Path(name)
+    if p.exists() or p.is_symlink():
+        raise BadInput("exists; a recording is never overwritten", file=p, field=field)
+    if not p.parent.is_dir():
+        raise BadInput("its folder does not exist", file=p, field=field)
+    if p.suffix != ".db3":
+        raise BadInput("must end in .db3 (what the librealsense SDK writes)", file=p, field=field)
+
+
+def _confirm_first_motion(what: str) -> None:
+    """Ask before the real arm's first motion of a run; raises OperatorStopped for anything but
+    a plain Enter (or y)."""
+    from tso_app.scenarios import OperatorStopped
+
+    try:
+        answer = input(f"  first motion of this run: {what}. The arm moves now: Enter = go, q = stop > ")
+    except EOFError:
+        raise OperatorStopped("stopped before the first motion (end of input)") from None
+    if answer.strip().lower() not in ("", "y", "yes"):
+        raise OperatorStopped("stopped before the first motion")
 
 
 class stop_signals:

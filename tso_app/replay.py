@@ -1,0 +1,99 @@
+"""``replay``: a camera recording through the features, the policy and the planner, never
+moving. It is the App in dry-run mode on a session whose camera plays the recording and whose
+arm stays parked at the observation pose, one episode per processed frame."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hardware.errors import MotionRefused
+from hardware.types import RobotMode, RobotStatus
+from tso_app.errors import RunStopped
+
+
+class ParkedRobot:
+    """The arm as replay assumes it: at the observation pose, never moving (the Robot
+    interface; ``execute`` refuses)."""
+
+    def __init__(self, q_home: np.ndarray):
+        self.q = np.asarray(q_home, dtype=float).copy()
+
+    def connect(self) -> None:
+        pass
+
+    def status(self) -> RobotStatus:
+        return RobotStatus(True, RobotMode.IDLE, message="replay: the arm is assumed at the observation pose")
+
+    def joint_positions(self) -> np.ndarray:
+        return self.q.copy()
+
+    def flange_pose(self) -> np.ndarray:
+        from hardware.ur5e.dh import fk_dh
+
+        return fk_dh(self.q)
+
+    def execute(self, trajectory) -> np.ndarray:
+        raise MotionRefused("replay never moves the arm")
+
+    def stop(self) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        pass
+
+
+class RecordingScenarios:
+    """Each episode is the next processed frame of the recording: nothing to set up, no
+    ground truth."""
+
+    def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
+        return {"scene": {"env": "recording", "frame_index": index}}
+
+    def ground_truth(self, d_sing: float):
+        return None
+
+
+class EveryNth:
+    """Perception over a playing recording: observes frames 0, N, 2N, ... (skipping the
+    N - 1 between them); the end of the recording ends the run (RunStopped, exit 0)."""
+
+    def __init__(self, perception, every: int):
+        from hardware.realsense.errors import RecordingEnded
+
+        self.inner = perception
+        self.every = every
+        self.frames_read = 0
+        self._ended = RecordingEnded
+
+    def observe(self):
+        camera = self.inner.camera
+        try:
+            for _ in range(self.every - 1 if self.frames_read else 0):
+                camera.capture(self.inner.timeout_s)
+                self.frames_read += 1
+            observed = self.inner.observe()
+            self.frames_read += 1
+            return observed
+        except self._ended:
+            raise RunStopped(f"the recording ended after {self.frames_read} frames") from None
+
+
+def replay_session(cfg, recording: str, every: int, calibration: str | None):
+    """The session that plays ``recording`` (a .db3 / .bag of the D415 driver's playback)."""
+    from hardware.factory import make_camera
+    from tso_app import cell
+    from tso_app.execution import ArmExecution
+    from tso_app.perception import CameraPerception
+    from tso_app.session import CellSession, _calibration
+
+    spec = cell.feature_spec(cfg)
+    cal = _calibration(cfg, real=False, path=calibration)  # no file: the nominal mount
+    robot = ParkedRobot(cfg.robot.home_joints)
+    camera = make_camera("realsense", cell.camera_settings(cfg, "realsense", playback_file=str(recording)))
+    perception = CameraPerception(camera, robot, cal, spec, cfg.camera.mount, cfg.camera.timeout_s,
+                                  walls=cell.cell_walls(cfg))
+    planner = cell.make_planner(cfg, cal.T_base_table)
+    return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every),
+                       execution=ArmExecution(robot, planner, cfg.robot.home_joints), scenarios=RecordingScenarios(),
+                       d_sing=cfg.episode.d_sing, robot=robot, camera=camera, calibration=cal,
+                       description=f"recording {recording}, the arm parked at the observation pose")
