@@ -55,6 +55,7 @@ NETWORK_CLASSES = {
     "Actor": N.Actor,
     "ObstacleRegressor": N.ObstacleRegressor,
     "QNet": N.QNet,
+    "DiscreteQNet": N.DiscreteQNet,
 }
 REQUIRED = ("encoder",)
 # Largest layer a bundle may ask for: a manifest cannot make the loader allocate gigabytes.
@@ -114,6 +115,9 @@ def network_config(module: torch.nn.Module) -> tuple[str, dict]:
         return cls, {"n_in": lin[0].in_features, "hidden": hidden, "n_out": lin[-1].out_features}
     if isinstance(module, N.ObstacleRegressor):
         return cls, {"n_in": lin[0].in_features, "hidden": hidden}
+    if isinstance(module, N.DiscreteQNet):
+        return cls, {"latent_dim": lin[0].in_features, "bins": module.bins, "action_dim": module.action_dim,
+                     "hidden": hidden}
     if isinstance(module, N.QNet):
         return cls, {"latent_dim": lin[0].in_features - module.action_dim, "action_dim": module.action_dim,
                      "hidden": hidden}
@@ -345,15 +349,16 @@ def load_bundle(folder, spec) -> Bundle:
 
 def _kwargs_problem(kwargs) -> str:
     """Why a network's kwargs are refused before any module is built ("" if fine): an object
-    of whole numbers (or lists of them) in [1, _MAX_WIDTH]."""
+    of whole numbers (or lists of them) in [1, _MAX_WIDTH] (an action_dim may be 0: slide)."""
     if not isinstance(kwargs, dict):
         return f"must be an object, got {type(kwargs).__name__}"
     for k, v in kwargs.items():
         values = v if isinstance(v, list) else [v]
         if not values or not all(isinstance(x, int) and not isinstance(x, bool) for x in values):
             return f"{k} must be a whole number or a list of them, got {v!r}"
-        if any(not 1 <= x <= _MAX_WIDTH for x in values):
-            return f"{k} must be between 1 and {_MAX_WIDTH}, got {v!r}"
+        low = 0 if k == "action_dim" else 1
+        if any(not low <= x <= _MAX_WIDTH for x in values):
+            return f"{k} must be between {low} and {_MAX_WIDTH}, got {v!r}"
     return ""
 
 

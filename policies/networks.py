@@ -187,6 +187,42 @@ class QNet(nn.Module):
         return self.net(x).squeeze(1)
 
 
+class DiscreteQNet(nn.Module):
+    """SDQN ([23], the paper's discrete baseline): one primitive's Q-value for each of ``bins``
+    push directions theta_k = -pi + 2 pi k / bins, from its latent. A push-target
+    (``action_dim`` 2) always pushes the longest distance (unit d = +1).
+
+    It is both the primitive's policy and its Q-network in a bundle: ``policy_action`` gives
+    the unit action of the best direction, and ``forward(z, u)`` the Q-value of the direction
+    u names (so the modular agent picks the primitive whose best direction is worth most)."""
+
+    outputs_unit = True
+
+    def __init__(self, latent_dim: int = LATENT_DIM, bins: int = 16, action_dim: int = 1, hidden=(400, 300)):
+        super().__init__()
+        if action_dim not in (1, 2):
+            raise ValueError("DiscreteQNet.action_dim must be 1 (theta) or 2 (theta, d)")
+        self.bins, self.action_dim = bins, action_dim
+        self.net = _mlp(latent_dim, tuple(hidden), bins)
+
+    def q_values(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z)
+
+    def unit_of(self, k: torch.Tensor) -> torch.Tensor:
+        theta_u = -1.0 + 2.0 * k.to(torch.float32) / self.bins
+        cols = [theta_u] + ([torch.ones_like(theta_u)] if self.action_dim == 2 else [])
+        return torch.stack(cols, dim=1)
+
+    def bin_of(self, u: torch.Tensor) -> torch.Tensor:
+        return torch.round((u[:, 0] + 1.0) * self.bins / 2.0).long() % self.bins
+
+    def policy_action(self, z: torch.Tensor, edge_distances: torch.Tensor) -> torch.Tensor:
+        return self.unit_of(self.q_values(z).argmax(dim=1))
+
+    def forward(self, z: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.q_values(z).gather(1, self.bin_of(u)[:, None])[:, 0]
+
+
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """Polyak averaging: target <- (1 - tau) target + tau source."""
     with torch.no_grad():

@@ -96,7 +96,7 @@ def test_eval_is_reproducible_and_writes_episode_lines(tmp_path, capsys):
     assert main(args) == 0
     b = _last_json(capsys.readouterr().out)
     assert a == b
-    assert set(a) == {"env", "policy", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes"}
+    assert set(a) == {"env", "policy", "protocol", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes"}
     lines = [json.loads(x) for x in (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()]
     assert sorted(x["scene_seed"] for x in lines) == [5, 6, 7]
     for x in lines:

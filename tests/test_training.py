@@ -96,21 +96,43 @@ def test_push_obstacle_regressor_loss_falls():
     assert angular_error_deg(reg, z, th) < before
 
 
-def test_split_dqn_loss_falls():
-    from policies.training.high_level import ADIM, PRIMS, PrimitiveReplay, SplitDQN, SplitDQNSettings
+@pytest.mark.parametrize("prims", [("push_target", "push_obstacle"), ("push_target", "push_obstacle", "slide")])
+def test_split_dqn_loss_falls(prims):
+    from policies.training.high_level import PrimitiveReplay, SplitDQN, SplitDQNSettings, adim
 
     rng = np.random.default_rng(0)
-    dqn = SplitDQN(SplitDQNSettings(hidden=(64, 64)), seed=0)
-    bufs = {p: PrimitiveReplay(ADIM[p], capacity=500) for p in PRIMS}
-    for p in PRIMS:
+    dqn = SplitDQN(prims, SplitDQNSettings(hidden=(64, 64)), seed=0)
+    bufs = {p: PrimitiveReplay(prims, p, capacity=500) for p in prims}
+    for p in prims:
         for _ in range(300):
             z = rng.normal(size=256).astype(np.float32)
-            zero = np.zeros(256, np.float32)
-            bufs[p].add(z=z, a=np.zeros(ADIM[p], np.float32), r=float(np.tanh(z[0])), term=1.0, zt2=zero,
-                        at2=np.zeros(2, np.float32), zo2=zero, ao2=np.zeros(1, np.float32), vo2=0.0)
-    for p in PRIMS:
+            bufs[p].add(z, np.zeros(adim(p), np.float32), float(np.tanh(z[0])), True, None)
+    for p in prims:
         losses = [dqn.update(p, bufs[p].sample(rng, 32)) for _ in range(150)]
         assert _drops(losses, 15), p
+
+
+def test_split_dqn_bootstraps_from_the_best_valid_next_primitive():
+    """y = r + gamma * max over the VALID next primitives of Q^-: an invalid one with a huge Q
+    is ignored."""
+    import torch
+
+    from policies.training.high_level import PrimitiveReplay, SplitDQN, SplitDQNSettings
+
+    prims = ("push_target", "push_obstacle", "slide")
+    dqn = SplitDQN(prims, SplitDQNSettings(hidden=(8,), gamma=0.5, lr=0.0, tau=0.0), seed=0)
+    with torch.no_grad():
+        for p, bias in (("push_target", 1.0), ("push_obstacle", 3.0), ("slide", 100.0)):
+            for net in (dqn.q[p], dqn.qt[p]):
+                net.net[-1].weight.zero_()
+                net.net[-1].bias.fill_(bias)
+    buf = PrimitiveReplay(prims, "push_target", capacity=4)
+    nxt = {p: {"z": np.zeros(256, np.float32), "a": np.zeros(n, np.float32), "valid": p != "slide"}
+           for p, n in (("push_target", 2), ("push_obstacle", 1), ("slide", 0))}
+    buf.add(np.zeros(256, np.float32), np.zeros(2, np.float32), 0.2, False, nxt)
+    b = buf.sample(np.random.default_rng(0), 1)
+    loss = dqn.update("push_target", b)  # Q = 1; y = 0.2 + 0.5 * max(1, 3) = 1.7
+    assert loss == pytest.approx((1.0 - 1.7) ** 2, abs=1e-6)
 
 
 # -- full state and labels from the twin ------------------------------------------------------
@@ -354,3 +376,65 @@ def test_bundle_refuses_unknown_agent_options(bundle_dir, tmp_path):
     with pytest.raises(BundleError) as e:
         load_agent(bad, spec)
     assert e.value.field == "agent_options"
+
+
+def test_a_walls_high_level_on_the_env1_bundle_adds_slide(tmp_path):
+    """The paper's walls experiment: only the high level is trained, on the Env-1 bundle's
+    primitives, in the walled cell; the exported bundle has slide as a third head."""
+    from dataclasses import replace
+
+    from policies.bundle import load_agent
+    from policies.training import high_level, pipeline
+    from tests.conftest import REPO_ROOT
+    from tso_app.cell import episode_settings, feature_spec, make_twin
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    spec = feature_spec(cfg)
+    env1 = REPO_ROOT / "policies" / "exported" / "tso-env1"
+    ctx = pipeline.Context(spec=spec, twin=make_twin(cfg, "fingertip", "env3"),
+                           episode=replace(episode_settings(cfg, "env3"), max_steps=2), work=tmp_path / "w", seed=0,
+                           log_every=1)
+    high_level.stage(ctx, 2, settings=high_level.SplitDQNSettings(min_samples=1, batch=2), from_bundle=env1)
+    bundle = pipeline.export(ctx, tmp_path / "walls3", from_bundle=env1, name="tso-walls-3")
+    agent = load_agent(bundle, spec)
+    assert list(agent.primitives) == ["push_target", "push_obstacle", "slide"] and agent.high_level
+    assert agent.primitives["slide"].policy is None and agent.primitives["slide"].q == "q_slide"
+    import json
+
+    m = json.loads((bundle / "manifest.json").read_text())
+    assert m["training"]["stages"]["primitives_from"]["name"] == "tso-env1"
+    assert m["training"]["stages"]["high_level"]["primitives"] == ["push_target", "push_obstacle", "slide"]
+
+
+def test_sdqn_trains_and_its_bundle_decides_among_discrete_directions(tmp_path):
+    """The discrete baseline on the Env-1 bundle's features: a tiny run, exported, loaded, and
+    its decisions are one of its 16 directions (push-target at the longest distance)."""
+    import math
+    from dataclasses import replace
+
+    from policies.bundle import load_agent
+    from policies.training import pipeline, sdqn
+    from policies.twin_sensing import TwinTopViewSensor
+    from tests.conftest import REPO_ROOT
+    from tso_app.cell import episode_settings, feature_spec, make_twin
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    spec = feature_spec(cfg)
+    env1 = REPO_ROOT / "policies" / "exported" / "tso-env1"
+    twin = make_twin(cfg, "fingertip", "env1")
+    ctx = pipeline.Context(spec=spec, twin=twin, episode=replace(episode_settings(cfg), max_steps=2),
+                           work=tmp_path / "w", seed=0, log_every=1)
+    sdqn.stage(ctx, 2, settings=sdqn.SDQNSettings(min_samples=1, batch=2), from_bundle=env1)
+    bundle = sdqn.export(ctx, tmp_path / "sdqn", from_bundle=env1)
+    agent = load_agent(bundle, spec)
+    twin.new_scene("env1", 5)
+    d = agent.decide(TwinTopViewSensor(twin, spec).observe())
+    step = 2 * math.pi / sdqn.BINS
+    assert d.primitive in ("push_target", "push_obstacle") and set(d.scores) <= {"push_target", "push_obstacle"}
+    theta = d.action[0]
+    if "turned" not in d.note:
+        assert abs(math.remainder(theta + math.pi, step)) < 1e-6
+    if d.primitive == "push_target":
+        assert d.action[1] == pytest.approx(spec.push_target_distance[1])

@@ -7,11 +7,13 @@ from pathlib import Path
 from tso_app.errors import BadInput
 
 
-def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 0):
+def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 0, protocol: str = "tso"):
     """(agent, description). A baseline only when one is asked for (--baseline, or
     [policy] baseline); otherwise the bundle (--policy, or [policy] dir): a bundle that is
-    missing or cannot be loaded is bad input (exit 2), never a silent fallback."""
-    from policies.agents import BASELINES
+    missing or cannot be loaded is bad input (exit 2), never a silent fallback. The random
+    baseline plays by ``protocol``'s rules (policies.outcome.PROTOCOLS)."""
+    from policies.agents import BASELINES, RANDOM_AGENTS
+    from policies.outcome import PROTOCOLS
 
     baseline = baseline or cfg.policy.baseline or None
     if policy and baseline:
@@ -19,6 +21,8 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
     if baseline:
         if baseline not in BASELINES:
             raise BadInput(f"unknown baseline {baseline!r}; choose one of {', '.join(BASELINES)}", field="--baseline")
+        if baseline == "random" and PROTOCOLS[protocol].random_agent != "valid":
+            return RANDOM_AGENTS[PROTOCOLS[protocol].random_agent](spec, seed), f"baseline:random ({protocol} rules)"
         return BASELINES[baseline](spec, seed), f"baseline:{baseline}"
     # --policy is relative to where the person is; the config's dir to the config file.
     if policy:

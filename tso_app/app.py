@@ -33,10 +33,11 @@ from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, Interrupted, 
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
-OUTCOMES = ("singulated", "fell", "lost", "timeout", "refused", "collision", "fault", "stopped", "dry_run")
+OUTCOMES = ("singulated", "fell", "lost", "timeout", "refused", "collision", "empty", "fault", "stopped", "dry_run")
 _OUTCOME_EVENTS = {
     "singulated": Event.SINGULATED, "fell": Event.FELL, "lost": Event.LOST, "timeout": Event.TIMEOUT,
-    "refused": Event.REFUSED, "collision": Event.COLLISION, "dry_run": Event.REFUSED, "stopped": Event.QUIT,
+    "refused": Event.REFUSED, "collision": Event.COLLISION, "empty": Event.REFUSED, "dry_run": Event.REFUSED,
+    "stopped": Event.QUIT,
     "fault": Event.FAULT,
 }
 _STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None),
@@ -59,6 +60,7 @@ class RunOptions:
     attention_outcomes: tuple[str, ...] = ("lost", "refused")
     verbose: bool = True
     indices: tuple[int, ...] | None = None  # which episodes (default: 0 .. episodes-1)
+    protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
 
 
 @dataclass
@@ -78,6 +80,7 @@ class Episode:
     gt_nearest: float | None = None
     last_refused: str = ""  # from the last step, for the outcome rule
     last_collision: bool = False
+    last_truth: object = None  # the ground truth at the last observation (for "empty push")
 
     def to_dict(self) -> dict:
         return {
@@ -260,15 +263,21 @@ class App:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
             ep.step_log["ground_truth"] = {"singulated": gt.singulated, "fell": gt.target_fell,
                                            "nearest_obstacle": gt.nearest_obstacle_distance}
+        moved = None
+        if gt is not None and ep.last_truth is not None and ep.steps > 0:
+            from hardware.sim.ground_truth import largest_displacement
+
+            moved = largest_displacement(ep.last_truth, gt)
+        ep.last_truth = gt
         facts = StepFacts(
-            actions=ep.steps, max_steps=self.opt.max_steps, start_collision=ep.last_collision,
+            actions=ep.steps, max_steps=self.opt.max_steps, start_collision=ep.last_collision, moved=moved,
             refused=ep.last_refused, target_visible=observed is not None,
             target_on_table=None if observed is None else bool(observed.obs.grid.on_table(observed.obs.target_xy)),
             fell=None if gt is None else gt.target_fell,
             singulated_visual=None if vis is None else vis.singulated,
             singulated_ground_truth=None if gt is None else gt.singulated,
         )
-        end = episode_outcome(facts, self.opt.success)
+        end = episode_outcome(facts, self.opt.success, self.opt.protocol)
         if end is None:
             return Event.OK
         reason = end.reason

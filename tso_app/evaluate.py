@@ -25,6 +25,7 @@ class EvalJob:
     baseline: str | None
     max_steps: int
     calibration: str | None = None  # arm mode: the calibration file to perceive and plan with
+    protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
 
 
 def _setup(job: EvalJob):
@@ -32,13 +33,13 @@ def _setup(job: EvalJob):
     from tso_app.session import build_session
 
     session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env, calibration=job.calibration)
-    agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed)
+    agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed, job.protocol)
     return session, agent, desc
 
 
 def _options(job: EvalJob, k: int) -> RunOptions:
     return RunOptions(episodes=1, seed=job.seed, env=job.env, max_steps=job.max_steps, success="ground_truth",
-                      attention_outcomes=(), verbose=False, indices=(k,))
+                      attention_outcomes=(), verbose=False, indices=(k,), protocol=job.protocol)
 
 
 def run_episode(session, agent, job: EvalJob, k: int) -> dict:
@@ -92,8 +93,8 @@ def _agent_description(job: EvalJob) -> str:
     from tso_app.agent_setup import make_agent
     from tso_app.cell import feature_spec
 
-    return make_agent(job.cfg, feature_spec(job.cfg), job.policy, job.baseline, job.seed)[1]
+    return make_agent(job.cfg, feature_spec(job.cfg), job.policy, job.baseline, job.seed, job.protocol)[1]
 
 
-def row(entries: list[dict], env: str, policy: str) -> dict:
-    return {"env": env, "policy": policy} | summarize(entries)
+def row(entries: list[dict], env: str, policy: str, protocol: str = "tso") -> dict:
+    return {"env": env, "policy": policy, "protocol": protocol} | summarize(entries)

@@ -7,7 +7,7 @@ still on the table is farther than d_sing from it, measured bounding box to boun
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -83,6 +83,7 @@ class GroundTruth:
     target_flipped: bool
     obstacle_distances: dict[str, float]  # footprint distance target -> each obstacle on the table
     d_sing: float
+    positions: dict[str, np.ndarray] = field(default_factory=dict)  # every object's centre, table frame
 
     @property
     def nearest_obstacle_distance(self) -> float:
@@ -109,4 +110,10 @@ def ground_truth(poses: dict[str, np.ndarray], half_sizes: dict[str, tuple], tar
         if name == target or not on_table(T, half_x, half_y):
             continue
         dists[name] = polygon_distance(ft, footprint(T, half_sizes[name]))
-    return GroundTruth(Tt, fell, flipped, dists, d_sing)
+    return GroundTruth(Tt, fell, flipped, dists, d_sing, {n: T[:3, 3].copy() for n, T in poses.items()})
+
+
+def largest_displacement(before: GroundTruth, after: GroundTruth) -> float:
+    """How far the object that moved most moved between two ground truths (m)."""
+    moved = [float(np.linalg.norm(after.positions[n] - p)) for n, p in before.positions.items() if n in after.positions]
+    return max(moved, default=0.0)

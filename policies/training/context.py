@@ -20,7 +20,8 @@ PUSH_TARGET_EPISODES = 3000
 PUSH_OBSTACLE_EPOCHS = 40
 HIGH_LEVEL_EPISODES = 1000
 
-SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3}
+SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3, "sdqn": 4}
+SDQN_EPISODES = 2000
 
 
 def log(msg: str) -> None:

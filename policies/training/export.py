@@ -1,23 +1,67 @@
-"""Export the trained stages of a work folder as a policy bundle (policies.bundle)."""
+"""Export the trained stages of a work folder as a policy bundle (policies.bundle).
+
+Three kinds: the modular agent (its primitives' networks and the high level's Q-networks);
+the push-target-only ablations (``push_target_only``); and a high level trained on top of
+another bundle's primitives (``from_bundle``: the walls experiment), whose bundle carries that
+bundle's encoder and policies with the new Q-networks.
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from policies.bundle import save_bundle
 from policies.networks import QNet
+from policies.primitives import REGISTRY
 from policies.training.checkpoint import load_checkpoint
 
 
 def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
-                     dtype: str = "float16", agent_options: dict | None = None) -> Path:
-    from policies.training.high_level import load_primitives
+                     dtype: str = "float16", agent_options: dict | None = None, from_bundle: Path | None = None,
+                     name: str | None = None) -> Path:
     from policies.training.context import log
+    from policies.training.high_level import load_primitives, primitives_from_bundle
 
-    prims = load_primitives(ctx, symmetric=symmetric)
-    nets = {"encoder": prims.enc, "std_push_target": prims.std_t, "actor": prims.actor}
-    if not push_target_only:
-        nets |= {"std_push_obstacle": prims.std_o, "regressor": prims.reg}
+    hl = None if push_target_only else load_checkpoint(ctx.dir("high_level") / "final.pt")
+    if not push_target_only and hl is None:
+        raise FileNotFoundError("the high_level stage has not finished")
+    prim_names = ("push_target",) if push_target_only else tuple(hl.get("primitives", ("push_target", "push_obstacle")))
+    if from_bundle is not None:
+        prims = primitives_from_bundle(from_bundle, ctx.spec, prim_names)
+        source = json.loads((Path(from_bundle) / "manifest.json").read_text())
+        stages = {"primitives_from": {"bundle": str(from_bundle), "name": source.get("name"),
+                                      "training": source.get("training", {}).get("stages", {})}}
+    else:
+        prims = load_primitives(ctx, symmetric=symmetric, prims=prim_names)
+        stages = _work_stages(ctx, symmetric)
+    # Only the networks the exported primitives use.
+    used = {"encoder"} | {w.latent for w in prims.wiring.values()} | {w.policy for w in prims.wiring.values() if w.policy}
+    nets = {k: v for k, v in prims.nets.items() if k in used}
+    primitives = {}
+    for p, w in prims.wiring.items():
+        q_name = None
+        if hl is not None:
+            q = QNet(prims.enc.fc.out_features, len(REGISTRY[p].params), tuple(hl["hidden"]))
+            q.load_state_dict(hl[f"q_{p}"])
+            q_name = f"q_{p}"
+            nets[q_name] = q
+        primitives[p] = {"latent": w.latent, "policy": w.policy, "q": q_name}
+    if hl is not None:
+        stages["high_level"] = hl.get("metrics", {})
+    kind = "push_target_only" if push_target_only else "tso"
+    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip", "settle_time": ctx.settle_time,
+                "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
+                "stages": stages}
+    if name is None:
+        name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
+    save_bundle(bundle, nets, ctx.spec, name=name, primitives=primitives, kind=kind, training=training, dtype=dtype,
+                agent_options=agent_options)
+    log(f"export: {kind} bundle ({', '.join(primitives)}) -> {bundle}")
+    return Path(bundle)
+
+
+def _work_stages(ctx, symmetric: bool) -> dict:
     from policies.training.data import load_shards, shard_paths
 
     shards = shard_paths(ctx.dir("data"))
@@ -26,28 +70,5 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
                        "transitions": int(len(data["reward"])), "policy": "uniform random push-target"}}
     for stage in ("ae", "push_target_sym" if symmetric else "push_target", "push_obstacle"):
         ck = load_checkpoint(ctx.dir(stage) / ("ae_final.pt" if stage == "ae" else "final.pt"))
-        stages[stage] = ck.get("metrics", {})
-    kind = "push_target_only" if push_target_only else "tso"
-    if not push_target_only:
-        hl = load_checkpoint(ctx.dir("high_level") / "final.pt")
-        if hl is None:
-            raise RuntimeError("the high_level stage has not finished")
-        for p, adim in (("push_target", 2), ("push_obstacle", 1)):
-            q = QNet(prims.enc.fc.out_features, adim, tuple(hl["hidden"]))
-            q.load_state_dict(hl[f"q_{p}"])
-            nets[f"q_{p}"] = q
-        stages["high_level"] = hl.get("metrics", {})
-    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip", "settle_time": ctx.settle_time,
-                "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
-                "stages": stages}
-    name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
-    primitives = {
-        "push_target": {"latent": "std_push_target", "policy": "actor",
-                        "q": None if push_target_only else "q_push_target"},
-    }
-    if not push_target_only:
-        primitives["push_obstacle"] = {"latent": "std_push_obstacle", "policy": "regressor", "q": "q_push_obstacle"}
-    save_bundle(bundle, nets, ctx.spec, name=name, primitives=primitives, kind=kind, training=training, dtype=dtype,
-                agent_options=agent_options)
-    log(f"export: {kind} bundle -> {bundle}")
-    return Path(bundle)
+        stages[stage] = (ck or {}).get("metrics", {})
+    return stages

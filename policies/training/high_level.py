@@ -1,12 +1,18 @@
-"""High-level stage: SplitDQN over the trained primitives (paper, Sections III-D, Appendix A-C).
+"""High-level stage: SplitDQN over the trained primitives (paper, Sections III-D, IV-C,
+Appendix A-C).
 
 One Q-network per primitive on that primitive's standardised latent plus the action its frozen
 policy proposes (push-target: the actor's unit (theta, d); push-obstacle: the regressor's
-theta / pi). Invalid primitives are masked both when acting and in the bootstrap target:
-y = r + gamma * max over the next state's valid primitives k of Q_k^-(L_k', pi_k(L_k')).
-Two replay buffers (one per primitive); after every step each network with enough samples
-takes one update (batch 32, Adam 1e-3, gamma 0.99, soft target update). Exploration:
+theta / pi; slide: no action). Invalid primitives are masked both when acting and in the
+bootstrap target: y = r + gamma * max over the next state's valid primitives k of
+Q_k^-(L_k', pi_k(L_k')). One replay buffer per primitive; after every step each network with
+enough samples takes one update (batch 32, Adam 1e-3, soft target update). Exploration:
 epsilon-greedy among the valid primitives, epsilon decaying linearly.
+
+The primitives come frozen from the earlier stages of a work folder, or from a policy bundle
+(``--from-bundle``: the paper's walls experiment retrains only the high level, with slide as a
+third head, on top of the Env-1 primitives). Which primitives get a head: those of the env
+(``primitives_for``: slide only where the cell has walls).
 """
 
 from __future__ import annotations
@@ -20,15 +26,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policies.agents.base import valid_primitives
-from policies.agents.learned import actor_input, resolve_push_target
+from policies.agents.learned import PrimitiveNets
 from policies.mask import TargetNotVisible
-from policies.networks import LATENT_DIM, Actor, ObstacleRegressor, QNet, soft_update
-from policies.primitives import action_spaces, push_obstacle
+from policies.networks import LATENT_DIM, QNet, soft_update
+from policies.primitives import REGISTRY
 from policies.training.checkpoint import Curve, load_checkpoint, save_checkpoint
-
-PRIMS = ("push_target", "push_obstacle")
-ADIM = {"push_target": 2, "push_obstacle": 1}
 
 
 @dataclass
@@ -46,59 +48,75 @@ class SplitDQNSettings:
     double: bool = False  # Double-DQN target: the online nets pick the next primitive, the target nets value it
 
 
+def primitives_for(walls: bool) -> tuple[str, ...]:
+    """The primitives a high level chooses among: slide only where the cell has walls."""
+    return tuple(p for p in REGISTRY if walls or p != "slide")
+
+
+def adim(p: str) -> int:
+    return len(REGISTRY[p].params)
+
+
 class PrimitiveReplay:
-    """(z, a, r, terminal, next: z_t', a_t', z_o', a_o', valid_o') for one primitive."""
+    """One primitive's transitions: (z, a, r, terminal) and, for every primitive q, the next
+    state's (z_q', a_q', valid_q')."""
 
-    KEYS = ("z", "a", "r", "term", "zt2", "at2", "zo2", "ao2", "vo2")
-
-    def __init__(self, adim: int, capacity: int = 100_000):
+    def __init__(self, prims: tuple[str, ...], p: str, capacity: int = 100_000):
         D = LATENT_DIM
-        self.n, self.i, self.cap = 0, 0, capacity
-        self.z, self.a = np.zeros((capacity, D), np.float32), np.zeros((capacity, adim), np.float32)
-        self.r, self.term = np.zeros(capacity, np.float32), np.zeros(capacity, np.float32)
-        self.zt2, self.at2 = np.zeros((capacity, D), np.float32), np.zeros((capacity, 2), np.float32)
-        self.zo2, self.ao2 = np.zeros((capacity, D), np.float32), np.zeros((capacity, 1), np.float32)
-        self.vo2 = np.zeros(capacity, np.float32)
+        self.prims, self.n, self.i, self.cap = prims, 0, 0, capacity
+        self.arrays = {"z": np.zeros((capacity, D), np.float32), "a": np.zeros((capacity, adim(p)), np.float32),
+                       "r": np.zeros(capacity, np.float32), "term": np.zeros(capacity, np.float32)}
+        for q in prims:
+            self.arrays[f"z2_{q}"] = np.zeros((capacity, D), np.float32)
+            self.arrays[f"a2_{q}"] = np.zeros((capacity, adim(q)), np.float32)
+            self.arrays[f"v2_{q}"] = np.zeros(capacity, np.float32)
 
-    def add(self, **kw) -> None:
-        for k in self.KEYS:
-            getattr(self, k)[self.i] = kw[k]
-        self.i = (self.i + 1) % self.cap
+    def add(self, z, a, r, term, nxt: dict | None) -> None:
+        i, A = self.i, self.arrays
+        A["z"][i], A["a"][i], A["r"][i], A["term"][i] = z, a, r, float(term)
+        for q in self.prims:
+            if nxt is None:
+                A[f"z2_{q}"][i], A[f"a2_{q}"][i], A[f"v2_{q}"][i] = 0.0, 0.0, 0.0
+            else:
+                A[f"z2_{q}"][i], A[f"a2_{q}"][i], A[f"v2_{q}"][i] = nxt[q]["z"], nxt[q]["a"], float(nxt[q]["valid"])
+        self.i = (i + 1) % self.cap
         self.n = min(self.n + 1, self.cap)
 
     def sample(self, rng, k):
         idx = rng.integers(0, self.n, k)
-        return {key: torch.from_numpy(getattr(self, key)[idx]) for key in self.KEYS}
+        return {key: torch.from_numpy(v[idx]) for key, v in self.arrays.items()}
 
     def state(self) -> dict:
-        return {"n": self.n, "i": self.i, **{k: getattr(self, k)[: self.n].copy() for k in self.KEYS}}
+        return {"n": self.n, "i": self.i, **{k: v[: self.n].copy() for k, v in self.arrays.items()}}
 
     def load(self, st) -> None:
-        for k in self.KEYS:
-            getattr(self, k)[: st["n"]] = st[k]
+        for k, v in self.arrays.items():
+            v[: st["n"]] = st[k]
         self.n, self.i = st["n"], st["i"]
 
 
 class SplitDQN:
-    def __init__(self, settings: SplitDQNSettings, seed: int = 0):
+    def __init__(self, prims: tuple[str, ...], settings: SplitDQNSettings, seed: int = 0):
         torch.manual_seed(seed)
+        self.prims = prims
         self.cfg = settings
-        self.q = {p: QNet(LATENT_DIM, ADIM[p], settings.hidden) for p in PRIMS}
-        self.qt = {p: copy.deepcopy(self.q[p]) for p in PRIMS}
-        self.opt = {p: torch.optim.Adam(self.q[p].parameters(), lr=settings.lr) for p in PRIMS}
+        self.q = {p: QNet(LATENT_DIM, adim(p), settings.hidden) for p in prims}
+        self.qt = {p: copy.deepcopy(self.q[p]) for p in prims}
+        self.opt = {p: torch.optim.Adam(self.q[p].parameters(), lr=settings.lr) for p in prims}
 
     def update(self, p: str, b: dict) -> float:
         c = self.cfg
         with torch.no_grad():
-            qt2 = self.qt["push_target"](b["zt2"], b["at2"])
-            qo2 = self.qt["push_obstacle"](b["zo2"], b["ao2"])
-            qo2 = torch.where(b["vo2"] > 0.5, qo2, torch.full_like(qo2, -1e9))
+            nets = self.q if c.double else self.qt
+            pick = torch.stack([torch.where(b[f"v2_{q}"] > 0.5, nets[q](b[f"z2_{q}"], b[f"a2_{q}"]),
+                                            torch.full_like(b["r"], -1e9)) for q in self.prims])
             if c.double:
-                pick_o = (self.q["push_obstacle"](b["zo2"], b["ao2"]) > self.q["push_target"](b["zt2"], b["at2"]))
-                pick_o = pick_o & (b["vo2"] > 0.5)
-                q2 = torch.where(pick_o, qo2, qt2)
+                best = pick.argmax(dim=0)
+                value = torch.stack([self.qt[q](b[f"z2_{q}"], b[f"a2_{q}"]) for q in self.prims])
+                q2 = value.gather(0, best[None])[0]
             else:
-                q2 = torch.maximum(qt2, qo2)
+                q2 = pick.max(dim=0).values
+            q2 = torch.where(q2 < -1e8, torch.zeros_like(q2), q2)  # no valid primitive: terminal-like
             y = b["r"] + c.gamma * (1.0 - b["term"]) * q2
         loss = torch.mean((self.q[p](b["z"], b["a"]) - y) ** 2)
         self.opt[p].zero_grad()
@@ -112,47 +130,91 @@ class SplitDQN:
                 "opt": {p: o.state_dict() for p, o in self.opt.items()}}
 
     def load(self, st) -> None:
-        for p in PRIMS:
+        for p in self.prims:
             self.q[p].load_state_dict(st["q"][p])
             self.qt[p].load_state_dict(st["qt"][p])
             self.opt[p].load_state_dict(st["opt"][p])
 
 
 class FrozenPrimitives:
-    """Encoder, standardisers, actor and regressor of the earlier stages, for acting."""
+    """The earlier stages' networks (encoder, standardisers, policies), for acting; the same
+    wiring as a bundle's (``PrimitiveNets`` per primitive)."""
 
-    def __init__(self, enc, std_t, std_o, actor, regressor, spec):
-        self.enc, self.std_t, self.std_o, self.actor, self.reg = enc, std_t, std_o, actor.eval(), regressor.eval()
+    def __init__(self, nets: dict, wiring: dict[str, PrimitiveNets], spec):
+        self.nets = {k: v.eval() for k, v in nets.items()}
+        self.wiring = dict(wiring)
         self.spec = spec
+
+    @property
+    def enc(self):
+        return self.nets["encoder"]
 
     @torch.no_grad()
     def features(self, obs) -> dict:
-        V = np.stack([obs.V_push_target, obs.V_push_obstacle]).astype(np.float32)
-        z = self.enc(torch.from_numpy(V)[:, None])
-        zt, zo = self.std_t(z[:1]), self.std_o(z[1:])
-        at = self.actor(actor_input(zt, obs.edge_distances))
-        ao = self.reg.angle(zo)[:, None] / math.pi
-        valid = valid_primitives(obs, self.spec)
-        return {"zt": zt[0].numpy(), "at": at[0].numpy(), "zo": zo[0].numpy(), "ao": ao[0].numpy(),
-                "vo": float(valid["push_obstacle"])}
+        """Per primitive: its standardised latent z, its policy's unit action a, its validity."""
+        names = list(self.wiring)
+        V = np.stack([REGISTRY[p].visual_state(obs) for p in names]).astype(np.float32)
+        z = self.nets["encoder"](torch.from_numpy(V)[:, None])
+        edges = torch.as_tensor(np.asarray(obs.edge_distances, np.float32)).reshape(1, 4)
+        out = {}
+        for i, p in enumerate(names):
+            w = self.wiring[p]
+            zp = self.nets[w.latent](z[i:i + 1])
+            if w.policy is None:
+                a = np.zeros(0, np.float32)
+            else:
+                head = self.nets[w.policy]
+                u = head.policy_action(zp, edges)
+                if not head.outputs_unit:  # radians: the unit action is theta / pi
+                    u = u / math.pi
+                a = u[0].numpy().astype(np.float32)
+            out[p] = {"z": zp[0].numpy(), "a": a, "valid": bool(REGISTRY[p].valid(obs, self.spec)[0])}
+        return out
 
 
-def load_primitives(ctx, symmetric: bool = False) -> FrozenPrimitives:
+# Which earlier networks serve which primitive (slide sees the push-target visual state).
+_WIRING = {"push_target": PrimitiveNets("std_push_target", "actor", None),
+           "push_obstacle": PrimitiveNets("std_push_obstacle", "regressor", None),
+           "slide": PrimitiveNets("std_push_target", None, None)}
+
+
+def load_primitives(ctx, symmetric: bool = False, prims: tuple[str, ...] | None = None) -> FrozenPrimitives:
+    """From the work folder's finished stages."""
+    from policies.networks import Actor, ObstacleRegressor
     from policies.training.ae import load_ae
 
+    prims = prims or ("push_target", "push_obstacle")
     enc, std_t, std_o = load_ae(ctx)
-    pt = load_checkpoint(ctx.dir("push_target_sym" if symmetric else "push_target") / "final.pt")
-    po = load_checkpoint(ctx.dir("push_obstacle") / "final.pt")
-    if pt is None or po is None:
-        raise RuntimeError("high_level needs the push_target and push_obstacle stages finished")
+    stage = "push_target_sym" if symmetric else "push_target"
+    pt = load_checkpoint(ctx.dir(stage) / "final.pt")
+    if pt is None:
+        raise FileNotFoundError(f"the {stage} stage has not finished")
     actor = Actor(pt["x_dim"], tuple(pt["hidden"]), 2)
     actor.load_state_dict(pt["actor"])
-    reg = ObstacleRegressor()
-    reg.load_state_dict(po["regressor"])
-    return FrozenPrimitives(enc, std_t, std_o, actor, reg, ctx.spec)
+    nets = {"encoder": enc, "std_push_target": std_t, "std_push_obstacle": std_o, "actor": actor}
+    if "push_obstacle" in prims:
+        po = load_checkpoint(ctx.dir("push_obstacle") / "final.pt")
+        if po is None:
+            raise FileNotFoundError("the push_obstacle stage has not finished")
+        reg = ObstacleRegressor()
+        reg.load_state_dict(po["regressor"])
+        nets["regressor"] = reg
+    return FrozenPrimitives(nets, {p: _WIRING[p] for p in prims}, ctx.spec)
 
 
-def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
+def primitives_from_bundle(path, spec, prims: tuple[str, ...]) -> FrozenPrimitives:
+    """From a policy bundle's encoder, standardisers and policies (its Q-networks unused)."""
+    from policies.bundle import load_bundle
+
+    b = load_bundle(path, spec)
+    wiring = {}
+    for p in prims:
+        have = b.manifest["primitives"].get(p)
+        wiring[p] = PrimitiveNets(have["latent"], have["policy"], None) if have else _WIRING[p]
+    return FrozenPrimitives(b.nets, wiring, spec)
+
+
+def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bundle: Path | None = None) -> Path:
     from policies.training.context import log
 
     d = ctx.dir("high_level")
@@ -161,14 +223,17 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
         log(f"high_level: done already ({final})")
         return final
     cfg = settings or SplitDQNSettings()
-    log(f"high_level settings: {cfg}")
-    prims = load_primitives(ctx)
-    dqn = SplitDQN(cfg, seed=ctx.seed)
-    buf = {p: PrimitiveReplay(ADIM[p]) for p in PRIMS}
+    prims_names = primitives_for(ctx.twin.settings.cell.walls)
+    log(f"high_level settings: {cfg}; primitives {', '.join(prims_names)}"
+        + (f"; policies from {from_bundle}" if from_bundle else ""))
+    prims = primitives_from_bundle(from_bundle, ctx.spec, prims_names) if from_bundle else \
+        load_primitives(ctx, prims=prims_names)
+    dqn = SplitDQN(prims_names, cfg, seed=ctx.seed)
+    buf = {p: PrimitiveReplay(prims_names, p) for p in prims_names}
     ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
     if ck is not None:
         dqn.load(ck["dqn"])
-        for p in PRIMS:
+        for p in prims_names:
             buf[p].load(ck["replay"][p])
         start, seconds0 = ck["episode"], ck["seconds"]
         rng = np.random.default_rng()
@@ -176,19 +241,31 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
         log(f"high_level: resuming after episode {start}")
     else:
         start, seconds0, rng = 0, 0.0, np.random.default_rng([ctx.seed, 11])
-        log(f"high_level: SplitDQN over push-target and push-obstacle, {episodes} episodes")
-    cols = ["episode", "success", "fell", "steps", "return", "n_push_obstacle", "loss_push_target",
-            "loss_push_obstacle", "epsilon", "seconds"]
+        log(f"high_level: SplitDQN over {', '.join(prims_names)}, {episodes} episodes")
+    cols = ["episode", "success", "fell", "steps", "return", "epsilon", "seconds"] + \
+        [f"n_{p}" for p in prims_names] + [f"loss_{p}" for p in prims_names]
     curve = Curve(d / "curve.csv", cols, keep_until=start if ck is not None else None)
     env = ctx.make_env()
-    space = action_spaces(ctx.spec)["push_target"]
+    spaces = {p: REGISTRY[p].action_space(ctx.spec) for p in prims_names}
     seed_base = ctx.scene_seed_base("high_level")
     t0 = time.time() - seconds0
     window: list[dict] = []
-    def ckpt(ep):
-        return {"dqn": dqn.state(), "replay": {p: buf[p].state() for p in PRIMS}, "episode": ep + 1,
-                "rng": rng.bit_generator.state, "seconds": time.time() - t0}
 
+    def ckpt(ep):
+        return {"dqn": dqn.state(), "replay": {p: buf[p].state() for p in prims_names}, "episode": ep + 1,
+                "rng": rng.bit_generator.state, "seconds": time.time() - t0, "primitives": list(prims_names)}
+
+    def act(p, f, obs):
+        """The push of primitive p with its frozen policy's action, and the unit action stored."""
+        from policies.agents.learned import resolve_with_turns
+
+        a = f[p]["a"]
+        action = tuple(float(v) for v in spaces[p].from_unit(a)) if len(a) else ()
+        push, used, _ = resolve_with_turns(obs, p, action, ctx.spec)
+        stored = np.clip(spaces[p].to_unit(used), -1, 1).astype(np.float32) if len(used) else a
+        return push, stored
+
+    plot_ys = ["success", "return", "steps"] + [f"n_{p}" for p in prims_names] + [f"loss_{p}" for p in prims_names]
     for ep in range(start, episodes):
         eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, ep / max(1.0, cfg.eps_decay_frac * episodes))
         try:
@@ -196,36 +273,25 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
         except TargetNotVisible:
             continue
         f = prims.features(obs)
-        ret, steps, n_po = 0.0, 0, 0
-        losses = {p: [] for p in PRIMS}
+        ret, steps = 0.0, 0
+        counts = {p: 0 for p in prims_names}
+        losses = {p: [] for p in prims_names}
         while True:
-            valid = [p for p in PRIMS if p == "push_target" or f["vo"] > 0.5]
+            valid = [p for p in prims_names if f[p]["valid"]] or [prims_names[0]]
             if rng.random() < eps:
                 p = valid[int(rng.integers(len(valid)))]
             else:
                 with torch.no_grad():
-                    q = {"push_target": float(dqn.q["push_target"](torch.from_numpy(f["zt"])[None],
-                                                                    torch.from_numpy(f["at"])[None])[0])}
-                    if "push_obstacle" in valid:
-                        q["push_obstacle"] = float(dqn.q["push_obstacle"](torch.from_numpy(f["zo"])[None],
-                                                                          torch.from_numpy(f["ao"])[None])[0])
+                    q = {v: float(dqn.q[v](torch.from_numpy(f[v]["z"])[None], torch.from_numpy(f[v]["a"])[None])[0])
+                         for v in valid}
                 p = max(q, key=q.get)
-            if p == "push_target":
-                theta, dist = space.from_unit(f["at"])
-                push, th, _ = resolve_push_target(obs, float(theta), float(dist), ctx.spec)
-                a = np.clip(space.to_unit([th, dist]), -1, 1).astype(np.float32)
-                z = f["zt"]
-            else:
-                push = push_obstacle(obs, float(f["ao"][0]) * math.pi, ctx.spec)
-                a, z = f["ao"], f["zo"]
-                n_po += 1
+            push, a = act(p, f, obs)
+            counts[p] += 1
             r = env.step(push)
             f2 = prims.features(r.obs) if r.obs is not None else None
             if r.terminal or f2 is not None:
-                g = f2 if (f2 is not None and not r.terminal) else {k: np.zeros_like(v) for k, v in f.items()}
-                buf[p].add(z=z, a=a, r=r.reward, term=float(r.terminal), zt2=g["zt"], at2=g["at"], zo2=g["zo"],
-                           ao2=g["ao"], vo2=g["vo"])
-            for q_p in PRIMS:
+                buf[p].add(f[p]["z"], a, r.reward, r.terminal, None if r.terminal else f2)
+            for q_p in prims_names:
                 if buf[q_p].n >= cfg.min_samples:
                     losses[q_p].append(dqn.update(q_p, buf[q_p].sample(rng, cfg.batch)))
             ret += r.reward
@@ -234,10 +300,11 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
                 break
             obs, f = r.obs, f2
         row = dict(episode=ep + 1, success=int(r.info["singulated"]), fell=int(r.info["fell"]), steps=steps,
-                   n_push_obstacle=n_po, epsilon=round(eps, 3),
-                   loss_push_target=float(np.mean(losses["push_target"])) if losses["push_target"] else "",
-                   loss_push_obstacle=float(np.mean(losses["push_obstacle"])) if losses["push_obstacle"] else "")
+                   epsilon=round(eps, 3))
         row["return"] = round(ret, 3)
+        for p in prims_names:
+            row[f"n_{p}"] = counts[p]
+            row[f"loss_{p}"] = float(np.mean(losses[p])) if losses[p] else ""
         curve.add(**row, seconds=round(time.time() - t0, 1))
         window.append(row)
         if (ep + 1) % ctx.log_every == 0 or ep + 1 == episodes:
@@ -247,29 +314,27 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None) -> Path:
                 v = [float(a[k]) for a in w if a[k] != ""]
                 return float(np.mean(v)) if v else float("nan")
 
+            per = ", ".join(f"{p.replace('_', '-')}/ep {mean(f'n_{p}'):.2f}" for p in prims_names)
             log(f"high_level ep {ep + 1}/{episodes}: success {mean('success'):.2f}, fell {mean('fell'):.2f}, steps "
-                f"{mean('steps'):.1f}, return {mean('return'):.2f}, push-obstacle/ep {mean('n_push_obstacle'):.2f}, "
-                f"loss pt {mean('loss_push_target'):.4f} po {mean('loss_push_obstacle'):.4f}, eps {eps:.2f}, "
-                f"{time.time() - t0:.0f} s")
+                f"{mean('steps'):.1f}, return {mean('return'):.2f}, {per}, eps {eps:.2f}, {time.time() - t0:.0f} s")
             window = window[-ctx.log_every:]
         if (ep + 1) % cfg.ckpt_every == 0 or ep + 1 == episodes:
             save_checkpoint(d / "ckpt.pt", ckpt(ep))
-            curve.plot(ys=["success", "return", "steps", "n_push_obstacle", "loss_push_target",
-                           "loss_push_obstacle"], smooth=50)
+            curve.plot(ys=plot_ys, smooth=50)
         if ctx.max_seconds is not None and time.time() - t0 > ctx.max_seconds:
             save_checkpoint(d / "ckpt.pt", ckpt(ep))
             log(f"high_level: time budget of {ctx.max_seconds:.0f} s reached after episode {ep + 1}")
             break
     secs = time.time() - t0
     if curve.rows():
-        curve.plot(ys=["success", "return", "steps", "n_push_obstacle", "loss_push_target", "loss_push_obstacle"], smooth=50)
+        curve.plot(ys=plot_ys, smooth=50)
     rows = curve.rows()[-200:]
     done_eps = int(rows[-1]["episode"]) if rows else 0
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
-               "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau,
+               "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau, "primitives": list(prims_names),
+               "from_bundle": None if from_bundle is None else str(from_bundle),
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
-    save_checkpoint(final, {"q_push_target": dqn.q["push_target"].state_dict(),
-                            "q_push_obstacle": dqn.q["push_obstacle"].state_dict(),
+    save_checkpoint(final, {**{f"q_{p}": dqn.q[p].state_dict() for p in prims_names}, "primitives": list(prims_names),
                             "hidden": list(cfg.hidden), "metrics": metrics})
     log(f"high_level: done in {secs:.0f} s -> {final}")
     return final

@@ -17,6 +17,7 @@ from policies.training.context import (
     HIGH_LEVEL_EPISODES,
     PUSH_OBSTACLE_EPOCHS,
     PUSH_TARGET_EPISODES,
+    SDQN_EPISODES,
     Context,
     log,
 )
@@ -33,7 +34,7 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
 
 
 def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,
-              high_level_settings=None) -> None:
+              high_level_settings=None, from_bundle: Path | None = None) -> None:
     if stage == "data":
         stage_data(ctx, episodes)
     elif stage == "ae":
@@ -49,10 +50,14 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
         from policies.training import push_obstacle
 
         push_obstacle.stage(ctx, epochs=episodes or PUSH_OBSTACLE_EPOCHS)
+    elif stage == "sdqn":
+        from policies.training import sdqn
+
+        sdqn.stage(ctx, episodes or SDQN_EPISODES, from_bundle=from_bundle)
     elif stage == "high_level":
         from policies.training import high_level
 
-        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES, settings=high_level_settings)
+        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES, settings=high_level_settings, from_bundle=from_bundle)
     else:
         raise ValueError(f"unknown stage {stage!r}")
 
@@ -65,11 +70,11 @@ def run_all(ctx: Context, bundle: Path, high_level_settings=None, agent_options:
 
 
 def export(ctx: Context, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
-           agent_options: dict | None = None) -> Path:
+           agent_options: dict | None = None, from_bundle: Path | None = None, name: str | None = None) -> Path:
     from policies.training.export import export_from_work
 
     return export_from_work(ctx, bundle, push_target_only=push_target_only, symmetric=symmetric,
-                            agent_options=agent_options)
+                            agent_options=agent_options, from_bundle=from_bundle, name=name)
 
 
 def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = False) -> dict:

@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common(parser)
     parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip", help="twin mode (default fingertip)")
+    parser.add_argument("--protocol", choices=("tso", "paper-random"), default="tso",
+                        help="the rules (tso: the paper's TSO rows; paper-random: its Random row's harsher ones)")
     parser.add_argument("--workers", type=positive, default=None,
                         help="parallel worker processes (default and most: this machine's cores)")
     parser.add_argument("--out", metavar="DIR", default=None,
@@ -44,7 +46,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     out_dir = claim_out_dir(args.out) if args.out else None
     if args.calibration and args.mode != "arm":
         raise BadInput("fingertip mode has no camera to calibrate; use it with --mode arm", field="--calibration")
-    job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps, args.calibration)
+    job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps, args.calibration,
+                  args.protocol)
     progress = Progress(episodes, enabled=True)
 
     def on_episode(e):
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     entries, desc, wall = evaluate(job, episodes, workers, on_episode)
     policy = desc.split(" (")[0]
-    r = row(entries, env, policy)
+    r = row(entries, env, policy, args.protocol)
     out = sys.stderr if args.json else sys.stdout
     table([r], stream=out)
     print(f"tso-app eval: {episodes} episodes in {wall:.0f} s with {workers} worker(s) "
@@ -64,7 +67,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "mode": args.mode}, indent=2))
         print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
     if args.json:
-        keys = ("env", "policy", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
+        keys = ("env", "policy", "protocol", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
         print(json.dumps({k: r[k] for k in keys}))
     return 0
 

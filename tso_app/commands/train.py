@@ -9,7 +9,9 @@ Stages (paper, Section III and Appendix A), each resumable from its own folder u
 - ``push-target``    DDPG with the asymmetric critic (``--symmetric``: the no-asymmetry ablation,
                      its critic on the latent, in its own folder)
 - ``push-obstacle``  regression of the scripted push-obstacle angle from the latent
-- ``high-level``     SplitDQN over the two trained primitives
+- ``high-level``     SplitDQN over the trained primitives (slide too in a walled cell, e.g. on
+                     Env-1's primitives with ``--env env3 --from-bundle policies/exported/tso-env1``)
+- ``sdqn``           the discrete baseline: SplitDQN over 16 push directions per primitive
 - ``export``         write the policy bundle (``--bundle DIR``; ``--push-target-only`` for the
                      ablation bundles)
 - ``evaluate``       success rate of a bundle on seeds 0..N-1 (the training package's own loop)
@@ -41,7 +43,7 @@ from tso_app.errors import BadInput
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
-STAGES = ("data", "ae", "push-target", "push-obstacle", "high-level", "export", "evaluate", "all")
+STAGES = ("data", "ae", "push-target", "push-obstacle", "high-level", "sdqn", "export", "evaluate", "all")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,8 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scene generator (default: the config's episode.env)")
     parser.add_argument("--symmetric", action="store_true", help="push-target: critic on the latent (ablation)")
     parser.add_argument("--push-target-only", action="store_true", help="export: no high level (ablation bundle)")
+    parser.add_argument("--sdqn", action="store_true", help="export: the SDQN bundle (after the sdqn stage)")
     parser.add_argument("--bundle", default=None, metavar="DIR", help="export: bundle folder "
                         "(default policies/exported/tso-<env>)")
+    parser.add_argument("--from-bundle", default=None, metavar="DIR",
+                        help="high-level / export: train the high level on this bundle's primitives (e.g. the Env-1 "
+                        "bundle in Env-3's walled cell, with slide as a third head)")
+    parser.add_argument("--name", default=None, help="export: the bundle's name (default from the env and kind)")
     parser.add_argument("--policy", default=None, metavar="DIR", help="evaluate: bundle folder")
     parser.add_argument("--baseline", default=None, metavar="NAME", help="evaluate: a baseline agent instead")
     parser.add_argument("--record", action="store_true", help="evaluate: write the result into the bundle's manifest")
@@ -93,12 +100,24 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
                            resume=args.resume, log_every=args.log_every,
                            max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
     stage = args.stage.replace("-", "_")
+    from_bundle = None
+    if args.from_bundle:
+        from_bundle = Path(args.from_bundle)
+        if not (from_bundle / "manifest.json").is_file():
+            raise BadInput("no policy bundle here (manifest.json missing)", file=from_bundle, field="--from-bundle")
+        if stage not in ("high_level", "sdqn", "export"):
+            raise BadInput("is for the high-level and sdqn stages and their export", field="--from-bundle")
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         try:
-            pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric,
-                            agent_options=options)
+            if args.sdqn:
+                from policies.training import sdqn
+
+                sdqn.export(ctx, Path(args.bundle or f"policies/exported/sdqn-{env}"), from_bundle=from_bundle)
+            else:
+                pipeline.export(ctx, bundle, push_target_only=args.push_target_only, symmetric=args.symmetric,
+                                agent_options=options, from_bundle=from_bundle, name=args.name)
         except FileNotFoundError as e:
             raise BadInput(f"export: {e}", field=f"--out {work}") from None
         return 0
@@ -127,5 +146,6 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"), high_level_settings=hl,
                          agent_options=options)
         return 0
-    pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl)
+    pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
+                       from_bundle=from_bundle)
     return 0

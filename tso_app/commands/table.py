@@ -1,0 +1,68 @@
+"""``tso-app table``: every row of Table I the twin can reach, on the same seeds, with the
+paper's figures beside each row and the gap (tso_app.table.ROWS; fingertip mode, success by
+ground truth within [episode] max_steps, as the paper's simulations).
+
+``--json`` ends stdout with ``{"rows": [{"policy", "env", "protocol", "episodes",
+"success_rate", "mean_actions", "std_actions", "outcomes", "paper": {...}, ...}]}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from tso_app.commands import positive, seed
+
+if TYPE_CHECKING:
+    from tso_app.config import AppConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episodes", type=positive, default=200, help="episodes per row (default 200)")
+    parser.add_argument("--seed", type=seed, default=0, help="episode k of every row uses scene seed SEED + k")
+    parser.add_argument("--workers", type=positive, default=None, help="parallel worker processes (default: the cores)")
+    parser.add_argument("--rows", default=None, metavar="P/E,...",
+                        help="only these rows, e.g. TSO/env1,Random/env1 (default: all)")
+    parser.add_argument("--json", action="store_true", help="end stdout with one JSON line: {rows: [...]}")
+
+
+def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app.commands.eval import available_cores
+    from tso_app.console import Progress
+    from tso_app.errors import BadInput
+    from tso_app.evaluate import EvalJob, evaluate, row
+    from tso_app.table import ROWS, print_table, with_paper
+
+    rows = list(ROWS)
+    if args.rows:
+        wanted = [w.strip() for w in args.rows.split(",") if w.strip()]
+        known = {f"{r.policy}/{r.env}" for r in ROWS}
+        unknown = [w for w in wanted if w not in known]
+        if unknown:
+            raise BadInput(f"unknown row {unknown[0]!r}; rows: {', '.join(sorted(known))}", field="--rows")
+        rows = [r for r in ROWS if f"{r.policy}/{r.env}" in wanted]
+    workers = min(args.workers or available_cores(), available_cores(), args.episodes)
+    out = sys.stderr if args.json else sys.stdout
+    root = Path(cfg.resolve_path(Path("policies/exported")))
+    results, missing = [], []
+    for r in rows:
+        bundle = None
+        if r.bundle is not None:
+            bundle = root / r.bundle
+            if not (bundle / "manifest.json").is_file():
+                missing.append(f"{r.policy} {r.env}: no bundle at {bundle}")
+                continue
+        print(f"tso-app table: {r.policy} on {r.env} ({r.protocol} rules), {args.episodes} episodes", file=out)
+        job = EvalJob(cfg, r.env, args.seed, "fingertip", None if bundle is None else str(bundle), r.baseline,
+                      cfg.episode.max_steps, None, r.protocol)
+        progress = Progress(args.episodes, label=f"{r.policy}/{r.env}")
+        entries, desc, wall = evaluate(job, args.episodes, workers, lambda e: progress.update(e["outcome"] == "singulated"))
+        res = row(entries, r.env, r.policy, r.protocol) | {"agent": desc.split(" (")[0], "wall_s": wall}
+        results.append(with_paper(r, res))
+    print_table(results, missing, out)
+    if args.json:
+        print(json.dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes}))
+    return 0
