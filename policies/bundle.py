@@ -379,10 +379,13 @@ def load_agent(folder, spec):
 
     b = load_bundle(folder, spec)
     opts = b.manifest.get("agent_options", {}) or {}
-    known = {"mask_unchanged_push_obstacle"}
-    if not isinstance(opts, dict) or set(opts) - known or not all(isinstance(v, bool) for v in opts.values()):
-        raise BundleError(f"agent_options must be an object of true/false values with keys from {sorted(known)}",
-                          file=b.path / MANIFEST, field="agent_options")
+    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float}
+    bad = [k for k, v in opts.items() if k not in known or not isinstance(v, known[k])] if isinstance(opts, dict) else [0]
+    margin = opts.get("fall_guard_margin", 0.0) if isinstance(opts, dict) else 0.0
+    if bad or not (isinstance(margin, float) and math.isfinite(margin) and 0.0 <= margin <= 0.1):
+        raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false) and "
+                          f"fall_guard_margin (m, 0 to 0.1), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
     prims = {k: PrimitiveNets(v["latent"], v["policy"], v["q"]) for k, v in b.manifest["primitives"].items()}
     return LearnedAgent(spec, b.nets, prims, name=b.name,
-                        mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)))
+                        mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)),
+                        fall_guard=float(margin))

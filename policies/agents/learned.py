@@ -24,6 +24,11 @@ cannot change the scene. Off unless the bundle asks for it.
 A primitive's geometry can still refuse an action (push-target with no free start for the
 finger): for a primitive with a "theta", the agent then turns theta in steps of 360/32 deg,
 alternating sides, to the nearest direction that has one, and says so in the Decision's note.
+
+Option ``fall_guard`` (m; a bundle's agent option ``fall_guard_margin``, 0 = off): a
+push-target whose target would end closer than this to a table edge (or beyond it) is
+shortened, or, if no length keeps the target on the table, refused like one with no free
+start (theta turns). Most of the learned agent's failures were targets pushed off the table.
 """
 
 from __future__ import annotations
@@ -52,29 +57,79 @@ class PrimitiveNets(NamedTuple):
     q: str | None  # None without a high level
 
 
-def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16):
+def predicted_target_centre(obs, push: Push, spec) -> np.ndarray:
+    """Where a push-target leaves the target's centre (xy): the finger ends at p2 touching the
+    target's back face, so the centre is the fingertip radius plus the target's extent behind
+    its centre further along the push."""
+    seg = push.segments[0]
+    p1, p2 = seg[0, :2], seg[-1, :2]
+    u = (p2 - p1) / max(float(np.linalg.norm(p2 - p1)), 1e-9)
+    c = np.asarray(obs.target_xy, float)
+    back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
+    return p2 + (spec.fingertip_radius + back) * u
+
+
+def guard_push_target(obs, push: Push, spec, margin: float) -> Push | None:
+    """The fall guard: a push-target whose predicted target centre stays ``margin`` inside the
+    table edges, shortened if it must be (down to the shortest push); None if no length of
+    this push keeps the target on the table."""
+    from policies.primitives import push_target
+
+    hx, hy = 0.5 * obs.grid.size_x - margin, 0.5 * obs.grid.size_y - margin
+    centre = predicted_target_centre(obs, push, spec)
+    if abs(centre[0]) <= hx and abs(centre[1]) <= hy:
+        return push
+    theta, d = push.action
+    u = np.array([math.cos(theta), math.sin(theta)])
+    extra = centre - (np.asarray(obs.target_xy, float) + d * u)  # the part that does not depend on d
+    d_max = d
+    for axis, half in ((0, hx), (1, hy)):
+        if abs(u[axis]) > 1e-9:
+            start = obs.target_xy[axis] + extra[axis]
+            room = (half - np.sign(u[axis]) * start) / abs(u[axis])
+            d_max = min(d_max, room)
+    dmin = spec.push_target_distance[0]
+    if d_max < dmin:
+        return None
+    shorter = push_target(obs, theta, float(d_max), spec)
+    return shorter if isinstance(shorter, Push) else None
+
+
+def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16, fall_guard: float = 0.0):
     """(push, action_used, turns): the push of ``action``, or, when its geometry refuses it
     and the primitive has a theta, of the nearest theta +- k * THETA_STEP that works;
-    (Invalid, action, -1) when none does."""
+    (Invalid, action, -1) when none does. ``fall_guard`` (m, 0 = off): a push-target must also
+    leave the target at least this far inside the table (guard_push_target), else it counts as
+    refused and theta turns."""
     prim = REGISTRY[name]
-    first = prim.push(obs, tuple(action), spec)
     names = prim.action_space(spec).names
-    if isinstance(first, Push) or "theta" not in names:
-        return first, tuple(action), 0 if isinstance(first, Push) else -1
+
+    def usable(a):
+        p = prim.push(obs, tuple(a), spec)
+        if isinstance(p, Push) and fall_guard > 0 and name == "push_target":
+            guarded = guard_push_target(obs, p, spec, fall_guard)
+            return guarded if guarded is not None else None, p
+        return (p if isinstance(p, Push) else None), p
+
+    ok, first = usable(action)
+    if ok is not None:
+        return ok, tuple(float(v) for v in ok.action) if len(action) else tuple(action), 0
+    if "theta" not in names:
+        return first, tuple(action), -1
     i = names.index("theta")
     for k in range(1, max_turns + 1):
         for sgn in (1, -1):
             a = list(action)
             a[i] = math.remainder(action[i] + sgn * k * THETA_STEP, 2 * math.pi)
-            p = prim.push(obs, tuple(a), spec)
-            if isinstance(p, Push):
-                return p, tuple(a), k
+            ok, _ = usable(a)
+            if ok is not None:
+                return ok, tuple(float(v) for v in ok.action), k
     return first, tuple(action), -1
 
 
-def resolve_push_target(obs, theta: float, d: float, spec, max_turns: int = 16):
+def resolve_push_target(obs, theta: float, d: float, spec, max_turns: int = 16, fall_guard: float = 0.0):
     """(push, theta_used, turns) of a push-target along theta (see resolve_with_turns)."""
-    push, action, turns = resolve_with_turns(obs, "push_target", (theta, d), spec, max_turns)
+    push, action, turns = resolve_with_turns(obs, "push_target", (theta, d), spec, max_turns, fall_guard)
     return push, action[0], turns
 
 
@@ -89,7 +144,7 @@ class LearnedAgent:
     primitive's networks as ``primitives`` names them)."""
 
     def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
-                 seed: int = 0, mask_unchanged_push_obstacle: bool = False):
+                 seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0):
         unknown = [p for p in primitives if p not in REGISTRY]
         if unknown or not primitives:
             raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
@@ -100,6 +155,7 @@ class LearnedAgent:
         self.spaces = {p: REGISTRY[p].action_space(spec) for p in primitives}
         self.high_level = all(n.q is not None for n in primitives.values())
         self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
+        self.fall_guard = float(fall_guard)
         self._last: tuple[str, np.ndarray] | None = None
 
     def reseed(self, seed: int) -> None:  # deterministic; a new episode forgets the last push
@@ -161,11 +217,13 @@ class LearnedAgent:
                 scores[p] = float(n[self.primitives[p].q](z[p], units[p])[0])
             chosen = max(scores, key=scores.get)
         action = actions[chosen]
-        push, used, turns = resolve_with_turns(obs, chosen, action, spec)
+        push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard)
         note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked
         if turns > 0:
             i = self.spaces[chosen].names.index("theta")
-            note += f"; theta turned {math.degrees(used[i] - action[i]):+.0f} deg to a free start"
+            note += f"; theta turned {math.degrees(used[i] - action[i]):+.0f} deg to a usable push"
+        if chosen == "push_target" and isinstance(push, Push) and used[1] < action[1] - 1e-9:
+            note += f"; shortened to {used[1] * 100:.1f} cm to keep the target on the table"
         elif turns < 0 and not isinstance(push, Push):
             note += "; no valid action in any direction"
         return Decision(chosen, used, push, scores, valid, note)
