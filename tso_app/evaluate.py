@@ -2,6 +2,8 @@
 
 Episode k of seed S is always scene seed S + k (and the agent is reseeded with it), so rows of
 different policies compare like for like and a split over workers gives the same episodes.
+Backends: "local" (this process, or a pool of spawned processes) and "ray"
+(``tso_app.ray_backend``: a Ray cluster or a local Ray), which give the same episodes.
 """
 
 from __future__ import annotations
@@ -63,10 +65,27 @@ def _work(k: int) -> dict:
     return run_episode(_WORKER["session"], _WORKER["agent"], _WORKER["job"], k)
 
 
-def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> tuple[list[dict], str, float]:
-    """(per-episode entries sorted by episode, agent description, wall seconds)."""
+BACKENDS = ("local", "ray")
+
+
+def evaluate(job: EvalJob, episodes: int, workers: int | None = 1, on_episode=None,
+             backend: str = "local", warn=None) -> tuple[list[dict], str, float]:
+    """(per-episode entries sorted by episode, agent description, wall seconds).
+
+    ``workers``: local processes (1: this process), or Ray actors (None: the cluster's CPUs)."""
     t0 = time.perf_counter()
     entries: list[dict] = []
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    if backend == "ray":
+        from tso_app.ray_backend import require_ray, run_episodes
+
+        require_ray()
+        desc = _agent_description(job)  # bad input fails here, before Ray starts
+        cb = (lambda _j, e: on_episode(e)) if on_episode else None
+        entries = run_episodes([_portable(job)], [range(episodes)], workers=workers, on_episode=cb, warn=warn)[0]
+        return entries, desc, time.perf_counter() - t0
+    workers = workers or 1
     if workers <= 1:
         session, agent, desc = _setup(job)
         for k in range(episodes):
@@ -85,6 +104,15 @@ def evaluate(job: EvalJob, episodes: int, workers: int = 1, on_episode=None) -> 
                     on_episode(e)
     entries.sort(key=lambda e: e["episode"])
     return entries, desc, time.perf_counter() - t0
+
+
+def _portable(job: EvalJob) -> EvalJob:
+    """The job with its files as absolute paths: a Ray worker need not share our folder."""
+    import dataclasses
+    from pathlib import Path
+
+    return dataclasses.replace(job, policy=str(Path(job.policy).resolve()) if job.policy else None,
+                               calibration=str(Path(job.calibration).resolve()) if job.calibration else None)
 
 
 def _agent_description(job: EvalJob) -> str:

@@ -37,6 +37,9 @@ class Context:
     resume: bool = False
     log_every: int = 50
     max_seconds: float | None = None  # RL stages stop after the episode that passes this
+    # How the data stage runs its shards elsewhere (policies.training.data.ShardMap; None:
+    # here, one after another). The RL stages learn online, so they always run here.
+    map_shards: object | None = None
 
     @property
     def env(self) -> str:

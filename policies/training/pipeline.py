@@ -29,7 +29,7 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
     n = episodes or DATA_EPISODES
     log(f"data: {n} random push-target episodes (<= {DATA_STEPS_PER_EPISODE} steps) into {ctx.dir('data')}")
     return collect(ctx.make_env(), ctx.dir("data"), n, seed_base=ctx.scene_seed_base("data"),
-                   steps_per_episode=DATA_STEPS_PER_EPISODE, rng_seed=ctx.seed, log=log)
+                   steps_per_episode=DATA_STEPS_PER_EPISODE, rng_seed=ctx.seed, log=log, map_shards=ctx.map_shards)
 
 
 def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,

@@ -24,8 +24,12 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_common(parser)
     parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip", help="twin mode (default fingertip)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: processes on this machine (default); ray: a Ray cluster at RAY_ADDRESS, "
+                        "else a local Ray (pip install 'tso-app[ray]')")
     parser.add_argument("--workers", type=positive, default=None,
-                        help="parallel worker processes (default and most: this machine's cores)")
+                        help="parallel workers (local: processes, default and most this machine's cores; "
+                        "ray: actors, default the cluster's CPUs)")
     parser.add_argument("--out", metavar="DIR", default=None,
                         help="also write episodes.jsonl (one line per episode) and row.json into DIR (must be new or empty)")
 
@@ -37,10 +41,16 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     env = args.env or cfg.episode.env
     episodes = args.episodes or 100
-    cores = available_cores()
-    if args.workers and args.workers > cores:
-        print(f"tso-app eval: --workers {args.workers} capped at this machine's {cores} cores", file=sys.stderr)
-    workers = min(args.workers or cores, cores, episodes)
+    if args.backend == "ray":
+        from tso_app.ray_backend import require_ray
+
+        require_ray()  # one line, exit 2, before anything is written
+        workers = min(args.workers, episodes) if args.workers else None
+    else:
+        cores = available_cores()
+        if args.workers and args.workers > cores:
+            print(f"tso-app eval: --workers {args.workers} capped at this machine's {cores} cores", file=sys.stderr)
+        workers = min(args.workers or cores, cores, episodes)
     out_dir = claim_out_dir(args.out) if args.out else None
     if args.calibration and args.mode != "arm":
         raise BadInput("fingertip mode has no camera to calibrate; use it with --mode arm", field="--calibration")
@@ -53,15 +63,20 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             with open(out_dir / "episodes.jsonl", "a") as f:
                 f.write(dumps(_episode_line(e)) + "\n")
 
-    entries, desc, wall = evaluate(job, episodes, workers, on_episode)
+    def warn(text):
+        print(f"tso-app eval: {text}", file=sys.stderr)
+
+    entries, desc, wall = evaluate(job, episodes, workers, on_episode, backend=args.backend, warn=warn)
     policy = desc.split(" (")[0]
     r = row(entries, env, policy)
     out = sys.stderr if args.json else sys.stdout
     table([r], stream=out)
-    print(f"tso-app eval: {episodes} episodes in {wall:.0f} s with {workers} worker(s) "
+    on = f"with {workers} worker(s)" if args.backend == "local" else f"on Ray ({workers or 'one per CPU'} actors)"
+    print(f"tso-app eval: {episodes} episodes in {wall:.0f} s {on} "
           f"({wall / episodes:.2f} s per episode, {args.mode} mode)", file=out)
     if out_dir is not None:
-        (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "mode": args.mode}, indent=2))
+        (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "backend": args.backend,
+                                                          "mode": args.mode}, indent=2))
         print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
     if args.json:
         keys = ("env", "policy", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")

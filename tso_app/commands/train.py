@@ -27,6 +27,11 @@ The shipped policies/exported/tso-env1 came from (stage by stage, the work folde
 epochs; push-obstacle: training epochs). A line is printed every --log-every episodes; learning
 curves go to CSV and PNG in the stage's folder. The learning code lives in policies.training;
 this command only builds the FeatureSpec and the twin from the config.
+
+``--backend ray`` runs the data stage's shards as Ray tasks (tso_app.ray_backend), each on a
+twin of its own; every shard is seeded by itself, so the files are the same bytes as a local
+collection's. The RL stages (DDPG, SplitDQN) learn online, one episode after another, and run
+here whatever the backend.
 """
 
 from __future__ import annotations
@@ -69,6 +74,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
                         help="export / all: the agent masks a push-obstacle right after one that changed nothing")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="the data stage's shards (also when ae or all collect first): local, one after "
+                        "another (default), or on Ray (RAY_ADDRESS, else a local Ray; the same files)")
+    parser.add_argument("--workers", type=positive, default=None,
+                        help="with --backend ray: shards in flight (default: the cluster's CPUs)")
 
 
 def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
@@ -78,6 +88,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     from tso_app.cell import episode_settings, feature_spec, make_twin
 
     torch.set_num_threads(args.threads)
+    map_shards = _shard_map(args)
     env = args.env or cfg.episode.env
     work = Path(args.out)
     if work.exists() and not work.is_dir():
@@ -91,7 +102,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     twin = make_twin(cfg, "fingertip", env)
     ctx = pipeline.Context(spec=spec, twin=twin, episode=episode_settings(cfg, env), work=work, seed=args.seed,
                            resume=args.resume, log_every=args.log_every,
-                           max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
+                           max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
+                           map_shards=map_shards)
     stage = args.stage.replace("-", "_")
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if stage == "export":
@@ -129,3 +141,18 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         return 0
     pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl)
     return 0
+
+
+def _shard_map(args: argparse.Namespace):
+    """The data stage's ShardMap for --backend (None: local), checked before any work."""
+    if args.backend == "local":
+        if args.workers is not None:
+            raise BadInput("needs --backend ray (the local data stage runs one shard after another)",
+                           field="--workers")
+        return None
+    import functools
+
+    from tso_app.ray_backend import map_tasks, require_ray, warn_stderr
+
+    require_ray()
+    return functools.partial(map_tasks, workers=args.workers, warn=warn_stderr)
