@@ -114,3 +114,21 @@ def test_local_data_stage_refuses_workers(tmp_path, capsys):
     rc = main(["train", "data", "--workers", "2", "--episodes", "1", "--out", str(tmp_path / "w")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--workers" in err[0] and "--backend ray" in err[0]
+
+
+
+def test_the_gymnasium_registry_works_in_a_ray_worker(local_ray):
+    gymnasium = pytest.importorskip("gymnasium")
+    import numpy as np
+
+    import tso_app  # noqa: F401
+
+    def reset_in_a_worker(seed: int):  # local, so pickled by value: the worker imports only what it names
+        import gymnasium
+
+        obs, info = gymnasium.make("tso_app.gym:tso/Env1-v0").reset(seed=seed)
+        return info["scene_seed"], obs["full_state"], obs["V_push_target"]
+
+    scene, fs, V = local_ray.get(local_ray.remote(reset_in_a_worker).remote(4))
+    here, _ = gymnasium.make("tso/Env1-v0").reset(seed=4)
+    assert scene == 4 and np.array_equal(fs, here["full_state"]) and np.array_equal(V, here["V_push_target"])
