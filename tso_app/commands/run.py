@@ -42,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="observe, decide and plan; never move")
     parser.add_argument("--confirm", action="store_true", help="before each motion: Enter goes, s skips, q stops")
     parser.add_argument("--viewer", action="store_true", help="show the twin in MuJoCo's viewer (needs a display)")
+    from tso_app import liveview
+
+    liveview.add_arguments(parser)
     parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
                         help="twin mode (default: arm for run; fingertip is the paper's floating finger)")
     parser.add_argument("--fault", choices=sorted(FAULT_DRILLS), default=None,
@@ -73,6 +76,7 @@ FAULT_DRILLS = {
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app import liveview
     from tso_app.agent_setup import make_agent
     from tso_app.app import App, RunOptions
     from tso_app.record import RunRecord, claim_out_dir, new_run_dir
@@ -97,6 +101,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput(f"{args.fault} happens during or after a motion, and --dry-run never moves", field="--fault")
     if args.viewer and not fake:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
+    liveview.check_arguments(args)  # rerun-sdk, a display, a new .rrd: before anything is built
+    view = None
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
@@ -107,6 +113,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
         record.write_text("config.toml", cfg.to_toml())
         record.write_json("calibration.json", session.calibration_record())
+        view = liveview.open_view(args, cfg, name=path.name)
         record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
                                        "episodes": episodes, "seed": args.seed, "mode": session.mode,
                                        "drivers": session.description, "dry_run": args.dry_run,
@@ -124,10 +131,16 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
         if args.viewer:
             _attach_viewer(app, session)
+        if view is not None:
+            view.attach(app, session)  # after the MuJoCo viewer's hook, which it keeps
         with stop_signals():
             result = app.run()
     finally:
-        session.close()
+        try:
+            session.close()
+        finally:
+            if view is not None:
+                view.close()
     s = result.summary()
     from tso_app.console import table
 
