@@ -42,6 +42,17 @@ def test_eval_on_ray_gives_the_local_pools_episodes(local_ray, tmp_path, capsys)
     assert local_ray.is_initialized()  # a Ray the caller started is left running
 
 
+@pytest.mark.slow
+def test_eval_in_this_process_has_the_workers_episodes(tmp_path, capsys):
+    """--workers 1 (this process) and --workers 2 (spawned workers) agree for the learned
+    policy too: both run torch on one thread (with two, seed 101's final distance moved)."""
+    args = ["eval", "--env", "env1", "--episodes", "3", "--seed", "100", "--json"]
+    assert main(args + ["--workers", "1", "--out", str(tmp_path / "one")]) == 0
+    assert main(args + ["--workers", "2", "--out", str(tmp_path / "two")]) == 0
+    capsys.readouterr()
+    assert _episodes(tmp_path / "one" / "episodes.jsonl") == _episodes(tmp_path / "two" / "episodes.jsonl")
+
+
 def test_run_episodes_serves_several_jobs_in_one_pool(local_ray, cfg):
     """The reusable entry (a results table will call it): two jobs, entries back per job."""
     from tso_app.evaluate import EvalJob, run_episode

@@ -87,13 +87,22 @@ def evaluate(job: EvalJob, episodes: int, workers: int | None = 1, on_episode=No
         return entries, desc, time.perf_counter() - t0
     workers = workers or 1
     if workers <= 1:
-        session, agent, desc = _setup(job)
-        for k in range(episodes):
-            e = run_episode(session, agent, job, k)
-            entries.append(e)
-            if on_episode:
-                on_episode(e)
-        session.close()
+        import torch
+
+        # One torch thread, as in every worker: a learned agent's float sums depend on the
+        # thread count, and a contact can turn on the last bit; the same for every split.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            session, agent, desc = _setup(job)
+            for k in range(episodes):
+                e = run_episode(session, agent, job, k)
+                entries.append(e)
+                if on_episode:
+                    on_episode(e)
+            session.close()
+        finally:
+            torch.set_num_threads(threads)
     else:
         desc = _agent_description(job)  # bad input fails here, before any worker starts
         ctx = mp.get_context("spawn")

@@ -43,8 +43,9 @@ def dequantize_V(q: np.ndarray) -> np.ndarray:
 def atomic_savez(path: Path, **arrays) -> None:
     """Like ``np.savez_compressed``, atomically, and the same bytes for the same arrays: the
     zip entries carry a fixed date (numpy's own stamp the time of writing), so a shard's
-    sha256 is a function of its content, wherever and whenever it was collected."""
-    tmp = Path(str(path) + ".tmp.npz")
+    sha256 is a function of its content, wherever and whenever it was collected. The
+    temporary name does not match ``shard_*.npz``, so a crash mid-write is never loaded."""
+    tmp = Path(str(path) + ".tmp")
     with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
         for name, a in arrays.items():
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)

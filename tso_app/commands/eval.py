@@ -71,7 +71,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     r = row(entries, env, policy)
     out = sys.stderr if args.json else sys.stdout
     table([r], stream=out)
-    on = f"with {workers} worker(s)" if args.backend == "local" else f"on Ray ({workers or 'one per CPU'} actors)"
+    on = f"with {workers} worker(s)" if args.backend == "local" else (f"on Ray ({workers} actors)" if workers else "on Ray (an actor per CPU)")
     print(f"tso-app eval: {episodes} episodes in {wall:.0f} s {on} "
           f"({wall / episodes:.2f} s per episode, {args.mode} mode)", file=out)
     if out_dir is not None:
