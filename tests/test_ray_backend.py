@@ -16,7 +16,7 @@ from tso_app.cli import main
 def local_ray():
     """One local Ray for the module (the backend uses it and leaves it running), shut down after."""
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="WARNING")  # never a Ray found here
     yield ray
     ray.shutdown()
 

@@ -60,10 +60,11 @@ def ray_session(workers: int | None = None, *, field: str = "--backend ray") -> 
         kw: dict[str, Any] = {"include_dashboard": False, "logging_level": "WARNING",
                               "runtime_env": {"env_vars": env} if env else None}
         address = os.environ.get("RAY_ADDRESS") or None
-        if address is None:
+        if address is None:  # "local": a new Ray, never another one found on this machine
             kw["num_cpus"] = workers or os.cpu_count() or 1
+        kw["address"] = address or "local"
         try:
-            ray.init(address=address, **kw)
+            ray.init(**kw)
         except ConnectionError as e:
             raise BadInput(f"cannot reach the Ray cluster: {' '.join(str(e).split())}",
                            field=f"RAY_ADDRESS={address}") from None
