@@ -102,7 +102,6 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if args.viewer and not fake:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
     liveview.check_arguments(args)  # rerun-sdk, a display, a new .rrd: before anything is built
-    view = None
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
@@ -113,7 +112,6 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         record = RunRecord(path, cfg.run.save_images, cfg.run.save_animation)
         record.write_text("config.toml", cfg.to_toml())
         record.write_json("calibration.json", session.calibration_record())
-        view = liveview.open_view(args, cfg, name=path.name)
         record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
                                        "episodes": episodes, "seed": args.seed, "mode": session.mode,
                                        "drivers": session.description, "dry_run": args.dry_run,
@@ -131,16 +129,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
         if args.viewer:
             _attach_viewer(app, session)
-        if view is not None:
-            view.attach(app, session)  # after the MuJoCo viewer's hook, which it keeps
-        with stop_signals():
+        # After the MuJoCo viewer's and the progress bar's hooks, which it keeps.
+        with liveview.attached(args, cfg, app, session, name=path.name), stop_signals():
             result = app.run()
     finally:
-        try:
-            session.close()
-        finally:
-            if view is not None:
-                view.close()
+        session.close()
     s = result.summary()
     from tso_app.console import table
 

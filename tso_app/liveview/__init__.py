@@ -5,11 +5,11 @@ A command takes it like this (``run`` today; ``replay`` and ``check`` the same w
 
     liveview.add_arguments(parser)        # --rerun, --rerun-save FILE.rrd
     liveview.check_arguments(args)        # bad input (exit 2) before anything is built
-    ...                                   # the session, the agent, the record folder
-    view = liveview.open_view(args, cfg)  # None when neither flag; claims the .rrd
-    if view: view.attach(app, session)    # the App's hooks; then app.run()
-    ...
-    finally: view.close()
+    ...                                   # the session, the agent, the record, the App
+    with liveview.attached(args, cfg, app, session):
+        app.run()                         # nothing happens when neither flag is given
+
+(``open_view`` and ``LiveView.attach`` / ``close`` are the same in pieces.)
 
 ``--rerun`` spawns a Rerun viewer (it needs a display); ``--rerun-save FILE.rrd`` streams the
 same to a file, with no display needed, and never overwrites one; both together do both.
@@ -19,7 +19,9 @@ Missing rerun-sdk is one line, exit 2. What is shown: ``tso_app.liveview.view``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 from tso_app.errors import BadInput
@@ -80,6 +82,21 @@ def open_view(args: argparse.Namespace, cfg, *, name: str = "run"):
         sinks.append(rr.FileSink(path))
     rec.set_sinks(*sinks, default_blueprint=blueprint())
     return LiveView(rec, cfg)
+
+
+@contextlib.contextmanager
+def attached(args: argparse.Namespace, cfg, app, session, *, name: str = "run") -> Iterator[object]:
+    """The live view the flags ask for, hooked to ``app`` for the block and closed after it
+    (whatever ends the block); yields the LiveView, or None when the flags ask for none."""
+    view = open_view(args, cfg, name=name)
+    if view is None:
+        yield None
+        return
+    view.attach(app, session)
+    try:
+        yield view
+    finally:
+        view.close()
 
 
 def _viewer() -> str | None:
