@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dry-run", action="store_true", help="observe, decide and plan; never move")
     parser.add_argument("--confirm", action="store_true", help="before each motion: Enter goes, s skips, q stops")
     parser.add_argument("--viewer", action="store_true", help="show the twin in MuJoCo's viewer (needs a display)")
+    from tso_app import liveview
+
+    liveview.add_arguments(parser)
     parser.add_argument("--mode", choices=("arm", "fingertip"), default=None,
                         help="twin mode (default: arm for run; fingertip is the paper's floating finger)")
     parser.add_argument("--fault", choices=sorted(FAULT_DRILLS), default=None,
@@ -79,6 +82,7 @@ FAULT_DRILLS = {
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app import liveview
     from tso_app.agent_setup import make_agent
     from tso_app.app import App, RunOptions
     from tso_app.record import RunRecord, claim_out_dir, new_run_dir
@@ -122,6 +126,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput("the real arm's first motion waits for a person's confirmation, and stdin is not a "
                            "terminal (use --dry-run to observe and plan without moving)", field="--robot")
         confirm_first = _confirm_first_motion
+    liveview.check_arguments(args)  # rerun-sdk, a display, a new .rrd: before anything is built
     session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
@@ -152,7 +157,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
         if args.viewer:
             _attach_viewer(app, session)
-        with stop_signals():
+        # After the MuJoCo viewer's and the progress bar's hooks, which it keeps.
+        with liveview.attached(args, cfg, app, session, name=path.name), stop_signals():
             result = app.run()
     finally:
         session.close()

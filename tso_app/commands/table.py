@@ -23,7 +23,11 @@ if TYPE_CHECKING:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=positive, default=200, help="episodes per row (default 200)")
     parser.add_argument("--seed", type=seed, default=0, help="episode k of every row uses scene seed SEED + k")
-    parser.add_argument("--workers", type=positive, default=None, help="parallel worker processes (default: the cores)")
+    parser.add_argument("--workers", type=positive, default=None,
+                        help="parallel workers (local: at most the cores, the default; ray: actors)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local",
+                        help="local: processes on this machine (default); ray: a Ray cluster at RAY_ADDRESS, else a "
+                        "local Ray")
     parser.add_argument("--rows", default=None, metavar="P/E,...",
                         help="only these rows, e.g. TSO/env1,Random/env1 (default: all)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line: {rows: [...]}")
@@ -44,7 +48,13 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         if unknown:
             raise BadInput(f"unknown row {unknown[0]!r}; rows: {', '.join(sorted(known))}", field="--rows")
         rows = [r for r in ROWS if f"{r.policy}/{r.env}" in wanted]
-    workers = min(args.workers or available_cores(), available_cores(), args.episodes)
+    if args.backend == "ray":
+        from tso_app.ray_backend import require_ray
+
+        require_ray()
+        workers = min(args.workers, args.episodes) if args.workers else None
+    else:
+        workers = min(args.workers or available_cores(), available_cores(), args.episodes)
     out = sys.stderr if args.json else sys.stdout
     root = Path(cfg.resolve_path(Path("policies/exported")))
     results, missing = [], []
@@ -59,7 +69,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         job = EvalJob(cfg, r.env, args.seed, "fingertip", None if bundle is None else str(bundle), r.baseline,
                       cfg.episode.max_steps, None, r.protocol)
         progress = Progress(args.episodes, label=f"{r.policy}/{r.env}")
-        entries, desc, wall = evaluate(job, args.episodes, workers, lambda e: progress.update(e["outcome"] == "singulated"))
+        entries, desc, wall = evaluate(job, args.episodes, workers, lambda e: progress.update(e["outcome"] == "singulated"),
+                                       backend=args.backend)
         res = row(entries, r.env, r.policy, r.protocol) | {"agent": desc.split(" (")[0], "wall_s": wall}
         results.append(with_paper(r, res))
     print_table(results, missing, out)
