@@ -208,3 +208,37 @@ def test_a_failing_view_stops_itself_not_the_run(cfg, capsys):
     view.close()  # a viewer that never came: one line, and the sinks are closed all the same
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "could not deliver" in err[0] and BrokenDisk.disconnected
+
+
+def test_check_rerun_save_shows_each_step_and_the_dry_run_push(tmp_path, capsys):
+    """`check --fake --rerun-save`: a state per checklist step in order, and the dry-run
+    push's observation, decision and plan, as a run shows them."""
+    pytest.importorskip("rerun")
+    rrd = tmp_path / "check.rrd"
+    rc = main(["check", "--fake", "--yes", "--baseline", "heuristic", "--out", str(tmp_path / "c"),
+               "--rerun-save", str(rrd), "--json"])
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and res["passed"] == res["steps"]
+    rows = _rows(rrd)
+    for p in ("/app/state", "/observation/heightmap", "/world/push", "/plan", "/world/camera/image/rgb"):
+        assert p in rows, p
+    states = [r["TextLog:text"][0] for _, r in sorted(rows["/app/state"], key=lambda r: r[0] or 0)]
+    assert states == ["CHECK -> ok", "CONNECT -> ok", "CHECK -> ok", "CHECK -> ok", "HOME -> ok",  # camera .. home
+                      "OBSERVE -> ok", "DECIDE -> ok", "PLAN -> ok", "EXECUTE -> ok"]  # dry-run push, air push
+
+
+def test_replay_rerun_save_shows_every_frame(tmp_path, capsys):
+    """`replay --rerun-save`: each recorded frame's look reaches the view."""
+    pytest.importorskip("rerun")
+    rec = tmp_path / "cam.db3"
+    assert main(["run", "--fake", "--baseline", "heuristic", "--episodes", "1", "--seed", "3",
+                 "--set", "episode.max_steps=2", "--record-camera", str(rec), "--out", str(tmp_path / "r")]) == 0
+    capsys.readouterr()
+    rrd = tmp_path / "replay.rrd"
+    rc = main(["replay", str(rec), "--baseline", "heuristic", "--out", str(tmp_path / "p"), "--rerun-save", str(rrd),
+               "--json"])
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0 and res["frames"] >= 2
+    rows = _rows(rrd)
+    assert len(rows["/world/camera/image/rgb"]) == res["frames_read"]
+    assert "/observation/heightmap" in rows and "/app/state" in rows

@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="answer the prompts (the twin: all; the real arm: only the steps that do not move it)")
     parser.add_argument("--out", metavar="DIR", default=None, help="report folder (default: a new one under [run] data_dir)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line of the results")
+    from tso_app import liveview
+
+    liveview.add_arguments(parser)
 
 
 class Step(NamedTuple):
@@ -236,6 +239,9 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if not sys.stdin.isatty() and not (yes_static and (yes_moving or not any(s.moves for s in steps))):
         raise BadInput("the checklist asks a person at every step, and stdin is not a terminal (on the twin, --yes "
                        "answers for you)", field="check")
+    from tso_app import liveview
+
+    liveview.check_arguments(args)
     out = claim_out_dir(Path(args.out)) if args.out else new_run_dir(cfg.run.path, "check")
     # The moving steps ask before they move, so the session's first motion (the move home) is
     # slow but needs no second confirmation.
@@ -247,13 +253,16 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
         session.begin_episode(cfg.episode.env, 0, 0, 1)  # the twin: a scene; the real cell: a person sets one
         checklist = Checklist(session, cfg, agent, out, input, yes_static, yes_moving)
-        for i, step in enumerate(steps, 1):
-            entry = _do(checklist, i, len(steps), step)
-            results.append(entry)
-            _write_report(out, results, session, desc)
-            if not entry["passed"]:
-                code = EXIT_ATTENTION
-                break
+        shown = _ShownChecklist(checklist)
+        with liveview.attached(args, cfg, shown, session, name=out.name):
+            for i, step in enumerate(steps, 1):
+                entry = _do(checklist, i, len(steps), step)
+                results.append(entry)
+                shown.after(step.name, entry["passed"])
+                _write_report(out, results, session, desc)
+                if not entry["passed"]:
+                    code = EXIT_ATTENTION
+                    break
     finally:
         try:
             if session.robot is not None:
@@ -268,6 +277,30 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if args.json:
         print(json.dumps({"passed": passed, "steps": len(steps), "results": results, "report": str(out)}))
     return code
+
+
+class _ShownChecklist:
+    """What the live view (tso_app.liveview) reads of an App, fed by the checklist's steps: the
+    observation, the decision and the plan of the dry-run push, and a state per step."""
+
+    def __init__(self, checklist: Checklist):
+        from types import SimpleNamespace
+
+        self.c = checklist
+        self.on_state = self.on_episode_end = None
+        self.episode = SimpleNamespace(index=0, steps=0, observed=None, decision=None, plan=None)
+
+    def after(self, name: str, passed: bool) -> None:
+        from tso_app.states import Event, State
+
+        if self.on_state is None:
+            return
+        ep, c = self.episode, self.c
+        ep.observed, ep.decision, ep.plan = c.observed, c.decision, c.plan
+        states = {"dry_run_push": (State.OBSERVE, State.DECIDE, State.PLAN), "home": (State.HOME,),
+                  "air_push": (State.EXECUTE,), "real_push": (State.EXECUTE,), "robot": (State.CONNECT,)}
+        for state in states.get(name, (State.CHECK,)):
+            self.on_state(state, Event.OK if passed else Event.FAULT)
 
 
 def _do(c: Checklist, i: int, n: int, step: Step) -> dict:

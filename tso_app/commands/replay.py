@@ -29,6 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", metavar="FILE", default=None, help="calibration file (default: [calibration] file)")
     parser.add_argument("--out", metavar="DIR", default=None, help="record folder (default: a new folder under [run] data_dir)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line: frames, target_visible, ...")
+    from tso_app import liveview
+
+    liveview.add_arguments(parser)
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
@@ -37,9 +40,12 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.record import RunRecord, claim_out_dir, new_run_dir
     from tso_app.replay import replay_session
 
+    from tso_app import liveview
+
     recording = Path(args.recording)
     if not recording.is_file():
         raise BadInput("no such recording", file=recording)
+    liveview.check_arguments(args)
     session = replay_session(cfg, str(recording), args.every, args.calibration)
     try:
         agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
@@ -54,7 +60,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         opts = RunOptions(episodes=1_000_000, max_steps=1, dry_run=True, success="visual", attention_outcomes=(),
                           env=cfg.episode.env, verbose=False)
         app = App(session, agent, opts, record, out=out)
-        result = app.run()
+        with liveview.attached(args, cfg, app, session, name=path.name):
+            result = app.run()
     finally:
         session.close()
     frames = [e for e in result.episodes if e["outcome"] != "stopped"]  # the last one met the recording's end
