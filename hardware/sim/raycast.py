@@ -38,8 +38,9 @@ class RayGrid:
         return np.meshgrid(xs, ys)
 
 
-def raycast_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
-    """(H float32 rows x cols table-relative heights, geom id per cell, -1 = nothing hit)."""
+def grid_rays(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rays of raycast_heightmap: (source in the base frame, unit directions N x 3 in the
+    base frame, the same in the table frame), one per cell, row-major."""
     X, Y = grid.xy()
     n = X.size
     T = world.T_base_table
@@ -49,6 +50,13 @@ def raycast_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
     vec_t /= np.linalg.norm(vec_t, axis=1, keepdims=True)
     src = T[:3, :3] @ src_t + T[:3, 3]
     vec = vec_t @ T[:3, :3].T
+    return src, vec, vec_t
+
+
+def cast_rays(world, src: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(geom id, distance) of the first object each ray hits (-1: none). Each ray's answer
+    depends on that ray only, so casting a subset gives the subset's answers."""
+    n = len(vec)
     gid = np.zeros(n, dtype=np.int32)
     dist = np.zeros(n)
     # Objects only: a ray that hits none of them lands on the table (height 0); the table,
@@ -56,6 +64,13 @@ def raycast_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
     groups = np.array([0, 0, 1, 0, 0, 0], dtype=np.uint8)
     mujoco.mj_multiRay(world.model, world.data, src, np.ascontiguousarray(vec).ravel(), groups, True, -1,
                        gid, dist, None, n, 10.0)
+    return gid, dist
+
+
+def raycast_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
+    """(H float32 rows x cols table-relative heights, geom id per cell, -1 = nothing hit)."""
+    src, vec, vec_t = grid_rays(world, grid)
+    gid, dist = cast_rays(world, src, vec)
     z = RAY_SOURCE_HEIGHT + dist * vec_t[:, 2]
     z[gid < 0] = 0.0
     H = np.clip(z, 0.0, None).reshape(grid.rows, grid.cols).astype(np.float32)

@@ -13,8 +13,8 @@ import mujoco
 import numpy as np
 
 from hardware.sim.cell import CellSpec, matrix_quat
-from hardware.sim.ground_truth import footprint, ground_truth, polygon_distance
-from hardware.sim.raycast import RayGrid, raycast_heightmap
+from hardware.sim.ground_truth import footprint, on_table, polygon_distance
+from hardware.sim.raycast import RayGrid, cast_rays, grid_rays
 from hardware.sim.scene import TARGET_RGBA, ObjectSpec, SceneSpec, yaw_quat
 from hardware.sim.world import TwinWorld, WorldOptions
 
@@ -73,35 +73,154 @@ def _draw_obstacles(env: str, rng: np.random.Generator, target_h: float, finger_
     return sizes
 
 
+# Placement tests footprints (upright boxes: rectangles) for a clearance of CLEARANCE. The
+# decision is made on the rectangles' corners, vectorised over all placed boxes; a pair whose
+# distance lies within _DECISION_MARGIN of CLEARANCE is decided by ground_truth's
+# footprint/polygon_distance (which round corners to 1e-9 m), so every decision, and with it
+# every scene, is the one polygon_distance(footprint(..), footprint(..)) > CLEARANCE gives.
+CLEARANCE = 0.0005
+_DECISION_MARGIN = 1e-7
+
+
+def _rect(xy, c: float, s: float, half) -> np.ndarray:
+    """4 x 2 corners (counter-clockwise) of an upright box's footprint."""
+    hx, hy = half[0], half[1]
+    local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+    return local @ np.array([[c, s], [-s, c]]) + np.asarray(xy, dtype=float)
+
+
+def _rect_distances(a: np.ndarray, rects: np.ndarray) -> np.ndarray:
+    """Footprint distance (0 when overlapping) of rectangle a (4 x 2) to each of rects (N x 4 x 2)."""
+    ea = np.roll(a, -1, axis=0) - a  # 4 x 2 edges
+    eb = np.roll(rects, -1, axis=1) - rects  # N x 4 x 2
+    # Separating axes: the edge normals of both (N x 8 x 2).
+    normals = np.concatenate([np.broadcast_to(np.stack([-ea[:, 1], ea[:, 0]], 1), eb.shape),
+                              np.stack([-eb[..., 1], eb[..., 0]], -1)], axis=1)
+    pa = np.einsum("kd,nad->nak", a, normals)  # N x 8 axes x 4 corners
+    pb = np.einsum("nkd,nad->nak", rects, normals)
+    separated = np.any((pa.max(2) < pb.min(2)) | (pb.max(2) < pa.min(2)), axis=1)
+
+    def corner_to_edges(p, s0, d):  # p: N x 4 x 2 corners, s0/d: N x 4 x 2 edges -> N
+        L2 = np.maximum((d * d).sum(-1), 1e-18)  # N x 4
+        rel = p[:, :, None, :] - s0[:, None, :, :]  # N x 4 corners x 4 edges x 2
+        t = np.clip((rel * d[:, None]).sum(-1) / L2[:, None], 0.0, 1.0)
+        return np.linalg.norm(rel - t[..., None] * d[:, None], axis=-1).min(axis=(1, 2))
+
+    A = np.broadcast_to(a, rects.shape)
+    dist = np.minimum(corner_to_edges(A, rects, eb), corner_to_edges(rects, A, np.broadcast_to(ea, eb.shape)))
+    return np.where(separated, dist, 0.0)
+
+
+def _clear_of(rect: np.ndarray, rects: np.ndarray, footprint_of_rect, footprint_of) -> bool:
+    """Whether rect is farther than CLEARANCE from every rectangle in rects. Pairs too close to
+    the threshold to decide on the corners go to the exact test on footprint_of_rect() and
+    footprint_of(i) (polygon_distance is symmetric)."""
+    if not len(rects):
+        return True
+    d = _rect_distances(rect, rects)
+    if np.any(d < CLEARANCE - _DECISION_MARGIN):
+        return False
+    unsure = np.nonzero(d <= CLEARANCE + _DECISION_MARGIN)[0]
+    if not len(unsure):
+        return True
+    poly = footprint_of_rect()
+    return all(polygon_distance(poly, footprint_of(int(i))) > CLEARANCE for i in unsure)
+
+
+class _Placed:
+    """Footprints placed so far. Bounds from each footprint's centre decide most candidates
+    without the corner test: the footprint distance is at most the gap between one footprint
+    and the disc inside the other, and at least that gap to the disc around the other."""
+
+    def __init__(self):
+        self.rects = np.zeros((0, 4, 2))
+        self.pose = np.zeros((0, 4))  # x, y, cos, sin
+        self.half = np.zeros((0, 2))
+        self.transforms: list[np.ndarray] = []
+        self.halves: list = []
+
+    def add(self, xy, c, s, half, T) -> None:
+        self.rects = np.concatenate([self.rects, _rect(xy, c, s, half)[None]])
+        self.pose = np.concatenate([self.pose, [[xy[0], xy[1], c, s]]])
+        self.half = np.concatenate([self.half, [half[:2]]])
+        self.transforms.append(T)
+        self.halves.append(half)
+
+    def bounds(self, xy: np.ndarray, c: float, s: float, half) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) bounds of the footprint distance of a candidate at each of xy (K x 2)
+        to each placed footprint: K x N each."""
+        d = xy[:, None, :] - self.pose[None, :, :2]
+        pc, ps = self.pose[:, 2], self.pose[:, 3]
+        # The candidate's centre in each placed box's frame, and each placed centre in the candidate's.
+        to_placed = np.hypot(np.maximum(np.abs(pc * d[..., 0] + ps * d[..., 1]) - self.half[:, 0], 0.0),
+                             np.maximum(np.abs(-ps * d[..., 0] + pc * d[..., 1]) - self.half[:, 1], 0.0))
+        to_cand = np.hypot(np.maximum(np.abs(c * d[..., 0] + s * d[..., 1]) - half[0], 0.0),
+                           np.maximum(np.abs(-s * d[..., 0] + c * d[..., 1]) - half[1], 0.0))
+        r_in, r_out = min(half[0], half[1]), np.hypot(half[0], half[1])
+        p_in, p_out = self.half.min(axis=1), np.hypot(self.half[:, 0], self.half[:, 1])
+        upper = np.minimum(to_placed - r_in, to_cand - p_in)
+        lower = np.maximum(to_placed - r_out, to_cand - p_out)
+        return lower, upper
+
+    def clear(self, xy, c, s, half, T, lower: np.ndarray) -> bool:
+        """The exact decision for a candidate not surely blocked (lower: its bounds row)."""
+        near = np.nonzero(lower <= CLEARANCE + _DECISION_MARGIN)[0]
+        if not len(near):
+            return True
+        return _clear_of(_rect(xy, c, s, half), self.rects[near], lambda: footprint(T, half),
+                         lambda i: footprint(self.transforms[near[i]], self.halves[near[i]]))
+
+
+_PLACE_STEP = 0.002  # m outward per blocked candidate
+_BATCH = 32  # candidates along a direction tested at once
+
+
 def _place(rng, target_xy, target_len, sizes, half_x, half_y):
-    """Place obstacles around the target at radius Exp(0.01) + target length + own size."""
+    """Place obstacles around the target at radius Exp(0.01) + target length + own size.
+
+    Keep the drawn direction and move outward in _PLACE_STEP steps until clear of the others,
+    so the obstacle count of the env is kept and clutter stays dense near the target; a
+    direction that runs off the table is replaced by a new one (at most 20 times). The steps
+    along a direction are tested in batches; the radii are the running sums r0 + step + ...
+    of stepping one at a time, and every decision is the one-at-a-time decision."""
     placed = []  # (xy, yaw, half)
-    polys = []
+    done = _Placed()
+    steps = np.full(_BATCH, _PLACE_STEP)
     for half in sizes:
         r0 = rng.exponential(0.01) + target_len + half[0]
         r, a = r0, rng.uniform(-np.pi, np.pi)
         yaw = rng.uniform(-np.pi, np.pi)
         c, s = np.cos(yaw), np.sin(yaw)
         tries = 0
-        # Keep the drawn direction and move outward until clear of the others, so the
-        # obstacle count of the env is kept and clutter stays dense near the target; a
-        # direction that runs off the table is replaced by a new one.
         while tries < 20:
-            xy = target_xy + r * np.array([np.cos(a), np.sin(a)])
-            if abs(xy[0]) > half_x - half[0] or abs(xy[1]) > half_y - half[0]:
-                r, a = r0, rng.uniform(-np.pi, np.pi)
-                tries += 1
+            steps[0] = r
+            rs = np.add.accumulate(steps)  # r, r + step, (r + step) + step, ...
+            xy = target_xy + rs[:, None] * np.array([np.cos(a), np.sin(a)])
+            off = (np.abs(xy[:, 0]) > half_x - half[0]) | (np.abs(xy[:, 1]) > half_y - half[0])
+            if len(placed):
+                lower, upper = done.bounds(xy, c, s, half)
+                blocked = np.any(upper < CLEARANCE - _DECISION_MARGIN, axis=1)
+            else:
+                lower, blocked = np.full((_BATCH, 0), np.inf), np.zeros(_BATCH, bool)
+            for j in np.nonzero(off | ~blocked)[0]:
+                if off[j]:
+                    r, a = r0, rng.uniform(-np.pi, np.pi)
+                    tries += 1
+                    break
+                T = np.eye(4)
+                T[:2, :2] = [[c, -s], [s, c]]
+                T[:2, 3] = xy[j]
+                if done.clear(xy[j], c, s, half, T, lower[j]):
+                    placed.append((xy[j], yaw, half))
+                    done.add(xy[j], c, s, half, T)
+                    tries = -1  # placed
+                    break
+            else:
+                r = rs[-1] + _PLACE_STEP
                 continue
-            T = np.eye(4)
-            T[:2, :2] = [[c, -s], [s, c]]
-            T[:2, 3] = xy
-            poly = footprint(T, half)
-            if all(polygon_distance(poly, p) > 0.0005 for p in polys):
-                placed.append((xy, yaw, half))
-                polys.append(poly)
+            if tries < 0:
                 break
-            r += 0.002
-    return placed, polys
+    return placed
 
 
 def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: GeneratorSettings, seed: int) -> SceneSpec | str:
@@ -113,7 +232,7 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     Tt[:2, :2] = [[c, -s], [s, c]]
     Tt[:2, 3] = target_xy
     sizes = _draw_obstacles(env, rng, th[2], settings.finger_radius)
-    placed, _ = _place(rng, target_xy, th[0], sizes, cell.half_x, cell.half_y)
+    placed = _place(rng, target_xy, th[0], sizes, cell.half_x, cell.half_y)
     # The target first, so its footprint is reserved before obstacles are drawn around it.
     objects = [ObjectSpec("target", th, (*target_xy, th[2] + 0.0005), yaw_quat(target_yaw), True, TARGET_RGBA)]
     for i, (xy, yaw, half) in enumerate(placed):
@@ -121,9 +240,11 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
         objects.append(ObjectSpec(f"obstacle_{i}", half, (*xy, half[2] + 0.0005), yaw_quat(yaw), False, colour))
     # Obstacles whose footprint overlaps the target's were never placed (footprint test above
     # only checks obstacles against each other; check against the target here).
-    ft = footprint(Tt, th)
+    target_rect = _rect(target_xy, c, s, th)[None]
     objects = [objects[0]] + [
-        o for o in objects[1:] if polygon_distance(ft, footprint(_T(o), o.half_size)) > 0.0005
+        o for o, (xy, yaw, half) in zip(objects[1:], placed)
+        if _clear_of(_rect(xy, np.cos(yaw), np.sin(yaw), half), target_rect,
+                     lambda o=o: footprint(_T(o), o.half_size), lambda i: footprint(Tt, th))
     ]
     scene = SceneSpec(env, seed, objects)
     world = TwinWorld(scene, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
@@ -152,17 +273,53 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     # Enough of the target must be visible from above (1.2 mm pixels), as the paper requires.
     check = TwinWorld(final, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
     grid = RayGrid.square(center=tuple(tpose[:2, 3]), half_extent=0.06, pixel=0.0012)
-    _, gid = raycast_heightmap(check, grid)
-    visible = int((gid == check.target_geom).sum())
+    visible = _target_pixels(check, grid)
     final.info["target_pixels"] = visible
     if visible < settings.min_target_pixels:
         return f"target shows {visible} pixels"
     # A scene whose target is already singulated asks nothing of a policy.
     halves = {o.name: o.half_size for o in final.objects}
-    gt = ground_truth(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing)
-    if gt.singulated:
+    if _singulated(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing):
         return "target already singulated"
     return final
+
+
+# Rays land within this of where they hit an object (3 m rays, objects a few cm tall, a 6 cm
+# grid), so rays landing farther than this from the target's footprint cannot hit it.
+_RAY_MARGIN = 0.01
+
+
+def _target_pixels(world: TwinWorld, grid: RayGrid) -> int:
+    """How many of the grid's rays (raycast_heightmap's) hit the target first, casting only
+    the rays that land near the target's footprint (the others cannot hit it)."""
+    src, vec, vec_t = grid_rays(world, grid)
+    T = world.object_pose(world.target_name)
+    ext = np.abs(T[:2, :3]) @ np.asarray(world.scene.target.half_size) + _RAY_MARGIN
+    X, Y = grid.xy()
+    near = ((np.abs(X - T[0, 3]) <= ext[0]) & (np.abs(Y - T[1, 3]) <= ext[1])).ravel()
+    gid, _ = cast_rays(world, src, vec[near])
+    return int((gid == world.target_geom).sum())
+
+
+def _singulated(poses: dict, halves: dict, target: str, half_x: float, half_y: float, d_sing: float) -> bool:
+    """ground_truth(...).singulated, measuring the footprint distance only to obstacles whose
+    centre is close enough to the target's that it might be d_sing or less."""
+    Tt = poses[target]
+    if not on_table(Tt, half_x, half_y):
+        return False
+    ft = None
+    reach = float(np.linalg.norm(halves[target]))
+    for name, T in poses.items():
+        if name == target or not on_table(T, half_x, half_y):
+            continue
+        # Footprints lie within their box's half-diagonal of its centre.
+        gap = float(np.linalg.norm(T[:2, 3] - Tt[:2, 3])) - reach - float(np.linalg.norm(halves[name]))
+        if gap > d_sing + _DECISION_MARGIN:
+            continue
+        ft = footprint(Tt, halves[target]) if ft is None else ft
+        if not polygon_distance(ft, footprint(T, halves[name])) > d_sing:
+            return False
+    return True
 
 
 def _T(o: ObjectSpec) -> np.ndarray:
