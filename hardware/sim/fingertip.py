@@ -26,13 +26,20 @@ class FingertipResult:
 
 
 class FingertipPusher:
+    """Executes contact paths with the floating finger.
+
+    Every `check_period` seconds of a push the finger's position is recorded and its contact
+    force checked. After the last path the finger is parked out of view and the scene settles
+    until nothing moves (TwinWorld.settle_still), at most `settle_time`."""
+
     def __init__(self, source, push_speed: float = 0.1, settle_time: float = 0.5, force_limit: float = 12.0,
-                 record_every: int = 5):
+                 check_period: float = 0.01, hold_time: float = 0.05):
         self._source = source
         self.push_speed = push_speed
         self.settle_time = settle_time
         self.force_limit = force_limit
-        self.record_every = record_every
+        self.check_period = check_period
+        self.hold_time = hold_time
         self._force = np.zeros(6)
 
     @property
@@ -53,6 +60,14 @@ class FingertipPusher:
         b = w.model.geom_bodyid[w.fingertip_geom]
         return w.T_table_base[:3, :3] @ w.data.xpos[b] + w.T_table_base[:3, 3]
 
+    def _finger_contacts(self) -> np.ndarray:
+        w = self.world
+        d = w.data
+        if not d.ncon:
+            return np.zeros(0, dtype=int)
+        g = d.contact.geom[: d.ncon]
+        return np.nonzero((g[:, 0] == w.fingertip_geom) | (g[:, 1] == w.fingertip_geom))[0]
+
     def _finger_force(self) -> float:
         """Total normal force on the finger (N). Pushing a free 50 g box takes a fraction of
         a newton, so a large force means the finger is blocked: by the table, a wall, or a
@@ -60,41 +75,45 @@ class FingertipPusher:
         w = self.world
         m, d = w.model, w.data
         f = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if w.fingertip_geom in (c.geom1, c.geom2):
-                mujoco.mj_contactForce(m, d, i, self._force)
-                f += abs(self._force[0])
+        for i in self._finger_contacts():
+            mujoco.mj_contactForce(m, d, int(i), self._force)
+            f += abs(self._force[0])
         return f
+
+    def _targets(self, seg: np.ndarray, dt: float) -> np.ndarray:
+        """Actuator targets (n x 3), one per physics step: the finger moves along the path at
+        push_speed, the last step ending on its last point."""
+        w = self.world
+        lengths = np.linalg.norm(np.diff(seg, axis=0), axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        total = cum[-1]
+        n = int(np.ceil(total / (self.push_speed * dt)))
+        s = np.minimum(total, np.arange(1, n + 1) * self.push_speed * dt)
+        i = np.minimum(np.searchsorted(cum, s, side="right") - 1, len(seg) - 2)
+        L = lengths[i]
+        a = np.where(L == 0, 0.0, (s - cum[i]) / np.where(L == 0, 1.0, L))
+        p_table = seg[i] + a[:, None] * (seg[i + 1] - seg[i])
+        return (p_table @ w.T_base_table[:3, :3].T + w.T_base_table[:3, 3]) - w.finger_body_pos0
 
     def execute(self, segments) -> FingertipResult:
         w = self.world
-        dt = w.model.opt.timestep
+        m, d = w.model, w.data
+        dt = m.opt.timestep
+        every = max(1, int(round(self.check_period / dt)))
         res = FingertipResult()
         t_sim = 0.0
         for seg in segments:
             seg = np.asarray(seg, dtype=float)
             self._set_finger(seg[0])
-            if w.data.ncon and any(
-                w.fingertip_geom in (w.data.contact[i].geom1, w.data.contact[i].geom2) and w.data.contact[i].dist < -1e-4
-                for i in range(w.data.ncon)
-            ):
+            if any(d.contact.dist[i] < -1e-4 for i in self._finger_contacts()):
                 res.start_collision = True
                 break
-            lengths = np.linalg.norm(np.diff(seg, axis=0), axis=1)
-            cum = np.concatenate([[0.0], np.cumsum(lengths)])
-            total = cum[-1]
-            n = int(np.ceil(total / (self.push_speed * dt)))
-            for k in range(1, n + 1):
-                s = min(total, k * self.push_speed * dt)
-                i = min(int(np.searchsorted(cum, s, side="right")) - 1, len(seg) - 2)
-                a = 0.0 if lengths[i] == 0 else (s - cum[i]) / lengths[i]
-                target_t = seg[i] + a * (seg[i + 1] - seg[i])
-                target = w.T_base_table[:3, :3] @ target_t + w.T_base_table[:3, 3]
-                w.data.ctrl[:3] = target - w.finger_body_pos0
-                mujoco.mj_step(w.model, w.data)
+            ctrl, step = d.ctrl, mujoco.mj_step
+            for k, target in enumerate(self._targets(seg, dt), start=1):
+                ctrl[:3] = target
+                step(m, d)
                 t_sim += dt
-                if k % self.record_every == 0:
+                if k % every == 0:
                     res.tracked.append(self.finger_position())
                     f = self._finger_force()
                     res.max_force = max(res.max_force, f)
@@ -102,9 +121,10 @@ class FingertipPusher:
                         res.stopped_by_force = True
                         break
             # Hold still for a moment so the push ends the way a real arm decelerates.
-            mujoco.mj_step(w.model, w.data, nstep=max(1, int(0.05 / dt)))
-            t_sim += 0.05
+            hold = max(1, int(round(self.hold_time / dt)))
+            mujoco.mj_step(m, d, nstep=hold)
+            t_sim += hold * dt
         self._set_finger(np.array([0.0, 0.0, FINGER_PARK_HEIGHT]))
-        # Up to settle_time, but no longer than it takes the objects to come to rest.
-        res.sim_time = t_sim + w.settle(self.settle_time)
+        # Until nothing moves, at most settle_time.
+        res.sim_time = t_sim + w.settle_still(self.settle_time)
         return res

@@ -26,6 +26,11 @@ from hardware.sim.scene import SceneSpec
 FINGER_PARK_HEIGHT = 0.35  # fingertip-mode finger rests this far above the table, out of view
 OBJECT_GROUP = 2  # geom group of the scene objects (ray casting looks at groups 0 and 2)
 ROBOT_GROUP = 3  # geom group of the arm / finger (never seen by the ray-cast heightmap)
+# TwinWorld.settle_still: the scene is still when no point of any object moves faster than
+# STILL_SPEED at STILL_CHECKS consecutive checks STILL_CHECK_S apart.
+STILL_SPEED = 0.002  # m/s
+STILL_CHECK_S = 0.01
+STILL_CHECKS = 3
 
 
 @dataclass
@@ -213,6 +218,7 @@ class TwinWorld:
             n: m.jnt_qposadr[m.body_jntadr[b]] for n, b in self.object_body.items()
         }
         self.object_dadr = {n: m.jnt_dofadr[m.body_jntadr[b]] for n, b in self.object_body.items()}
+        self._dofs = self._radius = None  # point_speed's, built on first use
         # A calibration world has an empty table: no target.
         has_target = any(o.is_target for o in scene.objects)
         self.target_name = scene.target.name if has_target else None
@@ -285,6 +291,19 @@ class TwinWorld:
             best = max(best, float(np.linalg.norm(self.data.qvel[a : a + 3])))
         return best
 
+    def point_speed(self) -> float:
+        """Largest speed of any point of any object (m/s): |v| + |w| r per box, v its centre's
+        velocity, w its angular velocity and r its half-diagonal (a box spinning or rocking in
+        place moves, though its centre may not)."""
+        if self._dofs is None:
+            self._dofs = np.array([np.arange(self.object_dadr[n], self.object_dadr[n] + 6) for n in self.object_names],
+                                  dtype=int).reshape(-1, 6)
+            self._radius = np.array([np.linalg.norm(o.half_size) for o in self.scene.objects], dtype=float)
+        if not len(self._radius):
+            return 0.0
+        v = self.data.qvel[self._dofs]
+        return float(np.max(np.linalg.norm(v[:, :3], axis=1) + np.linalg.norm(v[:, 3:], axis=1) * self._radius))
+
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)
 
@@ -300,3 +319,21 @@ class TwinWorld:
             if self.object_speed() < speed_tol:
                 break
         return done * self.model.opt.timestep
+
+    def settle_still(self, seconds: float, speed_tol: float = STILL_SPEED, every: float = STILL_CHECK_S,
+                     checks: int = STILL_CHECKS) -> float:
+        """Step until nothing moves: no point of any object faster than `speed_tol` at `checks`
+        consecutive checks `every` seconds apart (one check could catch a rocking box at the
+        turn), or until `seconds` have passed. Returns the simulated time spent."""
+        dt = self.model.opt.timestep
+        chunk = max(1, int(round(every / dt)))
+        steps = int(round(seconds / dt))
+        done = still = 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            self.step(n)
+            done += n
+            still = still + 1 if self.point_speed() < speed_tol else 0
+            if still >= checks:
+                break
+        return done * dt
