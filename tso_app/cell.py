@@ -233,7 +233,9 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
     return TwinSettings(
         cell=true_cell_spec(cfg, env=env),  # the twin is the truth: nominal unless [sim] sets offsets
         mode=mode,
-        timestep=cfg.sim.timestep,
+        # Fingertip mode has its own step; scenes are generated at [sim] timestep in either mode,
+        # so a seed gives the same scene to both.
+        timestep=cfg.sim.fingertip_timestep if mode == "fingertip" else cfg.sim.timestep,
         fingertip_radius=cfg.robot.fingertip_radius,
         arm_spec=true_arm_spec(cfg) if mode == "arm" else None,
         home_joints=cfg.robot.home_joints,

@@ -441,6 +441,7 @@ class MotionConfig(_Section):
 
 class SimConfig(_Section):
     timestep: float = Field(ge=0.0002, le=0.005)  # the twin's contacts are tuned in this range
+    fingertip_timestep: float = Field(ge=0.0002, le=0.005)  # the same range
     mode: Literal["arm", "fingertip"]
     fingertip_camera: Literal["boxes", "raycast", "render"]
     settle_time: float = Field(ge=0, le=5)
