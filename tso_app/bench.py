@@ -17,7 +17,8 @@ def _ms(fn, n: int = 1):
     return (time.perf_counter() - t0) * 1e3 / n, out
 
 
-def scene_generation(cfg, seeds: int = 10) -> dict:
+def scene_generation(cfg, seeds: int = 40) -> dict:
+    """Wall time of one generated scene per env (seeds 0..seeds-1): median, p95, mean, max."""
     from tso_app.cell import make_twin
 
     out = {}
@@ -28,8 +29,9 @@ def scene_generation(cfg, seeds: int = 10) -> dict:
             t, scene = _ms(lambda: tw.new_scene(env, s))
             times.append(t)
             objects.append(len(scene.objects))
-        out[env] = {"mean_ms": float(np.mean(times)), "max_ms": float(np.max(times)),
-                    "mean_objects": float(np.mean(objects))}
+        out[env] = {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
+                    "mean_ms": float(np.mean(times)), "max_ms": float(np.max(times)),
+                    "mean_objects": float(np.mean(objects)), "scenes": seeds}
     return out
 
 
@@ -69,31 +71,53 @@ def rendering(cfg, repeats: int = 5) -> dict:
     return out
 
 
-def fingertip_push(cfg, pushes: int = 10) -> dict:
-    """Wall time of one fingertip-mode push (the push itself at 0.1 m/s plus settling)."""
+def fingertip_push(cfg, pushes: int = 60) -> dict:
+    """Fingertip-mode pushes of the heuristic on Env-1 scenes: wall time of the push itself
+    (at push speed, the hold, settling until nothing moves), pushes per second on this core,
+    and the bound bare physics sets at this step (steps per second of the settled scenes the
+    episodes start from, over the mean steps per push)."""
+    import copy
+
+    import mujoco
+
     from policies.agents import HeuristicAgent
     from tso_app.session import build_session
 
     s = build_session(cfg, fake=True, mode="fingertip", env="env1")
     agent = HeuristicAgent(s.spec)
-    times, sim, obs_t = [], [], []
+    dt = s.twin.settings.timestep
+    times, sim, obs_t, bare = [], [], [], []
     k = 0
     while len(times) < pushes:
         s.begin_episode("env1", k, 0, 1)
         k += 1
+        w = s.twin.world
+        d = copy.copy(w.data)  # the settled scene, stepped bare (its own copy)
+        n = int(round(0.5 / dt))
+        t0 = time.perf_counter()
+        mujoco.mj_step(w.model, d, nstep=n)
+        bare.append(n / (time.perf_counter() - t0))
         for _ in range(3):
             t, o = _ms(s.perception.observe)
             obs_t.append(t)
-            d = agent.decide(o.obs)
-            if not hasattr(d.push, "segments"):
+            dec = agent.decide(o.obs)
+            if not hasattr(dec.push, "segments"):
                 break
-            plan = s.execution.plan(d.push)
+            plan = s.execution.plan(dec.push)
             if not plan.ok:
                 break
             t, r = _ms(lambda: s.execution.execute(plan))
             times.append(t)
             sim.append(r["sim_time"])
-    return {"push_wall_ms": float(np.mean(times)), "push_sim_s": float(np.mean(sim)),
+    s.close()
+    steps = float(np.mean(sim)) / dt
+    bare_rate = float(np.median(bare))
+    per_s = len(times) / (sum(times) / 1e3)
+    bound = bare_rate / steps
+    return {"pushes_per_s": per_s, "push_wall_ms": float(np.mean(times)), "push_wall_ms_median": float(np.median(times)),
+            "push_sim_s": float(np.mean(sim)), "timestep_s": dt, "steps_per_push": steps,
+            "bare_steps_per_s": bare_rate, "bare_physics_bound_pushes_per_s": bound,
+            "fraction_of_bound": per_s / bound,
             "top_view_observation_ms": float(np.mean(obs_t)), "pushes": len(times)}
 
 

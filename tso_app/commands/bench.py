@@ -1,9 +1,10 @@
 """``tso-app bench``: speed and quality figures of the twin, features and motion.
 
 Suites: scenes (generation time), physics (steps/s), render (RGB+depth frame time),
-fingertip (push time), features (heightmap/observation time), plan (IK/plan time and arm
+fingertip (push time, pushes/s and the bare physics bound), features (heightmap/observation time), plan (IK/plan time and arm
 fingertip tracking error), singulation (visual vs ground-truth agreement). The numbers
-depend on the machine; run on an idle machine to compare.
+depend on the machine; run on an idle machine to compare. With --json, the JSON also has
+``scene_ms_median`` (Env-1) and ``fingertip_pushes_per_s`` at its top level.
 """
 
 from __future__ import annotations
@@ -55,6 +56,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"{name} ({time.perf_counter() - t0:.0f} s):", file=out)
         for k, v in _flat(res):
             print(f"  {k:<48s} {_fmt(v)}", file=out)
+    # The two headline figures, at the top level (the suites' own figures stay nested).
+    if "scenes" in results:
+        results["scene_ms_median"] = results["scenes"]["env1"]["median_ms"]
+    if "fingertip" in results:
+        results["fingertip_pushes_per_s"] = results["fingertip"]["pushes_per_s"]
     if args.json:
         print(json.dumps(results))
     return 0
