@@ -8,6 +8,7 @@ import hashlib
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -190,6 +191,8 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
     push_obstacle.stage(ctx, epochs=1)
     high_level.stage(ctx, 1)
     bundle = pipeline.export(ctx, tmp_path / "bundle")
+    manifest = json.loads((Path(bundle) / "manifest.json").read_text())
+    assert manifest["training"]["timestep"] == twin.settings.timestep  # the twin it was trained on
     res = pipeline.evaluate_bundle(ctx, bundle, 1)
     assert res["episodes"] == 1 and 0.0 <= res["success_rate"] <= 1.0
 

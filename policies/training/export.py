@@ -37,7 +37,8 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
             q.load_state_dict(hl[f"q_{p}"])
             nets[f"q_{p}"] = q
         stages["high_level"] = hl.get("metrics", {})
-    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip", "settle_time": ctx.settle_time,
+    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
+                "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages}
     name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
