@@ -8,7 +8,8 @@ Scenes: each checkout generates seed k of each env in turn (which one goes first
 the scenes are compared too (identical JSON or not). Pushes: the heuristic plays Env-1
 episodes on this checkout's fingertip twin; before each push the state is copied into the
 baseline's twin of the same scene, and both execute the same contact paths (each at its own
-[sim] step). Bare physics: mj_step on a copy of each settled start scene, at each step.
+[sim] step). Bare physics: mj_step on a copy of each settled start scene, at each step, and
+the time inside mj_step during the pushes themselves.
 Wall and process CPU times are both reported (CPU time is what another job on the core
 cannot steal), with the load average before and after.
 """
@@ -128,6 +129,33 @@ def _copy_state(src_data, dst_world) -> None:
     mujoco.mj_forward(dst_world.model, dst_world.data)
 
 
+class _StepClock:
+    """Adds the wall time spent inside mujoco.mj_step (the bare physics of the very pushes) to
+    acc["physics"] while active (about 0.3 us per call of its own)."""
+
+    def __init__(self, acc: dict):
+        self.acc = acc
+
+    def __enter__(self):
+        import mujoco
+
+        self._step = step = mujoco.mj_step
+        acc = self.acc
+
+        def timed(*a, **k):
+            t = time.perf_counter()
+            step(*a, **k)
+            acc["physics"] += time.perf_counter() - t
+
+        mujoco.mj_step = timed
+        return self
+
+    def __exit__(self, *exc):
+        import mujoco
+
+        mujoco.mj_step = self._step
+
+
 def pushes(checkouts: dict, n_pushes: int, max_per_episode: int = 4) -> dict:
     import mujoco
 
@@ -140,7 +168,7 @@ def pushes(checkouts: dict, n_pushes: int, max_per_episode: int = 4) -> dict:
             sessions[name] = co["tso_app.session"].build_session(cfg, fake=True, mode="fingertip", env="env1")
     with checkouts[main]:
         agent = checkouts[main]["policies.agents"].HeuristicAgent(sessions[main].spec)
-    res = {name: {"wall": [], "cpu": [], "sim": [], "bare": []} for name in names}
+    res = {name: {"wall": [], "cpu": [], "sim": [], "bare": [], "physics": 0.0} for name in names}
     k = 0
     done = 0
     while done < n_pushes:
@@ -170,7 +198,7 @@ def pushes(checkouts: dict, n_pushes: int, max_per_episode: int = 4) -> dict:
             for name in (names if done % 2 == 0 else names[::-1]):
                 if name != main:
                     _copy_state(before, sessions[name].twin.world)
-                with checkouts[name]:
+                with checkouts[name], _StepClock(res[name]):
                     r, wall, cpu = _timed(lambda: sessions[name].execution.execute(plan))
                 res[name]["wall"].append(wall)
                 res[name]["cpu"].append(cpu)
@@ -189,7 +217,10 @@ def pushes(checkouts: dict, n_pushes: int, max_per_episode: int = 4) -> dict:
         out[name] = {"timestep_s": dt, "push_wall_ms": _summary(r["wall"]), "push_cpu_ms": _summary(r["cpu"]),
                      "pushes_per_s": per_s, "pushes_per_cpu_s": per_s_cpu, "push_sim_s": float(np.mean(r["sim"])),
                      "steps_per_push": steps, "bare_steps_per_s": bare, "bound_pushes_per_s": bare / steps,
-                     "fraction_of_bound": per_s / (bare / steps)}
+                     "fraction_of_bound": per_s / (bare / steps),
+                     # inside mj_step during the pushes themselves (contacts of the push included)
+                     "push_physics_steps_per_s": steps * len(r["wall"]) / r["physics"],
+                     "physics_share_of_push_wall": r["physics"] / (sum(r["wall"]) / 1e3)}
     for s in sessions.values():
         s.close()
     return out
