@@ -28,9 +28,10 @@ class FingertipResult:
 class FingertipPusher:
     """Executes contact paths with the floating finger.
 
-    Every `check_period` seconds of a push the finger's position is recorded and its contact
-    force checked. After the last path the finger is parked out of view and the scene settles
-    until nothing moves (TwinWorld.settle_still), at most `settle_time`."""
+    Every round(check_period / step) physics steps of a push the finger's position is recorded
+    and its contact force checked. After each path the finger holds for `hold_time`; after the
+    last one it is parked out of view and the scene settles until nothing moves
+    (TwinWorld.settle_still), at most `settle_time`."""
 
     def __init__(self, source, push_speed: float = 0.1, settle_time: float = 0.5, force_limit: float = 12.0,
                  check_period: float = 0.01, hold_time: float = 0.05):

@@ -308,8 +308,10 @@ class TwinWorld:
         mujoco.mj_step(self.model, self.data, nstep=n)
 
     def settle(self, seconds: float, speed_tol: float = 0.002) -> float:
-        """Step until objects are still (checked every 50 ms) or `seconds` have passed;
-        returns the simulated time spent."""
+        """Step until no object's centre moves faster than `speed_tol` (checked every 50 ms)
+        or `seconds` have passed; returns the simulated time spent. The scene generators
+        settle this way (their scenes depend on it, so it stays as it is); pushes settle with
+        settle_still."""
         chunk = max(1, int(round(0.05 / self.model.opt.timestep)))
         steps = int(round(seconds / self.model.opt.timestep))
         done = 0
