@@ -18,20 +18,27 @@ def _ms(fn, n: int = 1):
 
 
 def scene_generation(cfg, seeds: int = 40) -> dict:
-    """Wall time of one generated scene per env (seeds 0..seeds-1): median, p95, mean, max."""
+    """Wall time of one generated scene per env (seeds 0..seeds-1): median, p95, mean, max, and
+    the medians of the scenes drawn with and without the hug (the hug's 0.3 s of contact-rich
+    physics is most of a hugged scene's time, so the overall median depends on how many of
+    the seeds are hugged)."""
     from tso_app.cell import make_twin
 
     out = {}
     for env in ("env1", "env2", "env3"):
         tw = make_twin(cfg, "fingertip", env)
-        times, objects = [], []
+        times, objects, hugged = [], [], []
         for s in range(seeds):
             t, scene = _ms(lambda: tw.new_scene(env, s))
             times.append(t)
             objects.append(len(scene.objects))
-        out[env] = {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)),
-                    "mean_ms": float(np.mean(times)), "max_ms": float(np.max(times)),
-                    "mean_objects": float(np.mean(objects)), "scenes": seeds}
+            hugged.append(bool(scene.info.get("hugged")))
+        t, h = np.array(times), np.array(hugged)
+        out[env] = {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
+                    "mean_ms": float(np.mean(t)), "max_ms": float(np.max(t)),
+                    "hugged_median_ms": float(np.median(t[h])) if h.any() else None,
+                    "unhugged_median_ms": float(np.median(t[~h])) if (~h).any() else None,
+                    "hugged_fraction": float(h.mean()), "mean_objects": float(np.mean(objects)), "scenes": seeds}
     return out
 
 
