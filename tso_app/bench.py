@@ -17,24 +17,27 @@ def _ms(fn, n: int = 1):
     return (time.perf_counter() - t0) * 1e3 / n, out
 
 
-def scene_generation(cfg, seeds: int = 40) -> dict:
-    """Wall time of one generated scene per env (seeds 0..seeds-1): median, p95, mean, max, and
-    the medians of the scenes drawn with and without the hug (the hug's 0.3 s of contact-rich
-    physics is most of a hugged scene's time, so the overall median depends on how many of
-    the seeds are hugged)."""
+def scene_generation(cfg, seeds: int = 200) -> dict:
+    """Wall time of one generated scene per env (seeds 0..seeds-1): median, p95, mean, max, the
+    median CPU time, and the medians of the scenes drawn with and without the hug (the hug's
+    0.3 s of contact-rich physics is most of a hugged scene's time, so the overall median
+    depends on how many of the seeds are hugged: 70 % of seeds 0-39, 50 % of 0-199)."""
     from tso_app.cell import make_twin
 
     out = {}
     for env in ("env1", "env2", "env3"):
         tw = make_twin(cfg, "fingertip", env)
-        times, objects, hugged = [], [], []
+        times, cpu, objects, hugged = [], [], [], []
         for s in range(seeds):
+            c0 = time.process_time()
             t, scene = _ms(lambda: tw.new_scene(env, s))
+            cpu.append((time.process_time() - c0) * 1e3)
             times.append(t)
             objects.append(len(scene.objects))
             hugged.append(bool(scene.info.get("hugged")))
         t, h = np.array(times), np.array(hugged)
         out[env] = {"median_ms": float(np.median(t)), "p95_ms": float(np.percentile(t, 95)),
+                    "cpu_median_ms": float(np.median(cpu)),
                     "mean_ms": float(np.mean(t)), "max_ms": float(np.max(t)),
                     "hugged_median_ms": float(np.median(t[h])) if h.any() else None,
                     "unhugged_median_ms": float(np.median(t[~h])) if (~h).any() else None,
@@ -78,7 +81,7 @@ def rendering(cfg, repeats: int = 5) -> dict:
     return out
 
 
-def fingertip_push(cfg, pushes: int = 60) -> dict:
+def fingertip_push(cfg, pushes: int = 200) -> dict:
     """Fingertip-mode pushes of the heuristic on Env-1 scenes: wall time of the push itself
     (at push speed, the hold, settling until nothing moves), pushes per second on this core,
     and the bound bare physics sets at this step (steps per second of the settled scenes the
@@ -93,7 +96,7 @@ def fingertip_push(cfg, pushes: int = 60) -> dict:
     s = build_session(cfg, fake=True, mode="fingertip", env="env1")
     agent = HeuristicAgent(s.spec)
     dt = s.twin.settings.timestep
-    times, sim, obs_t, bare = [], [], [], []
+    times, cpu, sim, obs_t, bare = [], [], [], [], []
     k = 0
     while len(times) < pushes:
         s.begin_episode("env1", k, 0, 1)
@@ -113,7 +116,9 @@ def fingertip_push(cfg, pushes: int = 60) -> dict:
             plan = s.execution.plan(dec.push)
             if not plan.ok:
                 break
+            c0 = time.process_time()
             t, r = _ms(lambda: s.execution.execute(plan))
+            cpu.append(time.process_time() - c0)
             times.append(t)
             sim.append(r["sim_time"])
     s.close()
@@ -121,7 +126,8 @@ def fingertip_push(cfg, pushes: int = 60) -> dict:
     bare_rate = float(np.median(bare))
     per_s = len(times) / (sum(times) / 1e3)
     bound = bare_rate / steps
-    return {"pushes_per_s": per_s, "push_wall_ms": float(np.mean(times)), "push_wall_ms_median": float(np.median(times)),
+    # Wall time is what a run takes; CPU time is what another job on the core cannot take away.
+    return {"pushes_per_s": per_s, "pushes_per_cpu_s": len(cpu) / sum(cpu), "push_wall_ms": float(np.mean(times)), "push_wall_ms_median": float(np.median(times)),
             "push_sim_s": float(np.mean(sim)), "timestep_s": dt, "steps_per_push": steps,
             "bare_steps_per_s": bare_rate, "bare_physics_bound_pushes_per_s": bound,
             "fraction_of_bound": per_s / bound,
