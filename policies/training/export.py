@@ -50,7 +50,8 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
     if hl is not None:
         stages["high_level"] = hl.get("metrics", {})
     kind = "push_target_only" if push_target_only else "tso"
-    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip", "settle_time": ctx.settle_time,
+    training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
+                "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages}
     if name is None:
