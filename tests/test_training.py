@@ -211,10 +211,16 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
     if not (data["po_valid"] & np.isfinite(data["po_label"])).any():
         pytest.skip("no push-obstacle labels in the tiny data")
     push_obstacle.stage(ctx, epochs=1)
-    high_level.stage(ctx, 1)
+    high_level.stage(ctx, 1, settings=high_level.SplitDQNSettings(fall_guard=0.04))
     bundle = pipeline.export(ctx, tmp_path / "bundle")
     manifest = json.loads((Path(bundle) / "manifest.json").read_text())
     assert manifest["training"]["timestep"] == twin.settings.timestep  # the twin it was trained on
+    # The high level learned with the guarded push-target: the bundle's agent runs with it.
+    assert manifest["training"]["stages"]["high_level"]["fall_guard"] == 0.04
+    assert manifest["agent_options"]["fall_guard_margin"] == 0.04
+    from policies.bundle import load_agent
+
+    assert load_agent(bundle, spec).fall_guard == 0.04
     res = pipeline.evaluate_bundle(ctx, bundle, 1)
     assert res["episodes"] == 1 and 0.0 <= res["success_rate"] <= 1.0
 

@@ -50,6 +50,11 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
     if hl is not None:
         stages["high_level"] = hl.get("metrics", {})
     kind = "push_target_only" if push_target_only else "tso"
+    guard = float((hl or {}).get("metrics", {}).get("fall_guard", 0.0) or 0.0)
+    agent_options = dict(agent_options or {})
+    if guard > 0 and "push_target" in primitives:
+        # The high level's values are those of the guarded push-target: the agent runs with it.
+        agent_options.setdefault("fall_guard_margin", guard)
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
                 "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",

@@ -46,6 +46,14 @@ class SplitDQNSettings:
     ckpt_every: int = 25
     min_samples: int = 64
     double: bool = False  # Double-DQN target: the online nets pick the next primitive, the target nets value it
+    # The agent's fall guard (policies.agents.learned.guard_push_target), m; 0 = off. The high
+    # level learns the values of the guarded push-target it will run with; export gives the
+    # bundle the same agent option (fall_guard_margin).
+    fall_guard: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.fall_guard <= 0.1):
+            raise ValueError(f"SplitDQNSettings.fall_guard must be within 0 and 0.1 m, got {self.fall_guard!r}")
 
 
 def primitives_for(walls: bool) -> tuple[str, ...]:
@@ -261,7 +269,7 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
 
         a = f[p]["a"]
         action = tuple(float(v) for v in spaces[p].from_unit(a)) if len(a) else ()
-        push, used, _ = resolve_with_turns(obs, p, action, ctx.spec)
+        push, used, _ = resolve_with_turns(obs, p, action, ctx.spec, fall_guard=cfg.fall_guard)
         stored = np.clip(spaces[p].to_unit(used), -1, 1).astype(np.float32) if len(used) else a
         return push, stored
 
@@ -331,7 +339,8 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
     rows = curve.rows()[-200:]
     done_eps = int(rows[-1]["episode"]) if rows else 0
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
-               "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau, "primitives": list(prims_names),
+               "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau, "fall_guard": cfg.fall_guard,
+               "primitives": list(prims_names),
                "from_bundle": None if from_bundle is None else str(from_bundle),
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {**{f"q_{p}": dqn.q[p].state_dict() for p in prims_names}, "primitives": list(prims_names),

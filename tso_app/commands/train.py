@@ -78,6 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.005,
                         help="high-level: soft target update rate")
     parser.add_argument("--double-dqn", action="store_true", help="high-level: Double-DQN bootstrap target")
+    parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.0, metavar="M",
+                        help="high-level / all: train with the agent's fall guard (m; a push-target that would leave "
+                        "the target within M of a table edge is shortened); export gives the bundle the same margin")
     parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
                         help="export / all: the agent masks a push-obstacle right after one that changed nothing")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
@@ -153,7 +156,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         return 0
     from policies.training.high_level import SplitDQNSettings
 
-    hl = SplitDQNSettings(gamma=args.gamma, double=args.double_dqn, tau=args.tau)
+    hl = SplitDQNSettings(gamma=args.gamma, double=args.double_dqn, tau=args.tau, fall_guard=args.fall_guard)
     if stage == "all":
         pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"), high_level_settings=hl,
                          agent_options=options)
