@@ -25,6 +25,7 @@ the table surface only. Heights below the table are clipped to 0; points more th
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -88,6 +89,95 @@ def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.nd
     return tuple(out)
 
 
+# Bounds of the keep test, as cv2.inRange takes them (inclusive at both ends). A float32 value
+# is < n exactly when it is <= the float32 just below n; "> 0 and < inf" for a depth reading is
+# ">= the smallest positive float32 and <= the largest finite one" (NaN is in no range).
+_F32_TINY = float(np.nextafter(np.float32(0), np.float32(1)))
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _below(n: float) -> float:
+    return float(np.nextafter(np.float32(n), np.float32(-np.inf)))
+
+
+# Frame pixels per pass of the per-pixel arithmetic: a chunk's buffers (~1 MB) stay in the
+# core's cache, and chunks start at multiples of 16 pixels (see _grid_points).
+_CHUNK_ROWS = 16
+# cv2.transform computes the last few (<= 5) items of an array on its scalar path, which rounds
+# differently from its SIMD path; each chunk but the last is transformed with this many
+# pixels of the next one and those are dropped, so every pixel gets what one call on the
+# whole frame gives it (tests/test_features.py checks this against the whole-frame call).
+_TAIL = 16
+
+
+class _Workspace:
+    """The per-pixel buffers of one frame size, kept between frames (allocating them anew for
+    every frame costs more than the arithmetic)."""
+
+    def __init__(self, h: int, w: int) -> None:
+        n = h * w
+        rows = _CHUNK_ROWS if h > _CHUNK_ROWS else h
+        c = rows * w + _TAIL
+        self.x, self.y = np.empty(c, np.float32), np.empty(c, np.float32)
+        self.P = np.empty((c, 3), np.float32)
+        self.Q = np.empty((c, 1, 3), np.float32)
+        self.keep, self.valid = np.empty((c, 1), np.uint8), np.empty((c, 1), np.uint8)
+        self.lin, self.Z, self.src = np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.int64)
+        self.rgba = np.empty((h, w, 4), np.uint8)
+
+
+_WORKSPACES = threading.local()
+
+
+def _workspace(h: int, w: int) -> _Workspace:
+    """This thread's buffers for frames of h x w (the last two sizes seen)."""
+    cache = getattr(_WORKSPACES, "cache", None)
+    if cache is None:
+        cache = _WORKSPACES.cache = {}
+    ws = cache.pop((h, w), None) or _Workspace(h, w)
+    cache[(h, w)] = ws
+    while len(cache) > 2:
+        cache.pop(next(iter(cache)))
+    return ws
+
+
+def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, grid: TableGrid, z_max: float,
+                 h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cell index, height, pixel index) of every pixel whose point lands in the grid, in
+    pixel order: the camera-frame point d * (x, y, 1), mapped by the affine A straight to
+    (continuous column, continuous row, height); kept when 0 <= column < cols,
+    0 <= row < rows, height <= z_max (float32) and 0 < d < inf.
+
+    The frame goes through in chunks of rows, each pass one OpenCV call on contiguous data
+    in the cache. The numbers are those of one cv2.transform call on the whole frame."""
+    n = h * w
+    ws = _workspace(h, w)
+    step = (_CHUNK_ROWS if h > _CHUNK_ROWS else h) * w
+    lo = (0.0, 0.0, -np.inf, 0.0)
+    hi = (_below(grid.cols), _below(grid.rows), float(np.float32(z_max)), 0.0)
+    cols = grid.cols
+    k = 0
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        e = min(n, b + _TAIL)  # ending at n: the frame's last pixels as the whole-frame call has them
+        m, L = b - a, e - a
+        dc = d[a:e]
+        # xr repeats every row, and chunks start on a row
+        P = cv2.merge([cv2.multiply(xr[:L], dc, dst=ws.x[:L]), cv2.multiply(yr[a:e], dc, dst=ws.y[:L]), dc],
+                      dst=ws.P[:L])
+        Q = cv2.transform(P.reshape(-1, 1, 3), A, dst=ws.Q[:L])
+        keep = cv2.inRange(Q[:m], lo, hi, dst=ws.keep[:m])
+        cv2.bitwise_and(keep, cv2.inRange(dc[:m].reshape(-1, 1), _F32_TINY, _F32_MAX, dst=ws.valid[:m]), dst=keep)
+        s = np.flatnonzero(keep.view(bool))
+        j = k + len(s)
+        Qk = np.take(Q.reshape(-1, 3), s, axis=0)
+        np.add(Qk[:, 1].astype(np.int32) * cols, Qk[:, 0].astype(np.int32), out=ws.lin[k:j])
+        ws.Z[k:j] = Qk[:, 2]
+        np.add(s, a, out=ws.src[k:j])
+        k = j
+    return ws.lin[:k], ws.Z[:k], ws.src[:k]
+
+
 def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> HeightmapResult:
     """Splat an RGB-D frame into ``grid``. See the module docstring for the rules."""
     depth = np.asarray(frame.depth)
@@ -103,42 +193,32 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> He
 
     # Camera-frame points d * (x, y, 1), then one affine map straight to
     # (continuous column, continuous row, height) on the grid (cv2.transform is SIMD C++).
+    # Every pass over the frame's pixels is one OpenCV call on contiguous data; only the
+    # pixels that land in the grid go on from there.
     d = depth.reshape(-1)
     if d.dtype != np.float32:
         d = d.astype(np.float32)
-    P = np.empty((d.size, 3), np.float32)
-    np.multiply(xr, d, out=P[:, 0])
-    np.multiply(yr, d, out=P[:, 1])
-    P[:, 2] = d
     ps = grid.pixel_size
     R, t = T[:3, :3], T[:3, 3]
     A = np.empty((3, 4))
     A[0, :3], A[0, 3] = R[0] / ps, (t[0] - grid.x_min) / ps
     A[1, :3], A[1, 3] = -R[1] / ps, (grid.y_max - t[1]) / ps
     A[2, :3], A[2, 3] = R[2], t[2]
-    Q = cv2.transform(P.reshape(-1, 1, 3), A).reshape(-1, 3)
-    cf, rf, Z = Q[:, 0], Q[:, 1], Q[:, 2]
-    # d > 0 is False for NaN (and for 0 = no reading); d < inf drops +inf.
-    keep = (d > 0) & (d < np.inf) & (Z <= spec.max_point_height)
-    keep &= (cf >= 0) & (cf < grid.cols) & (rf >= 0) & (rf < grid.rows)
-    src = np.flatnonzero(keep)
-    lin = rf[src].astype(np.int32) * grid.cols + cf[src].astype(np.int32)
-    Z = Z[src]
+    lin, Z, src = _grid_points(d, xr, yr, A, grid, spec.max_point_height, h, w)
 
     n_cells = grid.rows * grid.cols
     hmax = np.full(n_cells, -np.inf, dtype=np.float32)
     np.maximum.at(hmax, lin, Z)
-    # colour of the highest point of each cell (ties: any of them)
+    # colour of the highest point of each cell (ties: the last of them): one 4-byte item per
+    # pixel (RGBA), 1-D fancy indexing being several times faster than row indexing
     top = Z >= hmax[lin]
-    # one 3-byte item per pixel: 1-D fancy indexing is several times faster than row indexing
-    rgb = np.ascontiguousarray(color, dtype=np.uint8).reshape(-1, 3).view("V3").reshape(-1)
-    col_flat = np.zeros(n_cells, dtype="V3")
-    col_flat[lin[top]] = rgb[src[top]]
-    col_flat = col_flat.view(np.uint8).reshape(n_cells, 3)
+    rgba = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2RGBA, dst=_workspace(h, w).rgba)
+    col_flat = np.zeros(n_cells, dtype=np.uint32)
+    col_flat[lin[top]] = rgba.view(np.uint32).reshape(-1)[src[top]]
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
-    C = col_flat.reshape(grid.rows, grid.cols, 3)
+    C = cv2.cvtColor(col_flat.view(np.uint8).reshape(grid.rows, grid.cols, 4), cv2.COLOR_RGBA2RGB)
     table = grid.table_mask()
     Hn, Cn = fill_holes_nearest(observed, H, C)
 
@@ -178,11 +258,16 @@ def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) ->
     # The nearest reading within +-1 pixel must lie beyond the guess: a single pixel is not
     # enough at an object's edge, where rounding can land just past it. Missing readings
     # neither refute nor confirm (treated as infinitely far, and all-missing is no evidence).
+    # Only the 3 x 3 pixels around each guess are read (the image's edge pixels repeated).
     far = np.float32(1e6)
-    dz = np.where((depth > 0) & (depth < np.inf), depth, far).astype(np.float32)
-    dmin = cv2.erode(dz, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    i = np.flatnonzero(ok)
+    off = np.array([-1, 0, 1])
+    vv = np.clip(v[i, None, None] + off[None, :, None], 0, h - 1)
+    uu = np.clip(u[i, None, None] + off[None, None, :], 0, w - 1)
+    near = depth[vv, uu]
+    near = np.where((near > 0) & (near < np.inf), near, far).astype(np.float32)
     d = np.full_like(z, far)
-    d[ok] = dmin[v[ok], u[ok]]
+    d[i] = near.reshape(len(i), 9).min(axis=1)
     ok &= d < far
     through = ok & (d > z + spec.carve_tolerance)
     out[rr[through], cc[through]] = True

@@ -42,25 +42,57 @@ def color_mask(color_rgb: np.ndarray, spec) -> np.ndarray:
     return (m1 | m2) > 0
 
 
+def _window(mask_u8: np.ndarray, margin: int) -> tuple[slice, slice] | None:
+    """(rows, cols) slices of the bounding box of a mask's nonzero pixels grown by ``margin``
+    (clipped to the image), or None for an empty mask.
+
+    The mask operations here are local (connected components, a small opening, a hull, a
+    few dilations), so they give on this window exactly what they give on the whole grid,
+    and the window is usually a few percent of it."""
+    x, y, w, h = cv2.boundingRect(mask_u8)
+    if w == 0 or h == 0:
+        return None
+    rows, cols = mask_u8.shape[:2]
+    return (slice(max(y - margin, 0), min(y + h + margin, rows)), slice(max(x - margin, 0), min(x + w + margin, cols)))
+
+
+def _as_u8(mask: np.ndarray) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.dtype == bool:
+        return m.view(np.uint8)
+    return (m != 0).view(np.uint8)
+
+
 def largest_component(mask: np.ndarray) -> np.ndarray:
     """The largest 8-connected component of a bool mask (empty mask stays empty)."""
-    m = mask.astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    m = _as_u8(mask)
+    out = np.zeros(m.shape, bool)
+    win = _window(m, 1)
+    if win is None:
+        return out
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(m[win]), connectivity=8)
     if n <= 1:
-        return np.zeros(mask.shape, bool)
-    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return labels == k
+        return out
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    k = 1 + int(np.argmax(areas))
+    if np.count_nonzero(areas == areas[k - 1]) > 1:
+        # A tie: the first label wins, and label order is the whole image's business.
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(m), connectivity=8)
+        return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    out[win] = labels == k
+    return out
 
 
 def fill_convex_hull(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(mask filled to the convex hull of its pixels, hull vertices as N x 2 (row, col))."""
-    pts = cv2.findNonZero(mask.astype(np.uint8))
+    m = _as_u8(mask)
+    pts = cv2.findNonZero(m)
     if pts is None:
-        return np.zeros(mask.shape, bool), np.zeros((0, 2), np.int64)
+        return np.zeros(m.shape, bool), np.zeros((0, 2), np.int64)
     hull = cv2.convexHull(pts)  # N x 1 x 2, (x=col, y=row)
-    out = np.zeros(mask.shape, np.uint8)
+    out = np.zeros(m.shape, np.uint8)
     cv2.fillConvexPoly(out, hull, 1)
-    out = out.astype(bool) | mask  # fillConvexPoly's edge rounding never drops a mask pixel
+    out = out.view(bool) | m.view(bool)  # fillConvexPoly's edge rounding never drops a mask pixel
     hull_rc = hull.reshape(-1, 2)[:, ::-1].astype(np.int64)
     return out, hull_rc
 
@@ -80,17 +112,24 @@ def detect_target_mask(color_rgb: np.ndarray, spec, valid: np.ndarray | None = N
     if valid is not None:
         raw &= valid
     k = int(spec.mask_open_px)
+    out = np.zeros(raw.shape, bool)
+    win = _window(raw.view(np.uint8), k + 1)
+    if win is None:
+        _check_pixels(0, spec)
+        return out
+    raw = np.ascontiguousarray(raw[win])
     if k > 1:
         # The opening only picks the component (speckle and thin bridges go); the pixels kept
         # are the raw ones near it, so the opening does not round off the target's corners.
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-        opened = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, kernel)
-        comp = largest_component(opened.astype(bool))
-        m = largest_component(raw & cv2.dilate(comp.astype(np.uint8), kernel).astype(bool))
+        opened = cv2.morphologyEx(raw.view(np.uint8), cv2.MORPH_OPEN, kernel)
+        comp = largest_component(opened.view(bool))
+        m = largest_component(raw & cv2.dilate(comp.view(np.uint8), kernel).view(bool))
     else:
         m = largest_component(raw)
-    _check_pixels(int(m.sum()), spec)
-    return fill_convex_hull(m)[0]
+    _check_pixels(int(np.count_nonzero(m)), spec)
+    out[win] = fill_convex_hull(m)[0]
+    return out
 
 
 def grow_into_rim(mask: np.ndarray, H: np.ndarray, target_height: float, spec) -> np.ndarray:
@@ -106,16 +145,22 @@ def grow_into_rim(mask: np.ndarray, H: np.ndarray, target_height: float, spec) -
     if n <= 0 or target_height <= spec.obstacle_min_height:
         return mask
     # any elevated cell up to the target's top: rim cells often hold only a side-face point
-    allowed = (H > spec.obstacle_min_height) & (H <= target_height + spec.finger_margin)
+    win = _window(mask.view(np.uint8), n + 1)
+    if win is None:
+        return mask
+    Hw = H[win]
+    allowed = (Hw > spec.obstacle_min_height) & (Hw <= target_height + spec.finger_margin)
     kernel = np.ones((3, 3), np.uint8)
-    out = mask.copy()
+    out = np.ascontiguousarray(mask[win])
     for _ in range(n):
         grown = cv2.dilate(out.view(np.uint8), kernel).view(bool) & allowed
         grown |= out
         if np.array_equal(grown, out):
             break
         out = grown
-    return out
+    full = mask.copy()
+    full[win] = out
+    return full
 
 
 @dataclass(frozen=True)
@@ -131,15 +176,18 @@ class TargetGeometry:
 def target_geometry(M: np.ndarray, H: np.ndarray | None, grid: TableGrid, spec) -> TargetGeometry:
     """Geometry of the target from any mask on ``grid`` (raw or already hull-filled)."""
     comp = largest_component(np.asarray(M, bool))
-    n = int(comp.sum())
+    n = int(np.count_nonzero(comp))
     _check_pixels(n, spec)
     filled, hull_rc = fill_convex_hull(comp)
-    mom = cv2.moments(filled.astype(np.uint8), binaryImage=True)
-    rc = np.array([mom["m01"] / mom["m00"], mom["m10"] / mom["m00"]])
+    # the centroid's moments, on the target's window (sums of whole numbers: exact)
+    win = _window(filled.view(np.uint8), 0)
+    rr, cc = np.nonzero(filled[win])
+    m00 = float(rr.size)
+    rc = np.array([(float(rr.sum()) + win[0].start * m00) / m00, (float(cc.sum()) + win[1].start * m00) / m00])
     xy = grid.rc_to_xy(rc)
     if H is not None:
         H = np.asarray(H)
-        height = float(np.percentile(H[filled], spec.target_height_percentile))
+        height = float(np.percentile(H[win][filled[win]], spec.target_height_percentile))
         filled = grow_into_rim(filled, H, height, spec)
     else:
         height = 0.0
