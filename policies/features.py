@@ -13,6 +13,7 @@ config sections with ``FeatureSpec.from_mapping``.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import MISSING, asdict, dataclass, field, fields
 
 import cv2
@@ -21,7 +22,7 @@ import numpy as np
 from policies.grid import TableGrid
 from policies.heightmap import heightmap_from_rgbd
 from policies.mask import TargetNotVisible, detect_target_mask, target_geometry
-from policies.visual_state import push_obstacle_state, push_target_state
+from policies.visual_state import visual_states
 
 __all__ = ["FeatureSpec", "Observation", "observe", "observe_rgbd", "TargetNotVisible"]
 
@@ -270,8 +271,7 @@ def observe(
     edge = _edge_distances(geo.xy, grid)
     radius = spec.push_obstacle_distance + geo.half_size
     center_rc = grid.xy_to_rc(geo.xy)
-    V_pt = push_target_state(H, M, center_rc, spec)
-    V_po = push_obstacle_state(H, M, center_rc, geo.height, radius / grid.pixel_size, spec)
+    V_pt, V_po = visual_states(H, M, center_rc, geo.height, radius / grid.pixel_size, spec)
     obs = Observation(
         H=H,
         M=M,
@@ -302,11 +302,23 @@ def observe_rgbd(
     spec: FeatureSpec,
     *,
     walls: bool,
+    timings: dict | None = None,
 ) -> Observation:
     """Features from an RGB-D frame (hardware.types.RGBDFrame) whose camera pose in the table
-    frame is T_table_camera (4x4, OpenCV camera axes). Raises TargetNotVisible."""
+    frame is T_table_camera (4x4, OpenCV camera axes). Raises TargetNotVisible.
+
+    ``timings``: a dict to add each stage's wall time to (ms): "heightmap", "mask" and
+    "visual_states" (the target's geometry, V and the finger map)."""
+    t0 = time.perf_counter()
     H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec)
+    t1 = time.perf_counter()
     # The target stands on the table (it is at least a centimetre tall), so target-coloured
     # cells at table level are colour bleeding from its edges (mixed pixels), not target.
     M = detect_target_mask(color, spec, valid=grid.table_mask() & (H > spec.obstacle_min_height))
-    return observe(H, M, grid, spec, walls=walls, color=color)
+    t2 = time.perf_counter()
+    obs = observe(H, M, grid, spec, walls=walls, color=color)
+    if timings is not None:
+        t3 = time.perf_counter()
+        for k, dt in (("heightmap", t1 - t0), ("mask", t2 - t1), ("visual_states", t3 - t2)):
+            timings[k] = timings.get(k, 0.0) + dt * 1e3
+    return obs

@@ -20,6 +20,7 @@ pooling).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -32,6 +33,7 @@ __all__ = [
     "average_pool",
     "push_target_state",
     "push_obstacle_state",
+    "visual_states",
 ]
 
 
@@ -79,13 +81,20 @@ def fuse_push_target(Hc: np.ndarray, Mc: np.ndarray, spec) -> np.ndarray:
     return V
 
 
+@lru_cache(maxsize=8)
+def _centre_distance2(n: int, m: int) -> np.ndarray:
+    """Squared pixel distance of every pixel of an n x m crop to pixel (n//2, n//2) (cached)."""
+    c = n // 2
+    rr, cc = np.ogrid[:n, :m]
+    d2 = (rr - c) ** 2 + (cc - c) ** 2
+    d2.setflags(write=False)
+    return d2
+
+
 def fuse_push_obstacle(Hc: np.ndarray, Mc: np.ndarray, target_height: float, radius_px: float, spec) -> np.ndarray:
     """eq. (2) on aligned crops centred on the target: 1 for pixels taller than
     target_height + finger_margin within radius_px of the centre pixel, 0.5 target, else 0."""
-    n = Hc.shape[0]
-    c = n // 2
-    rr, cc = np.ogrid[:n, : Hc.shape[1]]
-    disc = (rr - c) ** 2 + (cc - c) ** 2 < radius_px**2
+    disc = _centre_distance2(*Hc.shape[:2]) < radius_px**2
     V = ((Hc > target_height + spec.finger_margin) & disc).astype(np.float32)
     V[Mc] = 0.5
     return V
@@ -96,7 +105,25 @@ def average_pool(V: np.ndarray, k: int) -> np.ndarray:
     if k == 1:
         return V.astype(np.float32, copy=True)
     n, m = V.shape
+    if V.dtype == np.float32 and k * k <= 64:
+        # The sum of the k x k strided sub-images, then one division: what mean() computes,
+        # without its generic reduction (V holds multiples of 0.5, so every partial sum is exact).
+        s = np.array(V[0::k, 0::k], dtype=np.float32)
+        for i in range(k):
+            for j in range(k):
+                if i or j:
+                    s += V[i::k, j::k]
+        return np.true_divide(s, k * k, out=s)
     return V.reshape(n // k, k, m // k, k).mean(axis=(1, 3), dtype=np.float32)
+
+
+def visual_states(H: np.ndarray, M: np.ndarray, center_rc, target_height: float, radius_px: float,
+                  spec) -> tuple[np.ndarray, np.ndarray]:
+    """(V push-target, V push-obstacle) from one pair of crops: the two functions below."""
+    Hc, Mc = _centred_crops(H, M, center_rc, spec.crop_px, 0.0)
+    k = spec.crop_px // spec.pooled_px
+    return (average_pool(fuse_push_target(Hc, Mc, spec), k),
+            average_pool(fuse_push_obstacle(Hc, Mc, target_height, radius_px, spec), k))
 
 
 def push_target_state(H: np.ndarray, M: np.ndarray, center_rc, spec, rotation: float = 0.0) -> np.ndarray:
