@@ -34,7 +34,7 @@ import numpy as np
 
 from policies.grid import TableGrid
 
-__all__ = ["HeightmapResult", "heightmap_from_rgbd", "project_rgbd", "fill_holes_nearest"]
+__all__ = ["HeightmapResult", "heightmap_from_rgbd", "project_rgbd", "fill_holes_nearest", "nearest_observed"]
 
 
 @dataclass(frozen=True)
@@ -64,19 +64,30 @@ def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: fl
     return xr, yr
 
 
+def nearest_observed(observed: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Flat index of the nearest observed cell (L2, as cv2's distance transform finds it) of
+    each unobserved cell in ``targets`` (flat indices); ``observed`` must have one."""
+    _, labels = cv2.distanceTransformWithLabels((~observed).view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    flat_obs = np.flatnonzero(observed)
+    lab = labels.reshape(-1)
+    k = flat_obs.size
+    # OpenCV numbers the observed (zero) cells 1, 2, ... in raster order (the tests check
+    # that it still does), so label L is flat_obs[L - 1]; otherwise build the table.
+    if not (lab[flat_obs[0]] == 1 and lab[flat_obs[k // 2]] == k // 2 + 1 and lab[flat_obs[-1]] == k):
+        lut = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+        lut[lab[flat_obs]] = flat_obs
+        return lut[lab[targets]]
+    return flat_obs[lab[targets] - 1]
+
+
 def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.ndarray, ...]:
     """Copy into every unobserved cell the value of the nearest observed cell (L2), for each
     image (2-D, or rows x cols x 3 uint8). Images are returned filled (copies)."""
     if observed.all() or not observed.any():
         return tuple(np.array(im, copy=True) for im in images)
-    holes = ~observed
-    _, labels = cv2.distanceTransformWithLabels(holes.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    flat_obs = np.flatnonzero(observed)
-    lut = np.zeros(int(labels.max()) + 1, dtype=np.int64)
-    lut[labels.reshape(-1)[flat_obs]] = flat_obs
-    hole_idx = np.flatnonzero(holes)
-    src = lut[labels.reshape(-1)[hole_idx]]
+    hole_idx = np.flatnonzero(~observed)
+    src = nearest_observed(observed, hole_idx)
     out = []
     for im in images:
         im = np.array(im, copy=True)
@@ -226,17 +237,42 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> He
     n_carved = int(carved.sum())
     if n_carved:
         low = observed & (H <= spec.obstacle_min_height)
-        Hn[carved] = fill_holes_nearest(low, H)[0][carved] if low.any() else 0.0
+        Hn[carved] = H.reshape(-1)[nearest_observed(low, np.flatnonzero(carved))] if low.any() else 0.0
         # The camera never saw these cells: their colour is unknown. Black matches no target
         # colour, so a target's colour cannot leak into its own shadow.
         Cn[carved] = 0
     H, C = Hn, Cn
 
     np.maximum(H, 0.0, out=H)
-    H[~table] = 0.0
-    C[~table] = 0
+    _zero_off_table(grid, H, C)
     return HeightmapResult(H=H, color=C, observed=observed & table, points=int(lin.size),
                            table_cells=int(table.sum()), carved=n_carved)
+
+
+@lru_cache(maxsize=16)
+def _table_box(grid: TableGrid) -> tuple[slice, slice] | None:
+    """(rows, cols) of the table cells when the table mask is that rectangle of the grid (a
+    table centred on the grid always is), else None."""
+    table = grid.table_mask()
+    rows, cols = np.flatnonzero(table.any(axis=1)), np.flatnonzero(table.any(axis=0))
+    if rows.size == 0:
+        return None
+    box = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    return box if table[box].all() and int(table.sum()) == table[box].size else None
+
+
+def _zero_off_table(grid: TableGrid, *images: np.ndarray) -> None:
+    """Set every off-table cell of each image to 0 (the margin around the table's box)."""
+    box = _table_box(grid)
+    for im in images:
+        if box is None:
+            im[~grid.table_mask()] = 0
+            continue
+        rows, cols = box
+        im[: rows.start] = 0
+        im[rows.stop :] = 0
+        im[:, : cols.start] = 0
+        im[:, cols.stop :] = 0
 
 
 def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
