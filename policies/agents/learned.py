@@ -34,6 +34,8 @@ start (theta turns). Most of the learned agent's failures were targets pushed of
 from __future__ import annotations
 
 import math
+import time
+from contextlib import contextmanager
 from typing import NamedTuple
 
 import numpy as np
@@ -47,6 +49,23 @@ from policies.push import Push
 
 THETA_STEP = 2 * math.pi / 32
 UNCHANGED_TOL = 2e-3
+
+
+@contextmanager
+def one_thread():
+    """Run torch on one thread inside (and restore the count after). A decision's networks
+    see a batch of two 128 x 128 images and one latent per head: too little to share, and
+    on a busy machine torch's waiting threads stretched a 3 ms decision to 150 ms and more.
+    The numbers do not depend on the thread count."""
+    n = torch.get_num_threads()
+    if n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
 
 
 class PrimitiveNets(NamedTuple):
@@ -157,6 +176,9 @@ class LearnedAgent:
         self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
         self.fall_guard = float(fall_guard)
         self._last: tuple[str, np.ndarray] | None = None
+        # Wall time (ms) of the last decision's encoder call and of the rest (validity, the
+        # policies and Q-networks, the push geometry), for benchmarks.
+        self.last_timings: dict[str, float] = {}
 
     def reseed(self, seed: int) -> None:  # deterministic; a new episode forgets the last push
         self._last = None
@@ -167,7 +189,8 @@ class LearnedAgent:
         return float(np.mean(np.abs(obs.V_push_obstacle - self._last[1]))) < UNCHANGED_TOL
 
     def decide(self, obs: Observation) -> Decision:
-        d = self._decide(obs)
+        with one_thread():
+            d = self._decide(obs)
         self._last = (d.primitive, np.array(obs.V_push_obstacle, copy=True))
         return d
 
@@ -204,7 +227,9 @@ class LearnedAgent:
             valid["push_obstacle"] = False
             masked = "; push-obstacle masked (the last one changed nothing)"
         candidates = [p for p in self.primitives if valid[p]] or [next(iter(self.primitives))]
+        t0 = time.perf_counter()
         z = self.latents(obs)  # every primitive's, in one batch: the same numbers whatever is valid
+        t1 = time.perf_counter()
         edges = torch.as_tensor(np.asarray(obs.edge_distances, dtype=np.float32)).reshape(1, 4)
         actions: dict[str, tuple] = {}
         units: dict[str, torch.Tensor] = {}
@@ -226,4 +251,5 @@ class LearnedAgent:
             note += f"; shortened to {used[1] * 100:.1f} cm to keep the target on the table"
         elif turns < 0 and not isinstance(push, Push):
             note += "; no valid action in any direction"
+        self.last_timings = {"encoder": (t1 - t0) * 1e3, "policies": (time.perf_counter() - t1) * 1e3}
         return Decision(chosen, used, push, scores, valid, note)
