@@ -84,6 +84,10 @@ class Segment(str, enum.Enum):
     TRANSFER = "transfer"  # any other joint move (home, calibration poses)
 
 
+# Each label's value, by value or member (a str enum hashes as its value): checking a few
+# hundred labels per trajectory with a dict, not the Enum constructor.
+_SEGMENT_VALUES: dict[str, str] = {s.value: s.value for s in Segment}
+
 # Points where the fingertip is meant to be at or near the table and the objects.
 CONTACT_SEGMENTS: frozenset[Segment] = frozenset({Segment.DESCEND, Segment.PUSH, Segment.LIFT})
 
@@ -144,8 +148,8 @@ class JointTrajectory:
         if self.segments and len(self.segments) != len(self.times):
             raise ValueError("JointTrajectory: one segment label per point")
         try:
-            self.segments = [Segment(s).value for s in self.segments]
-        except ValueError:
+            self.segments = [_SEGMENT_VALUES[s] for s in self.segments]
+        except (KeyError, TypeError):
             bad = next(s for s in self.segments if s not in Segment._value2member_map_)
             raise ValueError(f"JointTrajectory: unknown segment {bad!r}; "
                              f"choose from {', '.join(s.value for s in Segment)}") from None

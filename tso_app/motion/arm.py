@@ -65,6 +65,17 @@ class ArmModel:
         T[:3, 3] = self.data.site_xpos[sid]
         return T
 
+    def site_positions(self, qs: np.ndarray, site: int) -> np.ndarray:
+        """(N, 3) position of site ``site`` (an id) at each joint vector of ``qs`` (N x nq)."""
+        m, d = self.model, self.data
+        qpos, xpos = d.qpos, d.site_xpos
+        out = np.empty((len(qs), 3))
+        for i, q in enumerate(qs):
+            qpos[:] = q
+            mujoco.mj_kinematics(m, d)
+            out[i] = xpos[site]
+        return out
+
     def fingertip_pose(self, q: np.ndarray) -> np.ndarray:
         return self.site_pose(q, self.fingertip_site)
 

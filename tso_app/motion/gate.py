@@ -157,12 +157,13 @@ class Gate:
         xpos_all = np.empty((n, m.ngeom, 3))
         xmat_all = np.empty((n, m.ngeom, 9))
         sites = np.empty((n, m.nsite, 3))
-        for i in range(n):
-            d.qpos[:] = positions[i]
+        qpos, geom_xpos, geom_xmat, site_xpos = d.qpos, d.geom_xpos, d.geom_xmat, d.site_xpos
+        for i, q in enumerate(positions):
+            qpos[:] = q
             mujoco.mj_kinematics(m, d)
-            xpos_all[i] = d.geom_xpos
-            xmat_all[i] = d.geom_xmat
-            sites[i] = d.site_xpos
+            xpos_all[i] = geom_xpos
+            xmat_all[i] = geom_xmat
+            sites[i] = site_xpos
         xpos, xmat = xpos_all[:, geo.clearance_geoms], xmat_all[:, geo.clearance_geoms]
         tip, flange = sites[:, arm.fingertip_site], sites[:, arm.flange_site]
         tool_x, link_x = xpos_all[:, geo.tool], xpos_all[:, geo.links]
@@ -197,9 +198,13 @@ class Gate:
                 )
 
         # Tool against the links it could reach: a cheap bounding-sphere test, then exact distance.
+        # (Squared distances against a hair more than the squared bound: a superset of the
+        # pairs within it, and the exact distance decides.)
         rb_t, rb_l = m.geom_rbound[geo.tool], m.geom_rbound[geo.links]
-        dist = np.linalg.norm(tool_x[:, :, None, :] - link_x[:, None, :, :], axis=-1)
-        cand = np.argwhere(dist < rb_t[None, :, None] + rb_l[None, None, :] + _SELF_CLEARANCE)
+        diff = tool_x[:, :, None, :] - link_x[:, None, :, :]
+        dist2 = np.einsum("ntlk,ntlk->ntl", diff, diff)
+        reach = (rb_t[:, None] + rb_l[None, :] + _SELF_CLEARANCE) * (1.0 + 1e-9)
+        cand = np.argwhere(dist2 < (reach * reach)[None])
         fromto = np.zeros(6)
         worst: tuple[float, int, int, int] | None = None
         for i, a, b in cand:

@@ -8,8 +8,10 @@ is within the tolerances; callers must refuse a pose that is not ``ok``.
 from __future__ import annotations
 
 import math
+from ctypes import c_int
 from typing import NamedTuple
 
+import daqp
 import mink
 import mujoco
 import numpy as np
@@ -63,6 +65,7 @@ class IkSolver:
         self.limits = [mink.ConfigurationLimit(arm.model)]
         self.damping = damping
         self.max_iterations = max_iterations
+        self._bounds: tuple[np.ndarray, np.ndarray] | None = None
 
     def solve(
         self,
@@ -80,13 +83,15 @@ class IkSolver:
         self.posture_task.set_target(np.asarray(q_seed if q_posture is None else q_posture, dtype=float))
         tasks = [self.frame_task, self.posture_task]
         sid = self.arm.fingertip_site
+        p_target = np.array(T_base_target[:3, 3], dtype=float)
+        R_target = np.array(T_base_target[:3, :3], dtype=float)
         # Iterate to well below the tolerance so that the check below is about reachability,
         # not about when we stopped.
         stop_pos, stop_rot = 0.02 * position_tolerance, 0.02 * orientation_tolerance_deg
         it = 0
-        dp, dr = _site_error(cfg.data, sid, T_base_target)
+        dp, dr = _site_error(cfg.data, sid, p_target, R_target)
         while it < self.max_iterations and (dp > stop_pos or dr > stop_rot):
-            v = mink.solve_ik(cfg, tasks, self._DT, "daqp", damping=self.damping, limits=self.limits)
+            v = self._step(cfg, tasks)
             step = float(np.max(np.abs(v)))
             if step > self._MAX_STEP_RAD:
                 v = v * (self._MAX_STEP_RAD / step)
@@ -94,13 +99,30 @@ class IkSolver:
                 break  # converged as far as it goes (an unreachable target ends here)
             cfg.integrate_inplace(v, self._DT)
             it += 1
-            dp, dr = _site_error(cfg.data, sid, T_base_target)
+            dp, dr = _site_error(cfg.data, sid, p_target, R_target)
         ok = dp <= position_tolerance and dr <= orientation_tolerance_deg
         return IkResult(cfg.q, dp, dr, it, ok)
 
+    def _step(self, cfg: mink.Configuration, tasks: list) -> np.ndarray:
+        """One velocity of ``mink.solve_ik(cfg, tasks, dt, "daqp", damping, limits)``: the same
+        QP (mink.build_ik) handed to DAQP the way qpsolvers hands it, without the wrappers
+        around it (a third of the time of a step)."""
+        problem = mink.build_ik(cfg, tasks, self._DT, self.damping, self.limits)
+        G, h = problem.G, problem.h
+        if G is None or problem.A is not None or problem.lb is not None or problem.ub is not None:
+            return mink.solve_ik(cfg, tasks, self._DT, "daqp", damping=self.damping, limits=self.limits)
+        m = G.shape[0]
+        if self._bounds is None or self._bounds[0].size != m:
+            self._bounds = (np.full(m, -1e30), np.zeros(m, dtype=c_int))
+        blower, sense = self._bounds
+        x, _, exitflag, _ = daqp.solve(problem.P, problem.q, G, h, blower.copy(), sense.copy(), primal_start=None)
+        if exitflag <= 0:
+            raise mink.NoSolutionFound("daqp")
+        return x / self._DT
 
-def _site_error(data: mujoco.MjData, sid: int, T_target: np.ndarray) -> tuple[float, float]:
-    T = np.eye(4)
-    T[:3, :3] = data.site_xmat[sid].reshape(3, 3)
-    T[:3, 3] = data.site_xpos[sid]
-    return pose_error(T, T_target)
+
+def _site_error(data: mujoco.MjData, sid: int, p_target: np.ndarray, R_target: np.ndarray) -> tuple[float, float]:
+    """pose_error between the site and the target (position, rotation), from the site's pose."""
+    dp = float(np.linalg.norm(data.site_xpos[sid] - p_target))
+    c = (np.trace(data.site_xmat[sid].reshape(3, 3).T @ R_target) - 1.0) / 2.0
+    return dp, math.degrees(math.acos(max(-1.0, min(1.0, c))))

@@ -111,6 +111,7 @@ class Planner:
 
         if reasons:  # input problems, found before any IK could fail
             return refuse("input", reasons)
+        t_ik = time.perf_counter()
 
         timed: list[tuple[str, np.ndarray, np.ndarray]] = []
         timed.append((Segment.APPROACH.value, *joint_move(q_start, solved[0][1][0], self.settings, self.arm)))
@@ -120,8 +121,9 @@ class Planner:
         traj = concatenate(timed)
         extra = dict(waypoints=np.concatenate(wp, axis=0), waypoint_q=np.concatenate(wq, axis=0),
                      waypoint_segments=wl)
-        info = {"ik_max_position_error_m": err_p, "ik_max_orientation_error_deg": err_r, "waypoints": len(wl)}
         gate = self.gate.check(traj)
+        info = {"ik_max_position_error_m": err_p, "ik_max_orientation_error_deg": err_r, "waypoints": len(wl),
+                "ik_ms": (t_ik - t0) * 1e3, "trajectory_ms": (time.perf_counter() - t_ik) * 1e3}
         if gate:
             return refuse("gate", gate, trajectory=traj, info=info, **extra)
         return PlanResult(True, "", "", "arm", traj, paths, (time.perf_counter() - t0) * 1e3, info, **extra)

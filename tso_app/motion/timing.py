@@ -141,7 +141,7 @@ def joint_move(q_from: np.ndarray, q_to: np.ndarray, settings: PlanningSettings,
     v_s = a_s = math.inf
     if arm is not None:
         u = np.linspace(0.0, 1.0, 41)
-        pts = np.array([arm.fingertip_pose(q_from + x * (q_to - q_from))[:3, 3] for x in u])
+        pts = arm.site_positions([q_from + x * (q_to - q_from) for x in u], arm.fingertip_site)
         dp_ds = float(np.max(np.linalg.norm(np.diff(pts, axis=0), axis=1) / np.diff(u)))
         if dp_ds > 1e-9:
             v_s = settings.motion.transfer_speed / dp_ds
