@@ -277,3 +277,199 @@ SUITES = {
     "singulation": singulation_agreement,
     "soak": soak,
 }
+
+
+# ---- one decision, stage by stage; throughput; memory ------------------------------------------
+
+def _stats(values_ms) -> dict:
+    """Median and 95th percentile (ms) of a list of wall times; empty: None."""
+    v = np.asarray(list(values_ms), dtype=float)
+    if v.size == 0:
+        return {"median_ms": None, "p95_ms": None, "n": 0}
+    return {"median_ms": float(np.median(v)), "p95_ms": float(np.percentile(v, 95)), "n": int(v.size)}
+
+
+DECISION_STAGES = ("heightmap_and_mask", "visual_states", "encoder", "policies", "ik_plan", "trajectory",
+                   "perception_policy", "plan", "decision")
+
+
+def decision(cfg, scenes: int = 12, repeats: int = 8) -> dict:
+    """One decision of the app, stage by stage, on the arm-mode twin with the wrist camera at
+    the configured size and the configured policy.
+
+    The frames of ``scenes`` scenes are captured at the observation pose (the capture, the
+    twin's render, is timed on its own); then each frame is decided ``repeats`` times from
+    memory, after one untimed pass: heightmap and mask, visual states (target geometry, V,
+    finger map), encoder, policies (validity, policy and Q-networks, push geometry), IK plan
+    (waypoints and their IK), trajectory (time scaling and the safety gate). ``decision`` is
+    the whole of it, from the frame in memory to a gated trajectory (decisions whose push is
+    invalid, or whose plan is refused, are counted and left out)."""
+    from policies.features import observe_rgbd
+    from policies.mask import TargetNotVisible
+    from tso_app.agent_setup import make_agent
+    from tso_app.session import build_session
+
+    env = cfg.episode.env
+    s = build_session(cfg, fake=True, mode="arm", env=env)
+    try:
+        s.connect()
+        agent, desc = make_agent(cfg, s.spec, None, None)
+        perception, planner, robot = s.perception, s.execution.planner, s.execution.robot
+        frames, capture = [], []
+        for k in range(scenes):
+            s.begin_episode(env, k, 0, 1)
+            s.go_home()
+            t0 = time.perf_counter()
+            frame = perception.camera.capture(perception.timeout_s)
+            capture.append((time.perf_counter() - t0) * 1e3)
+            frames.append((k, frame, perception.camera_pose_in_table(), robot.joint_positions()))
+        times: dict[str, list[float]] = {k: [] for k in DECISION_STAGES}
+        per_waypoint, waypoints = [], []
+        lost = invalid = refused = 0
+        for r in range(repeats + 1):
+            for k, frame, T, q in frames:
+                agent.reseed(k)
+                stages: dict = {}
+                t0 = time.perf_counter()
+                try:
+                    obs = observe_rgbd(frame, T, perception.grid, perception.spec, walls=perception.walls,
+                                       timings=stages)
+                except TargetNotVisible:
+                    lost += r == 0
+                    continue
+                d = agent.decide(obs)
+                t1 = time.perf_counter()
+                if not hasattr(d.push, "segments"):
+                    invalid += r == 0
+                    continue
+                plan = planner.plan_push(d.push, q)
+                t2 = time.perf_counter()
+                if not plan.ok:
+                    refused += r == 0
+                    continue
+                if r == 0:
+                    continue  # warm-up
+                nets = getattr(agent, "last_timings", {})
+                times["heightmap_and_mask"].append(stages["heightmap"] + stages["mask"])
+                times["visual_states"].append(stages["visual_states"])
+                times["encoder"].append(nets.get("encoder", 0.0))
+                times["policies"].append(nets.get("policies", (t1 - t0) * 1e3 - sum(stages.values())))
+                times["ik_plan"].append(plan.info["ik_ms"])
+                times["trajectory"].append(plan.info["trajectory_ms"])
+                times["perception_policy"].append((t1 - t0) * 1e3)
+                times["plan"].append((t2 - t1) * 1e3)
+                times["decision"].append((t2 - t0) * 1e3)
+                per_waypoint.append(plan.info["ik_ms"] / max(plan.info["waypoints"], 1))
+                waypoints.append(plan.info["waypoints"])
+    finally:
+        s.close()
+    h, w = frames[0][1].depth.shape if frames else (0, 0)
+    return {"agent": desc.split(" (")[0], "frame": f"{w}x{h}", "scenes": scenes, "repeats": repeats,
+            "capture": _stats(capture), **{k: _stats(v) for k, v in times.items()},
+            "ik_ms_per_waypoint": float(np.median(per_waypoint)) if per_waypoint else None,
+            "waypoints_median": float(np.median(waypoints)) if waypoints else None,
+            "target_not_visible": lost, "invalid": invalid, "refused": refused}
+
+
+def arm_pushes(cfg, pushes: int = 12) -> dict:
+    """Pushes per wall-clock second of the arm-mode twin: the configured policy's pushes
+    planned and executed (the motion from the observation pose and back, with its physics),
+    only the execution timed."""
+    from policies.mask import TargetNotVisible
+    from tso_app.agent_setup import make_agent
+    from tso_app.session import build_session
+
+    env = cfg.episode.env
+    s = build_session(cfg, fake=True, mode="arm", env=env)
+    exec_ms, sim_s = [], []
+    try:
+        s.connect()
+        agent, desc = make_agent(cfg, s.spec, None, None)
+        k = 0
+        while len(exec_ms) < pushes and k < 4 * pushes:
+            s.begin_episode(env, 200 + k, 0, 1)
+            agent.reseed(200 + k)
+            k += 1
+            for _ in range(3):
+                s.go_home()
+                try:
+                    d = agent.decide(s.perception.observe().obs)
+                except TargetNotVisible:
+                    break
+                if not hasattr(d.push, "segments"):
+                    break
+                plan = s.execution.plan(d.push)
+                if not plan.ok:
+                    break
+                t, _ = _ms(lambda: s.execution.execute(plan))
+                exec_ms.append(t)
+                sim_s.append(plan.trajectory.duration)
+    finally:
+        s.close()
+    total = sum(exec_ms) / 1e3
+    return {"agent": desc.split(" (")[0], "pushes": len(exec_ms), "push_wall_ms": _stats(exec_ms),
+            "push_motion_s_mean": float(np.mean(sim_s)) if sim_s else None,
+            "pushes_per_s": len(exec_ms) / total if total > 0 else None}
+
+
+def eval_throughput(cfg, episodes: int = 12) -> dict:
+    """Episodes per hour of ``tso-app eval`` (fingertip mode, the configured policy, the
+    configured env), with 1 and with 2 worker processes (start-up included), and the peak
+    resident memory of a worker."""
+    from tso_app.evaluate import EvalJob, evaluate
+
+    job = EvalJob(cfg, cfg.episode.env, 0, "fingertip", None, None, cfg.episode.max_steps)
+    out: dict = {"episodes": episodes}
+    for workers in (1, 2):
+        entries, desc, wall = evaluate(job, episodes, workers=workers)
+        out["agent"] = desc.split(" (")[0]
+        out[f"workers_{workers}"] = {"wall_s": wall, "episodes_per_hour": len(entries) / wall * 3600.0,
+                                     "outcomes": [e["outcome"] for e in entries]}
+    out["same_outcomes_1_and_2_workers"] = out["workers_1"]["outcomes"] == out["workers_2"]["outcomes"]
+    out["peak_rss_mb_worker"] = _peak_rss_mb(children=True)
+    return out
+
+
+def _peak_rss_mb(children: bool = False) -> float:
+    """Peak resident memory (MB) of this process, or of its largest finished child."""
+    import resource
+
+    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
+    return resource.getrusage(who).ru_maxrss / 1024.0  # KiB on Linux
+
+
+# Top-level figures of ``tso-app bench --json``: name -> (suite, path into its dict).
+HEADLINE = {
+    "decision_ms_median": ("decision", ("decision", "median_ms")),
+    "decision_ms_p95": ("decision", ("decision", "p95_ms")),
+    "perception_policy_ms_median": ("decision", ("perception_policy", "median_ms")),
+    "perception_policy_ms_p95": ("decision", ("perception_policy", "p95_ms")),
+    "plan_ms_median": ("decision", ("plan", "median_ms")),
+    "plan_ms_p95": ("decision", ("plan", "p95_ms")),
+    "capture_ms_median": ("decision", ("capture", "median_ms")),
+    "ik_ms_per_waypoint": ("decision", ("ik_ms_per_waypoint",)),
+    "arm_pushes_per_s": ("arm", ("pushes_per_s",)),
+    "episodes_per_hour_1_worker": ("eval", ("workers_1", "episodes_per_hour")),
+    "episodes_per_hour_2_workers": ("eval", ("workers_2", "episodes_per_hour")),
+}
+
+
+def headline(results: dict) -> dict:
+    """The top-level figures from the suites that ran (see HEADLINE), and the peak resident
+    memory of this process and its workers (``peak_rss_mb``)."""
+    out: dict = {}
+    for key, (suite, path) in HEADLINE.items():
+        v = results.get(suite)
+        for p in path:
+            v = v.get(p) if isinstance(v, dict) else None
+        if v is not None:
+            out[key] = v
+    out["peak_rss_mb"] = max(_peak_rss_mb(), _peak_rss_mb(children=True))
+    return out
+
+
+SUITES.update({
+    "decision": decision,
+    "arm": arm_pushes,
+    "eval": eval_throughput,
+})

@@ -2,8 +2,12 @@
 
 Suites: scenes (generation time), physics (steps/s), render (RGB+depth frame time),
 fingertip (push time), features (heightmap/observation time), plan (IK/plan time and arm
-fingertip tracking error), singulation (visual vs ground-truth agreement). The numbers
-depend on the machine; run on an idle machine to compare.
+fingertip tracking error), singulation (visual vs ground-truth agreement), decision (every
+stage of one decision, median and 95th percentile, from a frame in memory to a gated
+trajectory), arm (arm-mode twin pushes per second), eval (episodes per hour with 1 and 2
+workers). ``--json`` ends stdout with one object: the suites by name, and the headline
+figures at its top level (tso_app.bench.HEADLINE, and peak_rss_mb). The numbers depend on
+the machine; run on an idle machine to compare.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ from tso_app.errors import BadInput
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
-SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "singulation", "soak")
+SUITE_NAMES = ("scenes", "physics", "render", "fingertip", "features", "plan", "singulation", "soak",
+               "decision", "arm", "eval")
 # Long suites, run only when named.
 LONG_SUITES = ("singulation", "soak")
 
@@ -55,8 +60,12 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"{name} ({time.perf_counter() - t0:.0f} s):", file=out)
         for k, v in _flat(res):
             print(f"  {k:<48s} {_fmt(v)}", file=out)
+    top = bench.headline(results)
+    print("headline:", file=out)
+    for k, v in top.items():
+        print(f"  {k:<48s} {_fmt(v)}", file=out)
     if args.json:
-        print(json.dumps(results))
+        print(json.dumps({**results, **top}))
     return 0
 
 
