@@ -185,7 +185,8 @@ class Observation:
                      something other than table (used for push-target p1)
     spec:            the FeatureSpec it was computed with
     walls:           whether the cell has walls on the table edges (cell geometry, [table] walls)
-    color:           the orthographic colour image (RGB uint8) when built from a frame
+    color:           the orthographic colour image (RGB uint8) when built from a frame, of the
+                     cells above the table level (what the mask reads; black elsewhere)
     """
 
     H: np.ndarray
@@ -310,7 +311,9 @@ def observe_rgbd(
     ``timings``: a dict to add each stage's wall time to (ms): "heightmap", "mask" and
     "visual_states" (the target's geometry, V and the finger map)."""
     t0 = time.perf_counter()
-    H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec)
+    # Colour only where the mask reads it (above the table level); the record's picture asks
+    # for the rest (heightmap_from_rgbd).
+    H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec, colors="above")
     t1 = time.perf_counter()
     # The target stands on the table (it is at least a centimetre tall), so target-coloured
     # cells at table level are colour bleeding from its edges (mixed pixels), not target.

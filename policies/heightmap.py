@@ -152,6 +152,11 @@ def _workspace(h: int, w: int) -> _Workspace:
     return ws
 
 
+def _rgba(rgb: np.ndarray, h: int, w: int) -> np.ndarray:
+    """The frame's colour as one uint32 (R, G, B, 255) per pixel, flat (a workspace buffer)."""
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=_workspace(h, w).rgba).view(np.uint32).reshape(-1)
+
+
 def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, grid: TableGrid, z_max: float,
                  h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(cell index, height, pixel index) of every pixel whose point lands in the grid, in
@@ -189,10 +194,15 @@ def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, g
     return ws.lin[:k], ws.Z[:k], ws.src[:k]
 
 
-def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> HeightmapResult:
-    """Splat an RGB-D frame into ``grid``. See the module docstring for the rules."""
+def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, colors: str = "all") -> HeightmapResult:
+    """Splat an RGB-D frame into ``grid``. See the module docstring for the rules.
+
+    ``colors="above"``: the colour only of the cells whose height ends above
+    ``spec.obstacle_min_height`` (the cells the target mask reads: the same colours there),
+    black elsewhere; a fifth of the work on a scene of a few boxes."""
+    if colors not in ("all", "above"):
+        raise ValueError(f"project_rgbd: colors must be 'all' or 'above', got {colors!r}")
     depth = np.asarray(frame.depth)
-    color = np.asarray(frame.color)
     h, w = depth.shape
     K = frame.intrinsics
     if (K.width, K.height) != (w, h):
@@ -222,10 +232,20 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> He
     np.maximum.at(hmax, lin, Z)
     # colour of the highest point of each cell (ties: the last of them): one 4-byte item per
     # pixel (RGBA), 1-D fancy indexing being several times faster than row indexing
-    top = Z >= hmax[lin]
-    rgba = cv2.cvtColor(np.ascontiguousarray(color, dtype=np.uint8), cv2.COLOR_RGB2RGBA, dst=_workspace(h, w).rgba)
+    rgb = np.ascontiguousarray(frame.color, dtype=np.uint8)
     col_flat = np.zeros(n_cells, dtype=np.uint32)
-    col_flat[lin[top]] = rgba.view(np.uint32).reshape(-1)[src[top]]
+    if colors == "above":
+        # a cell ends above the table level exactly when its highest point is above it (hole
+        # cells take a measured cell's height and colour, carved ones neither colour nor height)
+        i = np.flatnonzero(Z > np.float32(spec.obstacle_min_height))
+        li, zi, si = lin[i], Z[i], src[i]
+        top = zi >= hmax[li]
+        # few pixels: gather them as 3-byte items, no RGBA copy of the frame
+        px = rgb.reshape(-1, 3).view("V3").reshape(-1)[si[top]]
+        col_flat.view(np.uint8).reshape(n_cells, 4)[li[top], :3] = px.view(np.uint8).reshape(-1, 3)
+    else:
+        top = Z >= hmax[lin]
+        col_flat[lin[top]] = _rgba(rgb, h, w)[src[top]]
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
@@ -310,11 +330,13 @@ def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) ->
     return out
 
 
-def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> tuple[np.ndarray, np.ndarray]:
+def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *,
+                        colors: str = "all") -> tuple[np.ndarray, np.ndarray]:
     """(H float32 rows x cols, metres above the table; colour uint8 rows x cols x 3 RGB).
 
     ``frame`` is a hardware.types.RGBDFrame; ``T_table_camera`` the camera pose in the table
-    frame (OpenCV camera axes); ``spec`` a FeatureSpec (uses max_point_height).
+    frame (OpenCV camera axes); ``spec`` a FeatureSpec (uses max_point_height). ``colors``:
+    see project_rgbd.
     """
-    r = project_rgbd(frame, T_table_camera, grid, spec)
+    r = project_rgbd(frame, T_table_camera, grid, spec, colors=colors)
     return r.H, r.color

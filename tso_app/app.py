@@ -479,6 +479,13 @@ class App:
         q = {k: v for k, v in d.scores.items() if k in REGISTRY}
         if q:  # the learned agent's Q-values, one per primitive
             title += "\nQ: " + "  ".join(f"{k.replace('_', '-')} {v:.2f}" for k, v in q.items())
-        img = push_image(ep.observed.obs, d.push, title)
+        obs, frame = ep.observed.obs, ep.observed.frame
+        base = None
+        if frame is not None and ep.observed.T_table_camera is not None:
+            # the whole table's colour (the observation has it only above the table level)
+            from policies.heightmap import heightmap_from_rgbd
+
+            base = heightmap_from_rgbd(frame, ep.observed.T_table_camera, obs.grid, obs.spec)[1]
+        img = push_image(obs, d.push, title, base=base)
         self.record.image(self.record.step_file(ep.step_log["step"], "push.png"), img)
         self.record.add_frame(img)
