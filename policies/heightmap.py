@@ -249,19 +249,25 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
-    C = cv2.cvtColor(col_flat.view(np.uint8).reshape(grid.rows, grid.cols, 4), cv2.COLOR_RGBA2RGB)
     table = grid.table_mask()
-    Hn, Cn = fill_holes_nearest(observed, H, C)
-
-    carved = _seen_through(Hn, ~observed & table, depth, K, T, grid, spec)
-    n_carved = int(carved.sum())
+    # Holes take the height and colour (as RGBA words) of their nearest measured cell.
+    hole_idx = np.flatnonzero(~observed)
+    Hn, Cw = H.copy(), col_flat.copy()
+    if 0 < hole_idx.size < observed.size:
+        src = nearest_observed(observed, hole_idx)
+        Hn.reshape(-1)[hole_idx] = H.reshape(-1)[src]
+        Cw[hole_idx] = col_flat[src]
+    guesses = hole_idx[table.reshape(-1)[hole_idx] & (Hn.reshape(-1)[hole_idx] > spec.obstacle_min_height)]
+    carved = _seen_through(Hn, guesses, depth, K, T, grid, spec)
+    n_carved = int(carved.size)
     if n_carved:
         low = observed & (H <= spec.obstacle_min_height)
-        Hn[carved] = H.reshape(-1)[nearest_observed(low, np.flatnonzero(carved))] if low.any() else 0.0
+        Hn.reshape(-1)[carved] = H.reshape(-1)[nearest_observed(low, carved)] if low.any() else 0.0
         # The camera never saw these cells: their colour is unknown. Black matches no target
         # colour, so a target's colour cannot leak into its own shadow.
-        Cn[carved] = 0
-    H, C = Hn, Cn
+        Cw[carved] = 0
+    H = Hn
+    C = cv2.cvtColor(Cw.view(np.uint8).reshape(grid.rows, grid.cols, 4), cv2.COLOR_RGBA2RGB)
 
     np.maximum(H, 0.0, out=H)
     _zero_off_table(grid, H, C)
@@ -295,12 +301,13 @@ def _zero_off_table(grid: TableGrid, *images: np.ndarray) -> None:
         im[:, cols.stop :] = 0
 
 
-def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
-    """Hole cells whose filled-in surface point the camera demonstrably saw past."""
-    rr, cc = np.nonzero(holes & (Hn > spec.obstacle_min_height))
-    out = np.zeros(holes.shape, bool)
-    if rr.size == 0:
-        return out
+def _seen_through(Hn, guesses: np.ndarray, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
+    """The hole cells (flat indices, raster order) among ``guesses`` (flat indices of filled
+    hole cells above the table level, raster order) whose filled-in surface point the camera
+    demonstrably saw past."""
+    if guesses.size == 0:
+        return guesses
+    rr, cc = np.divmod(guesses, grid.cols)
     xy = grid.rc_to_xy(np.stack([rr, cc], axis=1))
     P = np.column_stack([xy, Hn[rr, cc]])
     T_ct = np.linalg.inv(T_table_camera)
@@ -326,8 +333,7 @@ def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) ->
     d[i] = near.reshape(len(i), 9).min(axis=1)
     ok &= d < far
     through = ok & (d > z + spec.carve_tolerance)
-    out[rr[through], cc[through]] = True
-    return out
+    return guesses[through]
 
 
 def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *,
