@@ -111,7 +111,8 @@ def densify(traj: JointTrajectory, max_step: float = _CHECK_STEP_RAD) -> tuple[n
         return t.copy(), P.copy(), labels
     n = np.maximum(1, np.ceil(np.abs(np.diff(P, axis=0)).max(axis=1) / max_step).astype(int))
     seg = np.repeat(np.arange(len(n)), n)  # interval of each new point
-    k = np.concatenate([np.arange(1, c + 1) for c in n]) if n.max() > 1 else np.ones(len(n), int)
+    # 1..n[j] within each interval j
+    k = np.arange(1, len(seg) + 1) - np.repeat(np.cumsum(n) - n, n) if n.max() > 1 else np.ones(len(n), int)
     a = (k / n[seg])[:, None]
     q = (1 - a) * P[seg] + a * P[seg + 1]
     tt = (1 - a[:, 0]) * t[seg] + a[:, 0] * t[seg + 1]
