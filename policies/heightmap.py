@@ -25,6 +25,7 @@ the table surface only. Heights below the table are clipped to 0; points more th
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -33,7 +34,7 @@ import numpy as np
 
 from policies.grid import TableGrid
 
-__all__ = ["HeightmapResult", "heightmap_from_rgbd", "project_rgbd", "fill_holes_nearest"]
+__all__ = ["HeightmapResult", "heightmap_from_rgbd", "project_rgbd", "fill_holes_nearest", "nearest_observed"]
 
 
 @dataclass(frozen=True)
@@ -63,19 +64,30 @@ def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: fl
     return xr, yr
 
 
+def nearest_observed(observed: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Flat index of the nearest observed cell (L2, as cv2's distance transform finds it) of
+    each unobserved cell in ``targets`` (flat indices); ``observed`` must have one."""
+    _, labels = cv2.distanceTransformWithLabels((~observed).view(np.uint8), cv2.DIST_L2, 3,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    flat_obs = np.flatnonzero(observed)
+    lab = labels.reshape(-1)
+    k = flat_obs.size
+    # OpenCV numbers the observed (zero) cells 1, 2, ... in raster order (the tests check
+    # that it still does), so label L is flat_obs[L - 1]; otherwise build the table.
+    if not (lab[flat_obs[0]] == 1 and lab[flat_obs[k // 2]] == k // 2 + 1 and lab[flat_obs[-1]] == k):
+        lut = np.zeros(int(labels.max()) + 1, dtype=np.int64)
+        lut[lab[flat_obs]] = flat_obs
+        return lut[lab[targets]]
+    return flat_obs[lab[targets] - 1]
+
+
 def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.ndarray, ...]:
     """Copy into every unobserved cell the value of the nearest observed cell (L2), for each
     image (2-D, or rows x cols x 3 uint8). Images are returned filled (copies)."""
     if observed.all() or not observed.any():
         return tuple(np.array(im, copy=True) for im in images)
-    holes = ~observed
-    _, labels = cv2.distanceTransformWithLabels(holes.view(np.uint8), cv2.DIST_L2, 3,
-                                                labelType=cv2.DIST_LABEL_PIXEL)
-    flat_obs = np.flatnonzero(observed)
-    lut = np.zeros(int(labels.max()) + 1, dtype=np.int64)
-    lut[labels.reshape(-1)[flat_obs]] = flat_obs
-    hole_idx = np.flatnonzero(holes)
-    src = lut[labels.reshape(-1)[hole_idx]]
+    hole_idx = np.flatnonzero(~observed)
+    src = nearest_observed(observed, hole_idx)
     out = []
     for im in images:
         im = np.array(im, copy=True)
@@ -88,10 +100,109 @@ def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.nd
     return tuple(out)
 
 
-def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> HeightmapResult:
-    """Splat an RGB-D frame into ``grid``. See the module docstring for the rules."""
+# Bounds of the keep test, as cv2.inRange takes them (inclusive at both ends). A float32 value
+# is < n exactly when it is <= the float32 just below n; "> 0 and < inf" for a depth reading is
+# ">= the smallest positive float32 and <= the largest finite one" (NaN is in no range).
+_F32_TINY = float(np.nextafter(np.float32(0), np.float32(1)))
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _below(n: float) -> float:
+    return float(np.nextafter(np.float32(n), np.float32(-np.inf)))
+
+
+# Frame pixels per pass of the per-pixel arithmetic: a chunk's buffers (~1 MB) stay in the
+# core's cache, and chunks start at multiples of 16 pixels (see _grid_points).
+_CHUNK_ROWS = 16
+# cv2.transform computes the last few (<= 5) items of an array on its scalar path, which rounds
+# differently from its SIMD path; each chunk but the last is transformed with this many
+# pixels of the next one and those are dropped, so every pixel gets what one call on the
+# whole frame gives it (tests/test_features.py checks this against the whole-frame call).
+_TAIL = 16
+
+
+class _Workspace:
+    """The per-pixel buffers of one frame size, kept between frames (allocating them anew for
+    every frame costs more than the arithmetic)."""
+
+    def __init__(self, h: int, w: int) -> None:
+        n = h * w
+        rows = _CHUNK_ROWS if h > _CHUNK_ROWS else h
+        c = rows * w + _TAIL
+        self.x, self.y = np.empty(c, np.float32), np.empty(c, np.float32)
+        self.P = np.empty((c, 3), np.float32)
+        self.Q = np.empty((c, 1, 3), np.float32)
+        self.keep, self.valid = np.empty((c, 1), np.uint8), np.empty((c, 1), np.uint8)
+        self.lin, self.Z, self.src = np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.int64)
+        self.rgba = np.empty((h, w, 4), np.uint8)
+
+
+_WORKSPACES = threading.local()
+
+
+def _workspace(h: int, w: int) -> _Workspace:
+    """This thread's buffers for frames of h x w (the last two sizes seen)."""
+    cache = getattr(_WORKSPACES, "cache", None)
+    if cache is None:
+        cache = _WORKSPACES.cache = {}
+    ws = cache.pop((h, w), None) or _Workspace(h, w)
+    cache[(h, w)] = ws
+    while len(cache) > 2:
+        cache.pop(next(iter(cache)))
+    return ws
+
+
+def _rgba(rgb: np.ndarray, h: int, w: int) -> np.ndarray:
+    """The frame's colour as one uint32 (R, G, B, 255) per pixel, flat (a workspace buffer)."""
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=_workspace(h, w).rgba).view(np.uint32).reshape(-1)
+
+
+def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, grid: TableGrid, z_max: float,
+                 h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cell index, height, pixel index) of every pixel whose point lands in the grid, in
+    pixel order: the camera-frame point d * (x, y, 1), mapped by the affine A straight to
+    (continuous column, continuous row, height); kept when 0 <= column < cols,
+    0 <= row < rows, height <= z_max (float32) and 0 < d < inf.
+
+    The frame goes through in chunks of rows, each pass one OpenCV call on contiguous data
+    in the cache. The numbers are those of one cv2.transform call on the whole frame."""
+    n = h * w
+    ws = _workspace(h, w)
+    step = (_CHUNK_ROWS if h > _CHUNK_ROWS else h) * w
+    lo = (0.0, 0.0, -np.inf, 0.0)
+    hi = (_below(grid.cols), _below(grid.rows), float(np.float32(z_max)), 0.0)
+    cols = grid.cols
+    k = 0
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        e = min(n, b + _TAIL)  # ending at n: the frame's last pixels as the whole-frame call has them
+        m, L = b - a, e - a
+        dc = d[a:e]
+        # xr repeats every row, and chunks start on a row
+        P = cv2.merge([cv2.multiply(xr[:L], dc, dst=ws.x[:L]), cv2.multiply(yr[a:e], dc, dst=ws.y[:L]), dc],
+                      dst=ws.P[:L])
+        Q = cv2.transform(P.reshape(-1, 1, 3), A, dst=ws.Q[:L])
+        keep = cv2.inRange(Q[:m], lo, hi, dst=ws.keep[:m])
+        cv2.bitwise_and(keep, cv2.inRange(dc[:m].reshape(-1, 1), _F32_TINY, _F32_MAX, dst=ws.valid[:m]), dst=keep)
+        s = np.flatnonzero(keep.view(bool))
+        j = k + len(s)
+        Qk = np.take(Q.reshape(-1, 3), s, axis=0)
+        np.add(Qk[:, 1].astype(np.int32) * cols, Qk[:, 0].astype(np.int32), out=ws.lin[k:j])
+        ws.Z[k:j] = Qk[:, 2]
+        np.add(s, a, out=ws.src[k:j])
+        k = j
+    return ws.lin[:k], ws.Z[:k], ws.src[:k]
+
+
+def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, colors: str = "all") -> HeightmapResult:
+    """Splat an RGB-D frame into ``grid``. See the module docstring for the rules.
+
+    ``colors="above"``: the colour only of the cells whose height ends above
+    ``spec.obstacle_min_height`` (the cells the target mask reads: the same colours there),
+    black elsewhere; a fifth of the work on a scene of a few boxes."""
+    if colors not in ("all", "above"):
+        raise ValueError(f"project_rgbd: colors must be 'all' or 'above', got {colors!r}")
     depth = np.asarray(frame.depth)
-    color = np.asarray(frame.color)
     h, w = depth.shape
     K = frame.intrinsics
     if (K.width, K.height) != (w, h):
@@ -103,68 +214,100 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> He
 
     # Camera-frame points d * (x, y, 1), then one affine map straight to
     # (continuous column, continuous row, height) on the grid (cv2.transform is SIMD C++).
+    # Every pass over the frame's pixels is one OpenCV call on contiguous data; only the
+    # pixels that land in the grid go on from there.
     d = depth.reshape(-1)
     if d.dtype != np.float32:
         d = d.astype(np.float32)
-    P = np.empty((d.size, 3), np.float32)
-    np.multiply(xr, d, out=P[:, 0])
-    np.multiply(yr, d, out=P[:, 1])
-    P[:, 2] = d
     ps = grid.pixel_size
     R, t = T[:3, :3], T[:3, 3]
     A = np.empty((3, 4))
     A[0, :3], A[0, 3] = R[0] / ps, (t[0] - grid.x_min) / ps
     A[1, :3], A[1, 3] = -R[1] / ps, (grid.y_max - t[1]) / ps
     A[2, :3], A[2, 3] = R[2], t[2]
-    Q = cv2.transform(P.reshape(-1, 1, 3), A).reshape(-1, 3)
-    cf, rf, Z = Q[:, 0], Q[:, 1], Q[:, 2]
-    # d > 0 is False for NaN (and for 0 = no reading); d < inf drops +inf.
-    keep = (d > 0) & (d < np.inf) & (Z <= spec.max_point_height)
-    keep &= (cf >= 0) & (cf < grid.cols) & (rf >= 0) & (rf < grid.rows)
-    src = np.flatnonzero(keep)
-    lin = rf[src].astype(np.int32) * grid.cols + cf[src].astype(np.int32)
-    Z = Z[src]
+    lin, Z, src = _grid_points(d, xr, yr, A, grid, spec.max_point_height, h, w)
 
     n_cells = grid.rows * grid.cols
     hmax = np.full(n_cells, -np.inf, dtype=np.float32)
     np.maximum.at(hmax, lin, Z)
-    # colour of the highest point of each cell (ties: any of them)
-    top = Z >= hmax[lin]
-    # one 3-byte item per pixel: 1-D fancy indexing is several times faster than row indexing
-    rgb = np.ascontiguousarray(color, dtype=np.uint8).reshape(-1, 3).view("V3").reshape(-1)
-    col_flat = np.zeros(n_cells, dtype="V3")
-    col_flat[lin[top]] = rgb[src[top]]
-    col_flat = col_flat.view(np.uint8).reshape(n_cells, 3)
+    # colour of the highest point of each cell (ties: the last of them): one 4-byte item per
+    # pixel (RGBA), 1-D fancy indexing being several times faster than row indexing
+    rgb = np.ascontiguousarray(frame.color, dtype=np.uint8)
+    col_flat = np.zeros(n_cells, dtype=np.uint32)
+    if colors == "above":
+        # a cell ends above the table level exactly when its highest point is above it (hole
+        # cells take a measured cell's height and colour, carved ones neither colour nor height)
+        i = np.flatnonzero(Z > np.float32(spec.obstacle_min_height))
+        li, zi, si = lin[i], Z[i], src[i]
+        top = zi >= hmax[li]
+        # few pixels: gather them as 3-byte items, no RGBA copy of the frame
+        px = rgb.reshape(-1, 3).view("V3").reshape(-1)[si[top]]
+        col_flat.view(np.uint8).reshape(n_cells, 4)[li[top], :3] = px.view(np.uint8).reshape(-1, 3)
+    else:
+        top = Z >= hmax[lin]
+        col_flat[lin[top]] = _rgba(rgb, h, w)[src[top]]
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
-    C = col_flat.reshape(grid.rows, grid.cols, 3)
     table = grid.table_mask()
-    Hn, Cn = fill_holes_nearest(observed, H, C)
-
-    carved = _seen_through(Hn, ~observed & table, depth, K, T, grid, spec)
-    n_carved = int(carved.sum())
+    # Holes take the height and colour (as RGBA words) of their nearest measured cell.
+    hole_idx = np.flatnonzero(~observed)
+    Hn, Cw = H.copy(), col_flat.copy()
+    if 0 < hole_idx.size < observed.size:
+        src = nearest_observed(observed, hole_idx)
+        Hn.reshape(-1)[hole_idx] = H.reshape(-1)[src]
+        Cw[hole_idx] = col_flat[src]
+    guesses = hole_idx[table.reshape(-1)[hole_idx] & (Hn.reshape(-1)[hole_idx] > spec.obstacle_min_height)]
+    carved = _seen_through(Hn, guesses, depth, K, T, grid, spec)
+    n_carved = int(carved.size)
     if n_carved:
         low = observed & (H <= spec.obstacle_min_height)
-        Hn[carved] = fill_holes_nearest(low, H)[0][carved] if low.any() else 0.0
+        Hn.reshape(-1)[carved] = H.reshape(-1)[nearest_observed(low, carved)] if low.any() else 0.0
         # The camera never saw these cells: their colour is unknown. Black matches no target
         # colour, so a target's colour cannot leak into its own shadow.
-        Cn[carved] = 0
-    H, C = Hn, Cn
+        Cw[carved] = 0
+    H = Hn
+    C = cv2.cvtColor(Cw.view(np.uint8).reshape(grid.rows, grid.cols, 4), cv2.COLOR_RGBA2RGB)
 
     np.maximum(H, 0.0, out=H)
-    H[~table] = 0.0
-    C[~table] = 0
+    _zero_off_table(grid, H, C)
     return HeightmapResult(H=H, color=C, observed=observed & table, points=int(lin.size),
                            table_cells=int(table.sum()), carved=n_carved)
 
 
-def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
-    """Hole cells whose filled-in surface point the camera demonstrably saw past."""
-    rr, cc = np.nonzero(holes & (Hn > spec.obstacle_min_height))
-    out = np.zeros(holes.shape, bool)
-    if rr.size == 0:
-        return out
+@lru_cache(maxsize=16)
+def _table_box(grid: TableGrid) -> tuple[slice, slice] | None:
+    """(rows, cols) of the table cells when the table mask is that rectangle of the grid (a
+    table centred on the grid always is), else None."""
+    table = grid.table_mask()
+    rows, cols = np.flatnonzero(table.any(axis=1)), np.flatnonzero(table.any(axis=0))
+    if rows.size == 0:
+        return None
+    box = (slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1))
+    return box if table[box].all() and int(table.sum()) == table[box].size else None
+
+
+def _zero_off_table(grid: TableGrid, *images: np.ndarray) -> None:
+    """Set every off-table cell of each image to 0 (the margin around the table's box)."""
+    box = _table_box(grid)
+    for im in images:
+        if box is None:
+            im[~grid.table_mask()] = 0
+            continue
+        rows, cols = box
+        im[: rows.start] = 0
+        im[rows.stop :] = 0
+        im[:, : cols.start] = 0
+        im[:, cols.stop :] = 0
+
+
+def _seen_through(Hn, guesses: np.ndarray, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
+    """The hole cells (flat indices, raster order) among ``guesses`` (flat indices of filled
+    hole cells above the table level, raster order) whose filled-in surface point the camera
+    demonstrably saw past."""
+    if guesses.size == 0:
+        return guesses
+    rr, cc = np.divmod(guesses, grid.cols)
     xy = grid.rc_to_xy(np.stack([rr, cc], axis=1))
     P = np.column_stack([xy, Hn[rr, cc]])
     T_ct = np.linalg.inv(T_table_camera)
@@ -178,22 +321,28 @@ def _seen_through(Hn, holes, depth, K, T_table_camera, grid: TableGrid, spec) ->
     # The nearest reading within +-1 pixel must lie beyond the guess: a single pixel is not
     # enough at an object's edge, where rounding can land just past it. Missing readings
     # neither refute nor confirm (treated as infinitely far, and all-missing is no evidence).
+    # Only the 3 x 3 pixels around each guess are read (the image's edge pixels repeated).
     far = np.float32(1e6)
-    dz = np.where((depth > 0) & (depth < np.inf), depth, far).astype(np.float32)
-    dmin = cv2.erode(dz, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    i = np.flatnonzero(ok)
+    off = np.array([-1, 0, 1])
+    vv = np.clip(v[i, None, None] + off[None, :, None], 0, h - 1)
+    uu = np.clip(u[i, None, None] + off[None, None, :], 0, w - 1)
+    near = depth[vv, uu]
+    near = np.where((near > 0) & (near < np.inf), near, far).astype(np.float32)
     d = np.full_like(z, far)
-    d[ok] = dmin[v[ok], u[ok]]
+    d[i] = near.reshape(len(i), 9).min(axis=1)
     ok &= d < far
     through = ok & (d > z + spec.carve_tolerance)
-    out[rr[through], cc[through]] = True
-    return out
+    return guesses[through]
 
 
-def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec) -> tuple[np.ndarray, np.ndarray]:
+def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *,
+                        colors: str = "all") -> tuple[np.ndarray, np.ndarray]:
     """(H float32 rows x cols, metres above the table; colour uint8 rows x cols x 3 RGB).
 
     ``frame`` is a hardware.types.RGBDFrame; ``T_table_camera`` the camera pose in the table
-    frame (OpenCV camera axes); ``spec`` a FeatureSpec (uses max_point_height).
+    frame (OpenCV camera axes); ``spec`` a FeatureSpec (uses max_point_height). ``colors``:
+    see project_rgbd.
     """
-    r = project_rgbd(frame, T_table_camera, grid, spec)
+    r = project_rgbd(frame, T_table_camera, grid, spec, colors=colors)
     return r.H, r.color

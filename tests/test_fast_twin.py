@@ -245,3 +245,19 @@ def test_bench_json_has_the_headline_figures_at_the_top(monkeypatch, capsys):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["scene_ms_median"] == 12.5 and out["fingertip_pushes_per_s"] == 41.0
     assert out["scenes"]["env2"]["median_ms"] == 9.0 and out["fingertip"]["push_wall_ms"] == 24.4
+
+
+def test_bench_decision_suite_times_every_stage_and_the_parts_add_up(cfg):
+    from tso_app import bench
+
+    res = bench.decision(cfg, scenes=2, repeats=2)
+    for stage in bench.DECISION_STAGES + ("capture",):
+        assert res[stage]["n"] > 0 and res[stage]["median_ms"] > 0, stage
+    assert res["refused"] == 0 and res["invalid"] == 0
+    # The whole decision is no shorter than the perception + policy part or the plan on its own.
+    assert res["decision"]["median_ms"] >= res["perception_policy"]["median_ms"]
+    assert res["decision"]["median_ms"] >= res["plan"]["median_ms"]
+    assert 0 < res["ik_ms_per_waypoint"] < res["ik_plan"]["median_ms"]
+    top = bench.headline({"decision": res})
+    assert top["decision_ms_median"] == res["decision"]["median_ms"]
+    assert top["ik_ms_per_waypoint"] == res["ik_ms_per_waypoint"] and top["peak_rss_mb"] > 0
