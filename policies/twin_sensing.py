@@ -5,6 +5,10 @@ features' TableGrid, so `observe()` runs on them exactly as on a camera's height
 "boxes" rasterises the boxes' exact top surfaces from their poses (fast), "raycast" casts a
 ray per cell with MuJoCo (general). Their agreement with the rendered camera's features is
 measured by `tso-app bench singulation`.
+
+Neither source sees what a camera sees (noise, colours, light, shapes other than boxes for
+"boxes"): a randomised twin is observed through a rendered twin camera instead,
+``TwinCameraSensor``, the same features from an RGB-D frame as on the arm.
 """
 
 from __future__ import annotations
@@ -12,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from hardware.sim.box_heightmap import world_box_heightmap
+from hardware.sim.camera import TwinCamera
 from hardware.sim.raycast import RayGrid, raycast_heightmap
-from policies.features import FeatureSpec, Observation, observe
+from policies.features import FeatureSpec, Observation, observe, observe_rgbd
 from policies.grid import TableGrid
 
 
@@ -75,3 +80,24 @@ class TwinTopViewSensor:
     def observe(self) -> Observation:
         H, M = self.images()
         return observe(H, M, self.grid, self.spec, walls=self.walls)
+
+
+class TwinCameraSensor:
+    """observe() -> Observation of the twin's current scene through a twin camera (its own
+    frames: on a randomised twin with the episode's noise), with the camera where the caller
+    believes it (``T_table_camera``, OpenCV axes; a fixed camera such as the overhead one)."""
+
+    def __init__(self, twin, spec: FeatureSpec, camera_settings, T_table_camera: np.ndarray):
+        self.twin = twin
+        self.spec = spec
+        self.grid = spec.grid()
+        self.camera = TwinCamera(twin, camera_settings)
+        self.T_table_camera = np.asarray(T_table_camera, dtype=float)
+
+    @property
+    def walls(self) -> bool:
+        return bool(self.twin.settings.cell.walls)
+
+    def observe(self) -> Observation:
+        frame = self.camera.capture()
+        return observe_rgbd(frame, self.T_table_camera, self.grid, self.spec, walls=self.walls)

@@ -81,9 +81,10 @@ class Episode:
     last_refused: str = ""  # from the last step, for the outcome rule
     last_collision: bool = False
     last_truth: object = None  # the ground truth at the last observation (for "empty push")
+    randomization: dict | None = None  # a randomised twin's draws for this episode
 
     def to_dict(self) -> dict:
-        return {
+        out = {
             "episode": self.index,
             "seed": self.seed,
             "actions": self.steps,
@@ -94,6 +95,9 @@ class Episode:
             "ground_truth_nearest_obstacle": self.gt_nearest,
             "wall_s": round(time.perf_counter() - self.started, 3),
         }
+        if self.randomization is not None:
+            out["randomization"] = self.randomization
+        return out
 
 
 @dataclass
@@ -230,7 +234,7 @@ class App:
         self._next_index += 1
         if hasattr(self.agent, "reseed"):
             self.agent.reseed(seed)  # episode k gets the same random draws however runs are split
-        self.episode = Episode(k, seed)
+        self.episode = Episode(k, seed, randomization=info.get("randomization"))
         if self.record:
             self.record.begin_episode(k, info | {"seed": seed, "env": self.opt.env})
         self.session.go_home()

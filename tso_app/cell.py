@@ -240,7 +240,28 @@ def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
         raise BadInput(e.problem, file=e.file, field=e.field) from None
 
 
-def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = None):
+# --randomize: the plain twin, or one of the config's randomisation profiles.
+RANDOMIZE = ("none", "train", "eval")
+
+
+def randomization(cfg: AppConfig, profile: str = "none"):
+    """[randomize_<profile>] as hardware.sim.randomize.RandomizationRanges (SI units, radians),
+    or None for "none" (the plain twin)."""
+    from hardware.sim.randomize import RandomizationRanges
+    from tso_app.config import RANDOMIZE_KEYS
+
+    if profile not in RANDOMIZE:
+        raise ValueError(f"unknown randomisation {profile!r}; choose one of {', '.join(RANDOMIZE)}")
+    if profile == "none":
+        return None
+    section = getattr(cfg, f"randomize_{profile}")
+    ranges = {field: tuple(float(v) * unit for v in getattr(section, key)) for key, (field, unit) in RANDOMIZE_KEYS.items()}
+    return RandomizationRanges(name=profile, shapes=tuple(section.shapes), **ranges)
+
+
+def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize: str = "none"):
+    """The twin for ``env``'s scenes in ``mode``; ``randomize``: "none" (the plain twin) or the
+    profile each episode draws from ("train", "eval")."""
     from hardware.sim.scenes import GeneratorSettings
     from hardware.sim.twin import TwinSettings
 
@@ -263,24 +284,32 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
             finger_radius=cfg.robot.fingertip_radius,
             d_sing=cfg.episode.d_sing,
         ),
+        randomization=randomization(cfg, randomize),
     )
 
 
-def episode_settings(cfg: AppConfig, env: str | None = None):
-    """A training episode (policies.training.env.EpisodeSettings) as the app's config has it."""
+def episode_settings(cfg: AppConfig, env: str | None = None, randomize: str = "none"):
+    """A training episode (policies.training.env.EpisodeSettings) as the app's config has it.
+    A randomised twin is observed through the paper's overhead camera (rendered, with the D415
+    noise), as fingertip-mode evaluation observes it; the plain twin through its exact top view."""
     from policies.training.env import EpisodeSettings
 
+    camera = pose = None
+    if randomize != "none":
+        c = overhead_calibration(cfg)
+        camera = twin_camera_settings(cfg, "overhead")
+        pose = tuple(float(v) for v in (np.linalg.inv(c.T_base_table) @ c.T_base_camera).ravel())
     return EpisodeSettings(env=env or cfg.episode.env, max_steps=cfg.episode.max_steps,
                            settle_time=cfg.sim.settle_time, push_speed=cfg.motion.push_speed,
                            force_limit=cfg.safety.contact_force_limit, workspace_min=cfg.safety.workspace_min,
-                           workspace_max=cfg.safety.workspace_max)
+                           workspace_max=cfg.safety.workspace_max, camera=camera, camera_pose=pose)
 
 
-def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None):
-    """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``."""
+def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize: str = "none"):
+    """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``, plain or randomised."""
     from hardware.sim.twin import Twin
 
-    return Twin(twin_settings(cfg, mode, env))
+    return Twin(twin_settings(cfg, mode, env, randomize))
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ __all__ = [
     "SafetyConfig",
     "MotionConfig",
     "SimConfig",
+    "RandomizeConfig",
     "RunConfig",
     "default_config_path",
     "load_config",
@@ -456,6 +457,77 @@ class SimConfig(_Section):
     table_yaw_deg: float = Field(ge=-5.0, le=5.0)
 
 
+# [randomize_*] key -> (hardware.sim.randomize.RandomizationRanges field, factor from the key's
+# unit to the field's): every key but shapes is a [low, high] range.
+RANDOMIZE_KEYS: dict[str, tuple[str, float]] = {
+    "friction": ("friction", 1.0),
+    "mass_kg": ("mass", 1.0),
+    "finger_timeconst_s": ("finger_timeconst", 1.0),
+    "finger_dampratio": ("finger_dampratio", 1.0),
+    "finger_impedance": ("finger_impedance", 1.0),
+    "push_speed_scale": ("push_speed_scale", 1.0),
+    "push_offset_m": ("push_offset", 1.0),
+    "size_scale": ("size_scale", 1.0),
+    "depth_noise_scale": ("depth_noise_scale", 1.0),
+    "light_scale": ("light_scale", 1.0),
+    "color_gain": ("color_gain", 1.0),
+    "color_noise": ("color_noise", 1.0),
+    "target_hue_offset": ("target_hue_offset", 1.0),
+    "camera_offset_m": ("camera_offset", 1.0),
+    "camera_rotation_deg": ("camera_rotation", math.pi / 180.0),
+    "focal_error": ("focal_error", 1.0),
+    "principal_point_px": ("principal_point_error", 1.0),
+}
+ShapeFamily = Literal["box", "cylinder", "capsule", "ellipsoid", "convex", "L", "T"]
+_Range = _vector(2, float)
+
+
+class RandomizeConfig(_Section):
+    """A randomisation profile of the twin ([randomize_train], [randomize_eval]): the ranges
+    each episode draws from (hardware.sim.randomize says what each factor does)."""
+
+    friction: _Range
+    mass_kg: _Range
+    finger_timeconst_s: _Range
+    finger_dampratio: _Range
+    finger_impedance: _Range
+    push_speed_scale: _Range
+    push_offset_m: _Range
+    shapes: tuple[ShapeFamily, ...]
+    size_scale: _Range
+    depth_noise_scale: _Range
+    light_scale: _Range
+    color_gain: _Range
+    color_noise: _Range
+    target_hue_offset: _Range
+    camera_offset_m: _Range
+    camera_rotation_deg: _Range
+    focal_error: _Range
+    principal_point_px: _Range
+
+    @field_validator(*RANDOMIZE_KEYS)
+    @classmethod
+    def _ordered_and_bounded(cls, v: tuple, info: ValidationInfo) -> tuple:
+        from hardware.sim.randomize import LIMITS
+
+        field, unit = RANDOMIZE_KEYS[info.field_name]
+        least, most = (x / unit for x in LIMITS[field])
+        if v[0] > v[1]:
+            raise _custom("must be [low, high] with low <= high")
+        if v[0] < least - 1e-12 or v[1] > most + 1e-12:
+            raise _custom(f"must lie within [{least:g}, {most:g}]")
+        return v
+
+    @field_validator("shapes")
+    @classmethod
+    def _shapes(cls, v: tuple) -> tuple:
+        if not v:
+            raise _custom("must name at least one shape family")
+        if len(set(v)) != len(v):
+            raise _custom("names a shape family twice")
+        return v
+
+
 class RunConfig(_Section):
     data_dir: str
     save_images: bool
@@ -488,6 +560,8 @@ class AppConfig(BaseModel):
     safety: SafetyConfig
     motion: MotionConfig
     sim: SimConfig
+    randomize_train: RandomizeConfig
+    randomize_eval: RandomizeConfig
     run: RunConfig
 
     _source: Path | None = PrivateAttr(default=None)

@@ -28,13 +28,15 @@ class EvalJob:
     max_steps: int
     calibration: str | None = None  # arm mode: the calibration file to perceive and plan with
     protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
+    randomize: str = "none"  # the twin's randomisation profile (tso_app.cell.randomization)
 
 
 def _setup(job: EvalJob):
     from tso_app.agent_setup import make_agent
     from tso_app.session import build_session
 
-    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env, calibration=job.calibration)
+    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env, calibration=job.calibration,
+                            randomize=job.randomize)
     agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed, job.protocol)
     return session, agent, desc
 

@@ -28,8 +28,12 @@ class TwinScenarios:
 
     def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
         scene = self.twin.new_scene(env, seed)
-        return {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects),
+        info = {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects),
                           "walls": self.twin.settings.cell.walls, **scene.info}}
+        drawn = self.twin.draw_record()
+        if drawn is not None:  # a randomised twin: what this episode drew, to re-run it by its seed
+            info["randomization"] = drawn
+        return info
 
     def ground_truth(self, d_sing: float):
         if self.twin.scene is None:

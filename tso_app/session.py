@@ -114,7 +114,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
                   planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
                   calibration: str | None = None, rtde: bool = False, confirm_first_motion=None,
-                  record_camera: str | None = None, ask=input) -> CellSession:
+                  record_camera: str | None = None, ask=input, randomize: str = "none") -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
     ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 
@@ -129,7 +129,9 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     mirror of its world. ``confirm_first_motion(what)``: the real cell's first motion of the
     run goes at FIRST_MOTION_SCALE of the configured speeds, once this returns (it raises
     tso_app.scenarios.OperatorStopped to stop). ``record_camera``: record the camera's frames to
-    this .db3 (the D415 through its driver; the twin camera through the SDK's recorder)."""
+    this .db3 (the D415 through its driver; the twin camera through the SDK's recorder).
+    ``randomize``: the twin's randomisation profile ("none": the plain twin; "train", "eval":
+    tso_app.cell.randomization), for the local twin only."""
     from tso_app import cell
 
     env = env or cfg.episode.env
@@ -137,8 +139,11 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     spec = cell.feature_spec(cfg)
     robot_driver = "twin" if fake else (robot or cfg.robot.driver)
     camera_driver = "twin" if fake else (camera or cfg.camera.driver)
+    if randomize != "none" and (rtde or not (robot_driver == "twin" and camera_driver == "twin")):
+        raise BadInput("randomises the local twin only: both drivers the twin's (--fake), without the UR controller "
+                       "emulator (--rtde)", field="--randomize")
     if robot_driver == "twin" and mode == "fingertip":
-        return _fingertip_session(cfg, spec, env)
+        return _fingertip_session(cfg, spec, env, randomize)
     from hardware.factory import make_camera, make_robot
     from tso_app.execution import ArmExecution
     from tso_app.perception import CameraPerception
@@ -151,7 +156,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
         twin, robot_obj, closers = _emulated_arm(cfg, env, robot_faults)
         robot_driver = "ur5e (over ur-rtde to the UR controller emulator)"
     else:
-        twin = cell.make_twin(cfg, "arm", env) if "twin" in (robot_driver, camera_driver) else None
+        twin = cell.make_twin(cfg, "arm", env, randomize) if "twin" in (robot_driver, camera_driver) else None
         robot_obj = make_robot(robot_driver, cell.robot_settings(cfg, robot_driver), twin=twin, faults=robot_faults)
     try:
         camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver, record_file=record_camera),
@@ -232,8 +237,10 @@ def _calibration(cfg: AppConfig, *, real: bool, path: str | None):
     return cell.twin_calibration(cfg) if cfg.camera.mount == "wrist" else cell.overhead_calibration(cfg)
 
 
-def _fingertip_session(cfg: AppConfig, spec, env: str) -> CellSession:
-    """The paper's setting: the floating finger, seen from straight above."""
+def _fingertip_session(cfg: AppConfig, spec, env: str, randomize: str = "none") -> CellSession:
+    """The paper's setting: the floating finger, seen from straight above. A randomised twin
+    is seen through the paper's rendered overhead camera, whatever [sim] fingertip_camera
+    says: the exact top views see neither its noise nor its colours (nor, "boxes", its shapes)."""
     from hardware.sim.camera import TwinCamera
     from hardware.sim.fingertip import FingertipPusher
     from tso_app import cell
@@ -241,10 +248,10 @@ def _fingertip_session(cfg: AppConfig, spec, env: str) -> CellSession:
     from tso_app.perception import CameraPerception, TopViewPerception
     from tso_app.scenarios import TwinScenarios
 
-    twin = cell.make_twin(cfg, "fingertip", env)
+    twin = cell.make_twin(cfg, "fingertip", env, randomize)
     camera = calibration = None
     walls = cell.cell_walls(cfg, env)
-    if cfg.sim.fingertip_camera == "render":
+    if cfg.sim.fingertip_camera == "render" or randomize != "none":
         # The paper's simulated camera: 640x480, straight down from 0.75 m, fixed.
         camera = TwinCamera(twin, cell.twin_camera_settings(cfg, "overhead"))
         calibration = cell.overhead_calibration(cfg)

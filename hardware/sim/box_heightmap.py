@@ -59,6 +59,10 @@ def box_heightmap(boxes, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
 
 
 def world_box_heightmap(world, grid: RayGrid) -> tuple[np.ndarray, np.ndarray]:
-    """(H, geom id of the top object per cell or -1) for a TwinWorld, like raycast_heightmap."""
+    """(H, geom id of the top object per cell or -1) for a TwinWorld, like raycast_heightmap.
+    Boxes only: a scene with other shapes (hardware.sim.shapes) needs ray casting or a camera."""
+    if world.scene.has_shapes:
+        raise ValueError("the boxes top view sees boxes only; this scene has other shapes (use the raycast or "
+                         "render view)")
     boxes = [(world.object_pose(o.name), o.half_size, world.object_geom[o.name]) for o in world.scene.objects]
     return box_heightmap(boxes, grid)

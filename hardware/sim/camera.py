@@ -3,6 +3,12 @@
 MuJoCo renders with square pixels and the principal point at the image centre, from a
 vertical field of view; the reported intrinsics are the ones actually rendered (fx = fy from
 fovy, cx = (W-1)/2, cy = (H-1)/2 in OpenCV's pixel-centre convention).
+
+On a randomised twin (its ``draw``, hardware.sim.randomize) a frame is what a D415 would give:
+the colour image with the episode's channel gains and noise, the depth through the D415 noise
+model (hardware.sim.depth_noise) at the episode's scale, and the intrinsics it reports off the
+rendered ones by the episode's focal and principal-point errors. The noise of the k-th frame
+of an episode depends on the episode's draw and k only.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ import mujoco
 import numpy as np
 
 from hardware.errors import CameraTimeout, HardwareFault
+from hardware.sim.depth_noise import DepthNoise
 from hardware.types import Intrinsics, RGBDFrame
 
 # MuJoCo camera frame (x right, y up, looking along -z) -> OpenCV (x right, y down, z forward).
@@ -87,6 +94,7 @@ class TwinCamera:
         self._renderer: mujoco.Renderer | None = None
         self._model_id = None
         self.captures = 0
+        self._draw = self._draw_rng = None  # the episode whose noise stream _draw_rng is
 
     @property
     def world(self):
@@ -126,9 +134,21 @@ class TwinCamera:
         self._opt.sitegroup[:] = 0  # sites are markers for code, not things a camera sees
 
     @property
+    def draw(self):
+        """The randomised twin's episode draw (None: a plain twin, exact frames)."""
+        return getattr(self._source, "draw", None)
+
+    @property
     def intrinsics(self) -> Intrinsics:
+        """What the camera reports: the rendered intrinsics, or on a randomised twin those off
+        by the episode's calibration errors."""
         self._ensure_renderer()
-        return rendered_intrinsics(self.world.model, self._cam_id, self.width, self.height)
+        K = rendered_intrinsics(self.world.model, self._cam_id, self.width, self.height)
+        d = self.draw
+        if d is None:
+            return K
+        dx, dy = d.principal_point_offset
+        return Intrinsics(K.width, K.height, K.fx * d.focal_scale, K.fy * d.focal_scale, K.cx + dx, K.cy + dy)
 
     def capture(self, timeout_s: float = 2.0) -> RGBDFrame:
         self._ensure_renderer()
@@ -151,6 +171,8 @@ class TwinCamera:
         if saved_rgba is not None:
             m.geom_rgba[self.world.target_geom] = saved_rgba
         depth[depth >= m.vis.map.zfar * m.stat.extent * 0.99] = 0.0
+        if self.draw is not None:
+            color, depth = self._as_d415(color, depth)
         if self.settings.color_noise > 0:
             noisy = color + self._rng.normal(0, self.settings.color_noise, color.shape)
             color = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
@@ -162,6 +184,22 @@ class TwinCamera:
             depth[self._rng.random(depth.shape) < hole] = 0.0
         T = camera_pose(m, d, self._cam_id)
         return RGBDFrame(color, depth, self.intrinsics, time.time(), T)
+
+    def _as_d415(self, color: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The randomised episode's sensor: D415 depth noise (from the true colours, whose dark
+        surfaces read badly), then the colour image's channel gains and noise."""
+        d = self.draw
+        if d is not self._draw:  # a new episode: its own noise stream
+            self._draw, self._draw_rng = d, np.random.default_rng([d.seed, d.noise_seed])
+        rng = self._draw_rng
+        fx = rendered_intrinsics(self.world.model, self._cam_id, self.width, self.height).fx
+        depth = DepthNoise(d.depth_noise_scale).apply(depth, color, fx, rng)
+        if d.color_gain != (1.0, 1.0, 1.0) or d.color_noise > 0:
+            c = color.astype(np.float32) * np.asarray(d.color_gain, np.float32)
+            if d.color_noise > 0:
+                c += rng.normal(0.0, d.color_noise, c.shape).astype(np.float32)
+            color = np.clip(np.rint(c), 0, 255).astype(np.uint8)
+        return color, depth
 
     def stop(self) -> None:
         if self._renderer is not None:

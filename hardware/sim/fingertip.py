@@ -4,6 +4,10 @@ The finger is placed at the start of each contact path (a collision there is rep
 the paper, where it ends the episode), then driven along the path at the push speed by stiff
 position actuators, so objects move by real contact physics. A push stops early when the
 finger presses on a wall or the table harder than the force limit (12 N in the paper).
+
+On a randomised twin (its ``draw``, hardware.sim.randomize) the finger does not quite do what
+it is told: it runs each path at the episode's speed scale times the push speed, shifted
+sideways (to the left of the path's overall direction, or the right) by the episode's offset.
 """
 
 from __future__ import annotations
@@ -81,15 +85,25 @@ class FingertipPusher:
             f += abs(self._force[0])
         return f
 
-    def _targets(self, seg: np.ndarray, dt: float) -> np.ndarray:
+    def _actual(self, seg: np.ndarray) -> tuple[np.ndarray, float]:
+        """(the path the finger really follows, its speed): the commanded ones on a plain twin."""
+        draw = getattr(self._source, "draw", None)
+        if draw is None:
+            return seg, self.push_speed
+        along = seg[-1, :2] - seg[0, :2]
+        n = np.linalg.norm(along)
+        left = np.array([-along[1], along[0], 0.0]) / n if n > 1e-9 else np.zeros(3)
+        return seg + draw.push_offset * left, self.push_speed * draw.push_speed_scale
+
+    def _targets(self, seg: np.ndarray, dt: float, speed: float) -> np.ndarray:
         """Actuator targets (n x 3), one per physics step: the finger moves along the path at
-        push_speed, the last step ending on its last point."""
+        ``speed``, the last step ending on its last point."""
         w = self.world
         lengths = np.linalg.norm(np.diff(seg, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(lengths)])
         total = cum[-1]
-        n = int(np.ceil(total / (self.push_speed * dt)))
-        s = np.minimum(total, np.arange(1, n + 1) * self.push_speed * dt)
+        n = int(np.ceil(total / (speed * dt)))
+        s = np.minimum(total, np.arange(1, n + 1) * speed * dt)
         i = np.minimum(np.searchsorted(cum, s, side="right") - 1, len(seg) - 2)
         L = lengths[i]
         a = np.where(L == 0, 0.0, (s - cum[i]) / np.where(L == 0, 1.0, L))
@@ -104,13 +118,13 @@ class FingertipPusher:
         res = FingertipResult()
         t_sim = 0.0
         for seg in segments:
-            seg = np.asarray(seg, dtype=float)
+            seg, speed = self._actual(np.asarray(seg, dtype=float))
             self._set_finger(seg[0])
             if any(d.contact.dist[i] < -1e-4 for i in self._finger_contacts()):
                 res.start_collision = True
                 break
             ctrl, step = d.ctrl, mujoco.mj_step
-            for k, target in enumerate(self._targets(seg, dt), start=1):
+            for k, target in enumerate(self._targets(seg, dt, speed), start=1):
                 ctrl[:3] = target
                 step(m, d)
                 t_sim += dt

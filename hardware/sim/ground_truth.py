@@ -3,12 +3,15 @@
 Singulation follows the paper's simulation: the target is singulated when every obstacle
 still on the table is farther than d_sing from it, measured bounding box to bounding box
 (here: between the boxes' footprints on the table plane, which handles tilted boxes too).
+A scene with shapes other than boxes (hardware.sim.shapes) measures the true geometry instead:
+the distance between the objects' geoms (MuJoCo's mj_geomDistance), ``world_ground_truth``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import mujoco
 import numpy as np
 
 _CORNERS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
@@ -111,6 +114,33 @@ def ground_truth(poses: dict[str, np.ndarray], half_sizes: dict[str, tuple], tar
             continue
         dists[name] = polygon_distance(ft, footprint(T, half_sizes[name]))
     return GroundTruth(Tt, fell, flipped, dists, d_sing, {n: T[:3, 3].copy() for n, T in poses.items()})
+
+
+# Geometry distances are exact up to this (a farther obstacle is reported this far): well past
+# any d_sing and the clutter measure's radius.
+GEOMETRY_DISTMAX = 0.5
+
+
+def object_distance(world, a: str, b: str, distmax: float = GEOMETRY_DISTMAX) -> float:
+    """Smallest distance between any geom of object a and any of object b (0 when they touch
+    or interpenetrate), at the world's current geom poses."""
+    m, d = world.model, world.data
+    best = distmax
+    for ga in world.object_geoms[a]:
+        for gb in world.object_geoms[b]:
+            best = min(best, mujoco.mj_geomDistance(m, d, ga, gb, distmax, None))
+    return max(0.0, float(best))
+
+
+def world_ground_truth(world, target: str, half_x: float, half_y: float, d_sing: float) -> GroundTruth:
+    """``ground_truth`` with the true geometry distances (any shapes) of a TwinWorld."""
+    mujoco.mj_kinematics(world.model, world.data)  # the geoms where the bodies are now
+    poses = world.poses()
+    Tt = poses[target]
+    dists = {name: object_distance(world, target, name) for name, T in poses.items()
+             if name != target and on_table(T, half_x, half_y)}
+    return GroundTruth(Tt, not on_table(Tt, half_x, half_y), bool(Tt[2, 2] < 0.5), dists, d_sing,
+                       {n: T[:3, 3].copy() for n, T in poses.items()})
 
 
 def largest_displacement(before: GroundTruth, after: GroundTruth) -> float:

@@ -23,6 +23,13 @@ class ObjectSpec:
     is_target: bool = False
     rgba: tuple[float, float, float, float] = (0.3, 0.5, 0.8, 1.0)
     mass: float = 0.05
+    # Randomised twins only (hardware.sim.randomize); a plain twin's objects keep the defaults,
+    # which scene.json leaves out: the shape family, its parts (hardware.sim.shapes: what
+    # MuJoCo collides with; none = the box of half_size, which is otherwise the parts'
+    # bounding box) and the sliding friction (None = the twin's default).
+    shape: str = "box"
+    parts: tuple = ()
+    friction: float | None = None
 
 
 @dataclass
@@ -40,8 +47,18 @@ class SceneSpec:
     def obstacles(self) -> list[ObjectSpec]:
         return [o for o in self.objects if not o.is_target]
 
+    @property
+    def has_shapes(self) -> bool:
+        """Whether any object is not a plain box (its ground truth then measures geometry)."""
+        return any(o.parts for o in self.objects)
+
     def to_json(self) -> str:
-        return json.dumps(asdict(self), indent=2)
+        data = asdict(self)
+        for o in data["objects"]:  # a plain twin's scene.json stays what it always was
+            for key, default in _RANDOMISED_DEFAULTS.items():
+                if o[key] == default:
+                    del o[key]
+        return json.dumps(data, indent=2)
 
     @classmethod
     def from_dict(cls, data: dict) -> "SceneSpec":
@@ -49,6 +66,9 @@ class SceneSpec:
         # Walls are cell geometry (hardware.sim.cell.CellSpec), not part of a scene: a "walls"
         # key of an older scene.json is ignored.
         return cls(env=data["env"], seed=data["seed"], objects=objs, info=data.get("info", {}))
+
+
+_RANDOMISED_DEFAULTS = {"shape": "box", "parts": (), "friction": None}
 
 
 def yaw_quat(yaw: float) -> tuple[float, float, float, float]:

@@ -3,19 +3,29 @@
 Seed k always gives the same scene: every random draw comes from one generator seeded with
 k, including the draws of rejected attempts. Generation runs real physics (settling, the
 optional "hug" toward the centroid) in a finger-only world and returns the settled poses.
+
+A randomised twin (hardware.sim.randomize) passes ``SceneDraws``: each drawn box then becomes
+the object its own stream draws (a shape of hardware.sim.shapes made from the box, its mass,
+friction and colour), placed by its bounding box, and the scene settles with the episode's
+table friction. The scene generator's own draws stay as they are. Obstacles still moving
+when the scene has settled (rolling) are dropped, and an attempt whose target moves is
+drawn again; the already-singulated check measures the true geometry.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from hardware.sim.cell import CellSpec, matrix_quat
-from hardware.sim.ground_truth import footprint, on_table, polygon_distance
+from hardware.sim.ground_truth import footprint, on_table, polygon_distance, world_ground_truth
 from hardware.sim.raycast import RayGrid, cast_rays, grid_rays
+from hardware.sim.randomize import SceneDraws
 from hardware.sim.scene import TARGET_RGBA, ObjectSpec, SceneSpec, yaw_quat
+from hardware.sim.shapes import make_shape
 from hardware.sim.world import TwinWorld, WorldOptions
 
 ENVS = ("env1", "env2", "env3")
@@ -183,7 +193,7 @@ def _place(rng, target_xy, target_len, sizes, half_x, half_y):
     direction that runs off the table is replaced by a new one (at most 20 times). The steps
     along a direction are tested in batches; the radii are the running sums r0 + step + ...
     of stepping one at a time, and every decision is the one-at-a-time decision."""
-    placed = []  # (xy, yaw, half)
+    placed = []  # (xy, yaw, half), in the order of sizes (half: the very item of sizes)
     done = _Placed()
     steps = np.full(_BATCH, _PLACE_STEP)
     for half in sizes:
@@ -223,7 +233,8 @@ def _place(rng, target_xy, target_len, sizes, half_x, half_y):
     return placed
 
 
-def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: GeneratorSettings, seed: int) -> SceneSpec | str:
+def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: GeneratorSettings, seed: int,
+             draws: SceneDraws | None = None) -> SceneSpec | str:
     th = _draw_target(rng)
     target_xy = rng.uniform(-settings.target_offset, settings.target_offset, size=2)
     target_yaw = rng.uniform(-np.pi, np.pi)
@@ -232,12 +243,19 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
     Tt[:2, :2] = [[c, -s], [s, c]]
     Tt[:2, 3] = target_xy
     sizes = _draw_obstacles(env, rng, th[2], settings.finger_radius)
+    # A randomised scene's objects, in the order drawn (target first): plain boxes otherwise.
+    extra = [{}] * (1 + len(sizes))
+    if draws is not None:
+        extra = [_randomised(draws, half, k == 0) for k, half in enumerate([th, *sizes])]
+        th, sizes = extra[0].pop("half_size"), [e.pop("half_size") for e in extra[1:]]
     placed = _place(rng, target_xy, th[0], sizes, cell.half_x, cell.half_y)
     # The target first, so its footprint is reserved before obstacles are drawn around it.
-    objects = [ObjectSpec("target", th, (*target_xy, th[2] + 0.0005), yaw_quat(target_yaw), True, TARGET_RGBA)]
-    for i, (xy, yaw, half) in enumerate(placed):
-        colour = OBSTACLE_COLOURS[int(rng.integers(len(OBSTACLE_COLOURS)))]
-        objects.append(ObjectSpec(f"obstacle_{i}", half, (*xy, half[2] + 0.0005), yaw_quat(yaw), False, colour))
+    objects = [ObjectSpec("target", th, (*target_xy, th[2] + 0.0005), yaw_quat(target_yaw), True,
+                          **({"rgba": TARGET_RGBA} | extra[0]))]
+    for i, (xy, yaw, half, k) in enumerate(_indexed(placed, sizes)):
+        colour = OBSTACLE_COLOURS[int(rng.integers(len(OBSTACLE_COLOURS)))]  # drawn in any case
+        objects.append(ObjectSpec(f"obstacle_{i}", half, (*xy, half[2] + 0.0005), yaw_quat(yaw), False,
+                                  **({"rgba": colour} | extra[1 + k])))
     # Obstacles whose footprint overlaps the target's were never placed (footprint test above
     # only checks obstacles against each other; check against the target here).
     target_rect = _rect(target_xy, c, s, th)[None]
@@ -247,12 +265,16 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
                      lambda o=o: footprint(_T(o), o.half_size), lambda i: footprint(Tt, th))
     ]
     scene = SceneSpec(env, seed, objects)
-    world = TwinWorld(scene, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
+    contact = None if draws is None else draws.contact
+    world = TwinWorld(scene, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False,
+                                                contact=contact))
     world.settle(0.3)
     hugged = bool(rng.random() < settings.hug_probability)
     if hugged:
         _hug(world, settings)
     world.settle(settings.settle_time)
+    if draws is not None:
+        world.settle_still(settings.settle_time)  # rocking shapes come to rest, rolling ones do not
     poses = world.poses()
     # Drop obstacles that fell off, and obstacles resting on the target.
     tpose = poses["target"]
@@ -260,28 +282,61 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
         return "target flipped"
     if abs(tpose[0, 3]) > cell.half_x or abs(tpose[1, 3]) > cell.half_y or tpose[2, 3] < 0:
         return "target off the table"
+    moving = set()
+    if draws is not None:  # shapes that roll on are not part of a scene
+        moving = {n for n, v in world.object_point_speeds().items() if v > UNSETTLED_SPEED}
+        if "target" in moving:
+            return "target still moving"
     on_target = _resting_on(world, "target")
     kept = []
     for o in scene.objects:
         T = poses[o.name]
         if not o.is_target:
-            if o.name in on_target or T[2, 3] < 0 or abs(T[0, 3]) > cell.half_x or abs(T[1, 3]) > cell.half_y:
+            if (o.name in on_target or o.name in moving or T[2, 3] < 0 or abs(T[0, 3]) > cell.half_x
+                    or abs(T[1, 3]) > cell.half_y):
                 continue
-        kept.append(ObjectSpec(o.name, o.half_size, tuple(float(v) for v in T[:3, 3]),
-                               matrix_quat(T[:3, :3]), o.is_target, o.rgba, o.mass))
+        kept.append(dataclasses.replace(o, pos=tuple(float(v) for v in T[:3, 3]), quat=matrix_quat(T[:3, :3])))
     final = SceneSpec(env, seed, kept, info={"hugged": hugged, "removed": len(scene.objects) - len(kept)})
     # Enough of the target must be visible from above (1.2 mm pixels), as the paper requires.
-    check = TwinWorld(final, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False))
+    check = TwinWorld(final, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False,
+                                                contact=contact))
     grid = RayGrid.square(center=tuple(tpose[:2, 3]), half_extent=0.06, pixel=0.0012)
     visible = _target_pixels(check, grid)
     final.info["target_pixels"] = visible
     if visible < settings.min_target_pixels:
         return f"target shows {visible} pixels"
     # A scene whose target is already singulated asks nothing of a policy.
-    halves = {o.name: o.half_size for o in final.objects}
-    if _singulated(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing):
+    if final.has_shapes:
+        singulated = world_ground_truth(check, "target", cell.half_x, cell.half_y, settings.d_sing).singulated
+    else:
+        halves = {o.name: o.half_size for o in final.objects}
+        singulated = _singulated(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing)
+    if singulated:
         return "target already singulated"
     return final
+
+
+def _indexed(placed, sizes):
+    """(xy, yaw, half, index of half in sizes) of each placed obstacle: _place keeps the order
+    of sizes and hands back their very items."""
+    k = 0
+    for xy, yaw, half in placed:
+        while sizes[k] is not half:
+            k += 1
+        yield xy, yaw, half, k
+        k += 1
+
+
+# A randomised scene's obstacle still faster than this (m/s, any point) once settled rolls on.
+UNSETTLED_SPEED = 0.005
+
+
+def _randomised(draws: SceneDraws, half, is_target: bool) -> dict:
+    """ObjectSpec fields of one drawn object (half_size: its bounding box)."""
+    d = draws.objects.draw(half, is_target)
+    shape = make_shape(d.family, d.half, draws.objects.rng)
+    return {"half_size": shape.half_size, "rgba": d.rgba, "mass": d.mass, "shape": shape.family,
+            "parts": shape.parts, "friction": d.friction}
 
 
 # Rays land within this of where they hit an object (3 m rays, objects a few cm tall, a 6 cm
@@ -345,7 +400,7 @@ def _resting_on(world: TwinWorld, name: str) -> set[str]:
     m, d = world.model, world.data
     g0 = world.object_geom[name]
     top = world.data.xpos[world.object_body[name]][2]
-    geom_to_name = {g: n for n, g in world.object_geom.items()}
+    geom_to_name = {g: n for n, gs in world.object_geoms.items() for g in gs}
     out = set()
     for i in range(d.ncon):
         c = d.contact[i]
@@ -357,8 +412,10 @@ def _resting_on(world: TwinWorld, name: str) -> set[str]:
     return out
 
 
-def generate_scene(env: str, seed: int, cell: CellSpec, settings: GeneratorSettings | None = None) -> SceneSpec:
-    """The scene of `env` for `seed`; raises SceneGenerationError if none is accepted."""
+def generate_scene(env: str, seed: int, cell: CellSpec, settings: GeneratorSettings | None = None,
+                   draws: SceneDraws | None = None) -> SceneSpec:
+    """The scene of `env` for `seed`; raises SceneGenerationError if none is accepted.
+    ``draws``: a randomised twin's objects and contacts (None: the plain scene)."""
     if env not in ENVS:
         raise ValueError(f"unknown env {env!r}; choose one of {', '.join(ENVS)}")
     if env in WALLED_ENVS and not cell.walls:
@@ -367,7 +424,7 @@ def generate_scene(env: str, seed: int, cell: CellSpec, settings: GeneratorSetti
     rng = np.random.default_rng([seed, ENVS.index(env)])
     reasons = []
     for attempt in range(settings.max_attempts):
-        out = _attempt(env, rng, cell, settings, seed)
+        out = _attempt(env, rng, cell, settings, seed, draws)
         if isinstance(out, SceneSpec):
             out.info["attempts"] = attempt + 1
             return out

@@ -21,7 +21,9 @@ from hardware.sim.calibration_board import (
     fill_texture,
 )
 from hardware.sim.cell import TABLE_THICKNESS, CellSpec, matrix_quat, pose_matrix
+from hardware.sim.randomize import PLAIN_FRICTION, PLAIN_SOLIMP, PLAIN_SOLREF, ContactDraw, apply_contact, apply_lighting
 from hardware.sim.scene import SceneSpec
+from hardware.sim.shapes import contact_attrs, mesh_assets_xml, parts_xml
 
 FINGER_PARK_HEIGHT = 0.35  # fingertip-mode finger rests this far above the table, out of view
 OBJECT_GROUP = 2  # geom group of the scene objects (ray casting looks at groups 0 and 2)
@@ -54,6 +56,10 @@ class WorldOptions:
     calibration_board: BoardTexture | None = None
     held_board: BoardTexture | None = None
     overhead_offset: np.ndarray | None = None
+    # Randomised twins only (hardware.sim.randomize; off by default): the episode's table and
+    # finger contact parameters, and the lights' intensity scale.
+    contact: ContactDraw | None = None
+    light_scale: float = 1.0
 
 
 def _fmt(v) -> str:
@@ -89,7 +95,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
     )
     top.append(
         "<default>"
-        '<geom friction="0.5 0.005 0.0001" solref="0.004 1" solimp="0.95 0.99 0.001"/>'
+        f'<geom friction="{_fmt(PLAIN_FRICTION)}" solref="{_fmt(PLAIN_SOLREF)}" solimp="{_fmt(PLAIN_SOLIMP)}"/>'
         "</default>"
     )
     top.append(
@@ -98,6 +104,7 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
         '<material name="floor" texture="grid" texrepeat="8 8" reflectance="0"/>'
         '<material name="table" rgba="0.78 0.78 0.76 1" reflectance="0"/>'
         + "".join(board_asset_xml(n, b) for n, b in _boards(opts))
+        + "".join(mesh_assets_xml(o.name, o.parts) for o in scene.objects)
         + "</asset>"
     )
     if opts.mode == "arm" and opts.arm_spec is not None:
@@ -146,10 +153,13 @@ def build_world_xml(scene: SceneSpec, cell: CellSpec, opts: WorldOptions) -> str
         q = matrix_quat(Tw[:3, :3])
         wb.append(f'<body name="obj_{o.name}" pos="{_fmt(Tw[:3, 3])}" quat="{_fmt(q)}">')
         wb.append(f'<freejoint name="obj_{o.name}_free"/>')
-        wb.append(
-            f'<geom name="{o.name}" type="box" size="{_fmt(o.half_size)}" mass="{o.mass}" '
-            f'rgba="{_fmt(o.rgba)}" group="{OBJECT_GROUP}" condim="4"/>'
-        )
+        attrs = f'rgba="{_fmt(o.rgba)}" group="{OBJECT_GROUP}" {contact_attrs(o.shape)}'
+        if o.friction is not None:
+            attrs += f' friction="{_fmt((o.friction, *PLAIN_FRICTION[1:]))}"'
+        if o.parts:
+            wb.append(parts_xml(o.name, o.parts, o.mass, attrs))
+        else:
+            wb.append(f'<geom name="{o.name}" type="box" size="{_fmt(o.half_size)}" mass="{o.mass}" {attrs}/>')
         wb.append("</body>")
     actuators: list[str] = []
     if opts.mode == "fingertip":
@@ -214,6 +224,8 @@ class TwinWorld:
         self.object_names = [o.name for o in scene.objects]
         self.object_body = {o.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"obj_{o.name}") for o in scene.objects}
         self.object_geom = {o.name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, o.name) for o in scene.objects}
+        # Every geom of each object (a two-part object has two; the first is object_geom's).
+        self.object_geoms = {n: [g for g in range(m.ngeom) if m.geom_bodyid[g] == b] for n, b in self.object_body.items()}
         self.object_qadr = {
             n: m.jnt_qposadr[m.body_jntadr[b]] for n, b in self.object_body.items()
         }
@@ -237,7 +249,11 @@ class TwinWorld:
         ], dtype=int)
         m.geom_group[self.robot_geoms] = ROBOT_GROUP
         self.robot_geom_set = set(int(g) for g in self.robot_geoms)
-        self.object_geom_set = set(self.object_geom.values())
+        self.object_geom_set = {g for gs in self.object_geoms.values() for g in gs}
+        if opts.contact is not None:
+            apply_contact(m, self.table_geom, self.fingertip_geom, opts.contact)
+        if opts.light_scale != 1.0:
+            apply_lighting(m, opts.light_scale)
         if opts.mode == "arm" and opts.home_joints is not None:
             self.set_arm_joints(opts.home_joints)
         if opts.mode == "fingertip":
@@ -295,14 +311,20 @@ class TwinWorld:
         """Largest speed of any point of any object (m/s): |v| + |w| r per box, v its centre's
         velocity, w its angular velocity and r its half-diagonal (a box spinning or rocking in
         place moves, though its centre may not)."""
+        speeds = self._point_speeds()
+        return float(np.max(speeds)) if len(speeds) else 0.0
+
+    def object_point_speeds(self) -> dict[str, float]:
+        """point_speed of each object by itself."""
+        return dict(zip(self.object_names, (float(v) for v in self._point_speeds())))
+
+    def _point_speeds(self) -> np.ndarray:
         if self._dofs is None:
             self._dofs = np.array([np.arange(self.object_dadr[n], self.object_dadr[n] + 6) for n in self.object_names],
                                   dtype=int).reshape(-1, 6)
             self._radius = np.array([np.linalg.norm(o.half_size) for o in self.scene.objects], dtype=float)
-        if not len(self._radius):
-            return 0.0
         v = self.data.qvel[self._dofs]
-        return float(np.max(np.linalg.norm(v[:, :3], axis=1) + np.linalg.norm(v[:, 3:], axis=1) * self._radius))
+        return np.linalg.norm(v[:, :3], axis=1) + np.linalg.norm(v[:, 3:], axis=1) * self._radius
 
     def step(self, n: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)

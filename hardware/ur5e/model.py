@@ -170,6 +170,13 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
             @ np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]]))
 
 
+def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) with rpy_matrix(roll, pitch, yaw) = R (pitch within +-90 deg)."""
+    R = np.asarray(R, dtype=float)
+    pitch = -math.asin(float(np.clip(R[2, 0], -1.0, 1.0)))
+    return (math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0]))
+
+
 def offset_transform(xyz, rpy) -> np.ndarray:
     """H(xyz, Rz(yaw) Ry(pitch) Rx(roll)) as a 4x4."""
     T = np.eye(4)

@@ -20,7 +20,7 @@ from policies.full_state import clutter_measure, full_state_from_twin
 from policies.mask import TargetNotVisible
 from policies.outcome import StepFacts, episode_outcome
 from policies.push import Push, push_problems
-from policies.twin_sensing import TwinTopViewSensor
+from policies.twin_sensing import TwinCameraSensor, TwinTopViewSensor
 
 R_SINGULATED = 1.0
 R_FAIL = -1.0
@@ -32,7 +32,10 @@ SPARSER_TOL = 1e-3  # m of clutter measure
 @dataclass(frozen=True, kw_only=True)
 class EpisodeSettings:
     """What a training episode is built with (from the config's [episode], [motion], [sim]
-    and [safety], in tso_app.commands.train)."""
+    and [safety], in tso_app.commands.train). ``camera``: observe through this twin camera
+    (hardware.sim.camera.TwinCameraSettings; a randomised twin's rendered, noisy view) at the
+    believed pose ``camera_pose`` (T_table_camera, 16 values row-major) instead of the exact
+    top view (None)."""
 
     env: str
     max_steps: int
@@ -41,6 +44,8 @@ class EpisodeSettings:
     force_limit: float
     workspace_min: tuple[float, float, float]
     workspace_max: tuple[float, float, float]
+    camera: object | None = None
+    camera_pose: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -60,7 +65,10 @@ class SingulationEnv:
         self.settings = settings
         self.env = settings.env
         self.max_steps = settings.max_steps
-        self.sensor = TwinTopViewSensor(twin, spec)
+        if settings.camera is not None:
+            self.sensor = TwinCameraSensor(twin, spec, settings.camera, np.reshape(settings.camera_pose, (4, 4)))
+        else:
+            self.sensor = TwinTopViewSensor(twin, spec)
         self.pusher = FingertipPusher(twin, push_speed=settings.push_speed, settle_time=settings.settle_time,
                                       force_limit=settings.force_limit)
         self.steps = 0

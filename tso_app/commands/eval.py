@@ -57,7 +57,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if args.calibration and args.mode != "arm":
         raise BadInput("fingertip mode has no camera to calibrate; use it with --mode arm", field="--calibration")
     job = EvalJob(cfg, env, args.seed, args.mode, args.policy, args.baseline, cfg.episode.max_steps, args.calibration,
-                  args.protocol)
+                  args.protocol, args.randomize)
     progress = Progress(episodes, enabled=True)
 
     def on_episode(e):
@@ -79,11 +79,14 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
           f"({wall / episodes:.2f} s per episode, {args.mode} mode)", file=out)
     if out_dir is not None:
         (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "backend": args.backend,
-                                                          "mode": args.mode}, indent=2))
+                                                          "mode": args.mode, "randomize": args.randomize},
+                                                     indent=2))
         print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
     if args.json:
         keys = ("env", "policy", "protocol", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
-        print(json.dumps({k: r[k] for k in keys}))
+        extra = {} if args.randomize == "none" else {"randomize": args.randomize, "mode": args.mode,
+                                                      "seconds_per_episode": wall / episodes}
+        print(json.dumps({k: r[k] for k in keys} | extra))
     return 0
 
 
@@ -96,5 +99,8 @@ def available_cores() -> int:
 
 
 def _episode_line(e: dict) -> dict:
-    return {"episode": e["episode"], "scene_seed": e["seed"], "actions": e["actions"], "outcome": e["outcome"],
+    line = {"episode": e["episode"], "scene_seed": e["seed"], "actions": e["actions"], "outcome": e["outcome"],
             "final_nearest_obstacle_distance": e.get("ground_truth_nearest_obstacle"), "reason": e.get("reason", "")}
+    if "randomization" in e:  # a randomised twin's draws: the episode re-runs from its seed
+        line["randomization"] = e["randomization"]
+    return line

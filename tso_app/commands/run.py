@@ -31,6 +31,14 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibration", metavar="FILE", default=None,
                         help="camera-to-table calibration file (default: [calibration] file; on the twin, "
                         "empty means the twin's truth)")
+    add_randomize(parser)
+
+
+def add_randomize(parser: argparse.ArgumentParser) -> None:
+    """--randomize, as run, eval, table and train take it."""
+    parser.add_argument("--randomize", choices=("none", "train", "eval"), default="none",
+                        help="the twin's randomisation: none (the plain twin, default), or each episode drawn from "
+                        "[randomize_train] / [randomize_eval] (physics, shapes, sensing)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -119,6 +127,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput(f"{args.fault} happens during or after a motion, and --dry-run never moves", field="--fault")
     if args.viewer and not fake:
         raise BadInput("the MuJoCo viewer shows the twin; add --fake", field="--viewer")
+    if args.randomize != "none" and not fake:
+        raise BadInput("randomises the twin; add --fake", field="--randomize")
+    if args.randomize != "none" and args.rtde:
+        raise BadInput("randomises the local twin, not the UR controller emulator's; run without --rtde",
+                       field="--randomize")
     confirm_first = None
     if not fake and not args.dry_run:
         # The real arm's first motion of a run is slow and only after a person says so.
@@ -131,7 +144,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
                             calibration=args.calibration, rtde=args.rtde, confirm_first_motion=confirm_first,
-                            record_camera=args.record_camera)
+                            record_camera=args.record_camera, randomize=args.randomize)
     try:
         agent, agent_desc = make_agent(cfg, session.spec, args.policy, args.baseline, args.seed)
         path = claim_out_dir(args.out) if args.out else new_run_dir(cfg.run.path, "run")
@@ -141,7 +154,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         record.write_json("run.json", {"command": "run", "argv": sys.argv[1:], "agent": agent_desc, "env": env,
                                        "episodes": episodes, "seed": args.seed, "mode": session.mode,
                                        "drivers": session.description, "dry_run": args.dry_run,
-                                       "fault_drill": args.fault, "record_camera": args.record_camera})
+                                       "fault_drill": args.fault, "record_camera": args.record_camera,
+                                       "randomize": args.randomize})
         out = sys.stderr if args.json else sys.stdout
         where = f"the twin ({session.mode} mode)" if fake else f"the real cell ({session.description})"
         if args.rtde:
