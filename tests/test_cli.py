@@ -13,7 +13,7 @@ from tso_app import cli, glsetup
 from tso_app.config import AppConfig
 
 # The least each command needs on its command line to parse.
-MINIMAL_ARGS = {"train": ["ae"], "replay": ["recording.db3"]}
+MINIMAL_ARGS = {"train": ["ae"], "replay": ["recording.db3"], "sweep": ["--out", "x"]}
 
 
 def test_help_lists_every_command(capsys):

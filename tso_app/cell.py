@@ -244,12 +244,15 @@ def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
 RANDOMIZE = ("none", "train", "eval")
 
 
-def randomization(cfg: AppConfig, profile: str = "none"):
+def randomization(cfg: AppConfig, profile="none"):
     """[randomize_<profile>] as hardware.sim.randomize.RandomizationRanges (SI units, radians),
-    or None for "none" (the plain twin)."""
+    or None for "none" (the plain twin). A RandomizationRanges is taken as it is (a sweep's
+    point, tso_app.sweep)."""
     from hardware.sim.randomize import RandomizationRanges
     from tso_app.config import RANDOMIZE_KEYS
 
+    if isinstance(profile, RandomizationRanges):
+        return profile
     if profile not in RANDOMIZE:
         raise ValueError(f"unknown randomisation {profile!r}; choose one of {', '.join(RANDOMIZE)}")
     if profile == "none":
@@ -259,9 +262,9 @@ def randomization(cfg: AppConfig, profile: str = "none"):
     return RandomizationRanges(name=profile, shapes=tuple(section.shapes), **ranges)
 
 
-def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize: str = "none"):
+def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize="none"):
     """The twin for ``env``'s scenes in ``mode``; ``randomize``: "none" (the plain twin) or the
-    profile each episode draws from ("train", "eval")."""
+    profile each episode draws from ("train", "eval", or ranges: ``randomization``)."""
     from hardware.sim.scenes import GeneratorSettings
     from hardware.sim.twin import TwinSettings
 
@@ -288,14 +291,14 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
     )
 
 
-def episode_settings(cfg: AppConfig, env: str | None = None, randomize: str = "none"):
+def episode_settings(cfg: AppConfig, env: str | None = None, randomize="none"):
     """A training episode (policies.training.env.EpisodeSettings) as the app's config has it.
     A randomised twin is observed through the paper's overhead camera (rendered, with the D415
     noise), as fingertip-mode evaluation observes it; the plain twin through its exact top view."""
     from policies.training.env import EpisodeSettings
 
     camera = pose = None
-    if randomize != "none":
+    if randomization(cfg, randomize) is not None:
         c = overhead_calibration(cfg)
         camera = twin_camera_settings(cfg, "overhead")
         pose = tuple(float(v) for v in (np.linalg.inv(c.T_base_table) @ c.T_base_camera).ravel())
@@ -305,7 +308,7 @@ def episode_settings(cfg: AppConfig, env: str | None = None, randomize: str = "n
                            workspace_max=cfg.safety.workspace_max, camera=camera, camera_pose=pose)
 
 
-def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize: str = "none"):
+def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize="none"):
     """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``, plain or randomised."""
     from hardware.sim.twin import Twin
 

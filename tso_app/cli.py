@@ -40,6 +40,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("tso_app.commands.check", "check the config, calibration, policy bundle and devices"),
     "eval": ("tso_app.commands.eval", "evaluate a policy bundle or a baseline on the twin"),
     "table": ("tso_app.commands.table", "every Table I row the twin can reach, beside the paper's figures"),
+    "sweep": ("tso_app.commands.sweep", "success against each randomised factor alone (where the agent breaks)"),
     "train": ("tso_app.commands.train", "train the modular agent on the twin"),
     "bench": ("tso_app.commands.bench", "time the stages of one step"),
     "emulate-ur": ("tso_app.commands.emulate_ur", "serve a UR controller emulator (the twin's UR5e) for ur-rtde clients"),

@@ -28,7 +28,7 @@ class EvalJob:
     max_steps: int
     calibration: str | None = None  # arm mode: the calibration file to perceive and plan with
     protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
-    randomize: str = "none"  # the twin's randomisation profile (tso_app.cell.randomization)
+    randomize: object = "none"  # the twin's randomisation: a profile's name or ranges (tso_app.cell.randomization)
 
 
 def _setup(job: EvalJob):

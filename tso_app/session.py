@@ -114,7 +114,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
                   planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
                   calibration: str | None = None, rtde: bool = False, confirm_first_motion=None,
-                  record_camera: str | None = None, ask=input, randomize: str = "none") -> CellSession:
+                  record_camera: str | None = None, ask=input, randomize="none") -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
     ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 
@@ -139,7 +139,8 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     spec = cell.feature_spec(cfg)
     robot_driver = "twin" if fake else (robot or cfg.robot.driver)
     camera_driver = "twin" if fake else (camera or cfg.camera.driver)
-    if randomize != "none" and (rtde or not (robot_driver == "twin" and camera_driver == "twin")):
+    randomized = cell.randomization(cfg, randomize) is not None
+    if randomized and (rtde or not (robot_driver == "twin" and camera_driver == "twin")):
         raise BadInput("randomises the local twin only: both drivers the twin's (--fake), without the UR controller "
                        "emulator (--rtde)", field="--randomize")
     if robot_driver == "twin" and mode == "fingertip":
@@ -237,7 +238,7 @@ def _calibration(cfg: AppConfig, *, real: bool, path: str | None):
     return cell.twin_calibration(cfg) if cfg.camera.mount == "wrist" else cell.overhead_calibration(cfg)
 
 
-def _fingertip_session(cfg: AppConfig, spec, env: str, randomize: str = "none") -> CellSession:
+def _fingertip_session(cfg: AppConfig, spec, env: str, randomize="none") -> CellSession:
     """The paper's setting: the floating finger, seen from straight above. A randomised twin
     is seen through the paper's rendered overhead camera, whatever [sim] fingertip_camera
     says: the exact top views see neither its noise nor its colours (nor, "boxes", its shapes)."""
@@ -251,7 +252,7 @@ def _fingertip_session(cfg: AppConfig, spec, env: str, randomize: str = "none") 
     twin = cell.make_twin(cfg, "fingertip", env, randomize)
     camera = calibration = None
     walls = cell.cell_walls(cfg, env)
-    if cfg.sim.fingertip_camera == "render" or randomize != "none":
+    if cfg.sim.fingertip_camera == "render" or cell.randomization(cfg, randomize) is not None:
         # The paper's simulated camera: 640x480, straight down from 0.75 m, fixed.
         camera = TwinCamera(twin, cell.twin_camera_settings(cfg, "overhead"))
         calibration = cell.overhead_calibration(cfg)

@@ -54,6 +54,13 @@ class Context:
     def settle_time(self) -> float:
         return self.episode.settle_time
 
+    @property
+    def randomize(self):
+        """What the stage records of the twin's randomisation: the profile's ranges
+        (hardware.sim.randomize.RandomizationRanges.to_dict), or "none"."""
+        r = getattr(self.twin.settings, "randomization", None)
+        return "none" if r is None else r.to_dict()
+
     def scene_seed_base(self, stage: str) -> int:
         return 1_000_000 * (1 + self.seed) + 100_000 * SEED_OFFSETS[stage]
 

@@ -58,13 +58,27 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
                 "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
-                "stages": stages}
+                "stages": stages, "randomize": trained_randomization(ctx, stages)}
     if name is None:
         name = f"tso-{ctx.env}" if not push_target_only else f"push-target-{'sym' if symmetric else 'asym'}-{ctx.env}"
     save_bundle(bundle, nets, ctx.spec, name=name, primitives=primitives, kind=kind, training=training, dtype=dtype,
                 agent_options=agent_options)
     log(f"export: {kind} bundle ({', '.join(primitives)}) -> {bundle}")
     return Path(bundle)
+
+
+def trained_randomization(ctx, stages: dict) -> dict:
+    """The twin randomisation each stage trained on (its ranges, or "none"): the data
+    collection's (which the autoencoder and push-obstacle learn from) and each RL stage's, as
+    their records say; "unrecorded" for work from before stages recorded it."""
+    out = {}
+    record = Path(ctx.work) / "data" / "randomize.json"
+    if "data" in stages:
+        out["data"] = json.loads(record.read_text()) if record.is_file() else "unrecorded"
+    for name, metrics in stages.items():
+        if isinstance(metrics, dict) and name in ("push_target", "push_target_sym", "high_level", "sdqn"):
+            out[name] = metrics.get("randomize", "unrecorded")
+    return out
 
 
 def _work_stages(ctx, symmetric: bool) -> dict:

@@ -340,7 +340,7 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
     done_eps = int(rows[-1]["episode"]) if rows else 0
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
                "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau, "fall_guard": cfg.fall_guard,
-               "primitives": list(prims_names),
+               "primitives": list(prims_names), "randomize": ctx.randomize,
                "from_bundle": None if from_bundle is None else str(from_bundle),
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {**{f"q_{p}": dqn.q[p].state_dict() for p in prims_names}, "primitives": list(prims_names),

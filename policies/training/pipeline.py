@@ -27,8 +27,13 @@ __all__ = ["Context", "log", "run_stage", "run_all", "export", "evaluate_bundle"
 def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
     from policies.training.data import collect
 
+    import json
+
     n = episodes or DATA_EPISODES
     log(f"data: {n} random push-target episodes (<= {DATA_STEPS_PER_EPISODE} steps) into {ctx.dir('data')}")
+    record = ctx.dir("data") / "randomize.json"  # what the first shards were collected on
+    if not record.exists():
+        record.write_text(json.dumps(ctx.randomize))
     return collect(ctx.make_env(), ctx.dir("data"), n, seed_base=ctx.scene_seed_base("data"),
                    steps_per_episode=DATA_STEPS_PER_EPISODE, rng_seed=ctx.seed, log=log, map_shards=ctx.map_shards)
 

@@ -250,6 +250,7 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
     rows = curve.rows()[-200:]
     done_eps = int(rows[-1]["episode"]) if rows else 0
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
+               "randomize": ctx.randomize,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
                             "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})

@@ -234,6 +234,7 @@ def stage(ctx, episodes: int, settings: SDQNSettings | None = None, from_bundle:
     rows = curve.rows()[-200:]
     metrics = {"episodes": int(rows[-1]["episode"]) if rows else 0, "episodes_planned": episodes,
                "seconds": round(secs, 1), "bins": BINS, "gamma": cfg.gamma, "double_dqn": cfg.double,
+               "randomize": ctx.randomize,
                "from_bundle": None if from_bundle is None else str(from_bundle),
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {**{f"sdqn_{p}": agent.q[p].state_dict() for p in PRIMS}, "hidden": list(cfg.hidden),
@@ -263,7 +264,8 @@ def export(ctx, bundle: Path, from_bundle: Path | None = None, dtype: str = "flo
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
                 "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "stages": {"sdqn": ck.get("metrics", {}),
-                                                       "features_from": None if from_bundle is None else str(from_bundle)}}
+                                                       "features_from": None if from_bundle is None else str(from_bundle)},
+                "randomize": {"sdqn": ck.get("metrics", {}).get("randomize", "unrecorded")}}
     save_bundle(bundle, nets, ctx.spec, name=f"sdqn-{ctx.env}", primitives=primitives, kind="sdqn", training=training,
                 dtype=dtype)
     log(f"export: sdqn bundle -> {bundle}")

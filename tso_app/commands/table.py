@@ -1,6 +1,10 @@
 """``tso-app table``: every row of Table I the twin can reach, on the same seeds, with the
 paper's figures beside each row and the gap (tso_app.table.ROWS; fingertip mode, success by
-ground truth within [episode] max_steps, as the paper's simulations).
+ground truth within [episode] max_steps, as the paper's simulations), and the Real-proxy rows
+beside the paper's real-robot row: arm mode under ``--randomize eval`` ("TSO/real-proxy", slow:
+``--rows TSO/real-proxy`` runs it alone) and the same seeds in fingertip mode
+("TSO/proxy-finger"). ``--randomize`` applies to every other row (default none: the plain
+twin's Table I).
 
 ``--json`` ends stdout with ``{"rows": [{"policy", "env", "protocol", "episodes",
 "success_rate", "mean_actions", "std_actions", "outcomes", "paper": {...}, ...}]}``.
@@ -31,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rows", default=None, metavar="P/E,...",
                         help="only these rows, e.g. TSO/env1,Random/env1 (default: all)")
     parser.add_argument("--json", action="store_true", help="end stdout with one JSON line: {rows: [...]}")
+    from tso_app.commands.run import add_randomize
+
+    add_randomize(parser)
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
@@ -65,15 +72,21 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             if not (bundle / "manifest.json").is_file():
                 missing.append(f"{r.policy} {r.env}: no bundle at {bundle}")
                 continue
-        print(f"tso-app table: {r.policy} on {r.env} ({r.protocol} rules), {args.episodes} episodes", file=out)
-        job = EvalJob(cfg, r.env, args.seed, "fingertip", None if bundle is None else str(bundle), r.baseline,
-                      cfg.episode.max_steps, None, r.protocol)
+        randomize = r.randomize or args.randomize
+        print(f"tso-app table: {r.policy} on {r.env} ({r.protocol} rules, {r.mode} mode, randomize {randomize}), "
+              f"{args.episodes} episodes", file=out)
+        job = EvalJob(cfg, r.generator, args.seed, r.mode, None if bundle is None else str(bundle), r.baseline,
+                      cfg.episode.max_steps, None, r.protocol, randomize)
         progress = Progress(args.episodes, label=f"{r.policy}/{r.env}")
         entries, desc, wall = evaluate(job, args.episodes, workers, lambda e: progress.update(e["outcome"] == "singulated"),
                                        backend=args.backend)
-        res = row(entries, r.env, r.policy, r.protocol) | {"agent": desc.split(" (")[0], "wall_s": wall}
+        res = row(entries, r.env, r.policy, r.protocol) | {"agent": desc.split(" (")[0], "wall_s": wall,
+                                                           "randomize": randomize}
         results.append(with_paper(r, res))
     print_table(results, missing, out)
     if args.json:
-        print(json.dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes}))
+        from tso_app.table import proxy_gap
+
+        print(json.dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes,
+                          "real_proxy_gap": proxy_gap(results)}))
     return 0

@@ -25,6 +25,11 @@ The shipped policies/exported/tso-env1 came from (stage by stage, the work folde
     tso-app train high-level --episodes 1000 --gamma 0.9 --tau 0.01 --double-dqn
     tso-app train export --mask-unchanged-push-obstacle
 
+``--randomize train`` (or eval) trains on the randomised twin: every episode drawn from the
+profile, observed through the rendered overhead camera with the D415 noise model; each stage
+records the ranges it trained on, and export puts them in the bundle's manifest
+(``training.randomize``, per stage).
+
 --episodes overrides the stage's episode count (data: collection episodes; ae: training
 epochs; push-obstacle: training epochs). A line is printed every --log-every episodes; learning
 curves go to CSV and PNG in the stage's folder. The learning code lives in policies.training;
@@ -84,6 +89,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
                         help="export / all: the agent masks a push-obstacle right after one that changed nothing")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
+    from tso_app.commands.run import add_randomize
+
+    add_randomize(parser)
     parser.add_argument("--backend", choices=("local", "ray"), default="local",
                         help="the data stage's shards (also when ae or all collect first): local, one after "
                         "another (default), or on Ray (RAY_ADDRESS, else a local Ray; the same files)")
@@ -109,8 +117,9 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
             raise BadInput(f"{what} needs a work folder with trained stages, and this one is empty or missing "
                            "(train first, e.g. tso-app train all)", field=f"--out {work}")
     spec = feature_spec(cfg)
-    twin = make_twin(cfg, "fingertip", env)
-    ctx = pipeline.Context(spec=spec, twin=twin, episode=episode_settings(cfg, env), work=work, seed=args.seed,
+    twin = make_twin(cfg, "fingertip", env, args.randomize)
+    ctx = pipeline.Context(spec=spec, twin=twin, episode=episode_settings(cfg, env, args.randomize), work=work,
+                           seed=args.seed,
                            resume=args.resume, log_every=args.log_every,
                            max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
                            map_shards=map_shards)

@@ -1,0 +1,64 @@
+"""``tso-app sweep``: where the agent breaks, one randomised factor at a time (tso_app.sweep).
+
+Every point of each factor's grid is N fingertip-mode episodes on the same seeds, on the
+neutral profile with that factor alone fixed; ``--out DIR`` (new or empty) gets ``sweep.json``
+(per point: episodes, successes, success rate with its 95 % Wilson interval, mean actions,
+outcomes; the factor's [randomize_eval] range) and ``sweep.png`` (success against each factor).
+sweep.json is rewritten after every point, so a long sweep can be looked at as it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import TYPE_CHECKING
+
+from tso_app.commands import positive, seed
+from tso_app.errors import BadInput
+
+if TYPE_CHECKING:
+    from tso_app.config import AppConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tso_app.sweep import FACTOR_NAMES
+
+    parser.add_argument("--out", metavar="DIR", required=True, help="sweep.json and sweep.png go here (new or empty)")
+    parser.add_argument("--factors", default=",".join(FACTOR_NAMES), metavar="A,B",
+                        help=f"factors to sweep (default all: {', '.join(FACTOR_NAMES)})")
+    parser.add_argument("--episodes", type=positive, default=40, help="episodes per point (default 40)")
+    parser.add_argument("--seed", type=seed, default=0, help="episode k of every point uses scene seed SEED + k")
+    parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None, help="scenes (default: [episode] env)")
+    parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
+    parser.add_argument("--workers", type=positive, default=1, help="local worker processes (default 1)")
+    parser.add_argument("--json", action="store_true", help="end stdout with the sweep as one JSON line")
+
+
+def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app.commands.eval import available_cores
+    from tso_app.record import atomic_write, claim_out_dir
+    from tso_app.sweep import FACTOR_NAMES, plot_sweep, run_sweep
+
+    factors = [f.strip() for f in args.factors.split(",") if f.strip()]
+    unknown = [f for f in factors if f not in FACTOR_NAMES]
+    if unknown or not factors:
+        raise BadInput(f"unknown factor {unknown[0] if unknown else '(none)'!r}; factors: {', '.join(FACTOR_NAMES)}",
+                       field="--factors")
+    cores = available_cores()
+    workers = min(args.workers, cores, args.episodes)
+    out_dir = claim_out_dir(args.out)
+    out = sys.stderr if args.json else sys.stdout
+
+    def save(result) -> None:
+        atomic_write(out_dir / "sweep.json", json.dumps(result, indent=1).encode())
+
+    result = run_sweep(cfg, policy=args.policy, env=args.env or cfg.episode.env, episodes=args.episodes,
+                       seed=args.seed, workers=workers, factors=factors, log=lambda m: print(m, file=out, flush=True),
+                       on_point=save)
+    save(result)
+    plot_sweep(result, out_dir / "sweep.png")
+    print(f"tso-app sweep: {out_dir / 'sweep.json'}, {out_dir / 'sweep.png'}", file=out)
+    if args.json:
+        print(json.dumps(result))
+    return 0

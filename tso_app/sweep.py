@@ -1,0 +1,180 @@
+"""Where the agent breaks: one randomised factor at a time, over its range and beyond.
+
+Each point of a factor's grid is an evaluation (fingertip mode, the same seeds at every point)
+on the neutral profile (hardware.sim.randomize.neutral: the plain twin's physics, boxes, no
+noise, the camera where the app believes it, seen through the rendered overhead camera) with
+that one factor fixed at the point's value. The plain twin (its exact top view) on the same
+seeds is the reference line. Success rates carry 95 % Wilson intervals (tso_app.table.wilson).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from tso_app.table import wilson
+
+
+class Factor(NamedTuple):
+    name: str
+    field: str  # hardware.sim.randomize.RandomizationRanges field
+    values: tuple  # the grid, in ``unit``
+    unit: str
+    scale: float  # ``unit`` -> the field's SI unit
+    eval_key: str | None  # its [randomize_eval] key (the range drawn for the Real-proxy row)
+    what: str
+
+
+FACTORS: tuple[Factor, ...] = (
+    Factor("friction", "friction", (0.1, 0.2, 0.3, 0.5, 0.7, 1.0, 1.4), "", 1.0, "friction",
+           "sliding friction of objects, table and finger"),
+    Factor("mass", "mass", (10, 20, 50, 100, 200, 400), "g", 1e-3, "mass_kg", "each object's mass"),
+    Factor("finger_softness", "finger_timeconst", (0.004, 0.01, 0.02, 0.04, 0.08), "s", 1.0, "finger_timeconst_s",
+           "finger contact time constant (solref)"),
+    Factor("push_speed", "push_speed_scale", (0.8, 0.9, 1.0, 1.1, 1.2), "x", 1.0, "push_speed_scale",
+           "finger speed / commanded push speed"),
+    Factor("push_offset", "push_offset", (0, 1, 2, 4, 8), "mm", 1e-3, "push_offset_m",
+           "finger path shifted sideways"),
+    Factor("shape", "shapes", ("box", "cylinder", "capsule", "ellipsoid", "convex", "L", "T"), "", 1.0, "shapes",
+           "every obstacle of one family (the target: one-part families, else a box)"),
+    Factor("size", "size_scale", (0.8, 1.0, 1.3, 1.6, 2.0), "x", 1.0, "size_scale", "object size scale"),
+    Factor("depth_noise", "depth_noise_scale", (0, 0.5, 1, 2, 4, 8), "x", 1.0, "depth_noise_scale",
+           "D415 noise model scale"),
+    Factor("lighting", "light_scale", (0.3, 0.5, 0.7, 1.0, 1.3, 1.6, 2.0), "x", 1.0, "light_scale",
+           "scene light intensity"),
+    Factor("calibration_mm", "camera_offset", (0, 1, 2, 4, 8, 16), "mm", 1e-3, "camera_offset_m",
+           "true camera vs believed: translation"),
+    Factor("calibration_deg", "camera_rotation", (0, 0.15, 0.3, 0.6, 1.2, 2.4), "deg", math.pi / 180, "camera_rotation_deg",
+           "true camera vs believed: rotation"),
+)
+FACTOR_NAMES = tuple(f.name for f in FACTORS)
+
+
+def factor(name: str) -> Factor:
+    for f in FACTORS:
+        if f.name == name:
+            return f
+    raise ValueError(f"unknown factor {name!r}; factors: {', '.join(FACTOR_NAMES)}")
+
+
+def point_ranges(f: Factor, value):
+    """The neutral profile with ``f`` fixed at ``value`` (in f.unit)."""
+    from hardware.sim.randomize import neutral
+
+    base = neutral(f"sweep {f.name}={value}{f.unit}")
+    if f.field == "shapes":
+        return base.with_values(shapes=(value,))
+    return base.with_values(**{f.field: float(value) * f.scale})
+
+
+def point_result(value, entries: list[dict]) -> dict:
+    from tso_app.app import summarize
+
+    s = summarize(entries)
+    wins = s["outcomes"].get("singulated", 0)
+    return {"value": value, "episodes": s["episodes"], "successes": wins, "success_rate": s["success_rate"],
+            "success_rate_95": list(wilson(wins, s["episodes"])), "mean_actions": s["mean_actions"],
+            "outcomes": {k: v for k, v in s["outcomes"].items() if v}}
+
+
+def eval_range(cfg, f: Factor):
+    """What [randomize_eval] draws of this factor, in f.unit (the Real-proxy row's range)."""
+    if f.eval_key is None:
+        return None
+    v = getattr(cfg.randomize_eval, f.eval_key)
+    if f.field == "shapes":
+        return list(v)
+    unit = {"camera_rotation_deg": math.pi / 180}.get(f.eval_key, 1.0)  # the key's own unit -> SI
+    return [float(x) * unit / f.scale for x in v]
+
+
+def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, workers: int, factors,
+              log=print, on_point=None) -> dict:
+    """Every point of every factor (a name list), N episodes each on seeds seed..seed+N-1."""
+    from tso_app.evaluate import EvalJob, evaluate
+
+    def job(randomize):
+        return EvalJob(cfg, env, seed, "fingertip", policy, None, cfg.episode.max_steps, None, "tso", randomize)
+
+    out = {"env": env, "episodes": episodes, "seed": seed, "mode": "fingertip", "factors": {}}
+    entries, desc, wall = evaluate(job("none"), episodes, workers)
+    out["policy"] = desc.split(" (")[0]
+    out["plain_twin"] = point_result("plain", entries) | {"wall_s": wall}
+    log(f"sweep: plain twin {100 * out['plain_twin']['success_rate']:.1f} % ({wall:.0f} s)")
+    for name in factors:
+        f = factor(name)
+        points: list[dict] = []
+        out["factors"][f.name] = {"unit": f.unit, "what": f.what, "eval_range": eval_range(cfg, f), "points": points}
+        for v in f.values:
+            entries, _, wall = evaluate(job(point_ranges(f, v)), episodes, workers)
+            p = point_result(v, entries) | {"wall_s": wall}
+            points.append(p)
+            log(f"sweep: {f.name} = {v}{f.unit}: {100 * p['success_rate']:.1f} % "
+                f"({p['successes']}/{p['episodes']}, {wall:.0f} s)")
+            if on_point is not None:
+                on_point(out)
+    return out
+
+
+# --- the picture ---------------------------------------------------------------------------
+_W, _H, _COLS = 380, 230, 3
+
+
+def plot_sweep(result: dict, png) -> None:
+    """One panel per factor: success (%) with 95 % Wilson bars against the grid's values (even
+    spacing); filled dots inside the [randomize_eval] range, open ones outside; the plain twin's
+    success as a dashed line."""
+    from PIL import Image, ImageDraw
+
+    names = list(result["factors"])
+    rows = max(1, math.ceil(len(names) / _COLS))
+    img = Image.new("RGB", (_W * _COLS, 34 + _H * rows), "white")
+    d = ImageDraw.Draw(img)
+    plain = result.get("plain_twin", {}).get("success_rate")
+    d.text((10, 6), f"{result.get('policy', '')} on {result['env']}, fingertip mode, {result['episodes']} episodes per "
+                    f"point (seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}); bars: 95 % Wilson; "
+                    f"filled: inside --randomize eval's range; dashed: the plain twin "
+                    f"({'' if plain is None else f'{100 * plain:.0f} %'})", fill="black")
+    for i, name in enumerate(names):
+        fr = result["factors"][name]
+        x0, y0 = (i % _COLS) * _W, 34 + (i // _COLS) * _H
+        box = (x0 + 42, y0 + 22, x0 + _W - 14, y0 + _H - 40)
+        d.rectangle(box, outline=(150, 150, 150))
+        d.text((x0 + 42, y0 + 6), f"{name}" + (f" ({fr['unit']})" if fr["unit"] else ""), fill="black")
+
+        def py(rate):
+            return box[3] - rate * (box[3] - box[1])
+
+        for g in (0.0, 0.5, 1.0):
+            d.line([(box[0], py(g)), (box[2], py(g))], fill=(225, 225, 225))
+            d.text((x0 + 8, py(g) - 6), f"{100 * g:.0f}%", fill="black")
+        if plain is not None:
+            for xx in range(box[0], box[2], 8):
+                d.line([(xx, py(plain)), (xx + 4, py(plain))], fill=(120, 120, 120))
+        pts = fr["points"]
+        n = len(pts)
+        xs = [box[0] + (k + 0.5) * (box[2] - box[0]) / n for k in range(n)]
+        inside = _inside(fr)
+        d.line([(x, py(p["success_rate"])) for x, p in zip(xs, pts)], fill=(31, 119, 180), width=2)
+        for x, p, ins in zip(xs, pts, inside):
+            lo, hi = p["success_rate_95"]
+            d.line([(x, py(lo)), (x, py(hi))], fill=(31, 119, 180), width=1)
+            d.line([(x - 3, py(lo)), (x + 3, py(lo))], fill=(31, 119, 180))
+            d.line([(x - 3, py(hi)), (x + 3, py(hi))], fill=(31, 119, 180))
+            r = 4
+            yy = py(p["success_rate"])
+            d.ellipse([x - r, yy - r, x + r, yy + r], outline=(31, 119, 180), width=2,
+                      fill=(31, 119, 180) if ins else "white")
+            label = str(p["value"])
+            d.text((x - 3 * len(label), box[3] + 6), label, fill="black")
+    img.save(png)
+
+
+def _inside(fr: dict) -> list[bool]:
+    rng = fr.get("eval_range")
+    if rng is None:
+        return [False] * len(fr["points"])
+    if rng and isinstance(rng[0], str):
+        return [p["value"] in rng for p in fr["points"]]
+    lo, hi = rng
+    return [lo - 1e-9 <= float(p["value"]) <= hi + 1e-9 for p in fr["points"]]
