@@ -379,13 +379,14 @@ def load_agent(folder, spec):
 
     b = load_bundle(folder, spec)
     opts = b.manifest.get("agent_options", {}) or {}
-    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float}
+    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float, "fallback_when_unusable": bool}
     bad = [k for k, v in opts.items() if k not in known or not isinstance(v, known[k])] if isinstance(opts, dict) else [0]
     margin = opts.get("fall_guard_margin", 0.0) if isinstance(opts, dict) else 0.0
     if bad or not (isinstance(margin, float) and math.isfinite(margin) and 0.0 <= margin <= 0.1):
-        raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false) and "
-                          f"fall_guard_margin (m, 0 to 0.1), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
+        raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
+                          f"fallback_when_unusable (true/false) and fall_guard_margin (m, 0 to 0.1), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
     prims = {k: PrimitiveNets(v["latent"], v["policy"], v["q"]) for k, v in b.manifest["primitives"].items()}
     return LearnedAgent(spec, b.nets, prims, name=b.name,
                         mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)),
-                        fall_guard=float(margin))
+                        fall_guard=float(margin),
+                        fallback=bool(opts.get("fallback_when_unusable", False)))

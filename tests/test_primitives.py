@@ -143,7 +143,8 @@ def test_push_obstacle_valid_with_a_taller_neighbour():
     p = push_obstacle(obs, 2.7, SPEC)
     assert isinstance(p, Push) and p.primitive == "push_obstacle" and p.action == (2.7,)
     assert np.allclose(p.p1, obs.target_xy)
-    assert p.height == pytest.approx(obs.target_height + SPEC.finger_margin)
+    assert p.height == pytest.approx(obs.target_height + SPEC.fingertip_radius + SPEC.finger_clearance)
+    assert p.height - SPEC.fingertip_radius >= obs.target_height + SPEC.finger_clearance - 1e-12  # clears the top
     assert np.linalg.norm(p.p2 - p.p1) == pytest.approx(SPEC.push_obstacle_distance + obs.target_half_size)
     assert np.allclose(p.segments[0][:, 2], p.height)
     # the same tall obstacle far away is not accessible

@@ -421,3 +421,45 @@ def test_contact_draws_rule_the_table_and_finger_contacts(cfg):
     assert isinstance(twin.draw.contact, ContactDraw)
     assert all(o.friction == pytest.approx(0.9) for o in twin.scene.objects)
     assert isinstance(cell.randomization(cfg, "train"), RandomizationRanges) and cell.randomization(cfg) is None
+
+
+def test_depth_median_of_still_frames_removes_noise_and_flying_pixels_and_keeps_exact_frames():
+    from hardware.depth_median import median_frame
+    from hardware.types import Intrinsics, RGBDFrame
+
+    K = Intrinsics(64, 48, 60.0, 60.0, 31.5, 23.5)
+    color = np.zeros((48, 64, 3), np.uint8)
+    truth = np.full((48, 64), 0.66, np.float32)
+    truth[10:20, 10:20] = 0.63  # a 3 cm box
+    exact = RGBDFrame(color, truth.copy(), K, 1.0)
+    same = median_frame([exact] * 5)
+    assert np.array_equal(same.depth, truth)  # a noise-free twin: the frame itself
+    rng = np.random.default_rng(0)
+    frames = []
+    for k in range(5):
+        d = truth + rng.normal(0, 0.002, truth.shape).astype(np.float32)
+        d[0, 0] = 0.0 if k < 3 else 0.66  # a hole in 3 of 5 frames: no reading
+        d[30, 30] = 0.40 if k == 2 else d[30, 30]  # a flying pixel in one frame
+        frames.append(RGBDFrame(color, d.astype(np.float32), K, float(k)))
+    m = median_frame(frames)
+    assert m.depth[0, 0] == 0.0 and abs(m.depth[30, 30] - 0.66) < 0.006
+    one = np.std(frames[0].depth[25:, 25:] - truth[25:, 25:])
+    five = np.std(m.depth[25:, 25:] - truth[25:, 25:])
+    assert five < 0.7 * one  # ~sqrt(2*5/pi) = 1.8 times less noise
+    assert m.timestamp == 4.0 and m.color is frames[-1].color
+
+
+def test_depth_frames_leave_the_plain_arm_twin_observation_bit_identical(cfg):
+    from tso_app.session import build_session
+
+    obs = []
+    for n in (1, 5):
+        c = cfg.model_copy(update={"camera": cfg.camera.model_copy(update={"depth_frames": n})})
+        s = build_session(c, fake=True, mode="arm", env="env1")
+        try:
+            s.connect()
+            s.begin_episode("env1", 3, 0, 1)
+            obs.append(s.perception.observe().obs)
+        finally:
+            s.close()
+    assert np.array_equal(obs[0].H, obs[1].H) and np.array_equal(obs[0].M, obs[1].M)

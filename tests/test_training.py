@@ -347,20 +347,24 @@ def test_bundle_refuses_a_broken_manifest(bundle_dir, tmp_path):
     assert e.value.field == "format_version"
 
 
-def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
-    from policies.agents.learned import LearnedAgent
+def _scene_with_a_valid_push_obstacle(twin, spec):
     from policies.primitives import push_obstacle_valid
     from policies.twin_sensing import TwinTopViewSensor
 
-    cfg, spec, twin = twin_setup
     sensor = TwinTopViewSensor(twin, spec, method="boxes")
     for seed in range(20):
         twin.new_scene("env1", seed)
         obs = sensor.observe()
         if push_obstacle_valid(obs, spec):
-            break
-    else:
-        pytest.skip("no scene with a valid push-obstacle")
+            return obs
+    pytest.skip("no scene with a valid push-obstacle")
+
+
+def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
+    from policies.agents.learned import LearnedAgent
+
+    cfg, spec, twin = twin_setup
+    obs = _scene_with_a_valid_push_obstacle(twin, spec)
     nets = _nets(2)
     with torch.no_grad():
         nets["q_push_obstacle"].net[-1].bias.fill_(100.0)  # always prefers push-obstacle
@@ -447,3 +451,31 @@ def test_sdqn_trains_and_its_bundle_decides_among_discrete_directions(tmp_path):
         assert abs(math.remainder(theta + math.pi, step)) < 1e-6
     if d.primitive == "push_target":
         assert d.action[1] == pytest.approx(spec.push_target_distance[1])
+
+
+def test_agent_falls_back_when_its_choice_has_no_usable_direction(twin_setup):
+    """A push-target boxed in on every side (every finger start blocked): without the option
+    the step is an invalid push-target; with fallback_when_unusable the next primitive by
+    Q-value that has a usable action is taken, and the note says so."""
+    import dataclasses
+
+    from policies.agents.learned import LearnedAgent
+    from policies.push import Invalid, Push
+
+    cfg, spec, twin = twin_setup
+    obs = _scene_with_a_valid_push_obstacle(twin, spec)
+    blocked = np.ones_like(obs.finger_blocked, dtype=bool)
+    boxed = obs._replace(finger_blocked=blocked) if hasattr(obs, "_replace") else dataclasses.replace(obs, finger_blocked=blocked)
+    nets = _nets(2)
+    with torch.no_grad():
+        nets["q_push_target"].net[-1].bias.fill_(100.0)  # always prefers push-target
+    plain = LearnedAgent(spec, nets, _agent_nets())
+    d = plain.decide(boxed)
+    assert d.primitive == "push_target" and isinstance(d.push, Invalid) and "no valid action" in d.note
+    fb = LearnedAgent(spec, nets, _agent_nets(), fallback=True)
+    d = fb.decide(boxed)
+    assert d.primitive == "push_obstacle" and isinstance(d.push, Push)
+    assert "fell back to push-obstacle" in d.note
+    # Where push-target has a usable direction, the option changes nothing.
+    assert fb.decide(obs).primitive == plain.decide(obs).primitive == "push_target"
+    twin.new_scene("env1", 3)

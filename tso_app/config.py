@@ -173,6 +173,7 @@ class CameraConfig(_Section):
     depth_max: float = Field(gt=0, le=10)
     timeout_s: float = Field(ge=0.05, le=60)
     warmup_frames: int = Field(ge=0, le=300)
+    depth_frames: int = Field(ge=1, le=15)
     filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...]
     intrinsics_tolerance_px: float = Field(gt=0, le=100)
 

@@ -33,8 +33,11 @@ class Observed:
 
 class CameraPerception:
     def __init__(self, camera, robot, calibration, spec, mount: str, timeout_s: float, *, walls: bool,
-                 max_hole_fraction: float = 0.5):
+                 depth_frames: int, max_hole_fraction: float = 0.5):
+        if not (isinstance(depth_frames, int) and 1 <= depth_frames <= 15):
+            raise ValueError(f"CameraPerception.depth_frames must be a whole number from 1 to 15, got {depth_frames!r}")
         self.camera = camera
+        self.depth_frames = depth_frames
         self.walls = walls
         self.robot = robot
         self.calibration = calibration
@@ -55,8 +58,11 @@ class CameraPerception:
     def observe(self) -> Observed:
         from policies.features import observe_rgbd
 
+        from hardware.depth_median import median_frame
+
         t0 = time.perf_counter()
-        frame = self.camera.capture(self.timeout_s)
+        # [camera] depth_frames of the still scene, merged by the per-pixel median (noise, flying pixels).
+        frame = median_frame([self.camera.capture(self.timeout_s) for _ in range(self.depth_frames)])
         t1 = time.perf_counter()
         holes = float((frame.depth <= 0).mean())
         if holes > self.max_hole_fraction:

@@ -91,7 +91,7 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     robot = ParkedRobot(cfg.robot.home_joints)
     camera = make_camera("realsense", cell.camera_settings(cfg, "realsense", playback_file=str(recording)))
     perception = CameraPerception(camera, robot, cal, spec, cfg.camera.mount, cfg.camera.timeout_s,
-                                  walls=cell.cell_walls(cfg))
+                                  walls=cell.cell_walls(cfg), depth_frames=1)  # each recorded frame on its own
     planner = cell.make_planner(cfg, cal.T_base_table)
     return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every),
                        execution=ArmExecution(robot, planner, cfg.robot.home_joints), scenarios=RecordingScenarios(),

@@ -180,7 +180,8 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
             raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
                            field="[robot] home_joints_deg")
     perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
-                                  cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env))
+                                  cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env),
+                                  depth_frames=cfg.camera.depth_frames)
     scenarios = TwinScenarios(twin) if twin is not None else OperatorScenarios(ask)
     first = None
     if confirm_first_motion is not None:
@@ -256,7 +257,8 @@ def _fingertip_session(cfg: AppConfig, spec, env: str, randomize="none") -> Cell
         # The paper's simulated camera: 640x480, straight down from 0.75 m, fixed.
         camera = TwinCamera(twin, cell.twin_camera_settings(cfg, "overhead"))
         calibration = cell.overhead_calibration(cfg)
-        perception = CameraPerception(camera, None, calibration, spec, "fixed", cfg.camera.timeout_s, walls=walls)
+        perception = CameraPerception(camera, None, calibration, spec, "fixed", cfg.camera.timeout_s, walls=walls,
+                                      depth_frames=cfg.camera.depth_frames)
     else:
         perception = TopViewPerception(twin, spec, cfg.sim.fingertip_camera)
     pusher = FingertipPusher(twin, push_speed=cfg.motion.push_speed, settle_time=cfg.sim.settle_time,

@@ -29,6 +29,12 @@ Option ``fall_guard`` (m; a bundle's agent option ``fall_guard_margin``, 0 = off
 push-target whose target would end closer than this to a table edge (or beyond it) is
 shortened, or, if no length keeps the target on the table, refused like one with no free
 start (theta turns). Most of the learned agent's failures were targets pushed off the table.
+
+Option ``fallback`` (a bundle's agent option ``fallback_when_unusable``, off unless asked): when
+the high level's choice has no usable action in any direction (a push-target boxed in on every
+side, so the step would be wasted as an invalid action), the next valid primitive by Q-value
+that has one is taken instead, and the note says so. Without it the agent repeats the same
+unusable choice until the step limit in such a state (it is deterministic).
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ from policies.primitives import REGISTRY
 from policies.push import Push
 
 THETA_STEP = 2 * math.pi / 32
-UNCHANGED_TOL = 2e-3
+UNCHANGED_TOL = 5e-3  # mean |change| of V_push_obstacle; a D415 frame-to-frame noise alone changes it by ~2.5e-3
 
 
 @contextmanager
@@ -163,7 +169,8 @@ class LearnedAgent:
     primitive's networks as ``primitives`` names them)."""
 
     def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
-                 seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0):
+                 seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0,
+                 fallback: bool = False):
         unknown = [p for p in primitives if p not in REGISTRY]
         if unknown or not primitives:
             raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
@@ -175,6 +182,7 @@ class LearnedAgent:
         self.high_level = all(n.q is not None for n in primitives.values())
         self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
         self.fall_guard = float(fall_guard)
+        self.fallback = bool(fallback)
         self._last: tuple[str, np.ndarray] | None = None
         # Wall time (ms) of the last decision's encoder call and of the rest (validity, the
         # policies and Q-networks, the push geometry), for benchmarks.
@@ -244,6 +252,14 @@ class LearnedAgent:
         action = actions[chosen]
         push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard)
         note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked
+        if self.fallback and self.high_level and turns < 0 and not isinstance(push, Push):
+            for alt in sorted((p for p in candidates if p != chosen), key=scores.get, reverse=True):
+                a_push, a_used, a_turns = resolve_with_turns(obs, alt, actions[alt], spec, fall_guard=self.fall_guard)
+                if isinstance(a_push, Push):
+                    note += (f"; {chosen.replace('_', '-')} has no usable direction, "
+                             f"fell back to {alt.replace('_', '-')}")
+                    chosen, action, push, used, turns = alt, actions[alt], a_push, a_used, a_turns
+                    break
         if turns > 0:
             i = self.spaces[chosen].names.index("theta")
             note += f"; theta turned {math.degrees(used[i] - action[i]):+.0f} deg to a usable push"

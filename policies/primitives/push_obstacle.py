@@ -1,6 +1,12 @@
-"""Push-obstacle (paper, Section III-C1): from above the target centre (height target top +
-finger_margin) a fixed distance push_obstacle_distance + b along theta. Valid only when an
-obstacle taller than that height lies in the disc (V_push_obstacle has enough pixels > 0.75).
+"""Push-obstacle (paper, Section III-C1): from above the target centre a fixed distance
+push_obstacle_distance + b along theta. Valid only when an obstacle taller than target top +
+finger_margin lies in the disc (V_push_obstacle has enough pixels > 0.75).
+
+The finger's centre passes at target top + max(finger_margin, fingertip_radius +
+finger_clearance): its lowest point at least finger_clearance above the target's top. With
+finger_margin equal to the fingertip radius (the default) the finger would graze the top, and
+any error in the seen height (a round top under the height percentile, 1 mm of calibration,
+depth noise) puts it into the target: a collision at the push start.
 """
 
 from __future__ import annotations
@@ -34,13 +40,18 @@ def validity(obs, spec) -> tuple[bool, str]:
                    f"{obs.push_obstacle_radius:.3f} m of the target")
 
 
+def push_height_above_top(spec) -> float:
+    """How far above the target's top the finger's centre passes (m)."""
+    return max(spec.finger_margin, spec.fingertip_radius + spec.finger_clearance)
+
+
 def push_obstacle(obs, theta: float, spec) -> Push | Invalid:
     """Push from above the target centre, push_obstacle_distance + b along theta."""
     theta = check_theta(theta)
     ok, reason = validity(obs, spec)
     if not ok:
         return Invalid(NAME, reason)
-    z = obs.target_height + spec.finger_margin
+    z = obs.target_height + push_height_above_top(spec)
     p1 = obs.target_xy
     p2 = p1 + obs.push_obstacle_radius * unit(theta)
     return Push(NAME, (theta,), (segment([p1, p2], z),))

@@ -66,6 +66,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         + "; ".join(f"{k}: {d.ends}" for k, d in FAULT_DRILLS.items()) + ")")
 
 
+def _camera_faults(drill, cfg) -> dict:
+    """The drill's camera faults; a capture count is in observations ([camera] depth_frames each)."""
+    faults = dict(drill.camera_faults)
+    if "timeout_after" in faults:
+        faults["timeout_after"] = faults["timeout_after"] * cfg.camera.depth_frames
+    return faults
+
+
 class FaultDrill(NamedTuple):
     """A fault rehearsed on the twin: what is injected, and what it needs to be injectable
     (the arm-mode twin's camera / robot / planner; a motion, i.e. not --dry-run)."""
@@ -140,7 +148,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                            "terminal (use --dry-run to observe and plan without moving)", field="--robot")
         confirm_first = _confirm_first_motion
     liveview.check_arguments(args)  # rerun-sdk, a display, a new .rrd: before anything is built
-    session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=drill.camera_faults if drill else None,
+    session = build_session(cfg, fake=fake, mode=mode, env=env, camera_faults=_camera_faults(drill, cfg) if drill else None,
                             robot_faults=drill.robot_faults if drill else None,
                             planner_offset=drill.planner_offset if drill else 0.0, robot=args.robot,
                             calibration=args.calibration, rtde=args.rtde, confirm_first_motion=confirm_first,
