@@ -21,7 +21,7 @@ from tso_app import cell
 from tso_app.cli import main
 
 # What the plain twin gave before randomisation existed (commit 8670af6 on this machine):
-# sha256 of scene.to_json() and of the model XML, and the first episodes of two rows.
+# sha256 of scene.to_json() and of the model XML; and the first episodes of two rows.
 PLAIN_SCENES = {
     "env1/0": "c2ac0c19096521a3eb643faf8c6e3110de1ceeae9c9d19cabd188c3bdcadb30b",
     "env1/1": "0b3177be639004b1d8199899634e9b0b3bfd0b8c69241f861bf73df113835d3b",
@@ -33,11 +33,12 @@ PLAIN_SCENES = {
 }
 PLAIN_XML = {"fingertip": "2c23ed9188eaecb7dcb1fa2449a58b54ac083166d495415e5b241198a003b179",
              "arm": "759682edf5e50ea4465027165b7ec31682775d5d6be07e7ba14391e26393890f"}
-# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance).
-PLAIN_TSO_ROW = [(5, "singulated", 0.04079387395286886), (7, "singulated", 0.061055428640483606),
-                 (2, "singulated", 0.054155606356938585), (7, "singulated", 0.04508347087563978)]
-PLAIN_RANDOM_ROW = [(15, "timeout", 3.14935598448393e-05), (7, "singulated", 0.04782822435830601),
-                    (9, "singulated", 0.04260465284687663), (15, "timeout", 1.2239172123816889e-05)]
+# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance)
+# (the bundle and the push-obstacle geometry of commit bd43db4 and after).
+PLAIN_TSO_ROW = [(6, "singulated", 0.03089753300588755), (8, "singulated", 0.06189592214908919),
+                 (3, "singulated", 0.031077488438423107), (4, "singulated", 0.03948354024246454)]
+PLAIN_RANDOM_ROW = [(15, "singulated", 0.08068767551234875), (7, "singulated", 0.04809898989511201),
+                    (9, "singulated", 0.04260465284687663), (15, "timeout", 0.02862973365467908)]
 
 
 def _sha(text: str) -> str:

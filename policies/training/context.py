@@ -12,16 +12,17 @@ from pathlib import Path
 
 from policies.training.env import EpisodeSettings, SingulationEnv
 
-# Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage).
+# Default sizes, chosen to fit a few CPU-hours (the paper used ~10k episodes per RL stage): the
+# episodes the shipped tso-env1 was trained with (its push-target stage ran to a 52-minute budget).
 DATA_EPISODES = 600
 DATA_STEPS_PER_EPISODE = 6
 AE_EPOCHS = 12
-PUSH_TARGET_EPISODES = 3000
+PUSH_TARGET_EPISODES = 5745
 PUSH_OBSTACLE_EPOCHS = 40
-HIGH_LEVEL_EPISODES = 1000
+HIGH_LEVEL_EPISODES = 2500
 
 SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3, "sdqn": 4}
-SDQN_EPISODES = 2000
+SDQN_EPISODES = 2660  # sdqn-env1's (an 18-minute budget)
 
 
 def log(msg: str) -> None:

@@ -79,15 +79,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-every", type=positive, default=50, metavar="N", help="print a line every N episodes")
     parser.add_argument("--max-minutes", type=number(0.0, 1e6, low_open=True), default=None, metavar="M",
                         help="RL stages: stop (checkpointed, finalised) after the episode that passes M minutes")
-    parser.add_argument("--gamma", type=number(0.0, 1.0), default=0.99, help="high-level: discount (paper 0.99)")
-    parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.005,
-                        help="high-level: soft target update rate")
-    parser.add_argument("--double-dqn", action="store_true", help="high-level: Double-DQN bootstrap target")
-    parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.0, metavar="M",
+    # The defaults are the shipped bundles' settings, so `train all` gives their chain.
+    parser.add_argument("--gamma", type=number(0.0, 1.0), default=0.9,
+                        help="high-level: discount (default 0.9, the shipped bundles'; the paper's 0.99)")
+    parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.01,
+                        help="high-level: soft target update rate (default 0.01)")
+    parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
+                        help="high-level: Double-DQN bootstrap target (default on)")
+    parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
                         help="high-level / all: train with the agent's fall guard (m; a push-target that would leave "
-                        "the target within M of a table edge is shortened); export gives the bundle the same margin")
-    parser.add_argument("--mask-unchanged-push-obstacle", action="store_true",
-                        help="export / all: the agent masks a push-obstacle right after one that changed nothing")
+                        "the target within M of a table edge is shortened; default 0.04, 0 = off); export gives the bundle the same margin")
+    parser.add_argument("--mask-unchanged-push-obstacle", action=argparse.BooleanOptionalAction, default=True,
+                        help="export / all: the agent masks a push-obstacle right after one that changed nothing "
+                        "(default on)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
