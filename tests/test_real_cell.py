@@ -172,7 +172,10 @@ def test_replay_plays_every_frame_through_features_policy_and_planner(twin_recor
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     res = json.loads(captured.out.strip().splitlines()[-1])
-    assert res["frames"] == captures and res["frames_read"] == captures
+    from tso_app.config import load_config
+
+    per_look = load_config(None).camera.depth_frames  # the run recorded every frame of each look
+    assert res["frames"] == captures and res["frames_read"] == captures * per_look
     assert res["target_visible"] >= captures - 1 and res["planned"] + res["singulated"] + res["refused"] == \
         res["target_visible"]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]

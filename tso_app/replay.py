@@ -54,8 +54,9 @@ class RecordingScenarios:
 
 
 class EveryNth:
-    """Perception over a playing recording: observes frames 0, N, 2N, ... (skipping the
-    N - 1 between them); the end of the recording ends the run (RunStopped, exit 0)."""
+    """Perception over a playing recording: observes looks 0, N, 2N, ... (skipping the
+    N - 1 between them), a look being [camera] depth_frames frames, as the run that recorded
+    it looked; the end of the recording ends the run (RunStopped, exit 0)."""
 
     def __init__(self, perception, every: int):
         from hardware.realsense.errors import RecordingEnded
@@ -68,11 +69,12 @@ class EveryNth:
     def observe(self):
         camera = self.inner.camera
         try:
-            for _ in range(self.every - 1 if self.frames_read else 0):
+            per_look = self.inner.depth_frames
+            for _ in range((self.every - 1) * per_look if self.frames_read else 0):
                 camera.capture(self.inner.timeout_s)
                 self.frames_read += 1
             observed = self.inner.observe()
-            self.frames_read += 1
+            self.frames_read += per_look
             return observed
         except self._ended:
             raise RunStopped(f"the recording ended after {self.frames_read} frames") from None
@@ -91,7 +93,7 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     robot = ParkedRobot(cfg.robot.home_joints)
     camera = make_camera("realsense", cell.camera_settings(cfg, "realsense", playback_file=str(recording)))
     perception = CameraPerception(camera, robot, cal, spec, cfg.camera.mount, cfg.camera.timeout_s,
-                                  walls=cell.cell_walls(cfg), depth_frames=1)  # each recorded frame on its own
+                                  walls=cell.cell_walls(cfg), depth_frames=cfg.camera.depth_frames)  # as the run looked
     planner = cell.make_planner(cfg, cal.T_base_table)
     return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every),
                        execution=ArmExecution(robot, planner, cfg.robot.home_joints), scenarios=RecordingScenarios(),

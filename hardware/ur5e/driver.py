@@ -70,6 +70,7 @@ DISCONNECT_TIMEOUT_S = 1.5  # each interface's disconnect sleeps 0.5 s
 # The controller's timestamp not advancing this long means the data stream stopped. Not
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
+REFUSAL_EXPLAIN_S = 0.25  # s: how long a refused servoJ waits for the controller data to say why
 # The TCP force is judged over this long (a running mean): the controller's wrist-force
 # estimate is noisy, and a 2 ms spike of a stiff contact is not a push that jammed.
 FORCE_WINDOW_S = 0.02
@@ -589,9 +590,15 @@ class UR5eRobot:
                                     f"connect again")
         self._raise_for_state(st, f"at {where}")
         if servo_ok is not True:
-            # The controller refuses servoJ the moment it stops itself, a cycle before this
-            # reading shows why: read again, so a protective stop is reported as one.
-            self._raise_for_state(self._state(), f"at {where}")
+            # The controller refuses servoJ the moment it stops itself, a cycle or more (on a
+            # busy host) before its data shows why: read again for a moment, so a protective
+            # stop is reported as one. The controller has already stopped the arm.
+            deadline = time.monotonic() + REFUSAL_EXPLAIN_S
+            while True:
+                self._raise_for_state(self._state(), f"at {where}")
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.01)
             raise RobotDisconnected(f"UR5e at {self.host}: servoJ was refused at {where} ({self._why_refused()}); "
                                     f"connect again")
 

@@ -1,7 +1,9 @@
 """``tso-app replay FILE``: a camera recording (what ``run --record-camera`` or the RealSense
 SDK wrote) through the camera driver, the features, the policy and the planner, never moving.
 
-Every ``--every`` th frame gets a record step (images, heightmap, V, decision, plan). The
+Every ``--every`` th look gets a record step (images, heightmap, V, decision, plan); a look is
+``[camera] depth_frames`` frames merged, as the run that recorded them looked (``--set
+camera.depth_frames=1`` plays each frame on its own). The
 camera's pose is the calibration's (``--calibration``, else ``[calibration] file``, else the
 twin's nominal mount) with the arm at the observation pose.
 """
@@ -23,7 +25,7 @@ if TYPE_CHECKING:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", metavar="FILE", help="a librealsense recording (.db3; .bag where the SDK reads it)")
-    parser.add_argument("--every", type=positive, default=1, metavar="N", help="process every Nth frame (default 1)")
+    parser.add_argument("--every", type=positive, default=1, metavar="N", help="process every Nth look ([camera] depth_frames frames each; default 1)")
     parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
     parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="a baseline instead")
     parser.add_argument("--calibration", metavar="FILE", default=None, help="calibration file (default: [calibration] file)")
