@@ -227,8 +227,14 @@ def test_check_rerun_save_shows_each_step_and_the_dry_run_push(tmp_path, capsys)
                       "OBSERVE -> ok", "DECIDE -> ok", "PLAN -> ok", "EXECUTE -> ok"]  # dry-run push, air push
 
 
-def test_replay_rerun_save_shows_every_frame(tmp_path, capsys):
-    """`replay --rerun-save`: each recorded frame's look reaches the view."""
+def cfg_depth_frames() -> int:
+    from tso_app.config import load_config
+
+    return load_config(None).camera.depth_frames
+
+
+def test_replay_rerun_save_shows_every_look(tmp_path, capsys):
+    """`replay --rerun-save`: each look at the recording ([camera] depth_frames frames) reaches the view."""
     pytest.importorskip("rerun")
     rec = tmp_path / "cam.db3"
     assert main(["run", "--fake", "--baseline", "heuristic", "--episodes", "1", "--seed", "3",
@@ -240,5 +246,6 @@ def test_replay_rerun_save_shows_every_frame(tmp_path, capsys):
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert rc == 0 and res["frames"] >= 2
     rows = _rows(rrd)
-    assert len(rows["/world/camera/image/rgb"]) == res["frames_read"]
+    assert len(rows["/world/camera/image/rgb"]) == res["frames"]
+    assert res["frames_read"] == res["frames"] * cfg_depth_frames()
     assert "/observation/heightmap" in rows and "/app/state" in rows
