@@ -31,6 +31,7 @@ from policies.mask import TargetNotVisible
 from policies.networks import LATENT_DIM, QNet, soft_update
 from policies.primitives import REGISTRY
 from policies.training.checkpoint import Curve, load_checkpoint, save_checkpoint
+from policies.training.replay import ArrayReplay
 
 
 @dataclass
@@ -65,19 +66,20 @@ def adim(p: str) -> int:
     return len(REGISTRY[p].params)
 
 
-class PrimitiveReplay:
+class PrimitiveReplay(ArrayReplay):
     """One primitive's transitions: (z, a, r, terminal) and, for every primitive q, the next
     state's (z_q', a_q', valid_q')."""
 
     def __init__(self, prims: tuple[str, ...], p: str, capacity: int = 100_000):
         D = LATENT_DIM
-        self.prims, self.n, self.i, self.cap = prims, 0, 0, capacity
-        self.arrays = {"z": np.zeros((capacity, D), np.float32), "a": np.zeros((capacity, adim(p)), np.float32),
-                       "r": np.zeros(capacity, np.float32), "term": np.zeros(capacity, np.float32)}
+        arrays = {"z": np.zeros((capacity, D), np.float32), "a": np.zeros((capacity, adim(p)), np.float32),
+                  "r": np.zeros(capacity, np.float32), "term": np.zeros(capacity, np.float32)}
         for q in prims:
-            self.arrays[f"z2_{q}"] = np.zeros((capacity, D), np.float32)
-            self.arrays[f"a2_{q}"] = np.zeros((capacity, adim(q)), np.float32)
-            self.arrays[f"v2_{q}"] = np.zeros(capacity, np.float32)
+            arrays[f"z2_{q}"] = np.zeros((capacity, D), np.float32)
+            arrays[f"a2_{q}"] = np.zeros((capacity, adim(q)), np.float32)
+            arrays[f"v2_{q}"] = np.zeros(capacity, np.float32)
+        super().__init__(capacity, arrays)
+        self.prims = prims
 
     def add(self, z, a, r, term, nxt: dict | None) -> None:
         i, A = self.i, self.arrays
@@ -87,20 +89,7 @@ class PrimitiveReplay:
                 A[f"z2_{q}"][i], A[f"a2_{q}"][i], A[f"v2_{q}"][i] = 0.0, 0.0, 0.0
             else:
                 A[f"z2_{q}"][i], A[f"a2_{q}"][i], A[f"v2_{q}"][i] = nxt[q]["z"], nxt[q]["a"], float(nxt[q]["valid"])
-        self.i = (i + 1) % self.cap
-        self.n = min(self.n + 1, self.cap)
-
-    def sample(self, rng, k):
-        idx = rng.integers(0, self.n, k)
-        return {key: torch.from_numpy(v[idx]) for key, v in self.arrays.items()}
-
-    def state(self) -> dict:
-        return {"n": self.n, "i": self.i, **{k: v[: self.n].copy() for k, v in self.arrays.items()}}
-
-    def load(self, st) -> None:
-        for k, v in self.arrays.items():
-            v[: st["n"]] = st[k]
-        self.n, self.i = st["n"], st["i"]
+        self._advance()
 
 
 class SplitDQN:

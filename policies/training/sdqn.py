@@ -24,6 +24,7 @@ from policies.mask import TargetNotVisible
 from policies.networks import LATENT_DIM, DiscreteQNet, soft_update
 from policies.primitives import REGISTRY
 from policies.training.checkpoint import Curve, load_checkpoint, save_checkpoint
+from policies.training.replay import ArrayReplay
 
 PRIMS = ("push_target", "push_obstacle")
 BINS = 16
@@ -44,35 +45,22 @@ class SDQNSettings:
     double: bool = True
 
 
-class Replay:
+class Replay(ArrayReplay):
     """(primitive index, bin, z, r, terminal, next z per primitive, next validity per primitive)."""
 
     def __init__(self, capacity: int = 100_000):
         D, P = LATENT_DIM, len(PRIMS)
-        self.n, self.i, self.cap = 0, 0, capacity
-        self.arrays = {"p": np.zeros(capacity, np.int64), "k": np.zeros(capacity, np.int64),
-                       "z": np.zeros((capacity, D), np.float32), "r": np.zeros(capacity, np.float32),
-                       "term": np.zeros(capacity, np.float32), "z2": np.zeros((capacity, P, D), np.float32),
-                       "v2": np.zeros((capacity, P), np.float32)}
+        super().__init__(capacity, {
+            "p": np.zeros(capacity, np.int64), "k": np.zeros(capacity, np.int64),
+            "z": np.zeros((capacity, D), np.float32), "r": np.zeros(capacity, np.float32),
+            "term": np.zeros(capacity, np.float32), "z2": np.zeros((capacity, P, D), np.float32),
+            "v2": np.zeros((capacity, P), np.float32)})
 
     def add(self, p: int, k: int, z, r: float, term: bool, z2, v2) -> None:
         A, i = self.arrays, self.i
         A["p"][i], A["k"][i], A["z"][i], A["r"][i], A["term"][i] = p, k, z, r, float(term)
         A["z2"][i], A["v2"][i] = (0.0, 0.0) if z2 is None else (z2, v2)
-        self.i = (i + 1) % self.cap
-        self.n = min(self.n + 1, self.cap)
-
-    def sample(self, rng, k):
-        idx = rng.integers(0, self.n, k)
-        return {key: torch.from_numpy(v[idx]) for key, v in self.arrays.items()}
-
-    def state(self) -> dict:
-        return {"n": self.n, "i": self.i, **{k: v[: self.n].copy() for k, v in self.arrays.items()}}
-
-    def load(self, st) -> None:
-        for k, v in self.arrays.items():
-            v[: st["n"]] = st[k]
-        self.n, self.i = st["n"], st["i"]
+        self._advance()
 
 
 class SDQN:

@@ -52,3 +52,18 @@ def number(low: float, high: float, *, low_open: bool = False):
         return value
 
     return parse
+
+
+def robot_choice(args: argparse.Namespace, cfg):
+    """(fake, cfg) for a command that moves an arm (check, home): the twin with --fake or when the
+    config's robot driver is the twin; --rtde only with the twin; --host into [robot] host."""
+    from tso_app.errors import BadInput
+
+    fake = args.fake or (args.robot is None and cfg.robot.driver == "twin")
+    if args.rtde and not fake:
+        raise BadInput("the UR controller emulator runs the twin's arm; use it with --fake", field="--rtde")
+    if args.host is not None:
+        from tso_app.config import apply_overrides
+
+        cfg = apply_overrides(cfg, "robot.host", args.host)
+    return fake, cfg

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 
+from tso_app.commands import robot_choice
 from tso_app.errors import EXIT_ATTENTION, BadInput
 
 if TYPE_CHECKING:
@@ -227,13 +228,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.record import claim_out_dir, new_run_dir
     from tso_app.session import build_session
 
-    fake = args.fake or (args.robot is None and cfg.robot.driver == "twin")
-    if args.rtde and not fake:
-        raise BadInput("the UR controller emulator runs the twin's arm; use it with --fake", field="--rtde")
-    if args.host is not None:
-        from tso_app.config import apply_overrides
-
-        cfg = apply_overrides(cfg, "robot.host", args.host)
+    fake, cfg = robot_choice(args, cfg)
     yes_static, yes_moving = args.yes, args.yes and fake
     steps = [s for s in STEPS if args.push or s.name != "real_push"]
     if not sys.stdin.isatty() and not (yes_static and (yes_moving or not any(s.moves for s in steps))):

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from tso_app.commands import robot_choice
 from tso_app.errors import BadInput
 
 if TYPE_CHECKING:
@@ -35,13 +36,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app import cell
     from tso_app.session import FIRST_MOTION_SCALE
 
-    fake = args.fake or (args.robot is None and cfg.robot.driver == "twin")
-    if args.rtde and not fake:
-        raise BadInput("the UR controller emulator runs the twin's arm; use it with --fake", field="--rtde")
-    if args.host is not None:
-        from tso_app.config import apply_overrides
-
-        cfg = apply_overrides(cfg, "robot.host", args.host)
+    fake, cfg = robot_choice(args, cfg)
     real = not fake
     if (real or not args.yes) and not sys.stdin.isatty():
         raise BadInput("moving the arm needs a person's confirmation, and stdin is not a terminal", field="home")
