@@ -14,13 +14,13 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 
 import cv2
 import numpy as np
 
 from policies.grid import TableGrid
-from policies.heightmap import heightmap_from_rgbd
+from policies.heightmap import project_rgbd
 from policies.mask import TargetNotVisible, detect_target_mask, target_geometry
 from policies.visual_state import visual_states
 
@@ -207,6 +207,8 @@ class Observation:
     spec: FeatureSpec
     walls: bool = False
     color: np.ndarray | None = field(default=None, repr=False)
+    # the table plane the camera saw (policies.table_level.TableLevel), when built from a frame
+    table_level: object = None
 
     @property
     def target_rc(self) -> np.ndarray:
@@ -313,13 +315,14 @@ def observe_rgbd(
     t0 = time.perf_counter()
     # Colour only where the mask reads it (above the table level); the record's picture asks
     # for the rest (heightmap_from_rgbd).
-    H, color = heightmap_from_rgbd(frame, T_table_camera, grid, spec, colors="above")
+    hm = project_rgbd(frame, T_table_camera, grid, spec, colors="above")
+    H, color = hm.H, hm.color
     t1 = time.perf_counter()
     # The target stands on the table (it is at least a centimetre tall), so target-coloured
     # cells at table level are colour bleeding from its edges (mixed pixels), not target.
     M = detect_target_mask(color, spec, valid=grid.table_mask() & (H > spec.obstacle_min_height))
     t2 = time.perf_counter()
-    obs = observe(H, M, grid, spec, walls=walls, color=color)
+    obs = replace(observe(H, M, grid, spec, walls=walls, color=color), table_level=hm.level)
     if timings is not None:
         t3 = time.perf_counter()
         for k, dt in (("heightmap", t1 - t0), ("mask", t2 - t1), ("visual_states", t3 - t2)):

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from policies.grid import TableGrid
+from policies.table_level import TableLevel, fit_table_plane, plane_heights
 
 __all__ = ["HeightmapResult", "heightmap_from_rgbd", "project_rgbd", "fill_holes_nearest", "nearest_observed"]
 
@@ -45,6 +46,7 @@ class HeightmapResult:
     points: int  # depth points that landed in the grid
     table_cells: int  # cells on the table surface
     carved: int = 0  # hole cells lowered to table level by the free-space check
+    level: TableLevel | None = None  # the table plane as seen (policies.table_level), None: not fitted
 
     @property
     def hole_fraction(self) -> float:
@@ -194,8 +196,13 @@ def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, g
     return ws.lin[:k], ws.Z[:k], ws.src[:k]
 
 
-def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, colors: str = "all") -> HeightmapResult:
+def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, colors: str = "all",
+                 level_table: bool = True) -> HeightmapResult:
     """Splat an RGB-D frame into ``grid``. See the module docstring for the rules.
+
+    ``level_table``: fit the table plane to the measured table cells and, where it leaves the
+    believed level by more than policies.table_level.LEVEL_TOLERANCE (a calibration a few
+    millimetres or tenths of a degree off), measure every height from it instead.
 
     ``colors="above"``: the colour only of the cells whose height ends above
     ``spec.obstacle_min_height`` (the cells the target mask reads: the same colours there),
@@ -230,6 +237,12 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
     n_cells = grid.rows * grid.cols
     hmax = np.full(n_cells, -np.inf, dtype=np.float32)
     np.maximum.at(hmax, lin, Z)
+    level = fit_table_plane(hmax, grid) if level_table else None
+    plane = None
+    if level is not None and level.applied:
+        plane = plane_heights(level, grid).reshape(-1)
+        hmax -= plane  # unmeasured cells stay -inf
+        Z = Z - plane[lin]  # the same float32 subtraction per cell: each cell's highest point stays its highest
     # colour of the highest point of each cell (ties: the last of them): one 4-byte item per
     # pixel (RGBA), 1-D fancy indexing being several times faster than row indexing
     rgb = np.ascontiguousarray(frame.color, dtype=np.uint8)
@@ -258,7 +271,7 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
         Hn.reshape(-1)[hole_idx] = H.reshape(-1)[src]
         Cw[hole_idx] = col_flat[src]
     guesses = hole_idx[table.reshape(-1)[hole_idx] & (Hn.reshape(-1)[hole_idx] > spec.obstacle_min_height)]
-    carved = _seen_through(Hn, guesses, depth, K, T, grid, spec)
+    carved = _seen_through(Hn, guesses, depth, K, T, grid, spec, plane)
     n_carved = int(carved.size)
     if n_carved:
         low = observed & (H <= spec.obstacle_min_height)
@@ -272,7 +285,7 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
     np.maximum(H, 0.0, out=H)
     _zero_off_table(grid, H, C)
     return HeightmapResult(H=H, color=C, observed=observed & table, points=int(lin.size),
-                           table_cells=int(table.sum()), carved=n_carved)
+                           table_cells=int(table.sum()), carved=n_carved, level=level)
 
 
 @lru_cache(maxsize=16)
@@ -301,15 +314,18 @@ def _zero_off_table(grid: TableGrid, *images: np.ndarray) -> None:
         im[:, cols.stop :] = 0
 
 
-def _seen_through(Hn, guesses: np.ndarray, depth, K, T_table_camera, grid: TableGrid, spec) -> np.ndarray:
+def _seen_through(Hn, guesses: np.ndarray, depth, K, T_table_camera, grid: TableGrid, spec,
+                  plane: np.ndarray | None = None) -> np.ndarray:
     """The hole cells (flat indices, raster order) among ``guesses`` (flat indices of filled
     hole cells above the table level, raster order) whose filled-in surface point the camera
-    demonstrably saw past."""
+    demonstrably saw past. ``plane``: the fitted table plane (flat) the heights are measured
+    from, if any (the points go back to the frame the camera pose is given in)."""
     if guesses.size == 0:
         return guesses
     rr, cc = np.divmod(guesses, grid.cols)
     xy = grid.rc_to_xy(np.stack([rr, cc], axis=1))
-    P = np.column_stack([xy, Hn[rr, cc]])
+    z = Hn[rr, cc] if plane is None else Hn[rr, cc] + plane[guesses]
+    P = np.column_stack([xy, z])
     T_ct = np.linalg.inv(T_table_camera)
     Pc = P @ T_ct[:3, :3].T + T_ct[:3, 3]
     z = Pc[:, 2]
@@ -337,12 +353,12 @@ def _seen_through(Hn, guesses: np.ndarray, depth, K, T_table_camera, grid: Table
 
 
 def heightmap_from_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *,
-                        colors: str = "all") -> tuple[np.ndarray, np.ndarray]:
+                        colors: str = "all", level_table: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(H float32 rows x cols, metres above the table; colour uint8 rows x cols x 3 RGB).
 
     ``frame`` is a hardware.types.RGBDFrame; ``T_table_camera`` the camera pose in the table
     frame (OpenCV camera axes); ``spec`` a FeatureSpec (uses max_point_height). ``colors``:
-    see project_rgbd.
+    see project_rgbd, as ``level_table``.
     """
-    r = project_rgbd(frame, T_table_camera, grid, spec, colors=colors)
+    r = project_rgbd(frame, T_table_camera, grid, spec, colors=colors, level_table=level_table)
     return r.H, r.color

@@ -177,3 +177,10 @@ def test_no_gl_backend_is_one_clear_line(tmp_path):
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 3, p.stderr
     assert len(lines) == 1 and "no OpenGL backend could start" in lines[0] and "MUJOCO_GL=egl" in lines[0]
+
+
+def test_fine_tune_needs_the_high_level_stage_and_a_bundle(tmp_path, capsys):
+    assert cli.main(["train", "high-level", "--fine-tune", "--out", str(tmp_path / "w")]) == 2
+    assert "--fine-tune" in capsys.readouterr().err
+    assert cli.main(["train", "push-target", "--fine-tune", "--out", str(tmp_path / "w2")]) == 2
+    assert "--fine-tune" in capsys.readouterr().err

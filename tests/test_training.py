@@ -391,23 +391,30 @@ def test_bundle_refuses_unknown_agent_options(bundle_dir, tmp_path):
     assert e.value.field == "agent_options"
 
 
-def test_a_walls_high_level_on_the_env1_bundle_adds_slide(tmp_path):
-    """The paper's walls experiment: only the high level is trained, on the Env-1 bundle's
-    primitives, in the walled cell; the exported bundle has slide as a third head."""
+def _short_ctx(env: str, work):
+    """(a training Context of 2-step episodes in ``env``'s fingertip twin, the app's spec, the
+    shipped tso-env1 bundle's folder)."""
     from dataclasses import replace
 
-    from policies.bundle import load_agent
-    from policies.training import high_level, pipeline
+    from policies.training import pipeline
     from tests.conftest import REPO_ROOT
     from tso_app.cell import episode_settings, feature_spec, make_twin
     from tso_app.config import load_config
 
     cfg = load_config(None)
     spec = feature_spec(cfg)
-    env1 = REPO_ROOT / "policies" / "exported" / "tso-env1"
-    ctx = pipeline.Context(spec=spec, twin=make_twin(cfg, "fingertip", "env3"),
-                           episode=replace(episode_settings(cfg, "env3"), max_steps=2), work=tmp_path / "w", seed=0,
-                           log_every=1)
+    ctx = pipeline.Context(spec=spec, twin=make_twin(cfg, "fingertip", env),
+                           episode=replace(episode_settings(cfg, env), max_steps=2), work=work, seed=0, log_every=1)
+    return ctx, spec, REPO_ROOT / "policies" / "exported" / "tso-env1"
+
+
+def test_a_walls_high_level_on_the_env1_bundle_adds_slide(tmp_path):
+    """The paper's walls experiment: only the high level is trained, on the Env-1 bundle's
+    primitives, in the walled cell; the exported bundle has slide as a third head."""
+    from policies.bundle import load_agent
+    from policies.training import high_level, pipeline
+
+    ctx, spec, env1 = _short_ctx("env3", tmp_path / "w")
     high_level.stage(ctx, 2, settings=high_level.SplitDQNSettings(min_samples=1, batch=2), from_bundle=env1)
     bundle = pipeline.export(ctx, tmp_path / "walls3", from_bundle=env1, name="tso-walls-3")
     agent = load_agent(bundle, spec)
@@ -479,3 +486,38 @@ def test_agent_falls_back_when_its_choice_has_no_usable_direction(twin_setup):
     # Where push-target has a usable direction, the option changes nothing.
     assert fb.decide(obs).primitive == plain.decide(obs).primitive == "push_target"
     twin.new_scene("env1", 3)
+
+
+def test_fine_tuning_starts_from_the_bundles_q_networks(tmp_path):
+    """--fine-tune: the heads start as the bundle's own Q-networks (so with no update the
+    exported high level scores exactly as the bundle's), exploration starts low, and the
+    manifest says so; a head the bundle lacks (slide, in a walled cell) starts fresh."""
+    from dataclasses import replace
+
+    import torch
+
+    from policies.bundle import load_bundle
+    from policies.training import high_level
+
+    # no update can happen (min_samples beyond what two short episodes give): the heads stay the bundle's
+    ctx, spec, env1 = _short_ctx("env1", tmp_path / "w")
+    final = high_level.stage(ctx, 2, settings=high_level.SplitDQNSettings(min_samples=10_000, hidden=(400, 300)),
+                             from_bundle=env1, fine_tune=True)
+    ck = torch.load(final, weights_only=False)
+    assert ck["metrics"]["fine_tune"] is True and ck["metrics"]["eps_start"] == high_level.FINE_TUNE_EPS_START
+    b = load_bundle(env1, spec)
+    for p in ("push_target", "push_obstacle"):
+        theirs = b.nets[f"q_{p}"].state_dict()
+        for k, v in ck[f"q_{p}"].items():
+            assert torch.equal(v, theirs[k].float()), (p, k)
+    # without fine-tuning the heads are fresh
+    ctx2 = replace(ctx, work=tmp_path / "w2")
+    final2 = high_level.stage(ctx2, 1, settings=high_level.SplitDQNSettings(min_samples=10_000), from_bundle=env1)
+    ck2 = torch.load(final2, weights_only=False)
+    fresh = next(iter(ck2["q_push_target"].values()))
+    assert not torch.equal(fresh, next(iter(b.nets["q_push_target"].state_dict().values())).float())
+    # slide has no head in the Env-1 bundle: in the walled cell it starts fresh, the others from the bundle
+    dqn = high_level.SplitDQN(("push_target", "push_obstacle", "slide"), high_level.SplitDQNSettings(), seed=0)
+    assert high_level.init_from_bundle(dqn, env1, spec) == ["push_target", "push_obstacle"]
+    with pytest.raises(ValueError, match="fine-tuning needs a bundle"):
+        high_level.stage(replace(ctx, work=tmp_path / "w3"), 1, fine_tune=True)

@@ -262,6 +262,8 @@ class App:
             ep.visual_singulated = vis.singulated
             ep.step_log["visual"] = {"singulated": vis.singulated, "min_distance": vis.min_distance,
                                      "target_xy": obs.target_xy, "target_height": obs.target_height}
+            if obs.table_level is not None:
+                ep.step_log["visual"]["table_level"] = obs.table_level.to_dict()
             self._save_observation(observed)
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance

@@ -13,11 +13,16 @@ The primitives come frozen from the earlier stages of a work folder, or from a p
 (``--from-bundle``: the paper's walls experiment retrains only the high level, with slide as a
 third head, on top of the Env-1 primitives). Which primitives get a head: those of the env
 (``primitives_for``: slide only where the cell has walls).
+
+Fine-tuning (``fine_tune``, with a bundle): the heads start from the bundle's own Q-networks
+(a head the bundle lacks starts fresh) and exploration starts low (``FINE_TUNE_EPS_START``), so
+the high level adapts to a changed twin (e.g. ``--randomize train``) instead of relearning.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -55,6 +60,9 @@ class SplitDQNSettings:
     def __post_init__(self) -> None:
         if not (0.0 <= self.fall_guard <= 0.1):
             raise ValueError(f"SplitDQNSettings.fall_guard must be within 0 and 0.1 m, got {self.fall_guard!r}")
+
+
+FINE_TUNE_EPS_START = 0.2
 
 
 def primitives_for(walls: bool) -> tuple[str, ...]:
@@ -211,9 +219,33 @@ def primitives_from_bundle(path, spec, prims: tuple[str, ...]) -> FrozenPrimitiv
     return FrozenPrimitives(b.nets, wiring, spec)
 
 
-def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bundle: Path | None = None) -> Path:
+def init_from_bundle(dqn: SplitDQN, path, spec) -> list[str]:
+    """Load the bundle's Q-networks into the online and target heads (float32); returns the
+    primitives so initialised."""
+    from policies.bundle import load_bundle
+
+    b = load_bundle(path, spec)
+    done = []
+    for p in dqn.prims:
+        have = b.manifest["primitives"].get(p)
+        if not have or not have.get("q"):
+            continue
+        sd = {k: v.float() for k, v in b.nets[have["q"]].state_dict().items()}
+        try:
+            dqn.q[p].load_state_dict(sd)
+        except RuntimeError as e:
+            raise ValueError(f"{path}: {p}'s Q-network does not fit the high level's heads ({e})") from None
+        dqn.qt[p].load_state_dict(sd)
+        done.append(p)
+    return done
+
+
+def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bundle: Path | None = None,
+          fine_tune: bool = False) -> Path:
     from policies.training.context import log
 
+    if fine_tune and from_bundle is None:
+        raise ValueError("fine-tuning needs a bundle (from_bundle)")
     d = ctx.dir("high_level")
     final = d / "final.pt"
     if final.exists() and ctx.resume:
@@ -226,6 +258,12 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
     prims = primitives_from_bundle(from_bundle, ctx.spec, prims_names) if from_bundle else \
         load_primitives(ctx, prims=prims_names)
     dqn = SplitDQN(prims_names, cfg, seed=ctx.seed)
+    if fine_tune:
+        cfg = dataclasses.replace(cfg, eps_start=FINE_TUNE_EPS_START)
+        dqn.cfg = cfg
+        heads = init_from_bundle(dqn, from_bundle, ctx.spec)
+        log(f"high_level: fine-tuning the Q-networks of {', '.join(heads) or 'no head'} "
+            f"from {from_bundle}; epsilon from {cfg.eps_start}")
     buf = {p: PrimitiveReplay(prims_names, p) for p in prims_names}
     ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
     if ck is not None:
@@ -330,7 +368,8 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1),
                "gamma": cfg.gamma, "double_dqn": cfg.double, "tau": cfg.tau, "fall_guard": cfg.fall_guard,
                "primitives": list(prims_names), "randomize": ctx.randomize,
-               "from_bundle": None if from_bundle is None else str(from_bundle),
+               "from_bundle": None if from_bundle is None else str(from_bundle), "fine_tune": bool(fine_tune),
+               "eps_start": cfg.eps_start,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {**{f"q_{p}": dqn.q[p].state_dict() for p in prims_names}, "primitives": list(prims_names),
                             "hidden": list(cfg.hidden), "metrics": metrics})

@@ -39,7 +39,7 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
 
 
 def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,
-              high_level_settings=None, from_bundle: Path | None = None) -> None:
+              high_level_settings=None, from_bundle: Path | None = None, fine_tune: bool = False) -> None:
     if stage == "data":
         stage_data(ctx, episodes)
     elif stage == "ae":
@@ -62,7 +62,8 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
     elif stage == "high_level":
         from policies.training import high_level
 
-        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES, settings=high_level_settings, from_bundle=from_bundle)
+        high_level.stage(ctx, episodes or HIGH_LEVEL_EPISODES, settings=high_level_settings, from_bundle=from_bundle,
+                         fine_tune=fine_tune)
     else:
         raise ValueError(f"unknown stage {stage!r}")
 

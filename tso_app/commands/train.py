@@ -84,6 +84,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="high-level: discount (default 0.9, the shipped bundles'; the paper's 0.99)")
     parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.01,
                         help="high-level: soft target update rate (default 0.01)")
+    parser.add_argument("--fine-tune", action="store_true",
+                        help="high-level with --from-bundle: start from the bundle's Q-networks, epsilon from 0.2 "
+                        "(e.g. with --randomize train), instead of learning the high level afresh")
     parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
                         help="high-level: Double-DQN bootstrap target (default on)")
     parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
@@ -135,6 +138,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
             raise BadInput("no policy bundle here (manifest.json missing)", file=from_bundle, field="--from-bundle")
         if stage not in ("high_level", "sdqn", "export"):
             raise BadInput("is for the high-level and sdqn stages and their export", field="--from-bundle")
+    if args.fine_tune and (stage != "high_level" or from_bundle is None):
+        raise BadInput("is for the high-level stage with --from-bundle DIR", field="--fine-tune")
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
@@ -175,7 +180,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
                          agent_options=options)
         return 0
     pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
-                       from_bundle=from_bundle)
+                       from_bundle=from_bundle, fine_tune=args.fine_tune)
     return 0
 
 
