@@ -521,3 +521,25 @@ def test_fine_tuning_starts_from_the_bundles_q_networks(tmp_path):
     assert high_level.init_from_bundle(dqn, env1, spec) == ["push_target", "push_obstacle"]
     with pytest.raises(ValueError, match="fine-tuning needs a bundle"):
         high_level.stage(replace(ctx, work=tmp_path / "w3"), 1, fine_tune=True)
+
+
+def test_the_fine_tuned_bundle_records_its_ranges_and_loads():
+    """tso-env1-robust: the high level fine-tuned on --randomize train from tso-env1; its manifest
+    holds the ranges it trained on (those of [randomize_train]) and its measured rows."""
+    import json
+
+    from policies.bundle import load_agent
+    from tests.conftest import REPO_ROOT
+    from tso_app.cell import feature_spec, randomization
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    folder = REPO_ROOT / "policies" / "exported" / "tso-env1-robust"
+    m = json.loads((folder / "manifest.json").read_text())
+    hl = m["training"]["stages"]["high_level"]
+    assert hl["fine_tune"] is True and hl["from_bundle"].endswith("tso-env1")
+    assert m["training"]["randomize"]["high_level"] == randomization(cfg, "train").to_dict()
+    assert set(m["metrics"]["eval"]) == {"env1_seeds_100000-100999", "proxy_finger_seeds_200000-200199",
+                                         "real_proxy_seeds_200000-200199"}
+    agent = load_agent(folder, feature_spec(cfg))
+    assert list(agent.primitives) == ["push_target", "push_obstacle"] and agent.high_level
