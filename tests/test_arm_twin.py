@@ -59,7 +59,10 @@ def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
     # force rises past the limit.
     plan = s.execution.plan(_line_push((0.17, 0.0), (0.25, 0.0), 0.01))
     assert plan.ok, plan.reason
-    with pytest.raises(ProtectiveStop, match="N contact"):
+    # The pushing end on the box is the intended contact: it is judged by the arm's limit while
+    # pushing ([safety] push_force_limit), as the real arm's TCP force is, not by the 12 N one.
+    limit = f"{cfg.safety.push_force_limit:.0f}"
+    with pytest.raises(ProtectiveStop, match=rf"N push between (fingertip|ur5e_rod_tip) and target \(limit {limit} N\)"):
         s.execution.execute(plan)
     st = s.robot.status()
     assert st.protective_stop and not st.ok
@@ -70,3 +73,37 @@ def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
     assert np.allclose(s.robot.joint_positions(), q0, atol=np.radians(0.5))
     with pytest.raises(ProtectiveStop):
         s.execution.execute(plan)
+
+
+def test_the_rod_tip_on_an_object_is_a_push_and_the_rod_above_it_a_collision(cfg):
+    """The rod's lowest section (``ur5e_rod_tip``, which the gate treats as the pushing end with
+    the fingertip) pressing an object is a push, judged by push_force_limit as a real arm's TCP
+    force is; the rod above it, or any other part, touching an object is a collision, judged by
+    contact_force_limit (12 N). A tall or tipped object meets the rod tip while the fingertip
+    pushes at half its height."""
+    import mujoco
+
+    from hardware.sim.contact import worst_push_contact, worst_robot_contact
+
+    s = _session(cfg)
+    for geom, half in (("ur5e_rod_tip", (0.004, 0.004, 0.004)), ("ur5e_rod", (0.004, 0.004, 0.004))):
+        s.twin.load(_scene((0.2, 0.2), half=half))
+        w = s.twin.world
+        m, d = w.model, w.data
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, geom)
+        assert g >= 0 and (g in w.push_tool_geoms) == (geom == "ur5e_rod_tip")
+        mujoco.mj_forward(m, d)
+        a = w.object_qadr["target"]
+        d.qpos[a:a + 3] = d.geom_xpos[g]  # the box's centre on the geom's centre: they overlap
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        tgt = set(w.object_geoms["target"])
+        touching = {int(c.geom1) for c in d.contact[: d.ncon]} | {int(c.geom2) for c in d.contact[: d.ncon]}
+        assert g in touching and touching & tgt  # the geom does press the box
+        push, what_p = worst_push_contact(w)
+        other, what_o = worst_robot_contact(w)
+        if geom == "ur5e_rod_tip":
+            assert push > 0 and "target" in what_p
+            assert "ur5e_rod_tip" not in what_o and "fingertip" not in what_o
+        else:
+            assert other > 0 and set(what_o.split(" and ")) == {"ur5e_rod", "target"}

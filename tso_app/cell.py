@@ -91,7 +91,8 @@ def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: 
 def twin_robot_settings(cfg: AppConfig):
     from hardware.sim.robot import TwinRobotSettings
 
-    return TwinRobotSettings(force_limit=cfg.safety.contact_force_limit, settle_time=cfg.sim.settle_time,
+    return TwinRobotSettings(force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
+                             settle_time=cfg.sim.settle_time,
                              limits=joint_limits(cfg), start_tolerance=cfg.robot.start_tolerance)
 
 

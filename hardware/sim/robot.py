@@ -17,7 +17,7 @@ import numpy as np
 
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
-from hardware.sim.contact import worst_robot_contact
+from hardware.sim.contact import worst_push_contact, worst_robot_contact
 from hardware.types import JointLimits, JointTrajectory, RobotMode, RobotStatus
 
 # Physics steps between two contact-force checks (and fingertip tracking samples).
@@ -29,18 +29,21 @@ class TwinRobotSettings:
     """Everything the twin arm's driver needs; built from the config in one place
     (tso_app.cell). Units: N, s, radians."""
 
-    force_limit: float  # protective stop above this contact force (config [safety])
+    force_limit: float  # protective stop above this contact force (config [safety] contact_force_limit)
+    # protective stop above this force of the tool's pushing end on scene objects (a real arm's
+    # TCP force limit while pushing: [safety] push_force_limit)
+    push_force_limit: float
     settle_time: float  # objects come to rest this long after a motion, at most ([sim])
     limits: JointLimits  # what execute() accepts ([safety] speeds, the UR5e's joint range)
     start_tolerance: float  # first trajectory point vs the measured joints ([robot])
 
     def __post_init__(self) -> None:
-        for name in ("force_limit", "settle_time", "start_tolerance"):
+        for name in ("force_limit", "push_force_limit", "settle_time", "start_tolerance"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"TwinRobotSettings.{name} must be finite and >= 0, got {v!r}")
-        if self.force_limit <= 0:
-            raise ValueError("TwinRobotSettings.force_limit must be > 0")
+        if self.force_limit <= 0 or self.push_force_limit <= 0:
+            raise ValueError("TwinRobotSettings.force_limit and push_force_limit must be > 0")
 
 
 class TwinRobot:
@@ -62,6 +65,7 @@ class TwinRobot:
         self._message = ""
         self.executions = 0
         self.max_contact_force = 0.0
+        self.max_push_force = 0.0  # the pushing end on scene objects (N)
         self.last_tracking: list[tuple[float, np.ndarray]] = []  # (t, fingertip in table frame)
 
     @property
@@ -163,6 +167,12 @@ class TwinRobot:
                 if f > self.force_limit:
                     self.stop()
                     self._protective_stop(f"protective stop: {f:.1f} N contact between {what} (limit {self.force_limit:.0f} N)")
+                f, what = worst_push_contact(w)
+                self.max_push_force = max(self.max_push_force, f)
+                if f > self.settings.push_force_limit:
+                    self.stop()
+                    self._protective_stop(f"protective stop: {f:.1f} N push between {what} "
+                                          f"(limit {self.settings.push_force_limit:.0f} N)")
         # Let the objects come to rest while the arm holds the final pose.
         mujoco.mj_step(m, d, nstep=max(1, int(round(self.settle_time / dt))))
         self._mode = RobotMode.IDLE
