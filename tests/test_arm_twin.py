@@ -62,7 +62,7 @@ def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
     # The pushing end on the box is the intended contact: it is judged by the arm's limit while
     # pushing ([safety] push_force_limit), as the real arm's TCP force is, not by the 12 N one.
     limit = f"{cfg.safety.push_force_limit:.0f}"
-    with pytest.raises(ProtectiveStop, match=rf"N push between (fingertip|ur5e_rod_tip) and target \(limit {limit} N\)"):
+    with pytest.raises(ProtectiveStop, match=rf"N push \(20 ms mean\) between (fingertip|ur5e_rod_tip) and target \(limit {limit} N\)"):
         s.execution.execute(plan)
     st = s.robot.status()
     assert st.protective_stop and not st.ok
