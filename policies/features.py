@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields
 
 import cv2
 import numpy as np
 
 from policies.grid import TableGrid
 from policies.heightmap import project_rgbd
+from policies.table_level import TableLevel
 from policies.mask import TargetNotVisible, detect_target_mask, target_geometry
 from policies.visual_state import visual_states
 
@@ -207,8 +208,8 @@ class Observation:
     spec: FeatureSpec
     walls: bool = False
     color: np.ndarray | None = field(default=None, repr=False)
-    # the table plane the camera saw (policies.table_level.TableLevel), when built from a frame
-    table_level: object = None
+    # the table plane the camera saw, when built from a frame
+    table_level: TableLevel | None = None
 
     @property
     def target_rc(self) -> np.ndarray:
@@ -252,6 +253,7 @@ def observe(
     *,
     walls: bool,
     color: np.ndarray | None = None,
+    table_level: TableLevel | None = None,
 ) -> Observation:
     """Features from a heightmap and a target mask on ``grid``.
 
@@ -294,6 +296,7 @@ def observe(
         spec=spec,
         walls=walls,
         color=color,
+        table_level=table_level,
     )
     return obs
 
@@ -322,7 +325,7 @@ def observe_rgbd(
     # cells at table level are colour bleeding from its edges (mixed pixels), not target.
     M = detect_target_mask(color, spec, valid=grid.table_mask() & (H > spec.obstacle_min_height))
     t2 = time.perf_counter()
-    obs = replace(observe(H, M, grid, spec, walls=walls, color=color), table_level=hm.level)
+    obs = observe(H, M, grid, spec, walls=walls, color=color, table_level=hm.level)
     if timings is not None:
         t3 = time.perf_counter()
         for k, dt in (("heightmap", t1 - t0), ("mask", t2 - t1), ("visual_states", t3 - t2)):

@@ -60,9 +60,10 @@ def _samples(grid: TableGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     on = table[rr, cc]
     idx = (rr[on] * grid.cols + cc[on]).astype(np.int64)
     xy = grid.rc_to_xy(np.stack([rr[on], cc[on]], axis=1))
-    for a in (idx, xy):
-        a.setflags(write=False)
-    return idx, xy[:, 0].copy(), xy[:, 1].copy()
+    out = (idx, xy[:, 0].copy(), xy[:, 1].copy())
+    for a in out:
+        a.setflags(write=False)  # cached: shared by every call
+    return out
 
 
 def _fit(x, y, z) -> np.ndarray:
@@ -85,7 +86,6 @@ def fit_table_plane(hmax: np.ndarray, grid: TableGrid) -> TableLevel | None:
         return None
     x, y, z = xs[near], ys[near], z[near]
     keep = np.ones(z.size, dtype=bool)
-    coef = np.zeros(3)
     for _ in range(3):
         if keep.sum() < 3:
             return None

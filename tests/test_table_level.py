@@ -75,7 +75,7 @@ def test_believed_pose_off_within_bounds_is_levelled(scene, dz, tilt):
     lev = project_rgbd(frame, Tb, GRID, SPEC)
     assert lev.level is not None and lev.level.applied
     # the error is there without levelling: the table off its level by a millimetre or more somewhere
-    assert np.abs(raw.H[table] - 0).max() > 0.001 or (raw.H[table] == 0).mean() > 0.2
+    assert raw.H[table].max() > 0.001 or (raw.H[table] == 0).mean() > 0.2
     # levelled: the table within half a millimetre, the boxes' tops within a millimetre
     assert np.abs(lev.H[table]).max() < 0.0006
     tops = inner & (Ht > 0)

@@ -18,14 +18,13 @@ import numpy as np
 
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
-from hardware.sim.contact import worst_push_contact, worst_robot_contact
-from hardware.types import CONTACT_SEGMENTS, JointLimits, JointTrajectory, RobotMode, RobotStatus
+from hardware.sim.contact import robot_contacts
+from hardware.types import JointLimits, JointTrajectory, RobotMode, RobotStatus
 
 # Physics steps between two contact-force checks (and fingertip tracking samples).
 _CHECK_EVERY = 5
 # The real arm's TCP force limit while pushing is on a 20 ms mean (hardware.ur5e.driver).
 PUSH_FORCE_WINDOW_S = 0.02
-_CONTACT = frozenset(s.value for s in CONTACT_SEGMENTS)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,8 +146,10 @@ class TwinRobot:
         self.last_tracking = []
         from hardware.ur5e.model import ACTUATOR_LAG_S
 
-        window: deque[float] = deque()
-        n_window = max(1, int(round(PUSH_FORCE_WINDOW_S / dt)))
+        window: deque[float] = deque(maxlen=max(1, int(round(PUSH_FORCE_WINDOW_S / dt))))
+        # per trajectory point, as segment_at indexes them: whether it is in a contact segment
+        contact_at = trajectory.in_contact()
+        last = len(contact_at) - 1
         for k in range(1, n + 1):
             t = k * dt
             # Velocity feed-forward, as a real servo loop has: a pure position servo trails a
@@ -165,29 +166,29 @@ class TwinRobot:
                     self._message = "connection lost (injected fault)"
                     raise RobotDisconnected("twin robot: connection to the controller lost during a motion (injected fault)")
                 self._protective_stop(f"protective stop during the motion (injected fault) at t = {t:.2f} s")
-            if k % _CHECK_EVERY == 0:
-                pushing = trajectory.segment_at(t) == "push"
-                self.last_tracking.append((t, self.fingertip_position(), pushing))
-                f, what = worst_robot_contact(w)
+            check = k % _CHECK_EVERY == 0
+            contact = contact_at[min(int(np.searchsorted(trajectory.times, t)), last)]
+            if not contact:
+                window.clear()
+                if not check:
+                    continue
+            f, what, fp, what_p = robot_contacts(w)
+            if check:
+                self.last_tracking.append((t, self.fingertip_position(), trajectory.segment_at(t) == "push"))
                 self.max_contact_force = max(self.max_contact_force, f)
                 if f > self.force_limit:
                     self.stop()
                     self._protective_stop(f"protective stop: {f:.1f} N contact between {what} (limit {self.force_limit:.0f} N)")
             # The pushing end on objects, judged as the real arm judges its TCP force while pushing:
-            # the mean over the last PUSH_FORCE_WINDOW_S, checked every step of a contact segment.
-            if trajectory.segment_at(t) in _CONTACT:
-                f, what = worst_push_contact(w)
-                window.append(f)
-                if len(window) > n_window:
-                    window.popleft()
+            # the mean over the last PUSH_FORCE_WINDOW_S, at every step of a contact segment.
+            if contact:
+                window.append(fp)
                 mean = sum(window) / len(window)
                 self.max_push_force = max(self.max_push_force, mean)
                 if mean > self.settings.push_force_limit:
                     self.stop()
                     self._protective_stop(f"protective stop: {mean:.1f} N push ({PUSH_FORCE_WINDOW_S * 1e3:.0f} ms mean) "
-                                          f"between {what} (limit {self.settings.push_force_limit:.0f} N)")
-            elif window:
-                window.clear()
+                                          f"between {what_p} (limit {self.settings.push_force_limit:.0f} N)")
         # Let the objects come to rest while the arm holds the final pose.
         mujoco.mj_step(m, d, nstep=max(1, int(round(self.settle_time / dt))))
         self._mode = RobotMode.IDLE

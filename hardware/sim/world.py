@@ -243,7 +243,9 @@ class TwinWorld:
         # The pushing end of the tool: the fingertip and, on the arm, the rod's lowest section
         # (hardware.ur5e.model.ROD_TIP_GEOM), which meets a tall object's side while the
         # fingertip pushes at half its height; the gate treats the two alike.
-        rod_tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "ur5e_rod_tip")
+        from hardware.ur5e.model import ROD_TIP_GEOM
+
+        rod_tip = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, ROD_TIP_GEOM)
         self.push_tool_geoms = frozenset(g for g in (self.fingertip_geom, rod_tip) if g >= 0)
         # Every robot geom goes to ROBOT_GROUP so cameras and ray casts can leave it out.
         self.robot_geoms = np.array([

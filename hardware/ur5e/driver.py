@@ -66,7 +66,7 @@ CALL_TIMEOUT_S = 1.0
 CYCLE_TIMEOUT_S = 0.5
 COMMAND_TIMEOUT_S = 5.0
 PROGRAM_START_TIMEOUT_S = 8.0  # ur-rtde waits 5 s for its script to run, then throws
-DISCONNECT_TIMEOUT_S = 1.5  # each interface's disconnect sleeps 0.5 s
+DISCONNECT_TIMEOUT_S = 3.0  # all three disconnects, one after the other; each sleeps 0.5 s
 # The controller's timestamp not advancing this long means the data stream stopped. Not
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
@@ -325,20 +325,22 @@ class UR5eRobot:
         self._message = ""
 
     def _close_quietly(self) -> None:
-        """Disconnect every ur-rtde object, all at once (each disconnect sleeps 0.5 s), each
-        bounded. The objects are then never freed: their C++ destructors disconnect again,
-        sleeping another 0.5 s with the GIL held (and one whose disconnect did not return
-        would hang the interpreter at exit)."""
+        """Disconnect every ur-rtde object, one after the other in one thread (disconnects
+        running side by side crashed the process in ur-rtde now and then: a segmentation
+        fault), the whole bounded. The objects are then never freed: their C++ destructors
+        disconnect again, sleeping 0.5 s with the GIL held (and one whose disconnect did not
+        return would hang the interpreter at exit)."""
         objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
-        threads = [threading.Thread(target=_disconnect_quietly, args=(o,), daemon=True, name="ur5e-disconnect")
-                   for o in objects]
-        for t in threads:
-            t.start()
-        deadline = time.monotonic() + DISCONNECT_TIMEOUT_S
-        for t in threads:
-            t.join(max(deadline - time.monotonic(), 0.0))
-            if t.is_alive():
-                track_stuck(t)
+
+        def disconnect_all():
+            for o in objects:
+                _disconnect_quietly(o)
+
+        t = threading.Thread(target=disconnect_all, daemon=True, name="ur5e-disconnect")
+        t.start()
+        t.join(DISCONNECT_TIMEOUT_S)
+        if t.is_alive():
+            track_stuck(t)
         keep_forever(*objects)
         if self._calls is not None:
             self._calls.close()

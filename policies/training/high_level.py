@@ -22,10 +22,9 @@ the high level adapts to a changed twin (e.g. ``--randomize train``) instead of 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -259,7 +258,7 @@ def stage(ctx, episodes: int, settings: SplitDQNSettings | None = None, from_bun
         load_primitives(ctx, prims=prims_names)
     dqn = SplitDQN(prims_names, cfg, seed=ctx.seed)
     if fine_tune:
-        cfg = dataclasses.replace(cfg, eps_start=FINE_TUNE_EPS_START)
+        cfg = replace(cfg, eps_start=FINE_TUNE_EPS_START)
         dqn.cfg = cfg
         heads = init_from_bundle(dqn, from_bundle, ctx.spec)
         log(f"high_level: fine-tuning the Q-networks of {', '.join(heads) or 'no head'} "
