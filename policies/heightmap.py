@@ -25,7 +25,6 @@ the table surface only. Heights below the table are clipped to 0; points more th
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -52,18 +51,6 @@ class HeightmapResult:
     def hole_fraction(self) -> float:
         """Fraction of the table cells that were filled from neighbours."""
         return float(1.0 - self.observed.sum() / self.table_cells) if self.table_cells else 1.0
-
-
-@lru_cache(maxsize=8)
-def _pixel_rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float):
-    """Normalised image coordinates (x/z, y/z) of every pixel, flattened, float32."""
-    u = (np.arange(width, dtype=np.float32) - np.float32(cx)) / np.float32(fx)
-    v = (np.arange(height, dtype=np.float32) - np.float32(cy)) / np.float32(fy)
-    xr = np.broadcast_to(u[None, :], (height, width)).ravel().copy()
-    yr = np.broadcast_to(v[:, None], (height, width)).ravel().copy()
-    xr.setflags(write=False)
-    yr.setflags(write=False)
-    return xr, yr
 
 
 def nearest_observed(observed: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -102,98 +89,63 @@ def fill_holes_nearest(observed: np.ndarray, *images: np.ndarray) -> tuple[np.nd
     return tuple(out)
 
 
-# Bounds of the keep test, as cv2.inRange takes them (inclusive at both ends). A float32 value
-# is < n exactly when it is <= the float32 just below n; "> 0 and < inf" for a depth reading is
-# ">= the smallest positive float32 and <= the largest finite one" (NaN is in no range).
-_F32_TINY = float(np.nextafter(np.float32(0), np.float32(1)))
-_F32_MAX = float(np.finfo(np.float32).max)
+def _splat_kernel(depth, xrow, yrow, A, cols, rows, z_max, hmax, top):
+    """The per-pixel pass (compiled by numba, see _splat): every pixel's camera-frame point
+    d * (x, y, 1) mapped by the float32 affine A to (continuous column, continuous row,
+    height); a pixel is kept when 0 < d < inf, 0 <= column < cols, 0 <= row < rows and
+    height <= z_max. ``hmax[cell]`` becomes the highest height of the cell's points (it starts
+    at -inf) and ``top[cell]`` the pixel (flat index) of that highest point, the last of
+    equal ones. Returns how many pixels were kept.
+
+    float32 throughout, each row of A from its last column in, a0 * x + (a1 * y + (a2 * z +
+    a3)), compiled with multiply-adds fused where the CPU has them: the numbers of
+    cv2.transform on the float32 points (tests/test_features.py compares them)."""
+    h, w = depth.shape
+    n = 0
+    colmax, rowmax = np.float32(cols), np.float32(rows)
+    a00, a01, a02, a03 = A[0, 0], A[0, 1], A[0, 2], A[0, 3]
+    a10, a11, a12, a13 = A[1, 0], A[1, 1], A[1, 2], A[1, 3]
+    a20, a21, a22, a23 = A[2, 0], A[2, 1], A[2, 2], A[2, 3]
+    inf = np.float32(np.inf)
+    for r in range(h):
+        y = yrow[r]
+        for c in range(w):
+            d = depth[r, c]
+            px = xrow[c] * d
+            py = y * d
+            q0 = a00 * px + (a01 * py + (a02 * d + a03))
+            q1 = a10 * px + (a11 * py + (a12 * d + a13))
+            q2 = a20 * px + (a21 * py + (a22 * d + a23))
+            if (d > 0) & (d < inf) & (q0 >= 0) & (q0 < colmax) & (q1 >= 0) & (q1 < rowmax) & (q2 <= z_max):
+                cell = np.int32(q1) * cols + np.int32(q0)
+                n += 1
+                if q2 >= hmax[cell]:
+                    hmax[cell] = q2
+                    top[cell] = r * w + c
+    return n
 
 
-def _below(n: float) -> float:
-    return float(np.nextafter(np.float32(n), np.float32(-np.inf)))
+@lru_cache(maxsize=1)
+def _compiled_splat():
+    """_splat_kernel compiled by numba (once per process; numba caches the machine code on
+    disk beside this file, so later processes load it)."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True, fastmath={"contract"})(_splat_kernel)
 
 
-# Frame pixels per pass of the per-pixel arithmetic: a chunk's buffers (~1 MB) stay in the
-# core's cache, and chunks start at multiples of 16 pixels (see _grid_points).
-_CHUNK_ROWS = 16
-# cv2.transform computes the last few (<= 5) items of an array on its scalar path, which rounds
-# differently from its SIMD path; each chunk but the last is transformed with this many
-# pixels of the next one and those are dropped, so every pixel gets what one call on the
-# whole frame gives it (tests/test_features.py checks this against the whole-frame call).
-_TAIL = 16
-
-
-class _Workspace:
-    """The per-pixel buffers of one frame size, kept between frames (allocating them anew for
-    every frame costs more than the arithmetic)."""
-
-    def __init__(self, h: int, w: int) -> None:
-        n = h * w
-        rows = _CHUNK_ROWS if h > _CHUNK_ROWS else h
-        c = rows * w + _TAIL
-        self.x, self.y = np.empty(c, np.float32), np.empty(c, np.float32)
-        self.P = np.empty((c, 3), np.float32)
-        self.Q = np.empty((c, 1, 3), np.float32)
-        self.keep, self.valid = np.empty((c, 1), np.uint8), np.empty((c, 1), np.uint8)
-        self.lin, self.Z, self.src = np.empty(n, np.int32), np.empty(n, np.float32), np.empty(n, np.int64)
-        self.rgba = np.empty((h, w, 4), np.uint8)
-
-
-_WORKSPACES = threading.local()
-
-
-def _workspace(h: int, w: int) -> _Workspace:
-    """This thread's buffers for frames of h x w (the last two sizes seen)."""
-    cache = getattr(_WORKSPACES, "cache", None)
-    if cache is None:
-        cache = _WORKSPACES.cache = {}
-    ws = cache.pop((h, w), None) or _Workspace(h, w)
-    cache[(h, w)] = ws
-    while len(cache) > 2:
-        cache.pop(next(iter(cache)))
-    return ws
-
-
-def _rgba(rgb: np.ndarray, h: int, w: int) -> np.ndarray:
-    """The frame's colour as one uint32 (R, G, B, 255) per pixel, flat (a workspace buffer)."""
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=_workspace(h, w).rgba).view(np.uint32).reshape(-1)
-
-
-def _grid_points(d: np.ndarray, xr: np.ndarray, yr: np.ndarray, A: np.ndarray, grid: TableGrid, z_max: float,
-                 h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(cell index, height, pixel index) of every pixel whose point lands in the grid, in
-    pixel order: the camera-frame point d * (x, y, 1), mapped by the affine A straight to
-    (continuous column, continuous row, height); kept when 0 <= column < cols,
-    0 <= row < rows, height <= z_max (float32) and 0 < d < inf.
-
-    The frame goes through in chunks of rows, each pass one OpenCV call on contiguous data
-    in the cache. The numbers are those of one cv2.transform call on the whole frame."""
-    n = h * w
-    ws = _workspace(h, w)
-    step = (_CHUNK_ROWS if h > _CHUNK_ROWS else h) * w
-    lo = (0.0, 0.0, -np.inf, 0.0)
-    hi = (_below(grid.cols), _below(grid.rows), float(np.float32(z_max)), 0.0)
-    cols = grid.cols
-    k = 0
-    for a in range(0, n, step):
-        b = min(n, a + step)
-        e = min(n, b + _TAIL)  # ending at n: the frame's last pixels as the whole-frame call has them
-        m, L = b - a, e - a
-        dc = d[a:e]
-        # xr repeats every row, and chunks start on a row
-        P = cv2.merge([cv2.multiply(xr[:L], dc, dst=ws.x[:L]), cv2.multiply(yr[a:e], dc, dst=ws.y[:L]), dc],
-                      dst=ws.P[:L])
-        Q = cv2.transform(P.reshape(-1, 1, 3), A, dst=ws.Q[:L])
-        keep = cv2.inRange(Q[:m], lo, hi, dst=ws.keep[:m])
-        cv2.bitwise_and(keep, cv2.inRange(dc[:m].reshape(-1, 1), _F32_TINY, _F32_MAX, dst=ws.valid[:m]), dst=keep)
-        s = np.flatnonzero(keep.view(bool))
-        j = k + len(s)
-        Qk = np.take(Q.reshape(-1, 3), s, axis=0)
-        np.add(Qk[:, 1].astype(np.int32) * cols, Qk[:, 0].astype(np.int32), out=ws.lin[k:j])
-        ws.Z[k:j] = Qk[:, 2]
-        np.add(s, a, out=ws.src[k:j])
-        k = j
-    return ws.lin[:k], ws.Z[:k], ws.src[:k]
+def _splat(depth: np.ndarray, K, A: np.ndarray, grid: TableGrid, z_max: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(hmax per cell, flat float32, -inf where no point landed; top pixel per cell, flat
+    int32, -1 where none; points kept) of a float32 depth image, see _splat_kernel."""
+    h, w = depth.shape
+    u = (np.arange(w, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+    v = (np.arange(h, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+    n_cells = grid.rows * grid.cols
+    hmax = np.full(n_cells, -np.inf, dtype=np.float32)
+    top = np.full(n_cells, -1, dtype=np.int32)
+    n = _compiled_splat()(depth, u, v, A.astype(np.float32), np.int32(grid.cols), np.int32(grid.rows),
+                          np.float32(z_max), hmax, top)
+    return hmax, top, int(n)
 
 
 def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, colors: str = "all",
@@ -217,48 +169,33 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
     T = np.asarray(T_table_camera, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"T_table_camera must be 4x4, got {T.shape}")
-    xr, yr = _pixel_rays(w, h, float(K.fx), float(K.fy), float(K.cx), float(K.cy))
-
-    # Camera-frame points d * (x, y, 1), then one affine map straight to
-    # (continuous column, continuous row, height) on the grid (cv2.transform is SIMD C++).
-    # Every pass over the frame's pixels is one OpenCV call on contiguous data; only the
-    # pixels that land in the grid go on from there.
-    d = depth.reshape(-1)
-    if d.dtype != np.float32:
-        d = d.astype(np.float32)
+    # One compiled pass over the pixels: each camera-frame point d * (x, y, 1) goes by one
+    # affine map straight to (continuous column, continuous row, height) on the grid, and
+    # each cell keeps its highest point and that point's pixel.
+    if depth.dtype != np.float32:
+        depth = depth.astype(np.float32)
     ps = grid.pixel_size
     R, t = T[:3, :3], T[:3, 3]
     A = np.empty((3, 4))
     A[0, :3], A[0, 3] = R[0] / ps, (t[0] - grid.x_min) / ps
     A[1, :3], A[1, 3] = -R[1] / ps, (grid.y_max - t[1]) / ps
     A[2, :3], A[2, 3] = R[2], t[2]
-    lin, Z, src = _grid_points(d, xr, yr, A, grid, spec.max_point_height, h, w)
+    hmax, top, points = _splat(np.ascontiguousarray(depth), K, A, grid, spec.max_point_height)
 
     n_cells = grid.rows * grid.cols
-    hmax = np.full(n_cells, -np.inf, dtype=np.float32)
-    np.maximum.at(hmax, lin, Z)
     level = fit_table_plane(hmax, grid) if level_table else None
     plane = None
     if level is not None and level.applied:
         plane = plane_heights(level, grid).reshape(-1)
-        hmax -= plane  # unmeasured cells stay -inf
-        Z = Z - plane[lin]  # the same float32 subtraction per cell: each cell's highest point stays its highest
-    # colour of the highest point of each cell (ties: the last of them): one 4-byte item per
-    # pixel (RGBA), 1-D fancy indexing being several times faster than row indexing
+        hmax -= plane  # unmeasured cells stay -inf; each cell keeps its highest point
+    # the colour of each cell's highest point (ties: the last of them), gathered as 3-byte items
     rgb = np.ascontiguousarray(frame.color, dtype=np.uint8)
     col_flat = np.zeros(n_cells, dtype=np.uint32)
-    if colors == "above":
-        # a cell ends above the table level exactly when its highest point is above it (hole
-        # cells take a measured cell's height and colour, carved ones neither colour nor height)
-        i = np.flatnonzero(Z > np.float32(spec.obstacle_min_height))
-        li, zi, si = lin[i], Z[i], src[i]
-        top = zi >= hmax[li]
-        # few pixels: gather them as 3-byte items, no RGBA copy of the frame
-        px = rgb.reshape(-1, 3).view("V3").reshape(-1)[si[top]]
-        col_flat.view(np.uint8).reshape(n_cells, 4)[li[top], :3] = px.view(np.uint8).reshape(-1, 3)
-    else:
-        top = Z >= hmax[lin]
-        col_flat[lin[top]] = _rgba(rgb, h, w)[src[top]]
+    # "above": a cell ends above the table level exactly when its highest point is above it
+    # (hole cells take a measured cell's height and colour, carved ones neither colour nor height)
+    cells = np.flatnonzero(hmax > np.float32(spec.obstacle_min_height) if colors == "above" else top >= 0)
+    pix = rgb.reshape(-1, 3).view("V3").reshape(-1)[top[cells]]
+    col_flat.view(np.uint8).reshape(n_cells, 4)[cells, :3] = pix.view(np.uint8).reshape(-1, 3)
 
     observed = np.isfinite(hmax).reshape(grid.shape)
     H = np.where(observed.ravel(), hmax, 0.0).astype(np.float32).reshape(grid.shape)
@@ -284,7 +221,7 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
 
     np.maximum(H, 0.0, out=H)
     _zero_off_table(grid, H, C)
-    return HeightmapResult(H=H, color=C, observed=observed & table, points=int(lin.size),
+    return HeightmapResult(H=H, color=C, observed=observed & table, points=points,
                            table_cells=int(table.sum()), carved=n_carved, level=level)
 
 

@@ -107,3 +107,13 @@ def test_the_rod_tip_on_an_object_is_a_push_and_the_rod_above_it_a_collision(cfg
             assert "ur5e_rod_tip" not in what_o and "fingertip" not in what_o
         else:
             assert other > 0 and set(what_o.split(" and ")) == {"ur5e_rod", "target"}
+
+
+def test_closing_a_session_before_any_scene_stops_cleanly(cfg):
+    from hardware.types import RobotMode
+
+    s = _session(cfg)
+    robot = s.execution.robot
+    assert robot.status().mode != RobotMode.DISCONNECTED
+    s.close()  # the safe stop with no scene loaded: nothing moves, nothing raises
+    assert robot.status().mode == RobotMode.DISCONNECTED

@@ -256,3 +256,56 @@ def test_observe_takes_raw_masks_and_checks_the_grid():
     assert abs(obs.target_height - box.height) < 1e-6
     with pytest.raises(ValueError, match="pixel_size"):
         observe(H, M, GRID, default_spec(pixel_size=0.0012 * 1.0001), walls=False)
+
+
+
+# -- the compiled per-pixel pass against OpenCV -----------------------------------------------------
+def _reference_splat(depth, K, T, grid, z_max):
+    """The heightmap's per-pixel pass the plain way: cv2.transform of the float32 points,
+    the keep test, np.maximum.at; the top pixel of each cell the last of its highest."""
+    h, w = depth.shape
+    u = (np.arange(w, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
+    v = (np.arange(h, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
+    d = depth.astype(np.float32)
+    P = np.stack([(u[None, :] * d).ravel(), (v[:, None] * d).ravel(), d.ravel()], axis=1)
+    ps, R, t = grid.pixel_size, T[:3, :3], T[:3, 3]
+    A = np.empty((3, 4))
+    A[0, :3], A[0, 3] = R[0] / ps, (t[0] - grid.x_min) / ps
+    A[1, :3], A[1, 3] = -R[1] / ps, (grid.y_max - t[1]) / ps
+    A[2, :3], A[2, 3] = R[2], t[2]
+    import cv2
+
+    # one row per call: cv2.transform computes a call's last few items on its scalar path
+    Q = np.concatenate([cv2.transform(P[r * w:(r + 1) * w + 8].reshape(-1, 1, 3), A).reshape(-1, 3)[:w]
+                        for r in range(h)])
+    with np.errstate(invalid="ignore"):
+        keep = ((d.ravel() > 0) & (d.ravel() < np.inf) & (Q[:, 0] >= 0) & (Q[:, 0] < grid.cols)
+                & (Q[:, 1] >= 0) & (Q[:, 1] < grid.rows) & (Q[:, 2] <= np.float32(z_max)))
+    src = np.flatnonzero(keep)
+    lin = Q[src, 1].astype(np.int64) * grid.cols + Q[src, 0].astype(np.int64)
+    hmax = np.full(grid.rows * grid.cols, -np.inf, np.float32)
+    np.maximum.at(hmax, lin, Q[src, 2])
+    top = np.full(hmax.size, -1, np.int64)
+    is_top = Q[src, 2] >= hmax[lin]
+    top[lin[is_top]] = src[is_top]  # in pixel order: the last of equal ones stays
+    return hmax, top, int(src.size), A
+
+
+@pytest.mark.parametrize("cam", list(CAMERAS))
+def test_the_compiled_pixel_pass_gives_the_numbers_of_opencv(render, cam):
+    import policies.heightmap as hm
+
+    boxes = [Box((0.0, 0.0), (0.02, 0.015, 0.01), 0.4), obstacle((0.06, 0.02), (0.02, 0.02, 0.02), 0.1),
+             obstacle((-0.2, -0.21), (0.03, 0.01, 0.007), -0.3, 1)]
+    frame, T = render(boxes, CAMERAS[cam])
+    depth = frame.depth.astype(np.float32)
+    rng = np.random.default_rng(1)
+    depth[rng.random(depth.shape) < 0.05] = 0.0
+    depth[rng.random(depth.shape) < 0.01] = np.nan
+    depth[rng.random(depth.shape) < 0.01] = np.inf
+    depth[rng.random(depth.shape) < 0.01] = -0.5
+    want_h, want_top, want_n, A = _reference_splat(depth, frame.intrinsics, T, GRID, SPEC.max_point_height)
+    hmax, top, n = hm._splat(depth, frame.intrinsics, A, GRID, SPEC.max_point_height)
+    assert n == want_n and n > 1000
+    np.testing.assert_array_equal(hmax, want_h)
+    np.testing.assert_array_equal(top, want_top)

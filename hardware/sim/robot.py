@@ -195,8 +195,8 @@ class TwinRobot:
         return d.qpos[qadr].copy()
 
     def stop(self) -> None:
-        if not self._connected:
-            return
+        if not self._connected or not getattr(self._source, "has_scene", True):
+            return  # nothing to stop: not connected, or the twin holds no scene yet
         w = self.world
         qadr = self._ids()
         w.data.ctrl[: len(qadr)] = w.data.qpos[qadr]

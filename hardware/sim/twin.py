@@ -54,6 +54,10 @@ class Twin:
         self._world: TwinWorld | None = None
 
     @property
+    def has_scene(self) -> bool:
+        return self._world is not None
+
+    @property
     def world(self) -> TwinWorld:
         if self._world is None:
             raise RuntimeError("twin: no scene loaded yet (call new_scene or load)")

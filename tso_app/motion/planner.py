@@ -76,13 +76,18 @@ class Planner:
         first = True
         for part in tool_parts:
             qs = []
+            q_prev2 = None  # the solution before q_prev on this part
             p_base = (T[:3, :3] @ part.points.T).T + T[:3, 3]
             for k, p in enumerate(part.points):
                 if not first and k == 0:
                     qs.append(q_prev)  # shared with the previous part's last point
                     continue
                 target = fingertip_target(T, p, motion.tool_yaw)
-                r = self.ik.solve(target, q_prev, q_posture=q_prev, position_tolerance=motion.ik_position_tolerance,
+                # Waypoints along a straight line: the joints move on nearly as they did, so
+                # the seed carries on from the last two solutions (fewer IK steps); the
+                # posture pull stays on the last solution.
+                seed = q_prev if q_prev2 is None else np.clip(2.0 * q_prev - q_prev2, self.arm.q_lower, self.arm.q_upper)
+                r = self.ik.solve(target, seed, q_posture=q_prev, position_tolerance=motion.ik_position_tolerance,
                                   orientation_tolerance_deg=motion.ik_orientation_tolerance_deg)
                 where = f"{part.segment.value} waypoint ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m (table)"
                 if not r.ok:
@@ -101,6 +106,7 @@ class Planner:
                         f"IK: arm configuration (elbow/wrist) changed from the observation pose at {where}"])
                 err_p, err_r = max(err_p, r.position_error), max(err_r, r.orientation_error_deg)
                 qs.append(r.q)
+                q_prev2 = q_prev if k > 0 else None
                 q_prev = r.q
                 first = False
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_base, axis=0), axis=1))])
