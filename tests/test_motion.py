@@ -256,3 +256,31 @@ def test_simulated_arm_tracks_the_push_within_a_millimetre(arm: ArmModel) -> Non
         if tr.segments[i] == "push":
             err.append(np.linalg.norm(d.site_xpos[sid] - arm.fingertip_pose(tr.sample(d.time))[:3, 3]))
     assert len(err) > 100 and max(err) < 1e-3
+
+
+def test_batch_kinematics_is_mujocos_forward_kinematics(arm: ArmModel) -> None:
+    rng = np.random.default_rng(3)
+    lo, hi = np.maximum(arm.q_lower, -2 * np.pi), np.minimum(arm.q_upper, 2 * np.pi)
+    qs = rng.uniform(lo, hi, size=(200, arm.nq))
+    assert arm._chain is not None  # the UR5e takes the compiled path
+    xpos, xmat, sites = arm.batch_kinematics(qs)
+    m, d = arm.model, arm.data
+    for i, q in enumerate(qs):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        np.testing.assert_allclose(xpos[i], d.geom_xpos, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(xmat[i], d.geom_xmat, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sites[i], d.site_xpos, rtol=0, atol=1e-12)
+
+
+def test_batch_kinematics_of_a_model_that_is_no_hinge_chain_uses_mujoco() -> None:
+    from tso_app.motion.arm import _hinge_chain
+
+    xml = """<mujoco><worldbody><body name="a"><joint type="ball"/><geom size="0.1" pos="0.2 0 0"/>
+             <site name="s" pos="0 0.3 0"/></body></worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    assert _hinge_chain(m) is None
+    two = mujoco.MjModel.from_xml_string(
+        """<mujoco><worldbody><body><joint type="hinge"/><joint type="hinge" axis="1 0 0"/>
+           <geom size="0.1"/></body></worldbody></mujoco>""")
+    assert _hinge_chain(two) is None

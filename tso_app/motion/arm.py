@@ -47,6 +47,8 @@ class ArmModel:
             [g for g in self.arm_geoms if int(self.model.geom_bodyid[g]) not in static], dtype=int
         )
 
+        self._chain = _hinge_chain(self.model)
+
     @property
     def nq(self) -> int:
         return int(self.model.nq)
@@ -76,8 +78,123 @@ class ArmModel:
             out[i] = xpos[site]
         return out
 
+    def batch_kinematics(self, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(geom positions N x ngeom x 3, geom rotations N x ngeom x 9 row-major, site positions
+        N x nsite x 3) at each joint vector of ``qs`` (N x nq), all at once.
+
+        MuJoCo's forward kinematics of this model's tree (its body frames, joint axes and
+        anchors, geom and site frames), compiled with numba for a tree of hinge joints, one
+        per body at most (the UR5e); equal to mj_kinematics to rounding (~1e-15, the tests
+        compare them). Any other model gets one mj_kinematics per joint vector."""
+        qs = np.ascontiguousarray(np.asarray(qs, dtype=float).reshape(-1, self.nq))
+        m = self.model
+        n = len(qs)
+        xpos, xmat, sites = np.empty((n, m.ngeom, 3)), np.empty((n, m.ngeom, 9)), np.empty((n, m.nsite, 3))
+        if self._chain is None:
+            d = self.data
+            for i, q in enumerate(qs):
+                d.qpos[:] = q
+                mujoco.mj_kinematics(m, d)
+                xpos[i], xmat[i], sites[i] = d.geom_xpos, d.geom_xmat, d.site_xpos
+            return xpos, xmat, sites
+        _compiled_tree_kinematics()(qs, *self._chain, xpos, xmat, sites)
+        return xpos, xmat, sites
+
     def fingertip_pose(self, q: np.ndarray) -> np.ndarray:
         return self.site_pose(q, self.fingertip_site)
 
     def flange_pose(self, q: np.ndarray) -> np.ndarray:
         return self.site_pose(q, self.flange_site)
+
+
+def _quat_mat(quat: np.ndarray) -> np.ndarray:
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, np.asarray(quat, dtype=float))
+    return R.reshape(3, 3)
+
+
+def _hinge_chain(m: mujoco.MjModel):
+    """The arrays _tree_kinematics reads, or None when a body has more than one joint, a
+    joint that is not a hinge, is a mocap body, or comes before its parent."""
+    nb = m.nbody
+    jnt = np.full(nb, -1, np.int64)
+    for b in range(1, nb):
+        if m.body_jntnum[b] > 1 or m.body_mocapid[b] >= 0 or m.body_parentid[b] >= b:
+            return None
+        if m.body_jntnum[b] == 1:
+            j = int(m.body_jntadr[b])
+            if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+                return None
+            jnt[b] = j
+    body_R = np.array([_quat_mat(q) for q in m.body_quat])
+    geom_R = np.array([_quat_mat(q) for q in m.geom_quat]).reshape(-1, 3, 3)
+    qadr = np.array([m.jnt_qposadr[j] if j >= 0 else -1 for j in jnt], np.int64)
+    axis = np.array([m.jnt_axis[j] if j >= 0 else (0.0, 0.0, 1.0) for j in jnt], float)
+    anchor = np.array([m.jnt_pos[j] if j >= 0 else (0.0, 0.0, 0.0) for j in jnt], float)
+    q0 = np.array([m.qpos0[qadr[b]] if qadr[b] >= 0 else 0.0 for b in range(nb)], float)
+    return (m.body_parentid.astype(np.int64), qadr, q0, np.ascontiguousarray(m.body_pos), body_R, axis, anchor,
+            m.geom_bodyid.astype(np.int64), np.ascontiguousarray(m.geom_pos), geom_R,
+            m.site_bodyid.astype(np.int64), np.ascontiguousarray(m.site_pos))
+
+
+def _tree_kinematics(qs, parent, qadr, q0, body_pos, body_R, axis, anchor, geom_body, geom_pos, geom_R,
+                     site_body, site_pos, xpos, xmat, sites):
+    """Forward kinematics of a tree of hinge joints for each row of qs (see
+    ArmModel.batch_kinematics): a body's frame is its parent's moved by body_pos and turned
+    by body_R, then turned about its hinge (axis through anchor, body frame) by q - qpos0."""
+    nb = parent.shape[0]
+    bp = np.zeros((nb, 3))
+    bR = np.zeros((nb, 3, 3))
+    Rl = np.zeros((3, 3))
+    Rj = np.zeros((3, 3))
+    for r in range(3):
+        bR[0, r, r] = 1.0  # the world frame
+    for i in range(qs.shape[0]):
+        for b in range(1, nb):
+            p = parent[b]
+            for r in range(3):
+                bp[b, r] = bp[p, r] + bR[p, r, 0] * body_pos[b, 0] + bR[p, r, 1] * body_pos[b, 1] + bR[p, r, 2] * body_pos[b, 2]
+                for c in range(3):
+                    Rl[r, c] = bR[p, r, 0] * body_R[b, 0, c] + bR[p, r, 1] * body_R[b, 1, c] + bR[p, r, 2] * body_R[b, 2, c]
+            if qadr[b] >= 0:
+                th = qs[i, qadr[b]] - q0[b]
+                ax, ay, az = axis[b, 0], axis[b, 1], axis[b, 2]
+                cth, sth = np.cos(th), np.sin(th)
+                v = 1.0 - cth
+                Rj[0, 0], Rj[0, 1], Rj[0, 2] = cth + ax * ax * v, ax * ay * v - az * sth, ax * az * v + ay * sth
+                Rj[1, 0], Rj[1, 1], Rj[1, 2] = ay * ax * v + az * sth, cth + ay * ay * v, ay * az * v - ax * sth
+                Rj[2, 0], Rj[2, 1], Rj[2, 2] = az * ax * v - ay * sth, az * ay * v + ax * sth, cth + az * az * v
+                for r in range(3):
+                    # the anchor stays where it was: p' = p + Rl a - (Rl Rj) a
+                    wa = Rl[r, 0] * anchor[b, 0] + Rl[r, 1] * anchor[b, 1] + Rl[r, 2] * anchor[b, 2]
+                    for c in range(3):
+                        bR[b, r, c] = Rl[r, 0] * Rj[0, c] + Rl[r, 1] * Rj[1, c] + Rl[r, 2] * Rj[2, c]
+                    bp[b, r] += wa
+                for r in range(3):
+                    bp[b, r] -= bR[b, r, 0] * anchor[b, 0] + bR[b, r, 1] * anchor[b, 1] + bR[b, r, 2] * anchor[b, 2]
+            else:
+                for r in range(3):
+                    for c in range(3):
+                        bR[b, r, c] = Rl[r, c]
+        for g in range(geom_body.shape[0]):
+            b = geom_body[g]
+            for r in range(3):
+                xpos[i, g, r] = bp[b, r] + bR[b, r, 0] * geom_pos[g, 0] + bR[b, r, 1] * geom_pos[g, 1] + bR[b, r, 2] * geom_pos[g, 2]
+                for c in range(3):
+                    xmat[i, g, 3 * r + c] = bR[b, r, 0] * geom_R[g, 0, c] + bR[b, r, 1] * geom_R[g, 1, c] + bR[b, r, 2] * geom_R[g, 2, c]
+        for k in range(site_body.shape[0]):
+            b = site_body[k]
+            for r in range(3):
+                sites[i, k, r] = bp[b, r] + bR[b, r, 0] * site_pos[k, 0] + bR[b, r, 1] * site_pos[k, 1] + bR[b, r, 2] * site_pos[k, 2]
+
+
+_TREE_KINEMATICS = []
+
+
+def _compiled_tree_kinematics():
+    """_tree_kinematics compiled by numba (once per process; cached on disk beside this file)."""
+    if not _TREE_KINEMATICS:
+        import numba
+
+        _TREE_KINEMATICS.append(numba.njit(cache=True, nogil=True)(_tree_kinematics))
+    return _TREE_KINEMATICS[0]

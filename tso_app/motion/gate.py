@@ -154,17 +154,7 @@ class Gate:
         """Table clearance, workspace box and tool/arm distance at each given joint vector."""
         geo, arm, limits, T_base_table = self._geo, self.arm, self.limits, self.T_base_table
         m, d = arm.model, arm.data
-        n = len(times)
-        xpos_all = np.empty((n, m.ngeom, 3))
-        xmat_all = np.empty((n, m.ngeom, 9))
-        sites = np.empty((n, m.nsite, 3))
-        qpos, geom_xpos, geom_xmat, site_xpos = d.qpos, d.geom_xpos, d.geom_xmat, d.site_xpos
-        for i, q in enumerate(positions):
-            qpos[:] = q
-            mujoco.mj_kinematics(m, d)
-            xpos_all[i] = geom_xpos
-            xmat_all[i] = geom_xmat
-            sites[i] = site_xpos
+        xpos_all, xmat_all, sites = arm.batch_kinematics(positions)
         xpos, xmat = xpos_all[:, geo.clearance_geoms], xmat_all[:, geo.clearance_geoms]
         tip, flange = sites[:, arm.fingertip_site], sites[:, arm.flange_site]
         tool_x, link_x = xpos_all[:, geo.tool], xpos_all[:, geo.links]
