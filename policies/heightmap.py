@@ -25,6 +25,7 @@ the table surface only. Heights below the table are clipped to 0; points more th
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -125,6 +126,9 @@ def _splat_kernel(depth, xrow, yrow, A, cols, rows, z_max, hmax, top):
     return n
 
 
+_BUFFERS = threading.local()
+
+
 @lru_cache(maxsize=1)
 def _compiled_splat():
     """_splat_kernel compiled by numba (once per process; numba caches the machine code on
@@ -136,13 +140,19 @@ def _compiled_splat():
 
 def _splat(depth: np.ndarray, K, A: np.ndarray, grid: TableGrid, z_max: float) -> tuple[np.ndarray, np.ndarray, int]:
     """(hmax per cell, flat float32, -inf where no point landed; top pixel per cell, flat
-    int32, -1 where none; points kept) of a float32 depth image, see _splat_kernel."""
+    int32, -1 where none; points kept) of a float32 depth image, see _splat_kernel. hmax and
+    top are this thread's buffers, overwritten by its next call (fresh arrays of this size
+    cost more in page faults than the pass writes into them)."""
     h, w = depth.shape
     u = (np.arange(w, dtype=np.float32) - np.float32(K.cx)) / np.float32(K.fx)
     v = (np.arange(h, dtype=np.float32) - np.float32(K.cy)) / np.float32(K.fy)
     n_cells = grid.rows * grid.cols
-    hmax = np.full(n_cells, -np.inf, dtype=np.float32)
-    top = np.full(n_cells, -1, dtype=np.int32)
+    bufs = getattr(_BUFFERS, "splat", None)
+    if bufs is None or bufs[0].size != n_cells:
+        bufs = _BUFFERS.splat = (np.empty(n_cells, np.float32), np.empty(n_cells, np.int32))
+    hmax, top = bufs
+    hmax.fill(-np.inf)
+    top.fill(-1)
     n = _compiled_splat()(depth, u, v, A.astype(np.float32), np.int32(grid.cols), np.int32(grid.rows),
                           np.float32(z_max), hmax, top)
     return hmax, top, int(n)
