@@ -462,6 +462,16 @@ def test_manual_check_on_a_stand_in(stand_ins):
     assert "depth scale 0.0001 m" in text and "30.0 fps by frame timestamps" in text
 
 
+def test_the_checks_frame_rate_is_the_cameras_with_skipped_frames_counted_apart():
+    from hardware.realsense.check import frame_rate
+
+    assert frame_rate([i / 30 for i in range(5)]) == (pytest.approx(30.0), 0)
+    # the host missed frame 2 (a real-time playback on a loaded machine does this)
+    assert frame_rate([0, 1 / 30, 3 / 30, 4 / 30, 5 / 30]) == (pytest.approx(30.0), 1)
+    assert frame_rate([0.0, 0.2, 0.4]) == (pytest.approx(5.0), 0)
+    assert frame_rate([1.0]) == (0.0, 0) and frame_rate([1.0, 1.0]) == (0.0, 0)
+
+
 def test_check_command_without_a_camera_exits_3():
     if len(rs.context().query_devices()):
         pytest.skip("a RealSense camera is connected")

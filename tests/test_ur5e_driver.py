@@ -369,7 +369,10 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     with pytest.raises(RobotDisconnected, match="127.0.0.1"):
         robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
     timer.join()
-    assert time.monotonic() - t0 < 3.0
+    # The drop comes part way into the 2 s move and the driver raises soon after it, ur-rtde's
+    # own reconnect attempt included (under 3 s here when the VM is quiet; 3.5 s was seen once
+    # while its host was busy).
+    assert time.monotonic() - t0 < 5.0
     assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
     assert robot.status().mode == RobotMode.DISCONNECTED
     with pytest.raises(RobotDisconnected, match="not connected"):

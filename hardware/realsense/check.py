@@ -80,10 +80,23 @@ def run_check(req: CheckRequest, out: Callable[[str], None] = print, context: An
         wall = time.monotonic() - start
     finally:
         camera.stop()
-    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 1 and stamps[-1] > stamps[0] else 0.0
+    rate, skipped = frame_rate(stamps)
     seen = f"{lo:.3f}..{hi:.3f} m" if np.isfinite(lo) else "no reading"
     out(f"{len(stamps)} frames in {wall:.2f} s: depth {seen} ({np.mean(valid):.0%} of pixels valid), "
-        f"{rate:.1f} fps by frame timestamps (asked {req.fps})")
+        f"{rate:.1f} fps by frame timestamps (asked {req.fps})"
+        + (f", {skipped} frame(s) skipped between them" if skipped else ""))
+
+
+def frame_rate(stamps: list[float]) -> tuple[float, int]:
+    """(frames per second, frames skipped) of consecutive frames' timestamps (s): the rate from
+    the median interval, so a frame the host missed (a gap of two intervals) does not lower it;
+    the skipped frames counted from the gaps. (0.0, 0) for fewer than two increasing stamps."""
+    dt = np.diff(np.asarray(stamps, dtype=float))
+    dt = dt[dt > 0]
+    if dt.size == 0:
+        return 0.0, 0
+    step = float(np.median(dt))
+    return 1.0 / step, int(np.sum(np.maximum(np.rint(dt / step) - 1, 0)))
 
 
 def _device_color_intrinsics(rs: Any, ctx: Any, serial: str, req: CheckRequest) -> Intrinsics:

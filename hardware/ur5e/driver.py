@@ -505,6 +505,12 @@ class UR5eRobot:
         if t_prev is not None:
             c.waitPeriod(t_prev)
         t0 = c.initPeriod()
+        # Never send on a link that is down: ur-rtde then reconnects inside servoJ while its
+        # receive thread is tearing the old connection down, a race that crashed the process
+        # now and then in the dropped-connection test (a segfault: no safe stop, no record).
+        # The reading below shows the lost link, and the cycle check raises for it.
+        if not (c.isConnected() and self._recv.isConnected()):
+            return t0, False, self._read()
         ok = c.servoJ(q, 0.0, 0.0, self.settings.period_s, SERVO_LOOKAHEAD_S, SERVO_GAIN)
         return t0, ok, self._read()
 
