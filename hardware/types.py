@@ -90,6 +90,9 @@ _SEGMENT_VALUES: dict[str, str] = {s.value: s.value for s in Segment}
 
 # Points where the fingertip is meant to be at or near the table and the objects.
 CONTACT_SEGMENTS: frozenset[Segment] = frozenset({Segment.DESCEND, Segment.PUSH, Segment.LIFT})
+# Every arm driver judges the TCP (push) force over this long, a running mean: the controller's
+# wrist-force estimate is noisy, and a 2 ms spike of a stiff contact is not a push that jammed.
+FORCE_WINDOW_S = 0.02
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -168,7 +168,7 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
 
     ``colors="above"``: the colour only of the cells whose height ends above
     ``spec.obstacle_min_height`` (the cells the target mask reads: the same colours there),
-    black elsewhere; a fifth of the work on a scene of a few boxes."""
+    black elsewhere (fewer cells to gather on a scene of a few boxes)."""
     if colors not in ("all", "above"):
         raise ValueError(f"project_rgbd: colors must be 'all' or 'above', got {colors!r}")
     depth = np.asarray(frame.depth)

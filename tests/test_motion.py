@@ -12,7 +12,7 @@ import pytest
 
 from hardware.types import JointTrajectory
 from hardware.ur5e.dh import fk_dh, fk_dh_frames
-from hardware.ur5e.model import ArmSpec, T_flange_camera, standalone_arm_xml
+from hardware.ur5e.model import T_flange_camera, standalone_arm_xml
 from dataclasses import replace
 
 from policies.push import Push

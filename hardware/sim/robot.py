@@ -19,12 +19,10 @@ import numpy as np
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
 from hardware.sim.contact import robot_contacts
-from hardware.types import JointLimits, JointTrajectory, RobotMode, RobotStatus
+from hardware.types import FORCE_WINDOW_S, JointLimits, JointTrajectory, RobotMode, RobotStatus
 
 # Physics steps between two contact-force checks (and fingertip tracking samples).
 _CHECK_EVERY = 5
-# The real arm's TCP force limit while pushing is on a 20 ms mean (hardware.ur5e.driver).
-PUSH_FORCE_WINDOW_S = 0.02
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -146,7 +144,7 @@ class TwinRobot:
         self.last_tracking = []
         from hardware.ur5e.model import ACTUATOR_LAG_S
 
-        window: deque[float] = deque(maxlen=max(1, int(round(PUSH_FORCE_WINDOW_S / dt))))
+        window: deque[float] = deque(maxlen=max(1, int(round(FORCE_WINDOW_S / dt))))
         # per trajectory point, as segment_at indexes them: whether it is in a contact segment
         contact_at = trajectory.in_contact()
         last = len(contact_at) - 1
@@ -180,14 +178,14 @@ class TwinRobot:
                     self.stop()
                     self._protective_stop(f"protective stop: {f:.1f} N contact between {what} (limit {self.force_limit:.0f} N)")
             # The pushing end on objects, judged as the real arm judges its TCP force while pushing:
-            # the mean over the last PUSH_FORCE_WINDOW_S, at every step of a contact segment.
+            # the mean over the last FORCE_WINDOW_S, at every step of a contact segment.
             if contact:
                 window.append(fp)
                 mean = sum(window) / len(window)
                 self.max_push_force = max(self.max_push_force, mean)
                 if mean > self.settings.push_force_limit:
                     self.stop()
-                    self._protective_stop(f"protective stop: {mean:.1f} N push ({PUSH_FORCE_WINDOW_S * 1e3:.0f} ms mean) "
+                    self._protective_stop(f"protective stop: {mean:.1f} N push ({FORCE_WINDOW_S * 1e3:.0f} ms mean) "
                                           f"between {what_p} (limit {self.settings.push_force_limit:.0f} N)")
         # Let the objects come to rest while the arm holds the final pose.
         mujoco.mj_step(m, d, nstep=max(1, int(round(self.settle_time / dt))))

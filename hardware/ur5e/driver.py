@@ -37,7 +37,7 @@ import numpy as np
 
 from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
-from hardware.types import JointTrajectory, RobotMode, RobotStatus
+from hardware.types import FORCE_WINDOW_S, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
     EMERGENCY_STOP_MODES,
     ControllerRobotMode,
@@ -71,9 +71,6 @@ DISCONNECT_TIMEOUT_S = 3.0  # all three disconnects, one after the other; each s
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
 REFUSAL_EXPLAIN_S = 0.25  # s: how long a refused servoJ waits for the controller data to say why
-# The TCP force is judged over this long (a running mean): the controller's wrist-force
-# estimate is noisy, and a 2 ms spike of a stiff contact is not a push that jammed.
-FORCE_WINDOW_S = 0.02
 # After the last point: keep streaming it until the arm is there and still, at most this long.
 SETTLE_TIMEOUT_S = 1.5
 SETTLE_TOLERANCE = math.radians(0.05)
@@ -489,8 +486,8 @@ class UR5eRobot:
 
     def _refuse_unless_ready(self, st: ControllerState) -> None:
         if st.emergency_stop or st.safety_mode in EMERGENCY_STOP_MODES:
-            raise EmergencyStop(f"UR5e: refused to move: the emergency stop is engaged: release it, power on and "
-                                f"release the brakes on the teach pendant, then connect again")
+            raise EmergencyStop("UR5e: refused to move: the emergency stop is engaged: release it, power on and "
+                                "release the brakes on the teach pendant, then connect again")
         if st.protective_stop or st.safety_mode == SafetyMode.PROTECTIVE_STOP or self._latched is not None:
             why = f" ({self._latched})" if self._latched is not None else ""
             raise ProtectiveStop(f"UR5e: refused to move: in a protective stop{why}; look at the cell, remove the "

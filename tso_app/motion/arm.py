@@ -7,6 +7,8 @@ tables) themselves.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import mujoco
 import numpy as np
 
@@ -188,13 +190,9 @@ def _tree_kinematics(qs, parent, qadr, q0, body_pos, body_R, axis, anchor, geom_
                 sites[i, k, r] = bp[b, r] + bR[b, r, 0] * site_pos[k, 0] + bR[b, r, 1] * site_pos[k, 1] + bR[b, r, 2] * site_pos[k, 2]
 
 
-_TREE_KINEMATICS = []
-
-
+@lru_cache(maxsize=1)
 def _compiled_tree_kinematics():
     """_tree_kinematics compiled by numba (once per process; cached on disk beside this file)."""
-    if not _TREE_KINEMATICS:
-        import numba
+    import numba
 
-        _TREE_KINEMATICS.append(numba.njit(cache=True, nogil=True)(_tree_kinematics))
-    return _TREE_KINEMATICS[0]
+    return numba.njit(cache=True, nogil=True)(_tree_kinematics)
