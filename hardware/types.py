@@ -95,6 +95,23 @@ CONTACT_SEGMENTS: frozenset[Segment] = frozenset({Segment.DESCEND, Segment.PUSH,
 FORCE_WINDOW_S = 0.02
 
 
+@dataclass(frozen=True)
+class GuardStop:
+    """A push an arm driver ended early, without a fault: the pushing force (the FORCE_WINDOW_S
+    mean) passed the driver's push guard in a push segment. The arm stopped there and holds;
+    the rest of the trajectory (lift, return) was not run, so the caller must move it off."""
+
+    time_s: float  # into the trajectory
+    force_n: float  # the mean that passed the guard
+    guard_n: float  # the guard
+    what: str = ""  # the contact, where the driver can tell (the twin: "fingertip and obstacle_3")
+
+    def describe(self) -> str:
+        on = f" between {self.what}" if self.what else ""
+        return (f"push guard: {self.force_n:.1f} N ({FORCE_WINDOW_S * 1e3:.0f} ms mean){on} at t = {self.time_s:.2f} s "
+                f"(guard {self.guard_n:.0f} N): the push ended there")
+
+
 @dataclass(frozen=True, kw_only=True)
 class JointLimits:
     """What a joint trajectory may ask of the arm; radians, seconds.
@@ -165,6 +182,11 @@ class JointTrajectory:
         """(N,) bool: the points of the contact segments (descend, push, lift)."""
         contact = {s.value for s in CONTACT_SEGMENTS}
         return np.array([s in contact for s in self.segments], dtype=bool) if self.segments else \
+            np.zeros(len(self.times), dtype=bool)
+
+    def in_push(self) -> np.ndarray:
+        """(N,) bool: the points of the push segments (along the contact paths)."""
+        return np.array([s == Segment.PUSH.value for s in self.segments], dtype=bool) if self.segments else \
             np.zeros(len(self.times), dtype=bool)
 
     def sample(self, t: float) -> np.ndarray:

@@ -1,5 +1,6 @@
-"""The UR5e twin executing planned pushes: the fingertip follows the line, objects move, and a
-blocked push ends in a protective stop raised by the contact physics."""
+"""The UR5e twin executing planned pushes: the fingertip follows the line, objects move, a
+blocked push ends at the push guard and lifts off, and past the guard (none set) in a
+protective stop raised by the contact physics."""
 
 from __future__ import annotations
 
@@ -52,13 +53,47 @@ def test_arm_push_follows_the_planned_line_and_moves_the_box(cfg, xy, direction)
     assert np.allclose(s.robot.joint_positions(), cfg.robot.home_joints, atol=np.radians(0.2))
 
 
-def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
+def _wall_push(cfg):
     s = _session(cfg, env="env3")
     s.twin.load(_scene((0.21, 0.0)))
     # A push that drives the box into the +x wall: the finger gets blocked and the contact
-    # force rises past the limit.
+    # force rises.
     plan = s.execution.plan(_line_push((0.17, 0.0), (0.25, 0.0), 0.01))
     assert plan.ok, plan.reason
+    return s, plan
+
+
+def test_a_jammed_push_ends_at_the_push_guard_and_the_arm_lifts_off(cfg):
+    s, plan = _wall_push(cfg)
+    guard, limit = cfg.safety.push_guard_force, cfg.safety.push_force_limit
+    result = s.execution.execute(plan)
+    g = result["guard_stop"]
+    # Ended by the guard, below the protective stop's limit: no fault, the arm is usable.
+    assert guard < g["force_n"] < limit and g["guard_n"] == guard
+    assert g["what"] in ("fingertip and target", "ur5e_rod_tip and target")
+    assert "push guard" in g["reason"] and "the push ended there" in g["reason"]
+    st = s.robot.status()
+    assert st.ok and not st.protective_stop
+    # Stopped on the way (the push was planned to end 4 cm inside the wall's box), then lifted
+    # off and sent home.
+    pushed = plan.trajectory.times[np.array(plan.trajectory.segments) == "push"]
+    assert pushed[0] < g["t_s"] < pushed[-1]
+    assert np.allclose(s.robot.joint_positions(), cfg.robot.home_joints, atol=np.radians(0.2))
+    assert result["final_joint_error_deg"] < 0.2
+    # The box stayed on the table, pressed against the wall, not pushed through it.
+    box = s.twin.world.object_pose("target")[:3, 3]
+    assert 0.15 < box[0] < 0.25 and box[2] > 0
+    # And the next push goes as planned.
+    again = s.execution.plan(_line_push((0.0, 0.1), (0.0, 0.05), 0.01))
+    assert again.ok, again.reason
+    assert "guard_stop" not in s.execution.execute(again)
+
+
+def test_with_no_guard_a_jammed_push_is_a_protective_stop(cfg):
+    import dataclasses
+
+    s, plan = _wall_push(cfg)
+    s.robot.settings = dataclasses.replace(s.robot.settings, push_guard_force=None)
     # The pushing end on the box is the intended contact: it is judged by the arm's limit while
     # pushing ([safety] push_force_limit), as the real arm's TCP force is, not by the 12 N one.
     limit = f"{cfg.safety.push_force_limit:.0f}"
@@ -73,6 +108,18 @@ def test_arm_push_into_a_wall_raises_a_protective_stop(cfg):
     assert np.allclose(s.robot.joint_positions(), q0, atol=np.radians(0.5))
     with pytest.raises(ProtectiveStop):
         s.execution.execute(plan)
+
+
+def test_the_push_guard_must_be_below_the_protective_limit(cfg):
+    import dataclasses
+
+    from tso_app.cell import twin_robot_settings
+
+    good = twin_robot_settings(cfg)
+    assert good.push_guard_force == cfg.safety.push_guard_force < good.push_force_limit
+    for bad in (good.push_force_limit, good.push_force_limit + 1, 0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="push_guard_force"):
+            dataclasses.replace(good, push_guard_force=bad)
 
 
 def test_the_rod_tip_on_an_object_is_a_push_and_the_rod_above_it_a_collision(cfg):
@@ -117,3 +164,64 @@ def test_closing_a_session_before_any_scene_stops_cleanly(cfg):
     assert robot.status().mode != RobotMode.DISCONNECTED
     s.close()  # the safe stop with no scene loaded: nothing moves, nothing raises
     assert robot.status().mode == RobotMode.DISCONNECTED
+
+
+def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
+    """The execution lifts off after a guard stop through the planner and the gate like any
+    motion: a retreat they refuse, or a driver that guards the lift too, is a fault (the arm
+    holds where it stopped, for a person to look), never a motion past the gate."""
+    from hardware.errors import HardwareFault
+    from hardware.types import GuardStop, JointTrajectory
+    from tso_app.execution import ArmExecution
+    from tso_app.motion.plan import PlanResult
+
+    home = np.zeros(6)
+    push = JointTrajectory([0.0, 1.0, 2.0], [home, home + 0.1, home], ["approach", "push", "return"])
+    lift = JointTrajectory([0.0, 1.0], [home + 0.05, home], ["lift", "return"])
+
+    class Robot:
+        def __init__(self, guard_the_lift: bool):
+            self.moves, self.guard_the_lift, self.last_guard_stop = [], guard_the_lift, None
+
+        def execute(self, traj):
+            self.moves.append(traj.segments)
+            first = len(self.moves) == 1
+            self.last_guard_stop = GuardStop(0.7, 41.0, 35.0, "fingertip and obstacle_2") \
+                if first or self.guard_the_lift else None
+            return home + 0.05 if self.last_guard_stop else traj.positions[-1]
+
+    class Planner:
+        def __init__(self, ok: bool):
+            self.ok, self.asked = ok, []
+
+        def plan_retreat(self, q_now, q_home):
+            self.asked.append((q_now.copy(), q_home.copy()))
+            if not self.ok:
+                return PlanResult.refused("gate", ["tool 3 mm below the table at t = 0.10 s"], "arm", trajectory=lift)
+            return PlanResult(True, "", "", "arm", lift)
+
+    plan = PlanResult(True, "", "", "arm", push)
+    robot, planner = Robot(False), Planner(True)
+    out = ArmExecution(robot, planner, home).execute(plan)
+    assert robot.moves == [push.segments, lift.segments]
+    assert np.array_equal(planner.asked[0][0], home + 0.05) and np.array_equal(planner.asked[0][1], home)
+    assert out["guard_stop"]["force_n"] == 41.0 and out["final_joint_error_deg"] == 0.0
+    robot, planner = Robot(False), Planner(False)
+    with pytest.raises(HardwareFault, match=r"push guard: 41.0 N \(20 ms mean\) between fingertip and obstacle_2 at "
+                                            r"t = 0.70 s \(guard 35 N\).*cannot lift off from there: refused \(gate\): "
+                                            r"tool 3 mm below the table"):
+        ArmExecution(robot, planner, home).execute(plan)
+    assert robot.moves == [push.segments]  # nothing moved after the refusal
+    robot = Robot(True)
+    with pytest.raises(HardwareFault, match="the lift off was stopped too"):
+        ArmExecution(robot, Planner(True), home).execute(plan)
+
+
+def test_the_console_line_of_a_guarded_push_says_it_ended_early():
+    from tso_app.app import step_status
+
+    guarded = {"executed": True, "execution": {"guard_stop": {"force_n": 41.3, "guard_n": 35.0}}}
+    assert step_status(guarded, False) == "moved; ended early at 41 N (push guard 35 N), lifted off"
+    assert step_status({"executed": True, "execution": {"duration": 3.0}}, False) == "moved"
+    assert step_status({"refused": "refused (gate): x"}, False) == "refused (gate): x"
+    assert step_status({}, True) == "planned only"

@@ -144,6 +144,11 @@ ERROR_CASES = {
         "workspace_max = [0.30, 0.30, 0.80]", "workspace_max = [0.30, -0.40, 0.80]",
         r": \[safety\] workspace_max = .*: must be > workspace_min = .* on every axis",
     ),
+    "guard_at_the_limit": (
+        "push_guard_force = 35.0", "push_guard_force = 50.0",
+        r": \[safety\] push_guard_force = 50.0: must be < push_force_limit = 50.0: the guard ends a push before the "
+        r"protective stop",
+    ),
     "missing_key": (
         "\ntimeout_s = 2.0\n", "\n",
         r": missing 1 key that this version needs \(the packaged config.toml has them\): \[camera\] timeout_s = 2.0",

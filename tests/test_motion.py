@@ -181,6 +181,35 @@ def test_multi_segment_push_lifts_between_segments(arm: ArmModel) -> None:
     assert p[between[0], 2] >= CFG.motion.approach_height - 1e-3
 
 
+def test_a_retreat_lifts_straight_off_from_where_a_push_stopped(planner, arm: ArmModel) -> None:
+    push = _push(np.array([0.1, -0.15, 0.0]), 2.0, -0.03, 0.10, 0.012)
+    r = planner.plan_push(push, Q_HOME)
+    assert r.ok, r.reason
+    traj = r.trajectory
+    q_mid = traj.positions[np.flatnonzero(np.array(traj.segments) == "push")[20]]  # stopped mid-push
+    back = planner.plan_retreat(q_mid, Q_HOME)
+    assert back.ok, back.reason
+    t = back.trajectory
+    assert np.array_equal(t.positions[0], q_mid) and np.allclose(t.positions[-1], Q_HOME, atol=1e-12)
+    labels = t.segments
+    assert [lab for i, lab in enumerate(labels) if i == 0 or lab != labels[i - 1]] == ["lift", "return"]
+    p = _table_points(arm, t)[np.array(labels) == "lift"]
+    # Straight up, from the stop to the approach height.
+    assert np.abs(p[:, :2] - p[0, :2]).max() < 1e-3
+    assert p[0, 2] == pytest.approx(0.012, abs=1e-3) and p[-1, 2] == pytest.approx(CFG.motion.approach_height, abs=1e-3)
+    assert np.all(np.diff(p[:, 2]) > -1e-4)
+    # Within the limits, as any plan.
+    dq = np.diff(t.positions, axis=0) / np.diff(t.times)[:, None]
+    assert np.abs(dq).max() <= CFG.safety.joints.max_speed * 1.001
+    # From a pose the gate refuses (the fingertip 2 cm into the table), no retreat.
+    target = arm.fingertip_pose(q_mid).copy()
+    target[:3, 3] -= 0.03 * T_BASE_TABLE[:3, 2]
+    q_low = planner.ik.solve(target, q_mid).q
+    assert _table_points(arm, JointTrajectory([0.0], [q_low]))[0, 2] == pytest.approx(-0.018, abs=1e-3)
+    refused = planner.plan_retreat(q_low, Q_HOME)
+    assert not refused.ok and refused.stage == "gate" and refused.trajectory is not None
+
+
 def test_joint_move_respects_limits(planner) -> None:
     q0, q1 = Q_HOME, Q_HOME + np.radians([30, -10, 20, 5, 0, 90])
     tr = planner.joint_trajectory(q0, q1)

@@ -326,6 +326,65 @@ def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
         r.disconnect()
 
 
+def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+    from policies.push import Push
+    from tso_app.cell import make_planner
+
+    # The push through the default box of the test above takes a few newtons; a guard of 1 N
+    # ([safety] push_guard_force is 35 N: pushes that jam) ends it on the way, with no fault:
+    # the stream stops, goes back a little along the path it came and holds there.
+    r = UR5eRobot(settings(app_cfg, push_guard_force=1.0))
+    r.connect()
+    try:
+        q_home = r.joint_positions()
+        planner = make_planner(app_cfg)
+        push = Push("push_target", (0.0, 0.05), (np.array([[-0.07, 0.0, 0.01], [0.05, 0.0, 0.01]]),))
+        plan = planner.plan_push(push, q_home)
+        assert plan.ok, plan.reason
+        traj = plan.trajectory
+        q_end = r.execute(traj)
+        g = r.last_guard_stop
+        assert g is not None and g.guard_n == 1.0 and 1.0 < g.force_n < app_cfg.safety.push_force_limit
+        pushing = traj.times[np.array(traj.segments) == "push"]
+        assert pushing[0] < g.time_s < pushing[-1]
+        st = emu.side.state()
+        assert st["protective_stops"] == 0 and r.status().ok
+        # Held at push height on the line, short of where the guard tripped, not sent on to
+        # lift and return: the caller lifts it off.
+        T_tb = np.linalg.inv(app_cfg.table.T_base_table)
+        tip = (T_tb @ np.append(fingertip(q_end, 0.15), 1.0))[:3]
+        tip_trip = (T_tb @ np.append(fingertip(traj.sample(g.time_s), 0.15), 1.0))[:3]
+        assert abs(tip[2] - 0.01) < 0.002 and abs(tip[1]) < 0.002
+        assert -0.07 < tip[0] < tip_trip[0]
+        assert r.last_execution.max_contact_force < app_cfg.safety.push_force_limit
+        time.sleep(0.1)
+        assert np.allclose(r.joint_positions(), q_end, atol=math.radians(0.05))
+        retreat = planner.plan_retreat(r.joint_positions(), q_home)
+        assert retreat.ok, retreat.reason
+        q_back = r.execute(retreat.trajectory)
+        assert np.max(np.abs(q_back - q_home)) < math.radians(0.05) and r.last_guard_stop is None
+    finally:
+        r.disconnect()
+
+
+def test_the_guard_must_be_below_the_limit(app_cfg):
+    good = settings(app_cfg)
+    assert good.push_guard_force == app_cfg.safety.push_guard_force
+    for bad in (good.push_force_limit, 80.0, 0.0, math.nan):
+        with pytest.raises(ValueError, match="push_guard_force"):
+            dataclasses.replace(good, push_guard_force=bad)
+    assert dataclasses.replace(good, push_guard_force=None).push_guard_force is None
+
+
+def test_the_check_tool_reports_a_controller_it_cannot_reach(capsys):
+    from hardware.ur5e.__main__ import main
+
+    # Nothing serves on this loopback address (the emulator binds 127.0.0.1): refused at once.
+    assert main(["--check", "--host", "127.0.0.3", "--connect-timeout", "5"]) == 3
+    assert "not connected: cannot reach the UR5e controller at 127.0.0.3" in capsys.readouterr().err
+
+
 def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
     q0 = robot.joint_positions()
     q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])

@@ -150,6 +150,18 @@ class _HoldSignals:
             signal.signal(s, h)
 
 
+def step_status(log: dict, dry_run: bool) -> str:
+    """What became of a step, for its console line: refused / invalid (why), skipped, planned
+    only, moved, or moved and ended early by the arm driver's push guard."""
+    status = (log.get("refused") or log.get("invalid") or ("skipped" if log.get("skipped") else
+              ("planned only" if dry_run else "moved")))
+    execution = log.get("execution")
+    guard = execution.get("guard_stop") if isinstance(execution, dict) else None
+    if guard:
+        status = f"moved; ended early at {guard['force_n']:.0f} N (push guard {guard['guard_n']:.0f} N), lifted off"
+    return status
+
+
 class App:
     def __init__(self, session, agent, options: RunOptions, record=None, out=None, confirm_input=input):
         self.session = session
@@ -455,10 +467,8 @@ class App:
         d = ep.decision
         t = log.get("timings_ms", {})
         what = f"{d.primitive} {self._describe(d)}" if d is not None else "-"
-        status = (log.get("refused") or log.get("invalid") or ("skipped" if log.get("skipped") else
-                  ("planned only" if self.opt.dry_run else "moved")))
         ms = " ".join(f"{k} {v:.0f}" for k, v in t.items())
-        self.say(f"  ep {ep.index + 1} step {log['step'] + 1:2d}  {what:<34s} {status}  [{ms} ms]")
+        self.say(f"  ep {ep.index + 1} step {log['step'] + 1:2d}  {what:<34s} {step_status(log, self.opt.dry_run)}  [{ms} ms]")
 
     def _save_observation(self, observed) -> None:
         if not self.record:

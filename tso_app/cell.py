@@ -92,6 +92,7 @@ def twin_robot_settings(cfg: AppConfig):
     from hardware.sim.robot import TwinRobotSettings
 
     return TwinRobotSettings(force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
+                             push_guard_force=cfg.safety.push_guard_force,
                              settle_time=cfg.sim.settle_time,
                              limits=joint_limits(cfg), start_tolerance=cfg.robot.start_tolerance)
 
@@ -363,7 +364,7 @@ def ur5e_settings(cfg: AppConfig, host: str | None = None):
         host=host or r.host, connect_timeout_s=r.connect_timeout_s, rtde_frequency_hz=r.rtde_frequency_hz,
         limits=joint_limits(cfg), start_tolerance=r.start_tolerance,
         contact_force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
-        tcp_offset=push_rod_tcp(r.tool_rod_length),
+        push_guard_force=cfg.safety.push_guard_force, tcp_offset=push_rod_tcp(r.tool_rod_length),
         tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
         payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg,
     )

@@ -384,6 +384,9 @@ class SafetyConfig(_Section):
     max_joint_acc_deg_s2: float = Field(gt=0, le=800)  # the UR5e's largest joint acceleration setting
     contact_force_limit: float = Field(gt=0, le=150)  # N
     push_force_limit: float = Field(gt=0, le=150)  # N, the real arm's TCP limit in the contact segments
+    # N: a push (the push segment) that meets this much TCP force ends there, without a fault,
+    # and the arm lifts off; below push_force_limit, which stays the protective stop.
+    push_guard_force: float = Field(gt=0, le=150)
     max_joint_step_deg: float = Field(gt=0, le=45)
 
     @field_validator("workspace_min")
@@ -391,6 +394,15 @@ class SafetyConfig(_Section):
     def _not_below_table(cls, v: tuple) -> tuple:
         if v[2] < -0.01:
             raise _custom("z must be >= -0.01: the tool never goes more than 1 cm below the table surface")
+        return v
+
+    @field_validator("push_guard_force")
+    @classmethod
+    def _guard_below_the_limit(cls, v: float, info: ValidationInfo) -> float:
+        limit = info.data.get("push_force_limit")
+        if limit is not None and v >= limit:
+            raise _custom("must be < push_force_limit = {limit}: the guard ends a push before the protective stop",
+                          limit=limit)
         return v
 
     @field_validator("workspace_max")

@@ -82,8 +82,7 @@ class ArmExecution:
     def execute(self, plan: PlanResult) -> dict:
         robot = self.robot
         q_end = self._move(plan.trajectory, f"the first push ({len(plan.contact_paths)} contact path(s))")
-        out = {"duration": plan.trajectory.duration, "final_joint_error_deg":
-               float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))}
+        out = {"duration": plan.trajectory.duration}
         tracking = getattr(robot, "last_tracking", None)
         if tracking:
             out["fingertip_tracking"] = plan.tracking_error(tracking)
@@ -92,7 +91,27 @@ class ArmExecution:
             out["tcp_force_max_n"] = report.max_force
             out["tcp_force_max_pushing_n"] = report.max_contact_force
             out["servo_late_cycles"] = report.late_cycles
+        guard = getattr(robot, "last_guard_stop", None)
+        if guard is not None:
+            # The driver ended a jammed push and holds the arm among the objects: lift it
+            # straight off and go home, as the plan would have; the episode goes on.
+            out["guard_stop"] = {"t_s": round(guard.time_s, 3), "force_n": round(guard.force_n, 2),
+                                 "guard_n": guard.guard_n, "what": guard.what, "reason": guard.describe()}
+            q_end = self._retreat(q_end, plan.trajectory.positions[-1], guard)
+        out["final_joint_error_deg"] = float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))
         return out
+
+    def _retreat(self, q_now: np.ndarray, q_home: np.ndarray, guard) -> np.ndarray:
+        """Up from where a guard stopped the push, then home; anything in the way of that is
+        a fault (the arm stays where it is, held, for a person to look)."""
+        retreat = self._planner().plan_retreat(q_now, q_home)
+        if not retreat.ok:
+            raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {retreat.reason}")
+        q = self.robot.execute(retreat.trajectory)
+        again = getattr(self.robot, "last_guard_stop", None)
+        if again is not None:  # a lift has no push segment: a driver that guards it is wrong
+            raise HardwareFault(f"{guard.describe()}; the lift off was stopped too: {again.describe()}")
+        return q
 
     def go_home(self) -> None:
         """To the observation pose, through the gate; a pose that cannot be reached safely is

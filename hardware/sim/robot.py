@@ -19,7 +19,7 @@ import numpy as np
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
 from hardware.sim.contact import robot_contacts
-from hardware.types import FORCE_WINDOW_S, JointLimits, JointTrajectory, RobotMode, RobotStatus
+from hardware.types import FORCE_WINDOW_S, GuardStop, JointLimits, JointTrajectory, RobotMode, RobotStatus
 
 # Physics steps between two contact-force checks (and fingertip tracking samples).
 _CHECK_EVERY = 5
@@ -34,6 +34,10 @@ class TwinRobotSettings:
     # protective stop above this force of the tool's pushing end on scene objects (a real arm's
     # TCP force limit while pushing: [safety] push_force_limit)
     push_force_limit: float
+    # a push segment whose pushing force (the same mean) passes this ends there, no fault: the
+    # arm stops and holds, execute() returns, last_guard_stop says so ([safety] push_guard_force;
+    # None: no guard, the protective stop only)
+    push_guard_force: float | None
     settle_time: float  # objects come to rest this long after a motion, at most ([sim])
     limits: JointLimits  # what execute() accepts ([safety] speeds, the UR5e's joint range)
     start_tolerance: float  # first trajectory point vs the measured joints ([robot])
@@ -45,6 +49,10 @@ class TwinRobotSettings:
                 raise ValueError(f"TwinRobotSettings.{name} must be finite and >= 0, got {v!r}")
         if self.force_limit <= 0 or self.push_force_limit <= 0:
             raise ValueError("TwinRobotSettings.force_limit and push_force_limit must be > 0")
+        g = self.push_guard_force
+        if g is not None and not (isinstance(g, (int, float)) and math.isfinite(g) and 0 < g < self.push_force_limit):
+            raise ValueError(f"TwinRobotSettings.push_guard_force must be None or a finite number in (0, "
+                             f"push_force_limit = {self.push_force_limit:g}), got {g!r}")
 
 
 class TwinRobot:
@@ -68,6 +76,7 @@ class TwinRobot:
         self.max_contact_force = 0.0
         self.max_push_force = 0.0  # the pushing end on scene objects (N)
         self.last_tracking: list[tuple[float, np.ndarray]] = []  # (t, fingertip in table frame)
+        self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
 
     @property
     def world(self):
@@ -142,11 +151,14 @@ class TwinRobot:
         self.executions += 1
         self._mode = RobotMode.RUNNING
         self.last_tracking = []
+        self.last_guard_stop = None
+        guard = self.settings.push_guard_force
         from hardware.ur5e.model import ACTUATOR_LAG_S
 
         window: deque[float] = deque(maxlen=max(1, int(round(FORCE_WINDOW_S / dt))))
         # per trajectory point, as segment_at indexes them: whether it is in a contact segment
         contact_at = trajectory.in_contact()
+        push_at = trajectory.in_push()
         last = len(contact_at) - 1
         for k in range(1, n + 1):
             t = k * dt
@@ -165,7 +177,8 @@ class TwinRobot:
                     raise RobotDisconnected("twin robot: connection to the controller lost during a motion (injected fault)")
                 self._protective_stop(f"protective stop during the motion (injected fault) at t = {t:.2f} s")
             check = k % _CHECK_EVERY == 0
-            contact = contact_at[min(int(np.searchsorted(trajectory.times, t)), last)]
+            i = min(int(np.searchsorted(trajectory.times, t)), last)
+            contact = contact_at[i]
             if not contact:
                 window.clear()
                 if not check:
@@ -187,6 +200,11 @@ class TwinRobot:
                     self.stop()
                     self._protective_stop(f"protective stop: {mean:.1f} N push ({FORCE_WINDOW_S * 1e3:.0f} ms mean) "
                                           f"between {what_p} (limit {self.settings.push_force_limit:.0f} N)")
+                if guard is not None and push_at[i] and mean > guard:
+                    # A jammed push: stop here and hold; the caller lifts the arm off.
+                    self.stop()
+                    self.last_guard_stop = GuardStop(t, mean, guard, what_p)
+                    return d.qpos[qadr].copy()
         # Let the objects come to rest while the arm holds the final pose.
         mujoco.mj_step(m, d, nstep=max(1, int(round(self.settle_time / dt))))
         self._mode = RobotMode.IDLE

@@ -45,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
             # Nothing moves in the check; the limits only have to be valid.
             limits=JointLimits(lower=tuple(JOINT_LOWER), upper=tuple(JOINT_UPPER), max_speed=0.1, max_acc=0.1,
                                max_step=0.1),
-            start_tolerance=math.radians(1.0), contact_force_limit=12.0, tcp_offset=push_rod_tcp(args.rod_length),
+            start_tolerance=math.radians(1.0), contact_force_limit=12.0, push_force_limit=50.0, push_guard_force=None,
+            tcp_offset=push_rod_tcp(args.rod_length),
             tcp_tolerance=0.001, tcp_rotation_tolerance=math.radians(1.0), payload_mass=args.payload,
             payload_tolerance=0.05,
         )

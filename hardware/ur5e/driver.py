@@ -37,7 +37,7 @@ import numpy as np
 
 from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
-from hardware.types import FORCE_WINDOW_S, JointTrajectory, RobotMode, RobotStatus
+from hardware.types import FORCE_WINDOW_S, GuardStop, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
     EMERGENCY_STOP_MODES,
     ControllerRobotMode,
@@ -172,6 +172,7 @@ class UR5eRobot:
         self.polyscope_version = ""
         self.serial_number = ""
         self.last_execution: ExecutionReport | None = None
+        self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
 
     @property
     def host(self) -> str:
@@ -458,6 +459,7 @@ class UR5eRobot:
         problems = trajectory_problems(trajectory, self.settings.limits, st.q, self.settings.start_tolerance)
         if problems:
             raise MotionRefused(f"UR5e: refused the trajectory before moving: {'; '.join(problems)}")
+        self.last_guard_stop = None
         stream = servo_stream(trajectory, self.settings.period_s)
         if not len(stream.times):
             return st.q.copy()
@@ -553,6 +555,19 @@ class UR5eRobot:
                 kind = "while pushing" if pushing else "outside the contact segments (a collision)"
                 self._force_stop(f"{force:.1f} N at the TCP ({FORCE_WINDOW_S * 1000:.0f} ms mean) {kind} at {where} "
                                  f"(limit {limit:.0f} N)")
+            if s.push_guard_force is not None and self.last_guard_stop is None and k < n and stream.in_push(k) \
+                    and force > s.push_guard_force:
+                # A jammed push: the stream ends here, no fault. The arm trails the points sent by
+                # the servo's lookahead, and a stiff jam turns any further travel into force, so
+                # the stream first goes back the way it came, point by point, as far as the arm
+                # trails plus one force window (a path it has just travelled), and holds there,
+                # checked as every cycle until it is still; the caller lifts it off.
+                self.last_guard_stop = GuardStop(k * period + period, force, s.push_guard_force)
+                back = stream.q[max(k - lag - len(forces), 0):k][::-1]
+                stream = ServoStream(np.concatenate([stream.times[:k + 1], stream.times[k] + period * np.arange(1, len(back) + 1)]),
+                                     np.concatenate([stream.q[:k + 1], back]), stream.segments[:k + 1] + [stream.segments[k]] * len(back))
+                n = len(stream.times)
+                q_final = stream.q[-1]
             if k > 0:
                 max_track = max(max_track, float(np.max(np.abs(st.q - stream.q[min(k - 1, n - 1)]))))
             ref = stream.q[max(min(k, n) - lag, 0)] if k < n + lag else q_final

@@ -9,9 +9,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hardware.types import CONTACT_SEGMENTS, JointTrajectory
+from hardware.types import CONTACT_SEGMENTS, JointTrajectory, Segment
 
 _CONTACT = frozenset(s.value for s in CONTACT_SEGMENTS)
+_PUSH = Segment.PUSH.value
 
 
 class ServoStream(NamedTuple):
@@ -21,6 +22,9 @@ class ServoStream(NamedTuple):
 
     def in_contact(self, k: int) -> bool:
         return self.segments[k] in _CONTACT
+
+    def in_push(self, k: int) -> bool:
+        return self.segments[k] == _PUSH
 
 
 def servo_stream(traj: JointTrajectory, period: float) -> ServoStream:

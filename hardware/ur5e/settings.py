@@ -37,6 +37,10 @@ class UR5eSettings:
     contact_force_limit: float  # N: TCP force that stops a motion outside the contact segments ([safety])
     push_force_limit: float  # N: ... during the contact segments (descend, push, lift), where the
     #                          fingertip is meant to push objects ([safety])
+    # N: a push segment whose TCP force (the same mean) passes this ends there, no fault: the
+    # arm stops, execute() returns, last_guard_stop says so ([safety] push_guard_force; None:
+    # no guard, the protective stop only)
+    push_guard_force: float | None
     tcp_offset: tuple[float, ...]  # the TCP the controller must be set to: push_rod_tcp(tool_rod_length)
     tcp_tolerance: float  # m: how far the controller's TCP position may be from tcp_offset
     tcp_rotation_tolerance: float  # rad: how far its TCP rotation may be
@@ -54,6 +58,11 @@ class UR5eSettings:
         _ranged("start_tolerance", self.start_tolerance, 0.0, MAX_START_TOLERANCE)
         _ranged("contact_force_limit", self.contact_force_limit, 0.0, MAX_CONTACT_FORCE_LIMIT, low_open=True)
         _ranged("push_force_limit", self.push_force_limit, 0.0, MAX_CONTACT_FORCE_LIMIT, low_open=True)
+        if self.push_guard_force is not None:
+            _ranged("push_guard_force", self.push_guard_force, 0.0, self.push_force_limit, low_open=True)
+            if self.push_guard_force >= self.push_force_limit:
+                raise ValueError(f"UR5eSettings.push_guard_force must be below push_force_limit = "
+                                 f"{self.push_force_limit:g}, got {self.push_guard_force!r}")
         tcp = tuple(self.tcp_offset)
         if len(tcp) != 6 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in tcp):
             raise ValueError(f"UR5eSettings.tcp_offset must be 6 finite numbers [x, y, z, rx, ry, rz], got {tcp!r}")

@@ -144,10 +144,13 @@ def _limits(c: Checklist) -> str:
     joints = getattr(settings, "limits", None)
     if joints is not None and (abs(joints.max_speed - s.max_joint_speed) > 1e-9 or abs(joints.max_acc - s.max_joint_acc) > 1e-9):
         raise StepFailed("the driver's joint limits differ from the config")
+    if settings is not None and getattr(settings, "push_guard_force", s.push_guard_force) != s.push_guard_force:
+        raise StepFailed("the driver's push guard differs from the config")
     return (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
             f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
             f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
-            f"(pushing {s.push_force_limit:.0f} N); the driver's own checks use the same")
+            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N); the driver's own checks "
+            f"use the same")
 
 
 def _home(c: Checklist) -> str:

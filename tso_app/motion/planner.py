@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,7 +32,21 @@ from tso_app.motion.ik import IkSolver
 from tso_app.motion.plan import PlanResult
 from tso_app.motion.settings import PlanningSettings
 from tso_app.motion.timing import CARTESIAN_ACC, concatenate, joint_move, time_path
-from tso_app.motion.waypoints import fingertip_target, push_tool_parts, tool_rotation_table
+from tso_app.motion.waypoints import ABOVE_CONTACT, ToolPart, fingertip_target, interpolate_line, push_tool_parts, \
+    tool_rotation_table
+
+
+@dataclass
+class _Solved:
+    """The IK of a plan's Cartesian parts: (label, joints, arc length, speed) per part, the
+    base-frame points, joints and labels of every waypoint, and the largest IK residuals."""
+
+    parts: list
+    points: list
+    q: list
+    labels: list
+    err_p: float
+    err_r: float
 
 
 def _branch(q: np.ndarray) -> tuple[int, int]:
@@ -51,7 +66,7 @@ class Planner:
     def plan_push(self, push: Push, q_start: np.ndarray) -> PlanResult:
         """Plan ``push`` from (and back to) the observation pose ``q_start``; gate the result."""
         t0 = time.perf_counter()
-        motion, T = self.settings.motion, self.T_base_table
+        motion = self.settings.motion
         q_start = np.asarray(q_start, dtype=float)
         paths = tuple(push.segments)
         safety = self.settings.safety
@@ -66,54 +81,12 @@ class Planner:
         except ValueError as e:
             return refuse("input", reasons + [str(e)])
 
-        # IK along the Cartesian parts, each waypoint seeded from (and pulled toward) the last.
-        branch0 = _branch(q_start)
-        max_step = self.settings.safety.joints.max_step
-        q_prev = q_start
-        solved: list[tuple[Segment, np.ndarray, np.ndarray, float]] = []  # (label, q, s, speed)
-        wp, wq, wl = [], [], []
-        err_p = err_r = 0.0
-        first = True
-        for part in tool_parts:
-            qs = []
-            q_prev2 = None  # the solution before q_prev on this part
-            p_base = (T[:3, :3] @ part.points.T).T + T[:3, 3]
-            for k, p in enumerate(part.points):
-                if not first and k == 0:
-                    qs.append(q_prev)  # shared with the previous part's last point
-                    continue
-                target = fingertip_target(T, p, motion.tool_yaw)
-                # Waypoints along a straight line: the joints move on nearly as they did, so
-                # the seed carries on from the last two solutions (fewer IK steps); the
-                # posture pull stays on the last solution.
-                seed = q_prev if q_prev2 is None else np.clip(2.0 * q_prev - q_prev2, self.arm.q_lower, self.arm.q_upper)
-                r = self.ik.solve(target, seed, q_posture=q_prev, position_tolerance=motion.ik_position_tolerance,
-                                  orientation_tolerance_deg=motion.ik_orientation_tolerance_deg)
-                where = f"{part.segment.value} waypoint ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m (table)"
-                if not r.ok:
-                    reach = float(np.linalg.norm(target[:3, 3]))
-                    return refuse("ik", reasons + [
-                        f"IK: {where} not reachable: fingertip error {r.position_error * 1000:.1f} mm / "
-                        f"{r.orientation_error_deg:.2f} deg (tolerance {motion.ik_position_tolerance * 1000:.1f} mm / "
-                        f"{motion.ik_orientation_tolerance_deg:.1f} deg); target {reach:.3f} m from the base origin"])
-                jump = float(np.max(np.abs(r.q - q_prev)))
-                if not first and jump > max_step:
-                    return refuse("ik", reasons + [
-                        f"IK: joint jump of {math.degrees(jump):.1f} deg at {where} "
-                        f"(> {math.degrees(max_step):.1f} deg): near a singularity or a branch switch"])
-                if _branch(r.q) != branch0 and 0 not in branch0:
-                    return refuse("ik", reasons + [
-                        f"IK: arm configuration (elbow/wrist) changed from the observation pose at {where}"])
-                err_p, err_r = max(err_p, r.position_error), max(err_r, r.orientation_error_deg)
-                qs.append(r.q)
-                q_prev2 = q_prev if k > 0 else None
-                q_prev = r.q
-                first = False
-            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_base, axis=0), axis=1))])
-            solved.append((part.segment, np.array(qs), s, part.speed))
-            wp.append(p_base)
-            wq.append(np.array(qs))
-            wl += [part.segment.value] * len(part.points)
+        solved, refusal = self._solve_parts(tool_parts, q_start, first=True)
+        if refusal:
+            return refuse("ik", reasons + [refusal])
+        wp, wq, wl = solved.points, solved.q, solved.labels
+        err_p, err_r = solved.err_p, solved.err_r
+        solved = solved.parts
 
         if reasons:  # input problems, found before any IK could fail
             return refuse("input", reasons)
@@ -133,6 +106,82 @@ class Planner:
         if gate:
             return refuse("gate", gate, trajectory=traj, info=info, **extra)
         return PlanResult(True, "", "", "arm", traj, paths, (time.perf_counter() - t0) * 1e3, info, **extra)
+
+    def _solve_parts(self, tool_parts, q_start: np.ndarray, *, first: bool) -> tuple["_Solved", str]:
+        """IK along the Cartesian parts, each waypoint seeded from (and pulled toward) the last.
+        ``first``: the first waypoint is solved too (a push from the observation pose);
+        otherwise it is the start ``q_start`` itself (the arm is there). Returns the solved
+        parts, or a refusal reason (then the parts are incomplete)."""
+        motion, T = self.settings.motion, self.T_base_table
+        branch0 = _branch(q_start)
+        max_step = self.settings.safety.joints.max_step
+        q_prev = q_start
+        out = _Solved([], [], [], [], 0.0, 0.0)
+        for part in tool_parts:
+            qs = []
+            q_prev2 = None  # the solution before q_prev on this part
+            p_base = (T[:3, :3] @ part.points.T).T + T[:3, 3]
+            for k, p in enumerate(part.points):
+                if not first and k == 0:
+                    qs.append(q_prev)  # shared with the previous part's last point (or the start)
+                    continue
+                target = fingertip_target(T, p, motion.tool_yaw)
+                # Waypoints along a straight line: the joints move on nearly as they did, so
+                # the seed carries on from the last two solutions (fewer IK steps); the
+                # posture pull stays on the last solution.
+                seed = q_prev if q_prev2 is None else np.clip(2.0 * q_prev - q_prev2, self.arm.q_lower, self.arm.q_upper)
+                r = self.ik.solve(target, seed, q_posture=q_prev, position_tolerance=motion.ik_position_tolerance,
+                                  orientation_tolerance_deg=motion.ik_orientation_tolerance_deg)
+                where = f"{part.segment.value} waypoint ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m (table)"
+                if not r.ok:
+                    reach = float(np.linalg.norm(target[:3, 3]))
+                    return out, (
+                        f"IK: {where} not reachable: fingertip error {r.position_error * 1000:.1f} mm / "
+                        f"{r.orientation_error_deg:.2f} deg (tolerance {motion.ik_position_tolerance * 1000:.1f} mm / "
+                        f"{motion.ik_orientation_tolerance_deg:.1f} deg); target {reach:.3f} m from the base origin")
+                jump = float(np.max(np.abs(r.q - q_prev)))
+                if not first and jump > max_step:
+                    return out, (f"IK: joint jump of {math.degrees(jump):.1f} deg at {where} "
+                                 f"(> {math.degrees(max_step):.1f} deg): near a singularity or a branch switch")
+                if _branch(r.q) != branch0 and 0 not in branch0:
+                    return out, f"IK: arm configuration (elbow/wrist) changed from the observation pose at {where}"
+                out.err_p, out.err_r = max(out.err_p, r.position_error), max(out.err_r, r.orientation_error_deg)
+                qs.append(r.q)
+                q_prev2 = q_prev if k > 0 else None
+                q_prev = r.q
+                first = False
+            s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_base, axis=0), axis=1))])
+            out.parts.append((part.segment, np.array(qs), s, part.speed))
+            out.points.append(p_base)
+            out.q.append(np.array(qs))
+            out.labels += [part.segment.value] * len(part.points)
+        return out, ""
+
+    # ---- the way off a push that a driver's guard ended ----------------------------------------
+    def plan_retreat(self, q_now: np.ndarray, q_home: np.ndarray) -> PlanResult:
+        """From where an arm stopped mid-push (``q_now``, the fingertip down among the objects):
+        straight up to the approach height (as a push's lift, at the push speed), then a joint
+        move to ``q_home``; IK as for a push, and the gate."""
+        t0 = time.perf_counter()
+        motion, T = self.settings.motion, self.T_base_table
+        q_now = np.asarray(q_now, dtype=float)
+        tip_base = self.arm.fingertip_pose(q_now)[:3, 3]
+        tip = np.linalg.inv(T)[:3, :3] @ tip_base + np.linalg.inv(T)[:3, 3]
+        above = np.array([tip[0], tip[1], max(motion.approach_height, tip[2] + ABOVE_CONTACT)])
+        parts = [ToolPart(Segment.LIFT, interpolate_line(tip, above, motion.waypoint_spacing), motion.push_speed)]
+        solved, refusal = self._solve_parts(parts, q_now, first=False)
+        if refusal:
+            return PlanResult.refused("ik", [refusal], "arm", planning_ms=(time.perf_counter() - t0) * 1e3)
+        (label, q, s, speed), = solved.parts
+        traj = concatenate([(label.value, *time_path(q, s, speed, CARTESIAN_ACC, self.settings.safety)),
+                            (Segment.RETURN.value, *joint_move(q[-1], np.asarray(q_home, float), self.settings, self.arm))])
+        gate = self.gate.check(traj)
+        ms = (time.perf_counter() - t0) * 1e3
+        extra = dict(waypoints=solved.points[0], waypoint_q=q, waypoint_segments=solved.labels)
+        if gate:
+            return PlanResult.refused("gate", gate, "arm", trajectory=traj, planning_ms=ms, **extra)
+        return PlanResult(True, "", "", "arm", traj, planning_ms=ms,
+                          info={"ik_max_position_error_m": solved.err_p, "waypoints": len(solved.labels)}, **extra)
 
     # ---- joint moves ----------------------------------------------------------------------
     def joint_trajectory(self, q_from: np.ndarray, q_to: np.ndarray, segment: Segment = Segment.TRANSFER) -> JointTrajectory:

@@ -25,7 +25,7 @@ from tso_app.motion.settings import MotionLimits
 
 # A part's highest point stays this far above the tallest contact point when that is above
 # the approach height (a push over a tall target).
-_ABOVE_CONTACT = 0.01
+ABOVE_CONTACT = 0.01
 
 
 def _rz(a: float) -> np.ndarray:
@@ -77,7 +77,7 @@ def push_tool_parts(segments, motion: MotionLimits) -> list[ToolPart]:
     prev_above: np.ndarray | None = None
     spacing = motion.waypoint_spacing
     for seg in segments:
-        z_safe = max(motion.approach_height, float(seg[:, 2].max()) + _ABOVE_CONTACT)
+        z_safe = max(motion.approach_height, float(seg[:, 2].max()) + ABOVE_CONTACT)
         above_start = np.array([seg[0, 0], seg[0, 1], z_safe])
         above_end = np.array([seg[-1, 0], seg[-1, 1], z_safe])
         if prev_above is not None and np.linalg.norm(above_start - prev_above) > 1e-9:
