@@ -225,3 +225,21 @@ def test_the_console_line_of_a_guarded_push_says_it_ended_early():
     assert step_status({"executed": True, "execution": {"duration": 3.0}}, False) == "moved"
     assert step_status({"refused": "refused (gate): x"}, False) == "refused (gate): x"
     assert step_status({}, True) == "planned only"
+
+
+def test_an_episode_counts_its_guarded_pushes():
+    from types import SimpleNamespace
+
+    from tso_app.app import App, Episode, RunOptions
+
+    results = iter([{"duration": 3.0}, {"duration": 2.0, "guard_stop": {"force_n": 40.0, "guard_n": 35.0}},
+                    {"duration": 2.5, "guard_stop": {"force_n": 38.0, "guard_n": 35.0}}])
+    app = App.__new__(App)  # only what execute() reads
+    app.opt = RunOptions(episodes=1, verbose=False)
+    app.session = SimpleNamespace(execution=SimpleNamespace(execute=lambda plan: next(results)))
+    app.episode = Episode(index=0, seed=7)
+    assert "guard_stops" not in app.episode.to_dict()
+    for _ in range(3):
+        app.episode.step_log = {"timings_ms": {}}
+        app.execute()
+    assert app.episode.guard_stops == 2 and app.episode.to_dict()["guard_stops"] == 2

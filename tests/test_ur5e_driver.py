@@ -331,9 +331,15 @@ def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_c
     from policies.push import Push
     from tso_app.cell import make_planner
 
-    # The push through the default box of the test above takes a few newtons; a guard of 1 N
-    # ([safety] push_guard_force is 35 N: pushes that jam) ends it on the way, with no fault:
-    # the stream stops, goes back a little along the path it came and holds there.
+    from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
+
+    # The push of the test above, through a 500 g box: it takes ~10 N (carried to the end, the
+    # box moves ~7 cm); a guard of 1 N ([safety] push_guard_force is 35 N: pushes that jam)
+    # ends it where the finger meets the box, with no fault: the stream stops, goes back a
+    # little along the path it came, and holds there.
+    half = (0.015, 0.015, 0.01)
+    box = ObjectSpec("target", half, (0.0, 0.0, half[2]), yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1.0), mass=0.5)
+    emu.side.load_scene(SceneSpec("emulator", 0, [box]), joints=app_cfg.robot.home_joints)
     r = UR5eRobot(settings(app_cfg, push_guard_force=1.0))
     r.connect()
     try:
@@ -350,6 +356,7 @@ def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_c
         assert pushing[0] < g.time_s < pushing[-1]
         st = emu.side.state()
         assert st["protective_stops"] == 0 and r.status().ok
+        assert abs(st["objects"]["target"]["T_table_object"][0][3]) < 0.01  # barely moved
         # Held at push height on the line, short of where the guard tripped, not sent on to
         # lift and return: the caller lifts it off.
         T_tb = np.linalg.inv(app_cfg.table.T_base_table)

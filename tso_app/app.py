@@ -82,6 +82,7 @@ class Episode:
     last_collision: bool = False
     last_truth: object = None  # the ground truth at the last observation (for "empty push")
     randomization: dict | None = None  # a randomised twin's draws for this episode
+    guard_stops: int = 0  # pushes the arm driver's push guard ended early
 
     def to_dict(self) -> dict:
         out = {
@@ -95,6 +96,8 @@ class Episode:
             "ground_truth_nearest_obstacle": self.gt_nearest,
             "wall_s": round(time.perf_counter() - self.started, 3),
         }
+        if self.guard_stops:
+            out["guard_stops"] = self.guard_stops
         if self.randomization is not None:
             out["randomization"] = self.randomization
         return out
@@ -366,6 +369,7 @@ class App:
         ep.step_log["executed"] = True
         ep.step_log["execution"] = result
         ep.last_collision = bool(result.get("start_collision"))
+        ep.guard_stops += "guard_stop" in result
         return Event.OK
 
     def check(self) -> Event:
