@@ -6,7 +6,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from hardware.types import JointTrajectory, RGBDFrame, RobotStatus
+from hardware.types import GuardStop, JointTrajectory, RGBDFrame, RobotStatus
 
 
 @runtime_checkable
@@ -34,8 +34,14 @@ class Robot(Protocol):
     def flange_pose(self) -> np.ndarray:
         """T_base_flange (4x4) at the measured joints."""
 
+    last_guard_stop: GuardStop | None
+    """Set by execute() when its push guard ended a push segment early (None otherwise)."""
+
     def execute(self, trajectory: JointTrajectory) -> np.ndarray:
-        """Follow the trajectory to its end and return the measured final joints.
+        """Follow the trajectory to its end and return the measured final joints; or, when a
+        push segment's pushing force passes the driver's push guard, stop there (no fault),
+        hold, set ``last_guard_stop`` and return the joints where the arm holds: the rest of
+        the trajectory was not run and the caller must move the arm off.
 
         Raises ProtectiveStop / EmergencyStop / RobotDisconnected; after any raise the robot
         is stopped. The caller has already passed the trajectory through the safety gate.

@@ -32,6 +32,8 @@ class ParkedRobot:
 
         return fk_dh(self.q)
 
+    last_guard_stop = None  # it never pushes
+
     def execute(self, trajectory) -> np.ndarray:
         raise MotionRefused("replay never moves the arm")
 

@@ -564,8 +564,9 @@ class UR5eRobot:
                 # checked as every cycle until it is still; the caller lifts it off.
                 self.last_guard_stop = GuardStop(k * period + period, force, s.push_guard_force)
                 back = stream.q[max(k - lag - len(forces), 0):k][::-1]
-                stream = ServoStream(np.concatenate([stream.times[:k + 1], stream.times[k] + period * np.arange(1, len(back) + 1)]),
-                                     np.concatenate([stream.q[:k + 1], back]), stream.segments[:k + 1] + [stream.segments[k]] * len(back))
+                t_back = stream.times[k] + period * np.arange(1, len(back) + 1)
+                stream = ServoStream(np.concatenate([stream.times[:k + 1], t_back]), np.concatenate([stream.q[:k + 1], back]),
+                                     stream.segments[:k + 1] + [stream.segments[k]] * len(back))
                 n = len(stream.times)
                 q_final = stream.q[-1]
             if k > 0:
