@@ -72,6 +72,7 @@ def test_a_jammed_push_ends_at_the_push_guard_and_the_arm_lifts_off(cfg):
     assert guard < g["force_n"] < limit and g["guard_n"] == guard
     assert g["what"] in ("fingertip and target", "ur5e_rod_tip and target")
     assert "push guard" in g["reason"] and "the push ended there" in g["reason"]
+    assert 0.5 < g["retreat_s"] < plan.trajectory.duration  # the lift off and the move home were run
     st = s.robot.status()
     assert st.ok and not st.protective_stop
     # Stopped on the way (the push was planned to end 4 cm inside the wall's box), then lifted
@@ -206,6 +207,7 @@ def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
     assert robot.moves == [push.segments, lift.segments]
     assert np.array_equal(planner.asked[0][0], home + 0.05) and np.array_equal(planner.asked[0][1], home)
     assert out["guard_stop"]["force_n"] == 41.0 and out["final_joint_error_deg"] == 0.0
+    assert out["guard_stop"]["retreat_s"] == 1.0
     robot, planner = Robot(False), Planner(False)
     with pytest.raises(HardwareFault, match=r"push guard: 41.0 N \(20 ms mean\) between fingertip and obstacle_2 at "
                                             r"t = 0.70 s \(guard 35 N\).*cannot lift off from there: refused \(gate\): "

@@ -158,8 +158,7 @@ def step_status(log: dict, dry_run: bool) -> str:
     only, moved, or moved and ended early by the arm driver's push guard."""
     status = (log.get("refused") or log.get("invalid") or ("skipped" if log.get("skipped") else
               ("planned only" if dry_run else "moved")))
-    execution = log.get("execution")
-    guard = execution.get("guard_stop") if isinstance(execution, dict) else None
+    guard = (log.get("execution") or {}).get("guard_stop")
     if guard:
         status = f"moved; ended early at {guard['force_n']:.0f} N (push guard {guard['guard_n']:.0f} N), lifted off"
     return status

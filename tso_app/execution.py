@@ -97,13 +97,15 @@ class ArmExecution:
             # straight off and go home, as the plan would have; the episode goes on.
             out["guard_stop"] = {"t_s": round(guard.time_s, 3), "force_n": round(guard.force_n, 2),
                                  "guard_n": guard.guard_n, "what": guard.what, "reason": guard.describe()}
-            q_end = self._retreat(q_end, plan.trajectory.positions[-1], guard)
+            q_end, retreat = self._retreat(q_end, plan.trajectory.positions[-1], guard)
+            out["guard_stop"]["retreat_s"] = round(retreat.duration, 3)
         out["final_joint_error_deg"] = float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))
         return out
 
-    def _retreat(self, q_now: np.ndarray, q_home: np.ndarray, guard) -> np.ndarray:
-        """Up from where a guard stopped the push, then home; anything in the way of that is
-        a fault (the arm stays where it is, held, for a person to look)."""
+    def _retreat(self, q_now: np.ndarray, q_home: np.ndarray, guard):
+        """Up from where a guard stopped the push, then home: (final joints, the trajectory
+        run). Anything in the way of that is a fault (the arm stays where it is, held, for a
+        person to look)."""
         retreat = self._planner().plan_retreat(q_now, q_home)
         if not retreat.ok:
             raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {retreat.reason}")
@@ -111,7 +113,7 @@ class ArmExecution:
         again = getattr(self.robot, "last_guard_stop", None)
         if again is not None:  # a lift has no push segment: a driver that guards it is wrong
             raise HardwareFault(f"{guard.describe()}; the lift off was stopped too: {again.describe()}")
-        return q
+        return q, retreat.trajectory
 
     def go_home(self) -> None:
         """To the observation pose, through the gate; a pose that cannot be reached safely is

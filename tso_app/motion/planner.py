@@ -81,27 +81,24 @@ class Planner:
         except ValueError as e:
             return refuse("input", reasons + [str(e)])
 
-        solved, refusal = self._solve_parts(tool_parts, q_start, first=True)
+        sol, refusal = self._solve_parts(tool_parts, q_start, first=True)
         if refusal:
             return refuse("ik", reasons + [refusal])
-        wp, wq, wl = solved.points, solved.q, solved.labels
-        err_p, err_r = solved.err_p, solved.err_r
-        solved = solved.parts
-
         if reasons:  # input problems, found before any IK could fail
             return refuse("input", reasons)
         t_ik = time.perf_counter()
 
         timed: list[tuple[str, np.ndarray, np.ndarray]] = []
-        timed.append((Segment.APPROACH.value, *joint_move(q_start, solved[0][1][0], self.settings, self.arm)))
-        for label, q, s, speed in solved:
+        timed.append((Segment.APPROACH.value, *joint_move(q_start, sol.parts[0][1][0], self.settings, self.arm)))
+        for label, q, s, speed in sol.parts:
             timed.append((label.value, *time_path(q, s, speed, CARTESIAN_ACC, self.settings.safety)))
-        timed.append((Segment.RETURN.value, *joint_move(solved[-1][1][-1], q_start, self.settings, self.arm)))
+        timed.append((Segment.RETURN.value, *joint_move(sol.parts[-1][1][-1], q_start, self.settings, self.arm)))
         traj = concatenate(timed)
-        extra = dict(waypoints=np.concatenate(wp, axis=0), waypoint_q=np.concatenate(wq, axis=0),
-                     waypoint_segments=wl)
+        extra = dict(waypoints=np.concatenate(sol.points, axis=0), waypoint_q=np.concatenate(sol.q, axis=0),
+                     waypoint_segments=sol.labels)
         gate = self.gate.check(traj)
-        info = {"ik_max_position_error_m": err_p, "ik_max_orientation_error_deg": err_r, "waypoints": len(wl),
+        info = {"ik_max_position_error_m": sol.err_p, "ik_max_orientation_error_deg": sol.err_r,
+                "waypoints": len(sol.labels),
                 "ik_ms": (t_ik - t0) * 1e3, "trajectory_ms": (time.perf_counter() - t_ik) * 1e3}
         if gate:
             return refuse("gate", gate, trajectory=traj, info=info, **extra)
@@ -165,8 +162,7 @@ class Planner:
         t0 = time.perf_counter()
         motion, T = self.settings.motion, self.T_base_table
         q_now = np.asarray(q_now, dtype=float)
-        tip_base = self.arm.fingertip_pose(q_now)[:3, 3]
-        tip = np.linalg.inv(T)[:3, :3] @ tip_base + np.linalg.inv(T)[:3, 3]
+        tip = (np.linalg.inv(T) @ self.arm.fingertip_pose(q_now))[:3, 3]
         above = np.array([tip[0], tip[1], max(motion.approach_height, tip[2] + ABOVE_CONTACT)])
         parts = [ToolPart(Segment.LIFT, interpolate_line(tip, above, motion.waypoint_spacing), motion.push_speed)]
         solved, refusal = self._solve_parts(parts, q_now, first=False)
