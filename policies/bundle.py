@@ -379,14 +379,21 @@ def load_agent(folder, spec):
 
     b = load_bundle(folder, spec)
     opts = b.manifest.get("agent_options", {}) or {}
-    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float, "fallback_when_unusable": bool}
+    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float, "fallback_when_unusable": bool,
+             "roll_guard_per_radius": (int, float)}
     bad = [k for k, v in opts.items() if k not in known or not isinstance(v, known[k])] if isinstance(opts, dict) else [0]
     margin = opts.get("fall_guard_margin", 0.0) if isinstance(opts, dict) else 0.0
-    if bad or not (isinstance(margin, float) and math.isfinite(margin) and 0.0 <= margin <= 0.1):
+    roll = opts.get("roll_guard_per_radius", 0.0) if isinstance(opts, dict) else 0.0
+    numbers = ((margin, 0.1), (roll, 100.0))
+    in_range = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= top
+                   for v, top in numbers) and isinstance(margin, float)
+    if bad or not in_range:
         raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
-                          f"fallback_when_unusable (true/false) and fall_guard_margin (m, 0 to 0.1), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
+                          f"fallback_when_unusable (true/false), fall_guard_margin (m, 0 to 0.1) and "
+                          f"roll_guard_per_radius (0 to 100), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
     prims = {k: PrimitiveNets(v["latent"], v["policy"], v["q"]) for k, v in b.manifest["primitives"].items()}
     return LearnedAgent(spec, b.nets, prims, name=b.name,
                         mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)),
                         fall_guard=float(margin),
-                        fallback=bool(opts.get("fallback_when_unusable", False)))
+                        fallback=bool(opts.get("fallback_when_unusable", False)),
+                        roll_per_radius=float(roll))

@@ -23,7 +23,7 @@ The shipped policies/exported/tso-env1 came from (stage by stage, the work folde
     tso-app train push-target --episodes 3000           # (ran as 1500, then --resume to 3000)
     tso-app train push-obstacle --episodes 40
     tso-app train high-level --episodes 1000 --gamma 0.9 --tau 0.01 --double-dqn
-    tso-app train export --mask-unchanged-push-obstacle
+    tso-app train export --mask-unchanged-push-obstacle --roll-guard 25
 
 ``--randomize train`` (or eval) trains on the randomised twin: every episode drawn from the
 profile, observed through the rendered overhead camera with the D415 noise model; each stage
@@ -95,6 +95,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mask-unchanged-push-obstacle", action=argparse.BooleanOptionalAction, default=True,
                         help="export / all: the agent masks a push-obstacle right after one that changed nothing "
                         "(default on)")
+    parser.add_argument("--roll-guard", type=number(0.0, 100.0), default=0.0, metavar="K",
+                        help="export / all: the agent's roll guard (policies.rolling): a target that looks like a lying "
+                        "cylinder is taken to roll on K radii across its axis after a push-target, and the fall guard "
+                        "checks where it stops (the shipped tso-env1: 25; default 0 = off)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
@@ -141,6 +145,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     if args.fine_tune and (stage != "high_level" or from_bundle is None):
         raise BadInput("is for the high-level stage with --from-bundle DIR", field="--fine-tune")
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
+    if args.roll_guard > 0:
+        options["roll_guard_per_radius"] = float(args.roll_guard)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         try:

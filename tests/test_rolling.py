@@ -1,0 +1,152 @@
+"""The roll guard: a lying cylinder told from its heightmap, and push-targets that would roll it
+off the table refused or turned (policies.rolling, policies.agents.learned)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from policies.agents.learned import guard_push_target, predicted_target_centre
+from policies.bundle import BundleError, load_agent
+from policies.features import observe
+from policies.primitives import push_target
+from policies.push import Push
+from policies.rolling import roll_axis, roll_offset
+from tests.conftest import REPO_ROOT
+from tests.synthetic import Box, default_spec, rasterize
+
+SPEC = default_spec()
+GRID = SPEC.grid()
+
+
+def _solid(centre, yaw, height_of) -> tuple[np.ndarray, np.ndarray]:
+    """(H, M) of one target whose height at body-frame (t along, s across) is height_of(t, s)
+    (0 or NaN outside it)."""
+    X, Y = GRID.cell_centres()
+    dx, dy = X - centre[0], Y - centre[1]
+    c, s_ = math.cos(yaw), math.sin(yaw)
+    t, s = dx * c + dy * s_, -dx * s_ + dy * c
+    with np.errstate(invalid="ignore"):
+        h = np.nan_to_num(height_of(t, s), nan=0.0)
+    H = np.where(h > 0, h, 0).astype(np.float32)
+    return H, H > 0
+
+
+def cylinder(centre, yaw, r, half_length, capsule=False):
+    def h(t, s):
+        past = np.maximum(np.abs(t) - half_length, 0) if capsule else np.where(np.abs(t) <= half_length, 0, np.inf)
+        q = r * r - s * s - past * past
+        return np.where(q >= 0, r + np.sqrt(np.maximum(q, 0)), 0)
+
+    return _solid(centre, yaw, h)
+
+
+def dome(centre, yaw, a, b, c):  # an ellipsoid lying flat: what rests rather than rolls
+    return _solid(centre, yaw, lambda t, s: c * np.sqrt(np.maximum(1 - (t / a) ** 2 - (s / b) ** 2, 0)))
+
+
+def _obs(H, M, noise=0.0, seed=0):
+    if noise:
+        H = H + np.random.default_rng(seed).normal(0, noise, H.shape).astype(np.float32) * (H > 0)
+    return observe(H, M, GRID, SPEC, walls=False)
+
+
+@pytest.mark.parametrize("capsule", [False, True])
+@pytest.mark.parametrize("yaw", [0.0, 0.6, math.pi / 2])
+def test_a_lying_cylinder_or_capsule_is_a_roller_across_its_axis(capsule, yaw):
+    r = 0.012
+    obs = _obs(*cylinder((0.02, -0.03), yaw, r, 0.03, capsule))
+    roller = roll_axis(obs)
+    assert roller is not None
+    axis = np.array([math.cos(yaw), math.sin(yaw)])
+    assert abs(float(roller.normal @ axis)) < 0.05  # it rolls across its axis
+    assert roller.radius == pytest.approx(r, rel=0.1)
+    # and still under a millimetre of depth noise
+    assert roll_axis(_obs(*cylinder((0.02, -0.03), yaw, r, 0.03, capsule), noise=0.001, seed=3)) is not None
+
+
+def test_flat_tops_domes_and_short_rollers_are_not_rollers():
+    box = Box((0.0, 0.0), (0.03, 0.012, 0.012), yaw=0.3)  # as long and as tall as the cylinder above
+    assert roll_axis(_obs(*rasterize([box], GRID))) is None
+    assert roll_axis(_obs(*rasterize([box], GRID), noise=0.001, seed=1)) is None
+    standing = _solid((0.0, 0.0), 0.0, lambda t, s: np.where(t * t + s * s <= 0.015 ** 2, 0.03, 0))
+    assert roll_axis(_obs(*standing)) is None  # a standing can: a flat disc
+    assert roll_axis(_obs(*dome((0.0, 0.0), 0.2, 0.04, 0.02, 0.014))) is None  # its ridge falls along its length
+    assert roll_axis(_obs(*cylinder((0.0, 0.0), 0.0, 0.015, 0.008))) is None  # wider than long: no axis to roll about
+
+
+def test_the_roll_offset_is_across_the_axis_and_grows_as_the_square_of_the_speed_across():
+    obs = _obs(*cylinder((0.0, 0.0), math.pi / 2, 0.01, 0.03))  # axis along y: it rolls along x
+    roller = roll_axis(obs)
+    across = roll_offset(roller, np.array([1.0, 0.0]), 25.0)
+    assert abs(across[0]) == pytest.approx(25 * roller.radius, rel=1e-6) and abs(across[1]) < 0.1 * abs(across[0])
+    diagonal = roll_offset(roller, np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)]), 25.0)
+    assert np.linalg.norm(diagonal) == pytest.approx(0.5 * np.linalg.norm(across), rel=0.1)
+    assert np.linalg.norm(roll_offset(roller, np.array([0.0, 1.0]), 25.0)) < 0.01 * np.linalg.norm(across)
+    assert np.sign(roll_offset(roller, np.array([-1.0, 0.0]), 25.0)[0]) == -np.sign(across[0])
+
+
+def test_the_fall_guard_checks_where_a_roller_stops():
+    # A cylinder (radius 1 cm, axis along y) 12 cm from the +x edge, pushed 4 cm toward it: its
+    # centre ends ~6 cm from the edge, which the plain fall guard (4 cm) lets through; rolled on
+    # 25 radii, it is off the table.
+    obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
+    roller = roll_axis(obs)
+    assert roller is not None
+    toward = push_target(obs, 0.0, 0.04, SPEC)
+    assert isinstance(toward, Push)
+    assert predicted_target_centre(obs, toward, SPEC)[0] < 0.25 - 0.04
+    assert guard_push_target(obs, toward, SPEC, 0.04) is toward
+    assert guard_push_target(obs, toward, SPEC, 0.04, (roller, 25.0)) is None
+    # Along its axis it slides and stops with the finger: the same guard lets that push through.
+    along = push_target(obs, math.pi / 2, 0.04, SPEC)
+    assert isinstance(along, Push) and guard_push_target(obs, along, SPEC, 0.04, (roller, 25.0)) is along
+    # Away from the near edge, across the table, there is room for the roll.
+    away = push_target(obs, math.pi, 0.04, SPEC)
+    assert isinstance(away, Push) and guard_push_target(obs, away, SPEC, 0.04, (roller, 25.0)) is away
+
+
+def test_the_shipped_agent_turns_a_push_that_would_roll_the_target_off(tmp_path):
+    bundle = REPO_ROOT / "policies/exported/tso-env1"
+    agent = load_agent(bundle, SPEC)
+    assert agent.roll_per_radius == 25.0
+    obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
+    d = agent.decide(obs)
+    assert d.primitive == "push_target" and isinstance(d.push, Push)
+    assert "the target rolls (radius 1.0 cm)" in d.note
+    roller = roll_axis(obs)
+    u = np.array([math.cos(d.action[0]), math.sin(d.action[0])])
+    end = predicted_target_centre(obs, d.push, SPEC) + roll_offset(roller, u, 25.0)
+    assert np.all(np.abs(end) <= 0.25 - 0.04 + 1e-9)
+    # The same bundle without the option: the agent is the one the option changes nothing else in.
+    off = tmp_path / "off"
+    shutil.copytree(bundle, off)
+    m = json.loads((off / "manifest.json").read_text())
+    del m["agent_options"]["roll_guard_per_radius"]
+    (off / "manifest.json").write_text(json.dumps(m))
+    plain = load_agent(off, SPEC)
+    assert plain.roll_per_radius == 0.0
+    p = plain.decide(obs)  # without the guard it pushes toward the near edge, and the roll ends off the table
+    u = np.array([math.cos(p.action[0]), math.sin(p.action[0])])
+    assert "rolls" not in p.note and abs(p.action[0] - d.action[0]) > math.radians(20)
+    assert (predicted_target_centre(obs, p.push, SPEC) + roll_offset(roller, u, 25.0))[0] > 0.25
+    box = _obs(*rasterize([Box((0.13, 0.0), (0.03, 0.01, 0.01), yaw=math.pi / 2)], GRID))
+    agent.reseed(0), plain.reseed(0)
+    a, b = agent.decide(box), plain.decide(box)
+    assert (a.primitive, a.action, a.note) == (b.primitive, b.action, b.note)  # a box: no roll guard
+
+
+@pytest.mark.parametrize("value", [-1.0, 101.0, float("nan"), "25", True])
+def test_a_bundle_refuses_a_roll_guard_out_of_range(tmp_path, value):
+    bad = tmp_path / "b"
+    shutil.copytree(REPO_ROOT / "policies/exported/tso-env1", bad)
+    m = json.loads((bad / "manifest.json").read_text())
+    m["agent_options"]["roll_guard_per_radius"] = value
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BundleError) as e:
+        load_agent(bad, SPEC)
+    assert e.value.field == "agent_options" and "roll_guard_per_radius" in str(e.value)
