@@ -203,7 +203,9 @@ def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
 
     plan = PlanResult(True, "", "", "arm", push)
     robot, planner = Robot(False), Planner(True)
-    out = ArmExecution(robot, planner, home).execute(plan)
+    ex = ArmExecution(robot, planner, home)
+    out = ex.execute(plan)
+    assert ex.last_retreat is lift  # what the record saves as the step's retreat
     assert robot.moves == [push.segments, lift.segments]
     assert np.array_equal(planner.asked[0][0], home + 0.05) and np.array_equal(planner.asked[0][1], home)
     assert out["guard_stop"]["force_n"] == 41.0 and out["final_joint_error_deg"] == 0.0
@@ -245,3 +247,36 @@ def test_an_episode_counts_its_guarded_pushes():
         app.episode.step_log = {"timings_ms": {}}
         app.execute()
     assert app.episode.guard_stops == 2 and app.episode.to_dict()["guard_stops"] == 2
+
+
+def test_a_guarded_step_records_the_lift_off_it_ran_beside_its_plan():
+    from types import SimpleNamespace
+
+    from hardware.types import JointTrajectory
+    from tso_app.app import App, Episode
+
+    home = np.zeros(6)
+    push = JointTrajectory([0.0, 1.0, 2.0], [home, home + 0.1, home], ["approach", "push", "return"])
+    lift = JointTrajectory([0.0, 1.0], [home + 0.05, home], ["lift", "return"])
+    saved = {}
+
+    class Record:
+        def step_file(self, step, suffix):
+            return f"episode_000/step_{step:02d}_{suffix}"
+
+        def arrays(self, rel, **arrays):
+            saved[rel] = arrays
+
+    app = App.__new__(App)  # only what _save_trajectories reads
+    app.record = Record()
+    app.session = SimpleNamespace(execution=SimpleNamespace(last_retreat=lift))
+    app.episode = Episode(index=0, seed=7)
+    app.episode.plan = SimpleNamespace(trajectory=push)
+    app._save_trajectories({"step": 3, "plan": {}, "execution": {"guard_stop": {"force_n": 40.0}}})
+    assert sorted(saved) == ["episode_000/step_03_retreat.npz", "episode_000/step_03_trajectory.npz"]
+    r = saved["episode_000/step_03_retreat.npz"]
+    assert np.array_equal(r["times"], lift.times) and list(r["segments"]) == ["lift", "return"]
+    assert np.array_equal(saved["episode_000/step_03_trajectory.npz"]["positions"], push.positions)
+    saved.clear()  # a push the guard did not end has no retreat file, whatever the execution last ran
+    app._save_trajectories({"step": 4, "plan": {}, "execution": {"duration": 2.0}})
+    assert sorted(saved) == ["episode_000/step_04_trajectory.npz"]

@@ -463,15 +463,24 @@ class App:
         if self.record:
             self.record.log_step(entry)
             self._save_push_picture()
-            traj = getattr(ep.plan, "trajectory", None) if "plan" in log else None
-            if traj is not None:
-                self.record.arrays(self.record.step_file(log["step"], "trajectory.npz"), times=traj.times,
-                                   positions=traj.positions, segments=np.array(traj.segments))
+            self._save_trajectories(log)
         d = ep.decision
         t = log.get("timings_ms", {})
         what = f"{d.primitive} {self._describe(d)}" if d is not None else "-"
         ms = " ".join(f"{k} {v:.0f}" for k, v in t.items())
         self.say(f"  ep {ep.index + 1} step {log['step'] + 1:2d}  {what:<34s} {step_status(log, self.opt.dry_run)}  [{ms} ms]")
+
+    def _save_trajectories(self, log: dict) -> None:
+        """The step's planned trajectory, and the lift off a push guard made it run instead of
+        the rest of it (``retreat.npz``), each as times, joint positions and segment names."""
+        ep = self.episode
+        runs = [("trajectory.npz", getattr(ep.plan, "trajectory", None) if "plan" in log else None)]
+        if "guard_stop" in (log.get("execution") or {}):
+            runs.append(("retreat.npz", getattr(self.session.execution, "last_retreat", None)))
+        for name, traj in runs:
+            if traj is not None:
+                self.record.arrays(self.record.step_file(log["step"], name), times=traj.times,
+                                   positions=traj.positions, segments=np.array(traj.segments))
 
     def _save_observation(self, observed) -> None:
         if not self.record:

@@ -64,6 +64,7 @@ class ArmExecution:
         self.home_joints = np.asarray(home_joints, dtype=float)
         self.first_motion = first_motion
         self.moved = False
+        self.last_retreat = None  # the lift-off trajectory run after the last push's guard stop
 
     def _planner(self):
         return self.first_motion.planner if self.first_motion is not None and not self.moved else self.planner
@@ -81,6 +82,7 @@ class ArmExecution:
 
     def execute(self, plan: PlanResult) -> dict:
         robot = self.robot
+        self.last_retreat = None
         q_end = self._move(plan.trajectory, f"the first push ({len(plan.contact_paths)} contact path(s))")
         out = {"duration": plan.trajectory.duration}
         tracking = getattr(robot, "last_tracking", None)
@@ -98,6 +100,7 @@ class ArmExecution:
             out["guard_stop"] = {"t_s": round(guard.time_s, 3), "force_n": round(guard.force_n, 2),
                                  "guard_n": guard.guard_n, "what": guard.what, "reason": guard.describe()}
             q_end, retreat = self._retreat(q_end, plan.trajectory.positions[-1], guard)
+            self.last_retreat = retreat
             out["guard_stop"]["retreat_s"] = round(retreat.duration, 3)
         out["final_joint_error_deg"] = float(np.degrees(np.abs(q_end - plan.trajectory.positions[-1]).max()))
         return out

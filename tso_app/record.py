@@ -13,6 +13,7 @@ Layout::
             step_00_V_push_target.png, step_00_V_push_obstacle.png, step_00_push.png,
             step_00.json     decision (with scores / Q-values), plan or refusal, timings
             step_00_trajectory.npz   the planned joint trajectory (times, positions, segments)
+            step_00_retreat.npz      a push the push guard ended: the lift off and move home run instead
             episode.gif      the episode's push drawings, one frame per step
 
 An existing folder is never reused: a clash gets a numeric suffix. Nothing already written is
