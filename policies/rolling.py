@@ -20,6 +20,11 @@ twin, whose objects are all boxes, the roll guard never acts.
 A push along u sends a roller across its axis by its speed's component there: the roll ends
 ``per_radius * r * (u . n) |u . n|`` along the axis's normal n (rolling distance grows as the
 square of the speed); along the axis it slides and stops with the finger.
+
+No shipped bundle turns it on (agent option ``roll_guard_per_radius``): measured on tso-env1
+it saved a few rolling falls in arm mode and lost more episodes to timeouts in fingertip mode,
+where the floating finger lets a roller pass over it (the README's Sim-to-real section has the
+figures).
 """
 
 from __future__ import annotations

@@ -110,9 +110,22 @@ def test_the_fall_guard_checks_where_a_roller_stops():
     assert isinstance(away, Push) and guard_push_target(obs, away, SPEC, 0.04, (roller, 25.0)) is away
 
 
-def test_the_shipped_agent_turns_a_push_that_would_roll_the_target_off(tmp_path):
-    bundle = REPO_ROOT / "policies/exported/tso-env1"
-    agent = load_agent(bundle, SPEC)
+def _with_options(tmp_path, name, **options):
+    """A copy of the shipped tso-env1 with its agent options changed (None deletes one)."""
+    folder = tmp_path / name
+    shutil.copytree(REPO_ROOT / "policies/exported/tso-env1", folder)
+    m = json.loads((folder / "manifest.json").read_text())
+    for k, v in options.items():
+        if v is None:
+            m["agent_options"].pop(k, None)
+        else:
+            m["agent_options"][k] = v
+    (folder / "manifest.json").write_text(json.dumps(m))
+    return folder
+
+
+def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(tmp_path):
+    agent = load_agent(_with_options(tmp_path, "on", roll_guard_per_radius=25.0), SPEC)
     assert agent.roll_per_radius == 25.0
     obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
     d = agent.decide(obs)
@@ -122,13 +135,8 @@ def test_the_shipped_agent_turns_a_push_that_would_roll_the_target_off(tmp_path)
     u = np.array([math.cos(d.action[0]), math.sin(d.action[0])])
     end = predicted_target_centre(obs, d.push, SPEC) + roll_offset(roller, u, 25.0)
     assert np.all(np.abs(end) <= 0.25 - 0.04 + 1e-9)
-    # The same bundle without the option: the agent is the one the option changes nothing else in.
-    off = tmp_path / "off"
-    shutil.copytree(bundle, off)
-    m = json.loads((off / "manifest.json").read_text())
-    del m["agent_options"]["roll_guard_per_radius"]
-    (off / "manifest.json").write_text(json.dumps(m))
-    plain = load_agent(off, SPEC)
+    # The shipped bundle, which does not ask for the option.
+    plain = load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC)
     assert plain.roll_per_radius == 0.0
     p = plain.decide(obs)  # without the guard it pushes toward the near edge, and the roll ends off the table
     u = np.array([math.cos(p.action[0]), math.sin(p.action[0])])
@@ -142,11 +150,6 @@ def test_the_shipped_agent_turns_a_push_that_would_roll_the_target_off(tmp_path)
 
 @pytest.mark.parametrize("value", [-1.0, 101.0, float("nan"), "25", True])
 def test_a_bundle_refuses_a_roll_guard_out_of_range(tmp_path, value):
-    bad = tmp_path / "b"
-    shutil.copytree(REPO_ROOT / "policies/exported/tso-env1", bad)
-    m = json.loads((bad / "manifest.json").read_text())
-    m["agent_options"]["roll_guard_per_radius"] = value
-    (bad / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(BundleError) as e:
-        load_agent(bad, SPEC)
+        load_agent(_with_options(tmp_path, "b", roll_guard_per_radius=value), SPEC)
     assert e.value.field == "agent_options" and "roll_guard_per_radius" in str(e.value)

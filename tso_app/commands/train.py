@@ -23,7 +23,7 @@ The shipped policies/exported/tso-env1 came from (stage by stage, the work folde
     tso-app train push-target --episodes 3000           # (ran as 1500, then --resume to 3000)
     tso-app train push-obstacle --episodes 40
     tso-app train high-level --episodes 1000 --gamma 0.9 --tau 0.01 --double-dqn
-    tso-app train export --mask-unchanged-push-obstacle --roll-guard 25
+    tso-app train export --mask-unchanged-push-obstacle
 
 ``--randomize train`` (or eval) trains on the randomised twin: every episode drawn from the
 profile, observed through the rendered overhead camera with the D415 noise model; each stage
@@ -98,7 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roll-guard", type=number(0.0, 100.0), default=0.0, metavar="K",
                         help="export / all: the agent's roll guard (policies.rolling): a target that looks like a lying "
                         "cylinder is taken to roll on K radii across its axis after a push-target, and the fall guard "
-                        "checks where it stops (the shipped tso-env1: 25; default 0 = off)")
+                        "checks where it stops (default 0 = off; no shipped bundle has it, see the README)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
