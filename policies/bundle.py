@@ -385,8 +385,8 @@ def load_agent(folder, spec):
     margin = opts.get("fall_guard_margin", 0.0) if isinstance(opts, dict) else 0.0
     roll = opts.get("roll_guard_per_radius", 0.0) if isinstance(opts, dict) else 0.0
     numbers = ((margin, 0.1), (roll, 100.0))
-    in_range = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= top
-                   for v, top in numbers) and isinstance(margin, float)
+    # only once the types passed (a bool is an int: True is refused here)
+    in_range = not bad and all(not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= top for v, top in numbers)
     if bad or not in_range:
         raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
                           f"fallback_when_unusable (true/false), fall_guard_margin (m, 0 to 0.1) and "

@@ -18,7 +18,7 @@ and the ridge flat along the length. A box (a flat top: 1.0) is never a roller, 
 twin, whose objects are all boxes, the roll guard never acts.
 
 A push along u sends a roller across its axis by its speed's component there: the roll ends
-``per_radius * r * (u . n) |u . n|`` along the axis's normal n (rolling distance grows as the
+``per_radius * r * (u . n) |u . n|`` (``Roller.offset``) along the axis's normal n (rolling distance grows as the
 square of the speed); along the axis it slides and stops with the finger.
 
 No shipped bundle turns it on (agent option ``roll_guard_per_radius``): measured on tso-env1
@@ -44,14 +44,22 @@ ON_TOP = 0.4  # mask cells lower than this fraction of the target's height are t
 @dataclass(frozen=True)
 class Roller:
     """A target that rolls: ``normal`` (unit xy, table frame) is the direction it rolls in
-    (across its axis), ``radius`` (m) half its ridge height."""
+    (across its axis), ``radius`` (m) half its ridge height, ``distance`` (m) how far a push
+    straight across its axis at the push speed sends it on."""
 
     normal: np.ndarray
     radius: float
+    distance: float
+
+    def offset(self, u: np.ndarray) -> np.ndarray:
+        """How far (xy, m) it rolls on after a push along unit ``u`` ends."""
+        c = float(np.dot(u, self.normal))
+        return self.distance * c * abs(c) * self.normal
 
 
-def roll_axis(obs) -> Roller | None:
-    """The target as a roller, or None when its heightmap is not a lying cylinder's."""
+def roll_axis(obs, per_radius: float) -> Roller | None:
+    """The target as a roller that rolls ``per_radius`` radii across its axis after a push,
+    or None when its heightmap is not a lying cylinder's."""
     M, H = obs.M, obs.H
     rows, cols = np.nonzero(M)
     if len(rows) < 4 * MIN_CELLS or not (obs.target_height > 0):
@@ -84,10 +92,5 @@ def roll_axis(obs) -> Roller | None:
     if not (PROFILE_RANGE[0] <= profile <= PROFILE_RANGE[1] and HEIGHT_PER_HALF_WIDTH[0] <= tall <= HEIGHT_PER_HALF_WIDTH[1]
             and flatness >= MIN_FLATNESS):
         return None
-    return Roller(normal=np.asarray(vecs[:, 0], dtype=float), radius=0.5 * h_ridge)
-
-
-def roll_offset(roller: Roller, u: np.ndarray, per_radius: float) -> np.ndarray:
-    """How far (xy, m) a roller rolls on after a push along unit ``u`` ends."""
-    c = float(np.dot(u, roller.normal))
-    return per_radius * roller.radius * c * abs(c) * roller.normal
+    radius = 0.5 * h_ridge
+    return Roller(normal=np.asarray(vecs[:, 0], dtype=float), radius=radius, distance=per_radius * radius)

@@ -15,12 +15,17 @@ from policies.bundle import BundleError, load_agent
 from policies.features import observe
 from policies.primitives import push_target
 from policies.push import Push
-from policies.rolling import roll_axis, roll_offset
+from policies.rolling import roll_axis
 from tests.conftest import REPO_ROOT
 from tests.synthetic import Box, default_spec, rasterize
 
 SPEC = default_spec()
 GRID = SPEC.grid()
+
+
+def find_roller(obs):
+    """roll_axis with the 25 radii of roll the README's runs used."""
+    return roll_axis(obs, 25.0)
 
 
 def _solid(centre, yaw, height_of) -> tuple[np.ndarray, np.ndarray]:
@@ -60,34 +65,34 @@ def _obs(H, M, noise=0.0, seed=0):
 def test_a_lying_cylinder_or_capsule_is_a_roller_across_its_axis(capsule, yaw):
     r = 0.012
     obs = _obs(*cylinder((0.02, -0.03), yaw, r, 0.03, capsule))
-    roller = roll_axis(obs)
+    roller = find_roller(obs)
     assert roller is not None
     axis = np.array([math.cos(yaw), math.sin(yaw)])
     assert abs(float(roller.normal @ axis)) < 0.05  # it rolls across its axis
     assert roller.radius == pytest.approx(r, rel=0.1)
     # and still under a millimetre of depth noise
-    assert roll_axis(_obs(*cylinder((0.02, -0.03), yaw, r, 0.03, capsule), noise=0.001, seed=3)) is not None
+    assert find_roller(_obs(*cylinder((0.02, -0.03), yaw, r, 0.03, capsule), noise=0.001, seed=3)) is not None
 
 
 def test_flat_tops_domes_and_short_rollers_are_not_rollers():
     box = Box((0.0, 0.0), (0.03, 0.012, 0.012), yaw=0.3)  # as long and as tall as the cylinder above
-    assert roll_axis(_obs(*rasterize([box], GRID))) is None
-    assert roll_axis(_obs(*rasterize([box], GRID), noise=0.001, seed=1)) is None
+    assert find_roller(_obs(*rasterize([box], GRID))) is None
+    assert find_roller(_obs(*rasterize([box], GRID), noise=0.001, seed=1)) is None
     standing = _solid((0.0, 0.0), 0.0, lambda t, s: np.where(t * t + s * s <= 0.015 ** 2, 0.03, 0))
-    assert roll_axis(_obs(*standing)) is None  # a standing can: a flat disc
-    assert roll_axis(_obs(*dome((0.0, 0.0), 0.2, 0.04, 0.02, 0.014))) is None  # its ridge falls along its length
-    assert roll_axis(_obs(*cylinder((0.0, 0.0), 0.0, 0.015, 0.008))) is None  # wider than long: no axis to roll about
+    assert find_roller(_obs(*standing)) is None  # a standing can: a flat disc
+    assert find_roller(_obs(*dome((0.0, 0.0), 0.2, 0.04, 0.02, 0.014))) is None  # its ridge falls along its length
+    assert find_roller(_obs(*cylinder((0.0, 0.0), 0.0, 0.015, 0.008))) is None  # wider than long: no axis to roll about
 
 
 def test_the_roll_offset_is_across_the_axis_and_grows_as_the_square_of_the_speed_across():
     obs = _obs(*cylinder((0.0, 0.0), math.pi / 2, 0.01, 0.03))  # axis along y: it rolls along x
-    roller = roll_axis(obs)
-    across = roll_offset(roller, np.array([1.0, 0.0]), 25.0)
+    roller = find_roller(obs)
+    across = roller.offset(np.array([1.0, 0.0]))
     assert abs(across[0]) == pytest.approx(25 * roller.radius, rel=1e-6) and abs(across[1]) < 0.1 * abs(across[0])
-    diagonal = roll_offset(roller, np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)]), 25.0)
+    diagonal = roller.offset(np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)]))
     assert np.linalg.norm(diagonal) == pytest.approx(0.5 * np.linalg.norm(across), rel=0.1)
-    assert np.linalg.norm(roll_offset(roller, np.array([0.0, 1.0]), 25.0)) < 0.01 * np.linalg.norm(across)
-    assert np.sign(roll_offset(roller, np.array([-1.0, 0.0]), 25.0)[0]) == -np.sign(across[0])
+    assert np.linalg.norm(roller.offset(np.array([0.0, 1.0]))) < 0.01 * np.linalg.norm(across)
+    assert np.sign(roller.offset(np.array([-1.0, 0.0]))[0]) == -np.sign(across[0])
 
 
 def test_the_fall_guard_checks_where_a_roller_stops():
@@ -95,19 +100,19 @@ def test_the_fall_guard_checks_where_a_roller_stops():
     # centre ends ~6 cm from the edge, which the plain fall guard (4 cm) lets through; rolled on
     # 25 radii, it is off the table.
     obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
-    roller = roll_axis(obs)
+    roller = find_roller(obs)
     assert roller is not None
     toward = push_target(obs, 0.0, 0.04, SPEC)
     assert isinstance(toward, Push)
     assert predicted_target_centre(obs, toward, SPEC)[0] < 0.25 - 0.04
     assert guard_push_target(obs, toward, SPEC, 0.04) is toward
-    assert guard_push_target(obs, toward, SPEC, 0.04, (roller, 25.0)) is None
+    assert guard_push_target(obs, toward, SPEC, 0.04, roller) is None
     # Along its axis it slides and stops with the finger: the same guard lets that push through.
     along = push_target(obs, math.pi / 2, 0.04, SPEC)
-    assert isinstance(along, Push) and guard_push_target(obs, along, SPEC, 0.04, (roller, 25.0)) is along
+    assert isinstance(along, Push) and guard_push_target(obs, along, SPEC, 0.04, roller) is along
     # Away from the near edge, across the table, there is room for the roll.
     away = push_target(obs, math.pi, 0.04, SPEC)
-    assert isinstance(away, Push) and guard_push_target(obs, away, SPEC, 0.04, (roller, 25.0)) is away
+    assert isinstance(away, Push) and guard_push_target(obs, away, SPEC, 0.04, roller) is away
 
 
 def _with_options(tmp_path, name, **options):
@@ -131,9 +136,9 @@ def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(t
     d = agent.decide(obs)
     assert d.primitive == "push_target" and isinstance(d.push, Push)
     assert "the target rolls (radius 1.0 cm)" in d.note
-    roller = roll_axis(obs)
+    roller = find_roller(obs)
     u = np.array([math.cos(d.action[0]), math.sin(d.action[0])])
-    end = predicted_target_centre(obs, d.push, SPEC) + roll_offset(roller, u, 25.0)
+    end = predicted_target_centre(obs, d.push, SPEC) + roller.offset(u)
     assert np.all(np.abs(end) <= 0.25 - 0.04 + 1e-9)
     # The shipped bundle, which does not ask for the option.
     plain = load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC)
@@ -141,7 +146,7 @@ def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(t
     p = plain.decide(obs)  # without the guard it pushes toward the near edge, and the roll ends off the table
     u = np.array([math.cos(p.action[0]), math.sin(p.action[0])])
     assert "rolls" not in p.note and abs(p.action[0] - d.action[0]) > math.radians(20)
-    assert (predicted_target_centre(obs, p.push, SPEC) + roll_offset(roller, u, 25.0))[0] > 0.25
+    assert (predicted_target_centre(obs, p.push, SPEC) + roller.offset(u))[0] > 0.25
     box = _obs(*rasterize([Box((0.13, 0.0), (0.03, 0.01, 0.01), yaw=math.pi / 2)], GRID))
     agent.reseed(0), plain.reseed(0)
     a, b = agent.decide(box), plain.decide(box)

@@ -60,7 +60,7 @@ from policies.features import FeatureSpec, Observation
 from policies.networks import EDGE_SCALE
 from policies.primitives import REGISTRY
 from policies.push import Push
-from policies.rolling import roll_axis, roll_offset
+from policies.rolling import Roller, roll_axis
 
 THETA_STEP = 2 * math.pi / 32
 UNCHANGED_TOL = 5e-3  # mean |change| of V_push_obstacle; a D415 frame-to-frame noise alone changes it by ~2.5e-3
@@ -103,22 +103,21 @@ def predicted_target_centre(obs, push: Push, spec) -> np.ndarray:
     return p2 + (spec.fingertip_radius + back) * u
 
 
-def guard_push_target(obs, push: Push, spec, margin: float, roll: tuple | None = None) -> Push | None:
+def guard_push_target(obs, push: Push, spec, margin: float, roller: Roller | None = None) -> Push | None:
     """The fall guard: a push-target whose predicted target centre stays ``margin`` inside the
     table edges, shortened if it must be (down to the shortest push); None if no length of
-    this push keeps the target on the table. ``roll`` = (Roller, per_radius): the target rolls
-    on after the push (policies.rolling), and it is where the roll ends that must stay inside."""
+    this push keeps the target on the table. ``roller``: the target rolls on after the push
+    (policies.rolling), and it is where the roll ends that must stay inside."""
     from policies.primitives import push_target
 
     hx, hy = 0.5 * obs.grid.size_x - margin, 0.5 * obs.grid.size_y - margin
-    centre = predicted_target_centre(obs, push, spec)
-    if roll is not None:
-        theta = push.action[0]
-        centre = centre + roll_offset(roll[0], np.array([math.cos(theta), math.sin(theta)]), roll[1])
-    if abs(centre[0]) <= hx and abs(centre[1]) <= hy:
-        return push
     theta, d = push.action
     u = np.array([math.cos(theta), math.sin(theta)])
+    centre = predicted_target_centre(obs, push, spec)
+    if roller is not None:
+        centre = centre + roller.offset(u)
+    if abs(centre[0]) <= hx and abs(centre[1]) <= hy:
+        return push
     extra = centre - (np.asarray(obs.target_xy, float) + d * u)  # the part that does not depend on d
     d_max = d
     for axis, half in ((0, hx), (1, hy)):
@@ -134,20 +133,19 @@ def guard_push_target(obs, push: Push, spec, margin: float, roll: tuple | None =
 
 
 def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16, fall_guard: float = 0.0,
-                       roll: tuple | None = None):
+                       roller: Roller | None = None):
     """(push, action_used, turns): the push of ``action``, or, when its geometry refuses it
     and the primitive has a theta, of the nearest theta +- k * THETA_STEP that works;
     (Invalid, action, -1) when none does. ``fall_guard`` (m, 0 = off): a push-target must also
     leave the target at least this far inside the table (guard_push_target), else it counts as
-    refused and theta turns; ``roll`` (Roller, per_radius), for a target that rolls: where its
-    roll ends."""
+    refused and theta turns; ``roller``, for a target that rolls: where its roll ends."""
     prim = REGISTRY[name]
     names = prim.action_space(spec).names
 
     def usable(a):
         p = prim.push(obs, tuple(a), spec)
-        if isinstance(p, Push) and (fall_guard > 0 or roll is not None) and name == "push_target":
-            guarded = guard_push_target(obs, p, spec, fall_guard, roll)
+        if isinstance(p, Push) and (fall_guard > 0 or roller is not None) and name == "push_target":
+            guarded = guard_push_target(obs, p, spec, fall_guard, roller)
             return guarded if guarded is not None else None, p
         return (p if isinstance(p, Push) else None), p
 
@@ -266,14 +264,13 @@ class LearnedAgent:
                 scores[p] = float(n[self.primitives[p].q](z[p], units[p])[0])
             chosen = max(scores, key=scores.get)
         action = actions[chosen]
-        roller = roll_axis(obs) if self.roll_per_radius > 0 and "push_target" in candidates else None
-        roll = (roller, self.roll_per_radius) if roller is not None else None
-        push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roll=roll)
+        roller = roll_axis(obs, self.roll_per_radius) if self.roll_per_radius > 0 and "push_target" in candidates else None
+        push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roller=roller)
         note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked
         if self.fallback and self.high_level and turns < 0 and not isinstance(push, Push):
             for alt in sorted((p for p in candidates if p != chosen), key=scores.get, reverse=True):
                 a_push, a_used, a_turns = resolve_with_turns(obs, alt, actions[alt], spec, fall_guard=self.fall_guard,
-                                                             roll=roll)
+                                                             roller=roller)
                 if isinstance(a_push, Push):
                     note += (f"; {chosen.replace('_', '-')} has no usable direction, "
                              f"fell back to {alt.replace('_', '-')}")
@@ -282,7 +279,7 @@ class LearnedAgent:
         if turns > 0:
             i = self.spaces[chosen].names.index("theta")
             note += f"; theta turned {math.degrees(used[i] - action[i]):+.0f} deg to a usable push"
-        if roll is not None and chosen == "push_target":
+        if roller is not None and chosen == "push_target":
             note += f"; the target rolls (radius {roller.radius * 100:.1f} cm)"
         if chosen == "push_target" and isinstance(push, Push) and used[1] < action[1] - 1e-9:
             note += f"; shortened to {used[1] * 100:.1f} cm to keep the target on the table"
