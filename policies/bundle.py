@@ -373,24 +373,42 @@ def _state_dict_problem(e: Exception) -> str:
     return f"{type(e).__name__}: {text}"[:300]
 
 
-def load_agent(folder, spec):
-    """The modular agent of a bundle (policies.agents.learned.LearnedAgent); raises BundleError."""
+# A bundle's agent options (manifest "agent_options"): name -> (types, largest value or None).
+AGENT_OPTIONS = {"mask_unchanged_push_obstacle": (bool, None), "fall_guard_margin": (float, 0.1),
+                 "fallback_when_unusable": (bool, None), "roll_guard_per_radius": ((int, float), 100.0)}
+
+
+def agent_options_problem(opts) -> str | None:
+    """Why ``opts`` are not valid agent options (None if they are): an object of known names,
+    booleans true/false, numbers finite and from 0 to their largest value (a bool is no number)."""
+    ok = isinstance(opts, dict) and all(
+        k in AGENT_OPTIONS and isinstance(v, AGENT_OPTIONS[k][0])
+        and (AGENT_OPTIONS[k][1] is None or (not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= AGENT_OPTIONS[k][1]))
+        for k, v in opts.items())
+    if ok:
+        return None
+    return (f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
+            f"fallback_when_unusable (true/false), fall_guard_margin (m, 0 to 0.1) and "
+            f"roll_guard_per_radius (0 to 100), got {opts!r}")
+
+
+def load_agent(folder, spec, overrides: dict | None = None, overrides_from: str = "agent options"):
+    """The modular agent of a bundle (policies.agents.learned.LearnedAgent); raises BundleError.
+    ``overrides``: agent options over the manifest's own (checked alike; a bad one is named
+    as ``overrides_from``)."""
     from policies.agents.learned import LearnedAgent, PrimitiveNets
 
     b = load_bundle(folder, spec)
     opts = b.manifest.get("agent_options", {}) or {}
-    known = {"mask_unchanged_push_obstacle": bool, "fall_guard_margin": float, "fallback_when_unusable": bool,
-             "roll_guard_per_radius": (int, float)}
-    bad = [k for k, v in opts.items() if k not in known or not isinstance(v, known[k])] if isinstance(opts, dict) else [0]
-    margin = opts.get("fall_guard_margin", 0.0) if isinstance(opts, dict) else 0.0
-    roll = opts.get("roll_guard_per_radius", 0.0) if isinstance(opts, dict) else 0.0
-    numbers = ((margin, 0.1), (roll, 100.0))
-    # only once the types passed (a bool is an int: True is refused here)
-    in_range = not bad and all(not isinstance(v, bool) and math.isfinite(v) and 0.0 <= v <= top for v, top in numbers)
-    if bad or not in_range:
-        raise BundleError(f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
-                          f"fallback_when_unusable (true/false), fall_guard_margin (m, 0 to 0.1) and "
-                          f"roll_guard_per_radius (0 to 100), got {opts!r}", file=b.path / MANIFEST, field="agent_options")
+    problem = agent_options_problem(opts)
+    if problem:
+        raise BundleError(problem, file=b.path / MANIFEST, field="agent_options")
+    if overrides:
+        problem = agent_options_problem(overrides)
+        if problem:
+            raise BundleError(problem, field=overrides_from)
+        opts = {**opts, **overrides}
+    margin, roll = opts.get("fall_guard_margin", 0.0), opts.get("roll_guard_per_radius", 0.0)
     prims = {k: PrimitiveNets(v["latent"], v["policy"], v["q"]) for k, v in b.manifest["primitives"].items()}
     return LearnedAgent(spec, b.nets, prims, name=b.name,
                         mask_unchanged_push_obstacle=bool(opts.get("mask_unchanged_push_obstacle", False)),

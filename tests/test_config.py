@@ -89,6 +89,12 @@ def test_models_are_frozen_and_overrides_validate(cfg):
 def test_to_toml_round_trips(cfg):
     again = validate_config(tomllib.loads(cfg.to_toml()), "dump")
     assert again.model_dump() == cfg.model_dump()
+    # Agent options set (an inline table; the options left unset are not written).
+    with_options = apply_overrides(cfg, *parse_override("policy.agent_options={roll_guard_per_radius=25.0, "
+                                                        "fallback_when_unusable=true}"))
+    text = with_options.to_toml()
+    assert "agent_options = {fallback_when_unusable = true, roll_guard_per_radius = 25.0}" in text
+    assert validate_config(tomllib.loads(text), "dump").model_dump() == with_options.model_dump()
 
 
 def test_sections_validate_on_their_own():

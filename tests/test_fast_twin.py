@@ -109,6 +109,48 @@ def test_clearance_decision_matches_the_footprint_distance_at_the_threshold():
     assert checked == 840 and near == 360
 
 
+def test_the_compiled_footprint_distance_is_the_numpy_one():
+    rng = np.random.default_rng(5)
+    kinds = set()
+    for _ in range(400):
+        def rect(spread):
+            yaw = rng.uniform(-np.pi, np.pi)
+            return scenes._rect(rng.uniform(-spread, spread, 2), np.cos(yaw), np.sin(yaw), rng.uniform(0.005, 0.03, 2))
+        spread = rng.choice([0.01, 0.05, 0.1])  # overlapping, touching and far apart
+        a, rects = rect(spread), np.stack([rect(spread) for _ in range(int(rng.integers(1, 14)))])
+        fast, ref = scenes._rect_distances(a, rects), scenes._rect_distances_numpy(a, rects)
+        assert fast.shape == ref.shape and np.allclose(fast, ref, rtol=0, atol=1e-15)
+        kinds |= {"overlap" if d == 0 else "apart" for d in ref}
+    # A corner exactly on an edge: 0 both ways, and a box 1 cm to the side of another.
+    a = scenes._rect((0.0, 0.0), 1.0, 0.0, (0.01, 0.01))
+    b = np.stack([scenes._rect((0.02, 0.0), 1.0, 0.0, (0.01, 0.01)), scenes._rect((0.03, 0.0), 1.0, 0.0, (0.01, 0.01))])
+    assert np.allclose(scenes._rect_distances(a, b), [0.0, 0.01], atol=1e-15)
+    assert kinds == {"overlap", "apart"}
+
+
+def test_dropped_objects_do_not_count_in_the_scene_checks():
+    """The checks run in the settled world with the dropped objects moved away: the accepted
+    scene's own world gives the same target pixels (to a ray at an edge) and is not singulated."""
+    cell = _cell()
+    settings = scenes.GeneratorSettings(timestep=0.004)
+    found = 0
+    for seed in range(80):
+        scene = scenes.generate_scene("env1", seed, cell, settings)
+        if not scene.info["removed"]:
+            continue
+        w = _load(scene, cell)
+        t = w.object_pose(w.target_name)[:2, 3]
+        grid = RayGrid.square(center=tuple(t), half_extent=0.06, pixel=0.0012)
+        _, gid = raycast_heightmap(w, grid)
+        assert abs(int((gid == w.target_geom).sum()) - scene.info["target_pixels"]) <= 1
+        halves = {o.name: o.half_size for o in scene.objects}
+        assert not ground_truth(w.poses(), halves, "target", cell.half_x, cell.half_y, 0.03).singulated
+        found += 1
+        if found == 3:
+            break
+    assert found == 3
+
+
 def _load(scene, cell=None):
     return Twin(TwinSettings(cell or _cell(), mode="fingertip")).load(scene)
 
@@ -229,7 +271,7 @@ def test_fingertip_twin_has_its_own_step_and_scenes_do_not_depend_on_the_mode(cf
     finger, arm = make_twin(cfg, "fingertip"), make_twin(cfg, "arm")
     assert finger.settings.timestep == cfg.sim.fingertip_timestep
     assert arm.settings.timestep == cfg.sim.timestep
-    assert finger.settings.generator.timestep == arm.settings.generator.timestep == cfg.sim.timestep
+    assert finger.settings.generator.timestep == arm.settings.generator.timestep == cfg.sim.scene_timestep
     a, b = finger.new_scene("env1", 5), arm.new_scene("env1", 5)
     assert a.to_json() == b.to_json()
     assert finger.world.model.opt.timestep == cfg.sim.fingertip_timestep

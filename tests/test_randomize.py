@@ -20,25 +20,32 @@ from hardware.sim.shapes import SHAPES, make_shape
 from tso_app import cell
 from tso_app.cli import main
 
-# What the plain twin gave before randomisation existed (commit 8670af6 on this machine):
-# sha256 of scene.to_json() and of the model XML; and the first episodes of two rows.
+# What the plain twin gives (the frozen twin of issue 11: scenes generated at the 4 ms step,
+# commit after b7422d8 on this machine): sha256 of scene.to_json() and of the model XML; and
+# the first episodes of two rows.
 PLAIN_SCENES = {
+    "env1/0": "ecfe4141885dab686d5ea569a645a67b01f1e295bb76852a0b64b7e9f2022dd7",
+    "env1/1": "62f06833eaeb74e63862dc1127ba882d6f0cb0873ba4a4c03dcf5e642605154e",
+    "env1/7": "fb66721cee43ccf2c28c9e14db2678499033146d91db17f814e7f771ec3ca4d0",
+    "env2/0": "be66fdc98be5989f8204ccc0fe44581cba705885712b7cb54dccb727a77ea49e",
+    "env2/7": "3771395dd39c298d50fa9cf4b7e280a0e79be7d7352ec8ee24275c30bd09ded5",
+    "env3/0": "c1adac1b594f9601de9bb0c52f64a71998aaf37deffa4ba80b0e5971710061be",
+    "env3/1": "b5bda200d1af26afd8cd4686ae4d07a9f5da31e34ae28d16637ac9eae66a94b0",
+}
+PLAIN_XML = {"fingertip": "27be330cb3183ffe3185fc6431c6c275f317ae71a43f891ee7d0d73d202b092c",
+             "arm": "647d2055ab229a49ab6d0fffa9652d111d0022e8cd238235b6f37483d4c5a2da"}
+# The scenes of the twin before it (the 2 ms scene step, commit 8670af6 to b7422d8), which
+# `--set sim.scene_timestep=0.002` still gives: the rows measured on it can be reproduced.
+SCENES_2MS = {
     "env1/0": "c2ac0c19096521a3eb643faf8c6e3110de1ceeae9c9d19cabd188c3bdcadb30b",
-    "env1/1": "0b3177be639004b1d8199899634e9b0b3bfd0b8c69241f861bf73df113835d3b",
-    "env1/7": "51c3ed3e7b11ab471ccace6974e59bf72f50a6ca8aad0eb197b3b8f5eb9c6d64",
-    "env2/0": "a86fbcaba4e03c1f3ea98b0f5c16aa29beeaff09b3e59feed95e2949b37c9016",
     "env2/7": "4f24d5ad4f7e4cf24203a39b0483ee06c377fdc5fdf82c17d2af28f76d0a938a",
-    "env3/0": "ed461576a1102b76dc3e61d12de6441231ccc752d46cb8c58832abcee8c15d02",
     "env3/1": "1c56842b74db63e282e8c3ae592e79e77abdbc18f18ecdc62225c4c4f61c9f85",
 }
-PLAIN_XML = {"fingertip": "2c23ed9188eaecb7dcb1fa2449a58b54ac083166d495415e5b241198a003b179",
-             "arm": "759682edf5e50ea4465027165b7ec31682775d5d6be07e7ba14391e26393890f"}
-# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance)
-# (the bundle and the push-obstacle geometry of commit bd43db4 and after).
-PLAIN_TSO_ROW = [(6, "singulated", 0.03089753300588755), (8, "singulated", 0.06189592214908919),
-                 (3, "singulated", 0.031077488438423107), (4, "singulated", 0.03948354024246454)]
-PLAIN_RANDOM_ROW = [(15, "singulated", 0.08068767551234875), (7, "singulated", 0.04809898989511201),
-                    (9, "singulated", 0.04260465284687663), (15, "timeout", 0.02862973365467908)]
+# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance).
+PLAIN_TSO_ROW = [(6, "singulated", 0.06171901315407205), (4, "singulated", 0.04469768263811575),
+                 (3, "singulated", 0.03153171559468284), (4, "singulated", 0.03948351466965972)]
+PLAIN_RANDOM_ROW = [(15, "singulated", 0.08068766067066342), (5, "singulated", 0.049847237134117386),
+                    (11, "singulated", 0.044209798701805324), (15, "timeout", 0.0286297120496492)]
 
 
 def _sha(text: str) -> str:
@@ -70,7 +77,15 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
     # The same row through the CLI's table, with --randomize none said out loud.
     assert main(["table", "--rows", "TSO/env1", "--episodes", "4", "--randomize", "none", "--json"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
-    assert row["success_rate"] == 1.0 and row["mean_actions"] == 5.25 and row["randomize"] == "none"
+    assert row["success_rate"] == 1.0 and row["mean_actions"] == 4.25 and row["randomize"] == "none"
+
+
+def test_the_2ms_scene_step_still_gives_the_earlier_twins_scenes(cfg):
+    old = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scene_timestep": 0.002})})
+    for key, sha in SCENES_2MS.items():
+        env, seed = key.split("/")
+        assert _sha(_twin(old, "none", env=env).new_scene(env, int(seed)).to_json()) == sha, key
+        assert _sha(_twin(cfg, "none", env=env).new_scene(env, int(seed)).to_json()) == PLAIN_SCENES[key], key
 
 
 def test_the_neutral_profile_draws_but_changes_no_scene(cfg):

@@ -158,3 +158,45 @@ def test_a_bundle_refuses_a_roll_guard_out_of_range(tmp_path, value):
     with pytest.raises(BundleError) as e:
         load_agent(_with_options(tmp_path, "b", roll_guard_per_radius=value), SPEC)
     assert e.value.field == "agent_options" and "roll_guard_per_radius" in str(e.value)
+
+
+def test_the_config_turns_an_agent_option_on_over_the_bundles_own(tmp_path, capsys):
+    """[policy] agent_options (--set policy.agent_options={...}) runs the shipped bundle with
+    the option: the same decision as a bundle whose manifest has it, named in the description."""
+    from tso_app.agent_setup import make_agent
+    from tso_app.cli import main
+    from tso_app.config import apply_overrides, load_config, parse_override
+
+    cfg = load_config()
+    on = apply_overrides(cfg, *parse_override("policy.agent_options={roll_guard_per_radius=25.0}"))
+    agent, desc = make_agent(on, SPEC, None, None)
+    assert agent.roll_per_radius == 25.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
+    assert desc.endswith("tso-env1, roll_guard_per_radius=25.0)")
+    plain, plain_desc = make_agent(cfg, SPEC, None, None)
+    assert plain.roll_per_radius == 0.0 and "roll_guard" not in plain_desc
+    manifest = load_agent(_with_options(tmp_path, "on", roll_guard_per_radius=25.0), SPEC)
+    obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
+    a, b = agent.decide(obs), manifest.decide(obs)
+    assert (a.primitive, a.action, a.note) == (b.primitive, b.action, b.note)
+    assert "rolls" in a.note and "rolls" not in plain.decide(obs).note
+    # The override wins over the manifest's value, and a baseline takes no options.
+    off = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_margin=0.0}"))
+    assert make_agent(off, SPEC, None, None)[0].fall_guard == 0.0
+    assert make_agent(on, SPEC, None, "heuristic")[1] == "baseline:heuristic"
+    # eval's row names the options it ran with.
+    assert main(["eval", "--episodes", "1", "--workers", "1", "--json", "--set",
+                 "policy.agent_options={roll_guard_per_radius=25.0}"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["agent_options"] == {"roll_guard_per_radius": 25.0} and out["episodes"] == 1
+    # Out of range on the command line: one line naming the key, exit 2, nothing run.
+    assert main(["eval", "--episodes", "1", "--set", "policy.agent_options={roll_guard_per_radius=500}"]) == 2
+    err = capsys.readouterr().err
+    assert "agent_options.roll_guard_per_radius" in err and "<= 100" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("bad", [{"roll_guard_per_radius": 500.0}, {"nope": True}, {"fall_guard_margin": float("inf")},
+                                 {"mask_unchanged_push_obstacle": 1}, ["roll_guard_per_radius"]])
+def test_load_agent_checks_overrides_itself(bad):
+    with pytest.raises(BundleError) as e:
+        load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC, bad, overrides_from="--here")
+    assert e.value.field == "--here"

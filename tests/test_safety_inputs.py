@@ -29,6 +29,7 @@ BAD_SETTINGS = {
     "table_out_of_reach": ("table.x=0.84", "the UR5e reaches"),
     "workspace_below_table": ("safety.workspace_min=[-0.3,-0.3,-0.5]", "[safety] workspace_min"),
     "timestep_huge": ("sim.timestep=0.05", "[sim] timestep"),
+    "scene_timestep_huge": ("sim.scene_timestep=0.05", "[sim] scene_timestep"),
     "table_too_big_to_reach": ("table.size_x=1.5", "a table corner is 1.27 m from the robot base"),
     "crop_larger_than_the_heightmap": ("features.pixel_size=0.01", "larger than the heightmap"),
 }

@@ -215,6 +215,7 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
     bundle = pipeline.export(ctx, tmp_path / "bundle")
     manifest = json.loads((Path(bundle) / "manifest.json").read_text())
     assert manifest["training"]["timestep"] == twin.settings.timestep  # the twin it was trained on
+    assert manifest["training"]["scene_timestep"] == twin.settings.generator.timestep == 0.004
     # The high level learned with the guarded push-target: the bundle's agent runs with it.
     assert manifest["training"]["stages"]["high_level"]["fall_guard"] == 0.04
     assert manifest["agent_options"]["fall_guard_margin"] == 0.04

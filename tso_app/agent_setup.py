@@ -11,7 +11,9 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
     """(agent, description). A baseline only when one is asked for (--baseline, or
     [policy] baseline); otherwise the bundle (--policy, or [policy] dir): a bundle that is
     missing or cannot be loaded is bad input (exit 2), never a silent fallback. The random
-    baseline plays by ``protocol``'s rules (policies.outcome.PROTOCOLS)."""
+    baseline plays by ``protocol``'s rules (policies.outcome.PROTOCOLS). A bundle's agent runs
+    with [policy] agent_options over its manifest's options (the description names them);
+    a baseline has none."""
     from policies.agents import BASELINES, RANDOM_AGENTS
     from policies.outcome import PROTOCOLS
 
@@ -37,8 +39,19 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
         raise BadInput(f"no policy bundle here (manifest.json missing); {hint}", file=path, field=where)
     from policies.bundle import BundleError, load_agent
 
+    overrides = cfg.policy.agent_options.overrides()
     try:
-        agent = load_agent(path, spec)
+        agent = load_agent(path, spec, overrides, overrides_from="[policy] agent_options")
     except BundleError as e:
-        raise BadInput(e.problem, file=e.file or path, field=e.field) from None
-    return agent, f"policy:{path.name} ({path})"
+        raise BadInput(e.problem, file=e.file or (cfg.source if e.field == "[policy] agent_options" else path),
+                       field=e.field) from None
+    options = "".join(f", {k}={v}" for k, v in overrides.items())
+    return agent, f"policy:{path.name} ({path}{options})"
+
+
+def agent_options_set(cfg, baseline: str | None) -> dict:
+    """The agent options [policy] agent_options sets over the bundle's (none for a baseline):
+    what a row or record names beside its policy."""
+    if baseline or cfg.policy.baseline:
+        return {}
+    return cfg.policy.agent_options.overrides()

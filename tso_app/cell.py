@@ -274,8 +274,8 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
     return TwinSettings(
         cell=true_cell_spec(cfg, env=env),  # the twin is the truth: nominal unless [sim] sets offsets
         mode=mode,
-        # Fingertip mode has its own step; scenes are generated at [sim] timestep in either mode,
-        # so a seed gives the same scene to both.
+        # Fingertip mode has its own step; scenes are generated at [sim] scene_timestep in either
+        # mode, so a seed gives the same scene to both.
         timestep=cfg.sim.fingertip_timestep if mode == "fingertip" else cfg.sim.timestep,
         fingertip_radius=cfg.robot.fingertip_radius,
         arm_spec=true_arm_spec(cfg) if mode == "arm" else None,
@@ -283,7 +283,7 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
         overhead_camera=cfg.sim.overhead_camera,
         offscreen_size=(max(cfg.camera.width, 960), max(cfg.camera.height, 720)),
         generator=GeneratorSettings(
-            timestep=cfg.sim.timestep,
+            timestep=cfg.sim.scene_timestep,
             hug_probability=cfg.sim.hug_probability,
             min_target_pixels=cfg.features.min_target_pixels,
             finger_radius=cfg.robot.fingertip_radius,

@@ -346,9 +346,24 @@ class FeaturesConfig(_Section):
         return [(np.array(lo, np.uint8), np.array(hi, np.uint8)) for lo, hi in pairs]
 
 
+class AgentOptionsConfig(_Section):
+    """A learned agent's options over its bundle's own (manifest "agent_options"; policies.bundle
+    AGENT_OPTIONS): a key left out keeps the bundle's value."""
+
+    mask_unchanged_push_obstacle: bool | None = None
+    fall_guard_margin: float | None = Field(default=None, ge=0.0, le=0.1)  # m
+    fallback_when_unusable: bool | None = None
+    roll_guard_per_radius: float | None = Field(default=None, ge=0.0, le=100.0)
+
+    def overrides(self) -> dict:
+        """The options set here (name -> value)."""
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
 class PolicyConfig(_Section):
     dir: str
     baseline: Literal["", "random", "heuristic"]
+    agent_options: AgentOptionsConfig = AgentOptionsConfig()
 
     @property
     def path(self) -> Path | None:
@@ -457,6 +472,7 @@ class MotionConfig(_Section):
 class SimConfig(_Section):
     timestep: float = Field(ge=0.0002, le=0.005)  # the twin's contacts are tuned in this range
     fingertip_timestep: float = Field(ge=0.0002, le=0.005)  # the same range
+    scene_timestep: float = Field(ge=0.0002, le=0.005)  # the same range
     mode: Literal["arm", "fingertip"]
     fingertip_camera: Literal["boxes", "raycast", "render"]
     settle_time: float = Field(ge=0, le=5)
@@ -784,8 +800,8 @@ def _toml_value(v: Any) -> str:
         return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ ... }"
+    if isinstance(v, dict):  # an inline table; a key set to None is left out (TOML has no null)
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None) + "}"
     return repr(v)
 
 

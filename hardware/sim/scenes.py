@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import lru_cache
 
 import mujoco
 import numpy as np
@@ -100,7 +101,69 @@ def _rect(xy, c: float, s: float, half) -> np.ndarray:
 
 
 def _rect_distances(a: np.ndarray, rects: np.ndarray) -> np.ndarray:
-    """Footprint distance (0 when overlapping) of rectangle a (4 x 2) to each of rects (N x 4 x 2)."""
+    """Footprint distance (0 when overlapping) of rectangle a (4 x 2) to each of rects (N x 4 x 2):
+    _rect_distances_kernel, compiled. It agrees with _rect_distances_numpy to rounding (far
+    inside _DECISION_MARGIN, so every placement decision is the same; tested)."""
+    return _compiled_rect_distances()(np.ascontiguousarray(a, dtype=np.float64),
+                                      np.ascontiguousarray(rects, dtype=np.float64))
+
+
+def _rect_distances_kernel(a, rects):
+    """Per rectangle b of rects: 0 if a separating axis (an edge normal of a or b) does not
+    separate a and b, else the least distance of a corner of one to an edge of the other."""
+    n = rects.shape[0]
+    out = np.empty(n)
+    normals = np.empty((8, 2))
+    for i in range(n):
+        b = rects[i]
+        for k in range(4):
+            k1 = (k + 1) % 4
+            normals[k, 0] = -(a[k1, 1] - a[k, 1])
+            normals[k, 1] = a[k1, 0] - a[k, 0]
+            normals[4 + k, 0] = -(b[k1, 1] - b[k, 1])
+            normals[4 + k, 1] = b[k1, 0] - b[k, 0]
+        separated = False
+        for ax in range(8):
+            a_lo = b_lo = np.inf
+            a_hi = b_hi = -np.inf
+            for k in range(4):
+                pa = a[k, 0] * normals[ax, 0] + a[k, 1] * normals[ax, 1]
+                pb = b[k, 0] * normals[ax, 0] + b[k, 1] * normals[ax, 1]
+                a_lo, a_hi = min(a_lo, pa), max(a_hi, pa)
+                b_lo, b_hi = min(b_lo, pb), max(b_hi, pb)
+            if a_hi < b_lo or b_hi < a_lo:
+                separated = True
+                break
+        if not separated:
+            out[i] = 0.0
+            continue
+        best = np.inf
+        for side in range(2):
+            p, q = (a, b) if side == 0 else (b, a)  # corners of p against edges of q
+            for e in range(4):
+                e1 = (e + 1) % 4
+                dx, dy = q[e1, 0] - q[e, 0], q[e1, 1] - q[e, 1]
+                L2 = max(dx * dx + dy * dy, 1e-18)
+                for k in range(4):
+                    rx, ry = p[k, 0] - q[e, 0], p[k, 1] - q[e, 1]
+                    t = min(max((rx * dx + ry * dy) / L2, 0.0), 1.0)
+                    ex, ey = rx - t * dx, ry - t * dy
+                    best = min(best, np.sqrt(ex * ex + ey * ey))
+        out[i] = best
+    return out
+
+
+@lru_cache(maxsize=1)
+def _compiled_rect_distances():
+    """_rect_distances_kernel compiled by numba (once per process; cached on disk beside this file)."""
+    import numba
+
+    return numba.njit(cache=True, nogil=True)(_rect_distances_kernel)
+
+
+def _rect_distances_numpy(a: np.ndarray, rects: np.ndarray) -> np.ndarray:
+    """_rect_distances in numpy (its reference in the tests): the footprint distance (0 when
+    overlapping) of rectangle a (4 x 2) to each of rects (N x 4 x 2)."""
     ea = np.roll(a, -1, axis=0) - a  # 4 x 2 edges
     eb = np.roll(rects, -1, axis=1) - rects  # N x 4 x 2
     # Separating axes: the edge normals of both (N x 8 x 2).
@@ -297,20 +360,27 @@ def _attempt(env: str, rng: np.random.Generator, cell: CellSpec, settings: Gener
                 continue
         kept.append(dataclasses.replace(o, pos=tuple(float(v) for v in T[:3, 3]), quat=matrix_quat(T[:3, :3])))
     final = SceneSpec(env, seed, kept, info={"hugged": hugged, "removed": len(scene.objects) - len(kept)})
+    # The checks look at the accepted scene in the settled world itself: the dropped objects
+    # go 10 m under the floor, where no ray from above reaches them and ground truth (objects
+    # on the table only) does not count them.
+    kept_names = {o.name for o in kept}
+    for name in world.object_names:
+        if name not in kept_names:
+            world.data.qpos[world.object_qadr[name] + 2] = _DROPPED_Z
+    mujoco.mj_kinematics(world.model, world.data)
     # Enough of the target must be visible from above (1.2 mm pixels), as the paper requires.
-    check = TwinWorld(final, cell, WorldOptions(mode="fingertip", timestep=settings.timestep, overhead_camera=False,
-                                                contact=contact))
     grid = RayGrid.square(center=tuple(tpose[:2, 3]), half_extent=0.06, pixel=0.0012)
-    visible = _target_pixels(check, grid)
+    visible = _target_pixels(world, grid)
     final.info["target_pixels"] = visible
     if visible < settings.min_target_pixels:
         return f"target shows {visible} pixels"
     # A scene whose target is already singulated asks nothing of a policy.
     if final.has_shapes:
-        singulated = world_ground_truth(check, "target", cell.half_x, cell.half_y, settings.d_sing).singulated
+        singulated = world_ground_truth(world, "target", cell.half_x, cell.half_y, settings.d_sing).singulated
     else:
         halves = {o.name: o.half_size for o in final.objects}
-        singulated = _singulated(check.poses(), halves, "target", cell.half_x, cell.half_y, settings.d_sing)
+        poses = {n: T for n, T in world.poses().items() if n in kept_names}
+        singulated = _singulated(poses, halves, "target", cell.half_x, cell.half_y, settings.d_sing)
     if singulated:
         return "target already singulated"
     return final
@@ -327,6 +397,8 @@ def _indexed(placed, sizes):
         k += 1
 
 
+# Where _attempt's checks put the objects a scene drops (m, world z: far under the floor).
+_DROPPED_Z = -10.0
 # A randomised scene's obstacle still faster than this (m/s, any point) once settled rolls on.
 UNSETTLED_SPEED = 0.005
 

@@ -56,7 +56,8 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
         # The high level's values are those of the guarded push-target: the agent runs with it.
         agent_options.setdefault("fall_guard_margin", guard)
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
-                "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
+                "timestep": float(ctx.twin.settings.timestep),
+                "scene_timestep": float(ctx.twin.settings.generator.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages, "randomize": trained_randomization(ctx, stages)}
     if name is None:

@@ -250,7 +250,8 @@ def export(ctx, bundle: Path, from_bundle: Path | None = None, dtype: str = "flo
         nets[f"sdqn_{p}"] = head
         primitives[p] = {"latent": f"std_{p}", "policy": f"sdqn_{p}", "q": f"sdqn_{p}"}
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
-                "timestep": float(ctx.twin.settings.timestep), "settle_time": ctx.settle_time,
+                "timestep": float(ctx.twin.settings.timestep),
+                "scene_timestep": float(ctx.twin.settings.generator.timestep), "settle_time": ctx.settle_time,
                 "max_steps": ctx.max_steps, "stages": {"sdqn": ck.get("metrics", {}),
                                                        "features_from": None if from_bundle is None else str(from_bundle)},
                 "randomize": {"sdqn": ck.get("metrics", {}).get("randomize", "unrecorded")}}

@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app.agent_setup import agent_options_set
     from tso_app.console import Progress, table
     from tso_app.evaluate import EvalJob, evaluate, row
     from tso_app.record import claim_out_dir, dumps
@@ -71,12 +72,16 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     entries, desc, wall = evaluate(job, episodes, workers, on_episode, backend=args.backend, warn=warn)
     policy = desc.split(" (")[0]
-    r = row(entries, env, policy, args.protocol)
+    options = agent_options_set(cfg, args.baseline)
+    r = row(entries, env, policy, args.protocol) | ({"agent_options": options} if options else {})
     out = sys.stderr if args.json else sys.stdout
     table([r], stream=out)
     on = f"with {workers} worker(s)" if args.backend == "local" else (f"on Ray ({workers} actors)" if workers else "on Ray (an actor per CPU)")
     print(f"tso-app eval: {episodes} episodes in {wall:.0f} s {on} "
           f"({wall / episodes:.2f} s per episode, {args.mode} mode)", file=out)
+    if options:
+        print(f"tso-app eval: agent options over the bundle's: {', '.join(f'{k}={v}' for k, v in options.items())}",
+              file=out)
     if out_dir is not None:
         (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "backend": args.backend,
                                                           "mode": args.mode, "randomize": args.randomize},
@@ -84,6 +89,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
     if args.json:
         keys = ("env", "policy", "protocol", "episodes", "success_rate", "mean_actions", "std_actions", "outcomes")
+        keys += ("agent_options",) if options else ()
         extra = {} if args.randomize == "none" else {"randomize": args.randomize, "mode": args.mode,
                                                       "seconds_per_episode": wall / episodes}
         print(json.dumps({k: r[k] for k in keys} | extra))

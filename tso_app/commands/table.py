@@ -41,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
+    from tso_app.agent_setup import agent_options_set
     from tso_app.commands.eval import available_cores
     from tso_app.console import Progress
     from tso_app.errors import BadInput
@@ -82,6 +83,9 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                                        backend=args.backend)
         res = row(entries, r.env, r.policy, r.protocol) | {"agent": desc.split(" (")[0], "wall_s": wall,
                                                            "randomize": randomize}
+        options = agent_options_set(cfg, r.baseline)
+        if options:
+            res["agent_options"] = options
         results.append(with_paper(r, res))
     print_table(results, missing, out)
     if args.json:
