@@ -243,3 +243,16 @@ def test_config_paths_resolve_from_the_config_file_not_the_working_directory(tmp
     mine.write_text(Path(cfg.source).read_text())
     assert load_config(mine).resolve_path(Path("cal.json")) == mine.parent.resolve() / "cal.json"
     assert cfg.resolve_path(Path("/abs/x")) == Path("/abs/x")
+
+
+def test_the_configs_agent_options_are_the_bundles():
+    """[policy] agent_options and a manifest's agent_options are two schemas of one set of
+    options (policies.bundle.AGENT_OPTIONS): the same names, and the same largest values."""
+    from policies.bundle import AGENT_OPTIONS
+    from tso_app.config import AgentOptionsConfig
+
+    fields = AgentOptionsConfig.model_fields
+    assert set(fields) == set(AGENT_OPTIONS)
+    for name, (_, top) in AGENT_OPTIONS.items():
+        le = [m.le for m in fields[name].metadata if getattr(m, "le", None) is not None]
+        assert le == ([] if top is None else [top]), name
