@@ -183,7 +183,7 @@ class Observation:
     V_push_obstacle: pooled_px x pooled_px float32, eq. (2): taller obstacles in the push disc
     push_obstacle_radius: push-obstacle disc radius = push_obstacle_distance + b (m)
     finger_blocked:  bool image: True where a finger patch centred there would touch
-                     something other than table (used for push-target p1)
+                     something other than table, or a wall (used for push-target p1)
     spec:            the FeatureSpec it was computed with
     walls:           whether the cell has walls on the table edges (cell geometry, [table] walls)
     color:           the orthographic colour image (RGB uint8) when built from a frame, of the
@@ -235,14 +235,23 @@ def _edge_gaps(hull: np.ndarray, grid: TableGrid) -> np.ndarray:
     )
 
 
-def finger_blocked_map(H: np.ndarray, M: np.ndarray, grid: TableGrid, spec: FeatureSpec) -> np.ndarray:
+def finger_blocked_map(H: np.ndarray, M: np.ndarray, grid: TableGrid, spec: FeatureSpec,
+                       walls: bool = False) -> np.ndarray:
     """True where a square patch of side 2*(fingertip_radius + finger_clearance) centred on the
-    cell sees anything but table (H > obstacle_min_height, or target)."""
+    cell sees anything but table (H > obstacle_min_height, or target). With ``walls`` (their
+    inner faces are the table edges, and the heightmap does not show them) also every cell
+    whose centre is closer than fingertip_radius + finger_clearance to a table edge: a finger
+    put down there would stand in a wall."""
     occupied = ((H > spec.obstacle_min_height) | M).astype(np.uint8)
-    half = int(math.ceil((spec.fingertip_radius + spec.finger_clearance) / grid.pixel_size - 0.5))
+    reach = spec.fingertip_radius + spec.finger_clearance
+    half = int(math.ceil(reach / grid.pixel_size - 0.5))
     side = 2 * half + 1
     kernel = np.ones((side, side), np.uint8)
-    return cv2.dilate(occupied, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    blocked = cv2.dilate(occupied, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    if walls:
+        X, Y = grid.cell_centres()
+        blocked |= ~grid.on_table(np.stack([X, Y], axis=-1), reach)
+    return blocked
 
 
 def observe(
@@ -292,7 +301,7 @@ def observe(
         V_push_target=V_pt,
         V_push_obstacle=V_po,
         push_obstacle_radius=float(radius),
-        finger_blocked=finger_blocked_map(H, M, grid, spec),
+        finger_blocked=finger_blocked_map(H, M, grid, spec, walls),
         spec=spec,
         walls=walls,
         color=color,

@@ -106,6 +106,31 @@ def test_push_target_off_table_and_edge_margin():
     assert isinstance(p, Invalid) and "within 0.03 m" in p.reason
 
 
+def test_push_target_start_keeps_the_finger_out_of_the_walls():
+    # Env-3's walls stand on the table edges and the heightmap does not show them: a finger put
+    # down closer to an edge than its radius plus clearance would stand in a wall (the twin's
+    # "finger hit an object at the push start"). Without walls such a start is a plain Push.
+    reach = SPEC.fingertip_radius + SPEC.finger_clearance
+    box = [Box((-0.226, 0.0), (0.01, 0.01, 0.01))]  # -x face at -0.236: p1 would be ~0.006 from the edge
+    free = push_target(obs_of(box), 0.0, 0.05, SPEC)
+    assert isinstance(free, Push) and 0.25 + free.p1[0] < reach
+    walled = push_target(obs_of(box, walls=True), 0.0, 0.05, SPEC)
+    assert isinstance(walled, Invalid) and "no free start" in walled.reason
+    # away from the walls the start is the same with and without them
+    assert np.allclose(push_target(obs_of(box, walls=True), math.pi, 0.05, SPEC).p1,
+                       push_target(obs_of(box), math.pi, 0.05, SPEC).p1)
+    rng = np.random.default_rng(3)
+    starts = 0
+    for _ in range(10):
+        obs = obs_of(random_scene(rng, n_obstacles=10, gap=0.002), walls=True)
+        for theta in THETAS:
+            p = push_target(obs, float(theta), 0.05, SPEC)
+            if isinstance(p, Push):
+                starts += 1
+                assert 0.25 - np.abs(p.p1).max() >= reach - 1e-9, p.p1
+    assert starts > 200
+
+
 def test_push_target_height_and_action_checks():
     tall = obs_of([Box((0.0, 0.0), (0.02, 0.02, 0.015))])
     assert push_target(tall, 1.0, 0.05, SPEC).height == pytest.approx(0.015, abs=1e-6)
