@@ -117,8 +117,8 @@ def test_push_target_start_keeps_the_finger_out_of_the_walls():
     walled = push_target(obs_of(box, walls=True), 0.0, 0.05, SPEC)
     assert isinstance(walled, Invalid) and "no free start" in walled.reason
     # away from the walls the start is the same with and without them
-    assert np.allclose(push_target(obs_of(box, walls=True), math.pi, 0.05, SPEC).p1,
-                       push_target(obs_of(box), math.pi, 0.05, SPEC).p1)
+    assert np.allclose(push_target(obs_of(box, walls=True), math.pi / 2, 0.05, SPEC).p1,
+                       push_target(obs_of(box), math.pi / 2, 0.05, SPEC).p1)
     rng = np.random.default_rng(3)
     starts = 0
     for _ in range(10):
@@ -129,6 +129,34 @@ def test_push_target_start_keeps_the_finger_out_of_the_walls():
                 starts += 1
                 assert 0.25 - np.abs(p.p1).max() >= reach - 1e-9, p.p1
     assert starts > 200
+
+
+def test_pushes_stop_at_the_walls():
+    # With walls a push ends where the finger would meet one (it cannot go into a wall, and an
+    # end beyond it is outside the workspace); without walls the same push runs its full length.
+    reach = SPEC.fingertip_radius + SPEC.finger_clearance
+    box = [Box((0.18, 0.0), (0.01, 0.01, 0.01))]
+    open_table = push_target(obs_of(box), 0.0, 0.1, SPEC)
+    assert open_table.action == (0.0, 0.1) and open_table.p2[0] == pytest.approx(0.28, abs=1e-3)
+    walled = push_target(obs_of(box, walls=True), 0.0, 0.1, SPEC)
+    assert isinstance(walled, Push)
+    assert walled.p2[0] == pytest.approx(0.25 - reach, abs=1e-3) and walled.action[1] == pytest.approx(walled.p2[0] - 0.18, abs=1e-3)
+    diag = push_target(obs_of(box, walls=True), math.pi / 4, 0.1, SPEC)  # the +x wall cuts it first
+    assert diag.p2[0] == pytest.approx(0.25 - reach, abs=1e-3) and diag.p2[1] > 0
+    at_wall = [Box((0.232, 0.0), (0.01, 0.01, 0.01))]  # the wall leaves < 2 cm to push it toward +x
+    p = push_target(obs_of(at_wall, walls=True), 0.0, 0.05, SPEC)
+    assert isinstance(p, Invalid) and "a wall" in p.reason
+    assert isinstance(push_target(obs_of(at_wall), 0.0, 0.05, SPEC), Push)
+    # push-obstacle: from the target centre toward the wall
+    scene = [Box((0.2, 0.0), (0.01, 0.01, 0.005)), obstacle((0.225, 0.0), (0.008, 0.008, 0.01), 0.0, 0)]
+    full = push_obstacle(obs_of(scene), 0.0, SPEC)
+    cut = push_obstacle(obs_of(scene, walls=True), 0.0, SPEC)
+    assert isinstance(full, Push) and full.p2[0] > 0.25
+    assert isinstance(cut, Push) and cut.p2[0] == pytest.approx(0.25 - reach, abs=1e-3)
+    near = [Box((0.225, 0.0), (0.01, 0.01, 0.005)), obstacle((0.2, 0.025), (0.008, 0.008, 0.01), 0.0, 0)]
+    p = push_obstacle(obs_of(near, walls=True), 0.0, SPEC)  # 1.7 cm of room: less than half the push
+    assert isinstance(p, Invalid) and "a wall" in p.reason
+    assert isinstance(push_obstacle(obs_of(near, walls=True), math.pi, SPEC), Push)
 
 
 def test_push_target_height_and_action_checks():

@@ -72,3 +72,17 @@ def segment(points_xy, z: float) -> np.ndarray:
 
 
 ALWAYS_VALID: Callable[[object, object], tuple[bool, str]] = lambda obs, spec: (True, "")  # noqa: E731
+
+
+def wall_room(obs, xy, u: np.ndarray, spec) -> float:
+    """How far (m) the finger's centre may travel from ``xy`` along the unit vector ``u``
+    before it meets a wall: the walls' inner faces are the table edges, and the finger keeps
+    fingertip_radius + finger_clearance from them. Infinite in a cell without walls."""
+    if not obs.walls:
+        return math.inf
+    reach = spec.fingertip_radius + spec.finger_clearance
+    room = math.inf
+    for axis, half in ((0, 0.5 * obs.grid.size_x - reach), (1, 0.5 * obs.grid.size_y - reach)):
+        if abs(u[axis]) > 1e-12:
+            room = min(room, (half - math.copysign(1.0, u[axis]) * float(xy[axis])) / abs(u[axis]))
+    return max(room, 0.0)

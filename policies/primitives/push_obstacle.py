@@ -7,6 +7,9 @@ finger_clearance): its lowest point at least finger_clearance above the target's
 finger_margin equal to the fingertip radius (the default) the finger would graze the top, and
 any error in the seen height (a round top under the height percentile, 1 mm of calibration,
 depth noise) puts it into the target: a collision at the push start.
+
+With walls the finger stops where it would meet a wall (base.wall_room); an action whose
+push the wall would cut below push_obstacle_distance / 2 is invalid.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import math
 
 import numpy as np
 
-from policies.primitives.base import ActionSpace, Primitive, check_theta, segment, unit
+from policies.primitives.base import ActionSpace, Primitive, check_theta, segment, unit, wall_room
 from policies.push import Invalid, Push
 
 NAME = "push_obstacle"
@@ -53,7 +56,11 @@ def push_obstacle(obs, theta: float, spec) -> Push | Invalid:
         return Invalid(NAME, reason)
     z = obs.target_height + push_height_above_top(spec)
     p1 = obs.target_xy
-    p2 = p1 + obs.push_obstacle_radius * unit(theta)
+    length = min(obs.push_obstacle_radius, wall_room(obs, p1, unit(theta), spec))
+    if length < 0.5 * spec.push_obstacle_distance:
+        return Invalid(NAME, f"a wall {length:.3f} m from the target along theta={math.degrees(theta):.0f} deg "
+                             f"leaves less than {0.5 * spec.push_obstacle_distance:.3f} m of push")
+    p2 = p1 + length * unit(theta)
     return Push(NAME, (theta,), (segment([p1, p2], z),))
 
 

@@ -7,6 +7,8 @@ square patch of side 2*(fingertip_radius + finger_clearance) sees only table; th
 finger goes from p1 through the target centre to p2 = target + d*(cos theta, sin theta), at
 height max(target_height / 2, fingertip_radius). Always valid as a primitive; a single action
 is invalid when p1 would be off the table (or closer than spec.p1_edge_margin to an edge).
+With walls the finger stops where it would meet a wall (base.wall_room): d is shortened to
+that, and an action is invalid when the wall leaves less than the shortest push.
 A malformed action (non-finite, d out of range) raises ValueError.
 """
 
@@ -16,7 +18,7 @@ import math
 
 import numpy as np
 
-from policies.primitives.base import ALWAYS_VALID, ActionSpace, Primitive, check_theta, segment, unit
+from policies.primitives.base import ALWAYS_VALID, ActionSpace, Primitive, check_theta, segment, unit, wall_room
 from policies.push import Invalid, Push
 
 NAME = "push_target"
@@ -67,6 +69,11 @@ def push_target(obs, theta: float, d: float, spec) -> Push | Invalid:
             "push_target",
             f"start point ({p1[0]:.3f}, {p1[1]:.3f}) is within {spec.p1_edge_margin} m of a table edge",
         )
+    room = wall_room(obs, obs.target_xy, unit(theta), spec)
+    if room < dmin:
+        return Invalid("push_target", f"a wall {room:.3f} m beyond the target along theta={math.degrees(theta):.0f} deg "
+                                      f"leaves less than the shortest push ({dmin} m)")
+    d = min(d, room)
     p2 = obs.target_xy + d * unit(theta)
     z = max(0.5 * obs.target_height, spec.fingertip_radius)
     return Push("push_target", (theta, d), (segment([p1, p2], z),))
