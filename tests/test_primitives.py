@@ -227,12 +227,52 @@ def test_slide_geometry():
     s1, s2 = p.segments
     assert np.allclose(s1[0, :2], c)
     assert np.allclose(s1[-1, :2], c + SPEC.slide_distance * u)
-    assert s1[0, 2] == pytest.approx(obs.target_height + SPEC.fingertip_radius - SPEC.slide_press_depth)
+    # it comes down on the target from finger_clearance above its top, then presses and drags
+    assert s1[0, 2] == pytest.approx(obs.target_height + SPEC.fingertip_radius + SPEC.finger_clearance)
+    assert np.allclose(s1[1:, 2], obs.target_height + SPEC.fingertip_radius - SPEC.slide_press_depth)
+    assert np.allclose(s1[1, :2], c)
     c2 = c + SPEC.slide_distance * u
     back = (s2[0, :2] - c2) @ u
     assert back < -(0.015 + SPEC.fingertip_radius) and back > -(0.015 * math.sqrt(2) + 0.02)
     assert np.allclose(s2[-1, :2], c2 + SPEC.slide_push_distance * u)
     assert np.allclose(s2[:, 2], max(obs.target_height / 2, SPEC.fingertip_radius))
+
+
+def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_finger():
+    # Real physics: a target against the +x wall, slid by the primitive as the agent sends it.
+    # Before the slide came down from above, its first segment started pressed into the target:
+    # a collision at the push start, which ended the episode, every time.
+    pytest.importorskip("mujoco")
+    from hardware.sim import CellSpec, Twin, TwinSettings
+    from hardware.sim.fingertip import FingertipPusher
+    from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
+    from policies.twin_sensing import TwinTopViewSensor
+
+    T = np.eye(4)
+    T[:3, 3] = (0.4, 0.0, 0.0)
+    half = (0.015, 0.015, 0.01)
+
+    def drag(finger_friction):
+        tw = Twin(TwinSettings(CellSpec(T_base_table=T, size_x=0.5, size_y=0.5, walls=True), mode="fingertip"))
+        tw.load(SceneSpec("custom", 0, [ObjectSpec("target", half, (0.25 - half[0] - 0.004, 0.06, half[2]),
+                                                   yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))]))
+        if finger_friction is not None:
+            tw.world.model.geom_friction[tw.world.fingertip_geom, 0] = finger_friction
+        obs = TwinTopViewSensor(tw, SPEC).observe()
+        assert slide_valid(obs, SPEC)[0]
+        res = FingertipPusher(tw, force_limit=12.0).execute(slide(obs, SPEC).segments[:1])
+        after = tw.world.object_pose("target")[:3, 3]
+        return res, float(np.linalg.norm(after[:2] - obs.target_xy)), after
+
+    res, moved, _ = drag(None)
+    assert not res.start_collision and res.max_force > 1.0  # it came down on the target
+    # The twin's finger has the boxes' friction (0.5): pressing down raises the table's grip on
+    # the box as much as the finger's, so the drag cannot move it (here: the 12 N press limit
+    # stops it first). A rubber tip (1.5) drags it most of the 3 cm.
+    assert moved < 0.005
+    res, moved, after = drag(1.5)
+    assert not res.start_collision and not res.stopped_by_force
+    assert moved > 0.02 and after[2] == pytest.approx(half[2], abs=0.002)
 
 
 # -- singulation --------------------------------------------------------------------------------

@@ -34,9 +34,11 @@ def slide_valid(obs, spec=None) -> tuple[bool, str]:
 def slide(obs, spec) -> Push | Invalid:
     """Slide the target away from the wall toward the table centre, then push it on.
 
-    Segment 1: the fingertip resting on the target top and pressed slide_press_depth into it
-    (fingertip centre at target top + fingertip_radius - slide_press_depth, so friction drags
-    the target), from the target centre slide_distance toward the table centre. Segment 2
+    Segment 1: the fingertip comes down on the target centre from finger_clearance above its
+    top, presses slide_press_depth into it (fingertip centre at target top + fingertip_radius -
+    slide_press_depth, so friction drags the target) and drags it slide_distance toward the
+    table centre. (It starts above the top: a finger put down already pressed into the target
+    would be a collision at the push start.) Segment 2
     (after a lift): from behind the slid target (its extent along the direction + fingertip
     radius + clearance) to slide_push_distance past its centre, at push-target height.
     """
@@ -51,7 +53,8 @@ def slide(obs, spec) -> Push | Invalid:
         k = int(np.argmin(obs.edge_gaps))
         u = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]][k])
     z_top = obs.target_height + spec.fingertip_radius - spec.slide_press_depth
-    seg1 = segment([c, c + spec.slide_distance * u], z_top)
+    z_above = obs.target_height + spec.fingertip_radius + spec.finger_clearance
+    seg1 = np.vstack([[c[0], c[1], z_above], segment([c, c + spec.slide_distance * u], z_top)])
     c2 = c + spec.slide_distance * u
     back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
     start = c2 - (back + spec.fingertip_radius + spec.finger_clearance) * u
