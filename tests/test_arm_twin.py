@@ -53,9 +53,13 @@ def test_arm_push_follows_the_planned_line_and_moves_the_box(cfg, xy, direction)
     assert np.allclose(s.robot.joint_positions(), cfg.robot.home_joints, atol=np.radians(0.2))
 
 
-def _wall_push(cfg):
+def _wall_push(cfg, finger_friction=0.5):
     s = _session(cfg, env="env3")
     s.twin.load(_scene((0.21, 0.0)))
+    # The finger at the objects' friction: the force then ramps through the guard's band. With the
+    # twin's rubber tip (1.5) this rigid jam passes 35 and 50 N between two checks, which is a
+    # protective stop (the jam the guard cannot catch, README).
+    s.twin.world.model.geom_friction[s.twin.world.fingertip_geom, 0] = finger_friction
     # A push that drives the box into the +x wall: the finger gets blocked and the contact
     # force rises.
     plan = s.execution.plan(_line_push((0.17, 0.0), (0.25, 0.0), 0.01))

@@ -113,7 +113,8 @@ def test_the_time_limit_is_the_outcome_rules_timeout():
 @pytest.mark.slow
 @pytest.mark.parametrize("env_name, env_id", [("env1", "tso/Env1-v0"), ("env3", "tso/Env3-v0")])
 def test_an_agent_through_gymnasium_has_the_training_envs_episodes(cfg, env_name, env_id):
-    """The random agent on seeds 0..3 (env1: a fall; env3: a collision) through
+    """The random agent on seeds 0..3 (env1: a fall; env3: four successes with the twin's rubber
+    fingertip, which took its one collision away) through
     gymnasium.make and through policies.training.evaluate (the loop `tso-app eval` agrees
     with): the same outcomes after the same number of actions."""
     from policies.agents import BASELINES
@@ -124,7 +125,8 @@ def test_an_agent_through_gymnasium_has_the_training_envs_episodes(cfg, env_name
     spec = feature_spec(cfg)
     core = SingulationEnv(make_twin(cfg, "fingertip", env_name), spec, episode_settings(cfg, env_name))
     ref = evaluate(core, BASELINES["random"](spec, 0), 4, seed0=0, log=None)["per_episode"]
-    assert {e["outcome"] for e in ref} != {"singulated"}  # a failure in the mix
+    if env_name == "env1":
+        assert {e["outcome"] for e in ref} != {"singulated"}  # a failure in the mix
     env = gymnasium.make(env_id)
     u, ag, got, rewards = env.unwrapped, BASELINES["random"](spec, 0), [], []
     for s in range(4):

@@ -232,8 +232,17 @@ def test_slide_geometry():
     assert np.allclose(s1[1:, 2], obs.target_height + SPEC.fingertip_radius - SPEC.slide_press_depth)
     assert np.allclose(s1[1, :2], c)
     c2 = c + SPEC.slide_distance * u
-    back = (s2[0, :2] - c2) @ u
-    assert back < -(0.015 + SPEC.fingertip_radius) and back > -(0.015 * math.sqrt(2) + 0.02)
+    # The second segment starts behind the slid target by its extent along u, the finger's reach
+    # and SLIDE_SHORTFALL (a drag that falls short), on the line, and keeps the reach from walls.
+    from policies.primitives.slide import SLIDE_SHORTFALL
+
+    ext = float(np.max((obs.target_hull - c) @ -u))
+    assert 0.015 <= ext <= 0.015 * math.sqrt(2) + 1e-3
+    reach = SPEC.fingertip_radius + SPEC.finger_clearance
+    assert (s2[0, :2] - c2) @ u == pytest.approx(-(ext + reach + SLIDE_SHORTFALL))
+    v = s2[0, :2] - c2
+    assert abs(u[0] * v[1] - u[1] * v[0]) < 1e-9  # on the line through the centre
+    assert np.all(np.abs(s2[0, :2]) <= 0.25 - reach + 1e-9)
     assert np.allclose(s2[-1, :2], c2 + SPEC.slide_push_distance * u)
     assert np.allclose(s2[:, 2], max(obs.target_height / 2, SPEC.fingertip_radius))
 
@@ -252,27 +261,44 @@ def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_f
     T[:3, 3] = (0.4, 0.0, 0.0)
     half = (0.015, 0.015, 0.01)
 
+    tw_friction, pusher, slid, tw_last = [], [], [], []
+
     def drag(finger_friction):
         tw = Twin(TwinSettings(CellSpec(T_base_table=T, size_x=0.5, size_y=0.5, walls=True), mode="fingertip"))
         tw.load(SceneSpec("custom", 0, [ObjectSpec("target", half, (0.25 - half[0] - 0.004, 0.06, half[2]),
                                                    yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))]))
         if finger_friction is not None:
             tw.world.model.geom_friction[tw.world.fingertip_geom, 0] = finger_friction
+        tw_friction.append(float(tw.world.model.geom_friction[tw.world.fingertip_geom, 0]))
         obs = TwinTopViewSensor(tw, SPEC).observe()
         assert slide_valid(obs, SPEC)[0]
-        res = FingertipPusher(tw, force_limit=12.0).execute(slide(obs, SPEC).segments[:1])
+        p = slide(obs, SPEC)
+        pusher.append(FingertipPusher(tw, force_limit=12.0))
+        slid.append(p)
+        tw_last.append(tw)
+        res = pusher[-1].execute(p.segments[:1])
         after = tw.world.object_pose("target")[:3, 3]
         return res, float(np.linalg.norm(after[:2] - obs.target_xy)), after
 
-    res, moved, _ = drag(None)
+    res, moved, _ = drag(0.5)
     assert not res.start_collision and res.max_force > 1.0  # it came down on the target
-    # The twin's finger has the boxes' friction (0.5): pressing down raises the table's grip on
-    # the box as much as the finger's, so the drag cannot move it (here: the 12 N press limit
-    # stops it first). A rubber tip (1.5) drags it most of the 3 cm.
+    # A finger with the boxes' friction (0.5, the table's too): pressing down raises the table's
+    # grip on the box as much as the finger's, so the drag cannot move it (here: the 12 N press
+    # limit stops it first). The twin's finger is a rubber tip (1.5): it drags the box most of
+    # the 3 cm.
     assert moved < 0.005
-    res, moved, after = drag(1.5)
+    from hardware.sim.randomize import PLAIN_FINGER_FRICTION
+
+    res, moved, after = drag(None)
+    assert tw_friction[-1] == PLAIN_FINGER_FRICTION
     assert not res.start_collision and not res.stopped_by_force
-    assert moved > 0.02 and after[2] == pytest.approx(half[2], abs=0.002)
+    assert 0.02 < moved < SPEC.slide_distance and after[2] == pytest.approx(half[2], abs=0.002)
+    # The drag fell short of the 3 cm; the second segment still starts clear behind the target
+    # (it used to come down on its back edge: a start collision) and pushes it on.
+    res2 = pusher[-1].execute(slid[-1].segments[1:])
+    end = tw_last[-1].world.object_pose("target")[:3, 3]
+    assert not res2.start_collision
+    assert float(np.linalg.norm(end[:2] - after[:2])) > 0.04
 
 
 # -- singulation --------------------------------------------------------------------------------

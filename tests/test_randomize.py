@@ -41,11 +41,12 @@ SCENES_2MS = {
     "env2/7": "4f24d5ad4f7e4cf24203a39b0483ee06c377fdc5fdf82c17d2af28f76d0a938a",
     "env3/1": "1c56842b74db63e282e8c3ae592e79e77abdbc18f18ecdc62225c4c4f61c9f85",
 }
-# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance).
-PLAIN_TSO_ROW = [(6, "singulated", 0.06171901315407205), (4, "singulated", 0.04469768263811575),
-                 (3, "singulated", 0.03153171559468284), (4, "singulated", 0.03948351466965972)]
-PLAIN_RANDOM_ROW = [(15, "singulated", 0.08068766067066342), (5, "singulated", 0.049847237134117386),
-                    (11, "singulated", 0.044209798701805324), (15, "timeout", 0.0286297120496492)]
+# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance),
+# with the twin's rubber fingertip (hardware.sim.randomize.PLAIN_FINGER_FRICTION).
+PLAIN_TSO_ROW = [(3, "singulated", 0.03886870705888393), (5, "singulated", 0.030058668816155015),
+                 (4, "singulated", 0.047607875035199754), (6, "singulated", 0.0786890411570116)]
+PLAIN_RANDOM_ROW = [(13, "singulated", 0.038774172080923645), (6, "singulated", 0.0744553844715737),
+                    (11, "singulated", 0.0883763216924942), (11, "fell", 0.0017287192746819314)]
 
 
 def _sha(text: str) -> str:
@@ -77,7 +78,7 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
     # The same row through the CLI's table, with --randomize none said out loud.
     assert main(["table", "--rows", "TSO/env1", "--episodes", "4", "--randomize", "none", "--json"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
-    assert row["success_rate"] == 1.0 and row["mean_actions"] == 4.25 and row["randomize"] == "none"
+    assert row["success_rate"] == 1.0 and row["mean_actions"] == 4.5 and row["randomize"] == "none"
 
 
 def test_the_2ms_scene_step_still_gives_the_earlier_twins_scenes(cfg):
@@ -97,6 +98,36 @@ def test_the_neutral_profile_draws_but_changes_no_scene(cfg):
         assert [(o.name, o.half_size, o.mass) for o in plain.objects] == [(o.name, o.half_size, o.mass) for o in neut.objects]
         for a, b in zip(plain.objects, neut.objects):
             assert np.allclose(a.pos, b.pos, atol=1e-6) and np.allclose(a.quat, b.quat, atol=1e-5)
+
+
+def test_the_twins_finger_is_a_rubber_tip_plain_neutral_or_in_either_mode_and_draws_may_change_it(cfg):
+    """The plain finger's friction (PLAIN_FINGER_FRICTION, above the objects' and the table's, so
+    slide can drag) in both modes; the neutral profile keeps it; the config's profiles draw the
+    finger from their friction range as they always did; a range of its own is checked."""
+    from hardware.sim.randomize import PLAIN_FINGER_FRICTION, PLAIN_FRICTION
+
+    assert PLAIN_FINGER_FRICTION > PLAIN_FRICTION[0]
+    for mode in ("fingertip", "arm"):
+        tw = _twin(cfg, "none", mode=mode)
+        tw.new_scene("env1", 0)
+        w = tw.world
+        assert w.model.geom_friction[w.fingertip_geom, 0] == PLAIN_FINGER_FRICTION, mode
+        assert w.model.geom_friction[w.table_geom, 0] == PLAIN_FRICTION[0], mode
+    tw = _twin(cfg, neutral())
+    tw.new_scene("env1", 0)
+    assert tw.world.model.geom_friction[tw.world.fingertip_geom, 0] == PLAIN_FINGER_FRICTION
+    r = cell.randomization(cfg, "eval")
+    assert r.finger_friction is None
+    d = draw_episode(r, "env1", 0, 5)
+    assert r.friction[0] <= d.contact.finger_friction <= r.friction[1]
+    own = draw_episode(r.with_values(finger_friction=0.9), "env1", 0, 5)
+    # its own range takes the finger's draw, and nothing else moves
+    assert own.contact == dataclasses.replace(d.contact, finger_friction=0.9)
+    assert dataclasses.replace(own, contact=d.contact) == d
+    with pytest.raises(ValueError, match="finger_friction"):
+        neutral().with_values(finger_friction=(1.0, float("nan")))
+    with pytest.raises(ValueError, match="finger_friction"):
+        neutral().with_values(finger_friction=3.0)
 
 
 # -- draws -----------------------------------------------------------------------------------------
@@ -428,11 +459,11 @@ def test_sweep_writes_every_point_with_wilson_intervals_and_a_plot(tmp_path, cap
 
 
 def test_contact_draws_rule_the_table_and_finger_contacts(cfg):
-    twin = _twin(cfg, neutral().with_values(friction=0.9, finger_timeconst=0.02))
+    twin = _twin(cfg, neutral().with_values(friction=0.9, finger_friction=0.7, finger_timeconst=0.02))
     twin.new_scene("env1", 0)
     m, w = twin.world.model, twin.world
     assert m.geom_friction[w.table_geom, 0] == pytest.approx(0.9) and m.geom_priority[w.table_geom] == 1
-    assert m.geom_friction[w.fingertip_geom, 0] == pytest.approx(0.9)
+    assert m.geom_friction[w.fingertip_geom, 0] == pytest.approx(0.7)
     assert m.geom_solref[w.fingertip_geom, 0] == pytest.approx(0.02) and m.geom_priority[w.fingertip_geom] == 2
     assert isinstance(twin.draw.contact, ContactDraw)
     assert all(o.friction == pytest.approx(0.9) for o in twin.scene.objects)

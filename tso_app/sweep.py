@@ -64,6 +64,8 @@ def point_ranges(f: Factor, value):
     base = neutral(f"sweep {f.name}={value}{f.unit}")
     if f.field == "shapes":
         return base.with_values(shapes=(value,))
+    if f.field == "friction":  # the finger's too (the neutral profile keeps the twin's rubber tip's)
+        return base.with_values(friction=float(value), finger_friction=float(value))
     return base.with_values(**{f.field: float(value) * f.scale})
 
 

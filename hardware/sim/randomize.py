@@ -10,7 +10,8 @@ models and images are the ones it always had.
 
 Factors, and what each does:
 
-- physics: ``friction`` (sliding; each object's, the table's and the finger's: the table and
+- physics: ``friction`` (sliding; each object's, the table's and, unless ``finger_friction``
+  gives its own range, the finger's: the table and
   the finger take precedence in their contacts (MuJoCo geom priority), objects touching each
   other take the larger of theirs); ``mass`` (each object); the finger's contact
   ``finger_timeconst`` / ``finger_dampratio`` (solref) and ``finger_impedance`` (solimp's
@@ -41,6 +42,11 @@ from hardware.sim.shapes import SHAPES, SINGLE_PART
 # The plain twin's values (hardware.sim.world builds its default geom from these): a profile
 # whose ranges sit on them changes no contact.
 PLAIN_FRICTION = (0.5, 0.005, 0.0001)
+# The fingertip's sliding friction: a rubber tip's, above the boxes' and the table's. Slide drags
+# the target by the finger's friction on its top against the table's under it, pressed by the
+# same force, so it needs the finger's to be the larger (at 0.5, the objects', it never moved a
+# box). MuJoCo takes the larger friction of two geoms, so every finger contact has this.
+PLAIN_FINGER_FRICTION = 1.5
 PLAIN_SOLREF = (0.004, 1.0)
 PLAIN_SOLIMP = (0.95, 0.99, 0.001)
 PLAIN_MASS = 0.05
@@ -99,8 +105,18 @@ class RandomizationRanges:
     camera_rotation: tuple[float, float]
     focal_error: tuple[float, float]
     principal_point_error: tuple[float, float]
+    # The finger's own sliding friction range; None: drawn from ``friction`` (the config's
+    # profiles). The neutral profile keeps the plain finger's.
+    finger_friction: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.finger_friction is not None:
+            v = tuple(float(x) for x in self.finger_friction)
+            least, most = LIMITS["friction"]
+            if len(v) != 2 or not all(math.isfinite(x) for x in v) or v[0] > v[1] or v[0] < least or v[1] > most:
+                raise ValueError(f"RandomizationRanges.finger_friction = {list(v)}: must be [low, high], "
+                                 f"low <= high, within [{least:g}, {most:g}]")
+            object.__setattr__(self, "finger_friction", v)
         for name, (least, most) in LIMITS.items():
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 2 or not all(math.isfinite(x) for x in v):
@@ -118,7 +134,8 @@ class RandomizationRanges:
 
     def to_dict(self) -> dict:
         """JSON-able, for records and bundle manifests (angles in radians, as held)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()
+                if not (k == "finger_friction" and v is None)}  # as before the finger had a range
 
     def with_values(self, **values) -> "RandomizationRanges":
         """A copy with some factors fixed (a number: [v, v]) or set (a range, or the shapes)."""
@@ -140,7 +157,8 @@ def neutral(name: str = "neutral") -> RandomizationRanges:
         finger_impedance=(PLAIN_SOLIMP[0],) * 2, push_speed_scale=(1.0, 1.0), push_offset=(0.0, 0.0),
         shapes=("box",), size_scale=(1.0, 1.0), depth_noise_scale=(0.0, 0.0), light_scale=(1.0, 1.0),
         color_gain=(1.0, 1.0), color_noise=(0.0, 0.0), target_hue_offset=(0.0, 0.0), camera_offset=(0.0, 0.0),
-        camera_rotation=(0.0, 0.0), focal_error=(0.0, 0.0), principal_point_error=(0.0, 0.0))
+        camera_rotation=(0.0, 0.0), focal_error=(0.0, 0.0), principal_point_error=(0.0, 0.0),
+        finger_friction=(PLAIN_FINGER_FRICTION,) * 2)
 
 
 @dataclass(frozen=True)
@@ -209,7 +227,7 @@ def episode_rngs(env_index: int, seed: int) -> tuple[np.random.Generator, np.ran
 def draw_episode(ranges: RandomizationRanges, env: str, env_index: int, seed: int) -> EpisodeDraw:
     rng, _ = episode_rngs(env_index, seed)
     u = lambda r: float(rng.uniform(*r))  # noqa: E731
-    contact = ContactDraw(u(ranges.friction), u(ranges.friction),
+    contact = ContactDraw(u(ranges.friction), u(ranges.friction if ranges.finger_friction is None else ranges.finger_friction),
                           (u(ranges.finger_timeconst), u(ranges.finger_dampratio)),
                           (u(ranges.finger_impedance), PLAIN_SOLIMP[1], PLAIN_SOLIMP[2]))
     speed = u(ranges.push_speed_scale)

@@ -21,7 +21,7 @@ from hardware.sim.calibration_board import (
     fill_texture,
 )
 from hardware.sim.cell import TABLE_THICKNESS, CellSpec, matrix_quat, pose_matrix
-from hardware.sim.randomize import PLAIN_FRICTION, PLAIN_SOLIMP, PLAIN_SOLREF, ContactDraw, apply_contact, apply_lighting
+from hardware.sim.randomize import PLAIN_FINGER_FRICTION, PLAIN_FRICTION, PLAIN_SOLIMP, PLAIN_SOLREF, ContactDraw, apply_contact, apply_lighting
 from hardware.sim.scene import SceneSpec
 from hardware.sim.shapes import contact_attrs, mesh_assets_xml, parts_xml
 
@@ -259,6 +259,8 @@ class TwinWorld:
         self.object_geom_set = {g for gs in self.object_geoms.values() for g in gs}
         if opts.contact is not None:
             apply_contact(m, self.table_geom, self.fingertip_geom, opts.contact)
+        elif self.fingertip_geom >= 0:
+            m.geom_friction[self.fingertip_geom, 0] = PLAIN_FINGER_FRICTION
         if opts.light_scale != 1.0:
             apply_lighting(m, opts.light_scale)
         if opts.mode == "arm" and opts.home_joints is not None:

@@ -8,10 +8,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from policies.primitives.base import ActionSpace, Primitive, segment
+from policies.primitives.base import ActionSpace, Primitive, segment, wall_room
 from policies.push import Invalid, Push
 
 NAME = "slide"
+# m: how far short of slide_distance a drag may fall and still leave room for the second
+# segment's start (the twin's rubber tip drags a box 2.1-2.4 cm of 3).
+SLIDE_SHORTFALL = 0.01
 
 
 def action_space(spec) -> ActionSpace:
@@ -40,7 +43,8 @@ def slide(obs, spec) -> Push | Invalid:
     table centre. (It starts above the top: a finger put down already pressed into the target
     would be a collision at the push start.) Segment 2
     (after a lift): from behind the slid target (its extent along the direction + fingertip
-    radius + clearance) to slide_push_distance past its centre, at push-target height.
+    radius + clearance, plus SLIDE_SHORTFALL for a drag that falls short, within the room the
+    wall behind leaves) to slide_push_distance past its centre, at push-target height.
     """
     ok, reason = slide_valid(obs, spec)
     if not ok:
@@ -57,7 +61,10 @@ def slide(obs, spec) -> Push | Invalid:
     seg1 = np.vstack([[c[0], c[1], z_above], segment([c, c + spec.slide_distance * u], z_top)])
     c2 = c + spec.slide_distance * u
     back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
-    start = c2 - (back + spec.fingertip_radius + spec.finger_clearance) * u
+    # Behind where the drag leaves the target, allowing for it to fall short (the rubber tip
+    # drags a box 2.1-2.4 cm of 3), but never closer to the wall behind than the finger's reach.
+    behind = back + spec.fingertip_radius + spec.finger_clearance + SLIDE_SHORTFALL - spec.slide_distance
+    start = c - min(behind, wall_room(obs, c, -u, spec)) * u
     z_push = max(0.5 * obs.target_height, spec.fingertip_radius)
     seg2 = segment([start, c2 + spec.slide_push_distance * u], z_push)
     return Push("slide", (), (seg1, seg2))

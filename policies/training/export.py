@@ -15,6 +15,7 @@ from policies.bundle import save_bundle
 from policies.networks import QNet
 from policies.primitives import REGISTRY
 from policies.training.checkpoint import load_checkpoint
+from hardware.sim.randomize import PLAIN_FINGER_FRICTION
 
 
 def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetric: bool = False,
@@ -58,6 +59,7 @@ def export_from_work(ctx, bundle: Path, push_target_only: bool = False, symmetri
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
                 "timestep": float(ctx.twin.settings.timestep),
                 "scene_timestep": float(ctx.twin.settings.generator.timestep), "settle_time": ctx.settle_time,
+                "finger_friction": float(PLAIN_FINGER_FRICTION),  # the plain twin's fingertip at export
                 "max_steps": ctx.max_steps, "critic": "symmetric (latent)" if symmetric else "asymmetric (full state)",
                 "stages": stages, "randomize": trained_randomization(ctx, stages)}
     if name is None:

@@ -25,6 +25,7 @@ from policies.networks import LATENT_DIM, DiscreteQNet, soft_update
 from policies.primitives import REGISTRY
 from policies.training.checkpoint import Curve, load_checkpoint, save_checkpoint
 from policies.training.replay import ArrayReplay
+from hardware.sim.randomize import PLAIN_FINGER_FRICTION
 
 PRIMS = ("push_target", "push_obstacle")
 BINS = 16
@@ -252,6 +253,7 @@ def export(ctx, bundle: Path, from_bundle: Path | None = None, dtype: str = "flo
     training = {"env": ctx.env, "seed": ctx.seed, "mode": "fingertip",
                 "timestep": float(ctx.twin.settings.timestep),
                 "scene_timestep": float(ctx.twin.settings.generator.timestep), "settle_time": ctx.settle_time,
+                "finger_friction": float(PLAIN_FINGER_FRICTION),  # the plain twin's fingertip at export
                 "max_steps": ctx.max_steps, "stages": {"sdqn": ck.get("metrics", {}),
                                                        "features_from": None if from_bundle is None else str(from_bundle)},
                 "randomize": {"sdqn": ck.get("metrics", {}).get("randomize", "unrecorded")}}
