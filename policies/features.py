@@ -163,6 +163,12 @@ class FeatureSpec:
     def pool_factor(self) -> int:
         return self.crop_px // self.pooled_px
 
+    @property
+    def finger_reach(self) -> float:
+        """m: how far from its centre the finger keeps clear (fingertip_radius + finger_clearance):
+        the half side of the free patch a start needs, and its distance from a wall."""
+        return self.fingertip_radius + self.finger_clearance
+
 
 @dataclass(frozen=True, eq=False)
 class Observation:
@@ -243,7 +249,7 @@ def finger_blocked_map(H: np.ndarray, M: np.ndarray, grid: TableGrid, spec: Feat
     whose centre is closer than fingertip_radius + finger_clearance to a table edge: a finger
     put down there would stand in a wall."""
     occupied = ((H > spec.obstacle_min_height) | M).astype(np.uint8)
-    reach = spec.fingertip_radius + spec.finger_clearance
+    reach = spec.finger_reach
     half = int(math.ceil(reach / grid.pixel_size - 0.5))
     side = 2 * half + 1
     kernel = np.ones((side, side), np.uint8)

@@ -261,26 +261,23 @@ def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_f
     T[:3, 3] = (0.4, 0.0, 0.0)
     half = (0.015, 0.015, 0.01)
 
-    tw_friction, pusher, slid, tw_last = [], [], [], []
-
     def drag(finger_friction):
+        """The slide's first segment in a fresh twin: (result, how far the target moved, where it
+        is, the twin, the pusher, the slide)."""
         tw = Twin(TwinSettings(CellSpec(T_base_table=T, size_x=0.5, size_y=0.5, walls=True), mode="fingertip"))
         tw.load(SceneSpec("custom", 0, [ObjectSpec("target", half, (0.25 - half[0] - 0.004, 0.06, half[2]),
                                                    yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1))]))
         if finger_friction is not None:
             tw.world.model.geom_friction[tw.world.fingertip_geom, 0] = finger_friction
-        tw_friction.append(float(tw.world.model.geom_friction[tw.world.fingertip_geom, 0]))
         obs = TwinTopViewSensor(tw, SPEC).observe()
         assert slide_valid(obs, SPEC)[0]
         p = slide(obs, SPEC)
-        pusher.append(FingertipPusher(tw, force_limit=12.0))
-        slid.append(p)
-        tw_last.append(tw)
-        res = pusher[-1].execute(p.segments[:1])
+        pusher = FingertipPusher(tw, force_limit=12.0)
+        res = pusher.execute(p.segments[:1])
         after = tw.world.object_pose("target")[:3, 3]
-        return res, float(np.linalg.norm(after[:2] - obs.target_xy)), after
+        return res, float(np.linalg.norm(after[:2] - obs.target_xy)), after, tw, pusher, p
 
-    res, moved, _ = drag(0.5)
+    res, moved, *_ = drag(0.5)
     assert not res.start_collision and res.max_force > 1.0  # it came down on the target
     # A finger with the boxes' friction (0.5, the table's too): pressing down raises the table's
     # grip on the box as much as the finger's, so the drag cannot move it (here: the 12 N press
@@ -289,14 +286,14 @@ def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_f
     assert moved < 0.005
     from hardware.sim.randomize import PLAIN_FINGER_FRICTION
 
-    res, moved, after = drag(None)
-    assert tw_friction[-1] == PLAIN_FINGER_FRICTION
+    res, moved, after, tw, pusher, p = drag(None)
+    assert tw.world.model.geom_friction[tw.world.fingertip_geom, 0] == PLAIN_FINGER_FRICTION
     assert not res.start_collision and not res.stopped_by_force
     assert 0.02 < moved < SPEC.slide_distance and after[2] == pytest.approx(half[2], abs=0.002)
     # The drag fell short of the 3 cm; the second segment still starts clear behind the target
     # (it used to come down on its back edge: a start collision) and pushes it on.
-    res2 = pusher[-1].execute(slid[-1].segments[1:])
-    end = tw_last[-1].world.object_pose("target")[:3, 3]
+    res2 = pusher.execute(p.segments[1:])
+    end = tw.world.object_pose("target")[:3, 3]
     assert not res2.start_collision
     assert float(np.linalg.norm(end[:2] - after[:2])) > 0.04
 

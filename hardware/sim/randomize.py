@@ -110,14 +110,10 @@ class RandomizationRanges:
     finger_friction: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
-        if self.finger_friction is not None:
-            v = tuple(float(x) for x in self.finger_friction)
-            least, most = LIMITS["friction"]
-            if len(v) != 2 or not all(math.isfinite(x) for x in v) or v[0] > v[1] or v[0] < least or v[1] > most:
-                raise ValueError(f"RandomizationRanges.finger_friction = {list(v)}: must be [low, high], "
-                                 f"low <= high, within [{least:g}, {most:g}]")
-            object.__setattr__(self, "finger_friction", v)
-        for name, (least, most) in LIMITS.items():
+        checks = list(LIMITS.items())
+        if self.finger_friction is not None:  # optional; the same physical bounds as friction's
+            checks.append(("finger_friction", LIMITS["friction"]))
+        for name, (least, most) in checks:
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 2 or not all(math.isfinite(x) for x in v):
                 raise ValueError(f"RandomizationRanges.{name} must be [low, high], two finite numbers; got {v}")

@@ -80,7 +80,7 @@ def wall_room(obs, xy, u: np.ndarray, spec) -> float:
     fingertip_radius + finger_clearance from them. Infinite in a cell without walls."""
     if not obs.walls:
         return math.inf
-    reach = spec.fingertip_radius + spec.finger_clearance
+    reach = spec.finger_reach
     room = math.inf
     for axis, half in ((0, 0.5 * obs.grid.size_x - reach), (1, 0.5 * obs.grid.size_y - reach)):
         if abs(u[axis]) > 1e-12:

@@ -45,7 +45,7 @@ def validity(obs, spec) -> tuple[bool, str]:
 
 def push_height_above_top(spec) -> float:
     """How far above the target's top the finger's centre passes (m)."""
-    return max(spec.finger_margin, spec.fingertip_radius + spec.finger_clearance)
+    return max(spec.finger_margin, spec.finger_reach)
 
 
 def push_obstacle(obs, theta: float, spec) -> Push | Invalid:

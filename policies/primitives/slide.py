@@ -63,7 +63,7 @@ def slide(obs, spec) -> Push | Invalid:
     back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
     # Behind where the drag leaves the target, allowing for it to fall short (the rubber tip
     # drags a box 2.1-2.4 cm of 3), but never closer to the wall behind than the finger's reach.
-    behind = back + spec.fingertip_radius + spec.finger_clearance + SLIDE_SHORTFALL - spec.slide_distance
+    behind = back + spec.finger_reach + SLIDE_SHORTFALL - spec.slide_distance
     start = c - min(behind, wall_room(obs, c, -u, spec)) * u
     z_push = max(0.5 * obs.target_height, spec.fingertip_radius)
     seg2 = segment([start, c2 + spec.slide_push_distance * u], z_push)
