@@ -354,6 +354,7 @@ class AgentOptionsConfig(_Section):
     fall_guard_margin: float | None = Field(default=None, ge=0.0, le=0.1)  # m
     fallback_when_unusable: bool | None = None
     roll_guard_per_radius: float | None = Field(default=None, ge=0.0, le=100.0)
+    push_target_q_bonus: float | None = Field(default=None, ge=0.0, le=1.0)  # Q units
 
     def overrides(self) -> dict:
         """The options set here (name -> value)."""

@@ -43,6 +43,12 @@ the high level's choice has no usable action in any direction (a push-target box
 side, so the step would be wasted as an invalid action), the next valid primitive by Q-value
 that has one is taken instead, and the note says so. Without it the agent repeats the same
 unusable choice until the step limit in such a state (it is deterministic).
+
+Option ``push_target_bonus`` (a bundle's agent option ``push_target_q_bonus``, 0 = off): the
+high level picks another primitive over push-target only when its Q-value beats push-target's
+by more than this (Q units; the Decision keeps the networks' own values, and the note says when
+the bonus decided). No shipped bundle turns it on: it trades success for fewer actions (README,
+Fewer actions).
 """
 
 from __future__ import annotations
@@ -183,7 +189,7 @@ class LearnedAgent:
 
     def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
                  seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0,
-                 fallback: bool = False, roll_per_radius: float = 0.0):
+                 fallback: bool = False, roll_per_radius: float = 0.0, push_target_bonus: float = 0.0):
         unknown = [p for p in primitives if p not in REGISTRY]
         if unknown or not primitives:
             raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
@@ -197,6 +203,7 @@ class LearnedAgent:
         self.fall_guard = float(fall_guard)
         self.fallback = bool(fallback)
         self.roll_per_radius = float(roll_per_radius)
+        self.push_target_bonus = float(push_target_bonus)
         self._last: tuple[str, np.ndarray] | None = None
         # Wall time (ms) of the last decision's encoder call and of the rest (validity, the
         # policies and Q-networks, the push geometry), for benchmarks.
@@ -259,14 +266,20 @@ class LearnedAgent:
             actions[p], units[p] = self._act(p, z[p], edges)
         scores: dict[str, float] = {}
         chosen = candidates[0]
+        bonus_note = ""
         if self.high_level:
             for p in candidates:
                 scores[p] = float(n[self.primitives[p].q](z[p], units[p])[0])
             chosen = max(scores, key=scores.get)
+            if self.push_target_bonus > 0 and chosen != "push_target" and "push_target" in scores \
+                    and scores["push_target"] + self.push_target_bonus >= scores[chosen]:
+                bonus_note = (f"; push-target over {chosen.replace('_', '-')} by its Q bonus "
+                              f"({self.push_target_bonus:g})")
+                chosen = "push_target"
         action = actions[chosen]
         roller = roll_axis(obs, self.roll_per_radius) if self.roll_per_radius > 0 and "push_target" in candidates else None
         push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roller=roller)
-        note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked
+        note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked + bonus_note
         if self.fallback and self.high_level and turns < 0 and not isinstance(push, Push):
             for alt in sorted((p for p in candidates if p != chosen), key=scores.get, reverse=True):
                 a_push, a_used, a_turns = resolve_with_turns(obs, alt, actions[alt], spec, fall_guard=self.fall_guard,

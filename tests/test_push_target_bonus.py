@@ -1,0 +1,103 @@
+"""The agent option push_target_q_bonus: the high level takes another primitive over
+push-target only when its Q-value beats push-target's by more than the bonus
+(policies.agents.learned, policies.bundle, [policy] agent_options)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from policies.bundle import BundleError, load_agent
+from policies.features import observe
+from tests.conftest import REPO_ROOT
+from tests.synthetic import Box, default_spec, obstacle, rasterize
+
+SPEC = default_spec()
+GRID = SPEC.grid()
+BUNDLE = REPO_ROOT / "policies/exported/tso-env1"
+
+
+class FixedQ(torch.nn.Module):
+    """A Q-network that answers one value whatever it is shown."""
+
+    def __init__(self, value: float):
+        super().__init__()
+        self.value = float(value)
+
+    def forward(self, z, u):
+        return torch.full((z.shape[0], 1), self.value)
+
+
+def _scene():
+    boxes = [Box((0.0, 0.0), (0.03, 0.02, 0.015)), obstacle((0.065, 0.0), (0.03, 0.03, 0.02), 0),
+             obstacle((-0.065, 0.0), (0.03, 0.03, 0.02), 1)]
+    return observe(*rasterize(boxes, GRID), GRID, SPEC, walls=False)
+
+
+def _bundle(tmp_path, **options):
+    folder = tmp_path / "b"
+    shutil.copytree(BUNDLE, folder)
+    m = json.loads((folder / "manifest.json").read_text())
+    m["agent_options"].update(options)
+    (folder / "manifest.json").write_text(json.dumps(m))
+    return folder
+
+
+def _with_push_obstacle_ahead(agent, obs, ahead: float):
+    """The agent with push-obstacle's Q fixed at push-target's own Q on ``obs`` plus ``ahead``."""
+    q_pt = agent.decide(obs).scores["push_target"]
+    agent.nets[agent.primitives["push_obstacle"].q] = FixedQ(q_pt + ahead)
+    agent.reseed(0)
+    return q_pt
+
+
+@pytest.mark.parametrize("bonus, expected", [(0.0, "push_obstacle"), (0.04, "push_obstacle"), (0.06, "push_target")])
+def test_push_obstacle_must_beat_push_target_by_more_than_the_bonus(tmp_path, bonus, expected):
+    obs = _scene()
+    plain = load_agent(BUNDLE, SPEC)
+    pt_alone = plain.decide(obs)
+    assert pt_alone.primitive == "push_target"  # the networks' own choice here
+    agent = load_agent(_bundle(tmp_path, push_target_q_bonus=bonus), SPEC)
+    assert agent.push_target_bonus == bonus
+    q_pt = _with_push_obstacle_ahead(agent, obs, 0.05)
+    d = agent.decide(obs)
+    assert d.primitive == expected
+    # The decision keeps the networks' values, not the bonus-raised one.
+    assert d.scores["push_target"] == pytest.approx(q_pt) and d.scores["push_obstacle"] == pytest.approx(q_pt + 0.05)
+    if expected == "push_target":
+        assert "push-target over push-obstacle by its Q bonus (0.06)" in d.note
+        assert d.action == pt_alone.action  # the same push as when chosen outright
+        assert all(np.array_equal(a, b) for a, b in zip(d.push.segments, pt_alone.push.segments))
+    else:
+        assert "Q bonus" not in d.note
+
+
+def test_the_shipped_bundle_has_no_bonus_and_the_config_sets_one():
+    from tso_app.agent_setup import make_agent
+    from tso_app.config import apply_overrides, load_config, parse_override
+
+    cfg = load_config()
+    assert load_agent(BUNDLE, SPEC).push_target_bonus == 0.0
+    on = apply_overrides(cfg, *parse_override("policy.agent_options={push_target_q_bonus=0.1}"))
+    agent, desc = make_agent(on, SPEC, None, None)
+    assert agent.push_target_bonus == 0.1 and agent.fall_guard == 0.04  # the bundle's own guard kept
+    assert desc.endswith("tso-env1, push_target_q_bonus=0.1)")
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), float("inf"), "0.1", True])
+def test_a_bundle_refuses_a_bonus_out_of_range(tmp_path, value):
+    with pytest.raises(BundleError) as e:
+        load_agent(_bundle(tmp_path, push_target_q_bonus=value), SPEC)
+    assert e.value.field == "agent_options" and "push_target_q_bonus (0 to 1)" in str(e.value)
+
+
+def test_the_command_line_refuses_a_bonus_out_of_range(capsys):
+    from tso_app.cli import main
+
+    assert main(["eval", "--episodes", "1", "--set", "policy.agent_options={push_target_q_bonus=2.0}"]) == 2
+    err = capsys.readouterr().err
+    assert "agent_options.push_target_q_bonus" in err and "<= 1" in err and len(err.strip().splitlines()) == 1
