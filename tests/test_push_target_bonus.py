@@ -42,6 +42,7 @@ def _bundle(tmp_path, **options):
     folder = tmp_path / "b"
     shutil.copytree(BUNDLE, folder)
     m = json.loads((folder / "manifest.json").read_text())
+    m["agent_options"].pop("push_target_q_bonus", None)
     m["agent_options"].update(options)
     (folder / "manifest.json").write_text(json.dumps(m))
     return folder
@@ -58,7 +59,8 @@ def _with_push_obstacle_ahead(agent, obs, ahead: float):
 @pytest.mark.parametrize("bonus, expected", [(0.0, "push_obstacle"), (0.04, "push_obstacle"), (0.06, "push_target")])
 def test_push_obstacle_must_beat_push_target_by_more_than_the_bonus(tmp_path, bonus, expected):
     obs = _scene()
-    plain = load_agent(BUNDLE, SPEC)
+    plain = load_agent(_bundle(tmp_path / "plain"), SPEC)
+    assert plain.push_target_bonus == 0.0
     pt_alone = plain.decide(obs)
     assert pt_alone.primitive == "push_target"  # the networks' own choice here
     agent = load_agent(_bundle(tmp_path, push_target_q_bonus=bonus), SPEC)
@@ -76,16 +78,21 @@ def test_push_obstacle_must_beat_push_target_by_more_than_the_bonus(tmp_path, bo
         assert "Q bonus" not in d.note
 
 
-def test_the_shipped_bundle_has_no_bonus_and_the_config_sets_one():
+def test_the_shipped_bundle_asks_for_the_bonus_and_the_config_sets_another():
     from tso_app.agent_setup import make_agent
     from tso_app.config import apply_overrides, load_config, parse_override
 
     cfg = load_config()
-    assert load_agent(BUNDLE, SPEC).push_target_bonus == 0.0
-    on = apply_overrides(cfg, *parse_override("policy.agent_options={push_target_q_bonus=0.1}"))
-    agent, desc = make_agent(on, SPEC, None, None)
-    assert agent.push_target_bonus == 0.1 and agent.fall_guard == 0.04  # the bundle's own guard kept
-    assert desc.endswith("tso-env1, push_target_q_bonus=0.1)")
+    assert load_agent(BUNDLE, SPEC).push_target_bonus == 0.1  # tso-env1's manifest (README, Fewer actions)
+    assert make_agent(cfg, SPEC, None, None)[0].push_target_bonus == 0.1
+    off = apply_overrides(cfg, *parse_override("policy.agent_options={push_target_q_bonus=0.0}"))
+    agent, desc = make_agent(off, SPEC, None, None)
+    assert agent.push_target_bonus == 0.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
+    assert desc.endswith("tso-env1, push_target_q_bonus=0.0)")
+    # The other bundles do not ask for it.
+    for name in ("tso-env2", "tso-walls-3", "tso-env1-robust"):
+        m = json.loads((REPO_ROOT / "policies/exported" / name / "manifest.json").read_text())
+        assert "push_target_q_bonus" not in m["agent_options"]
 
 
 @pytest.mark.parametrize("value", [-0.1, 1.5, float("nan"), float("inf"), "0.1", True])

@@ -99,6 +99,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="export / all: the agent's roll guard (policies.rolling): a target that looks like a lying "
                         "cylinder is taken to roll on K radii across its axis after a push-target, and the fall guard "
                         "checks where it stops (default 0 = off; no shipped bundle has it, see the README)")
+    parser.add_argument("--push-target-q-bonus", type=number(0.0, 1.0), default=0.0, metavar="B",
+                        help="export / all: the agent's push-target Q bonus (agent option push_target_q_bonus): the "
+                        "high level takes another primitive only when its Q-value beats push-target's by more than B "
+                        "(default 0 = off)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
@@ -147,6 +151,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
     if args.roll_guard > 0:
         options["roll_guard_per_radius"] = float(args.roll_guard)
+    if args.push_target_q_bonus > 0:
+        options["push_target_q_bonus"] = float(args.push_target_q_bonus)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         try:
