@@ -108,3 +108,20 @@ def test_the_command_line_refuses_a_bonus_out_of_range(capsys):
     assert main(["eval", "--episodes", "1", "--set", "policy.agent_options={push_target_q_bonus=2.0}"]) == 2
     err = capsys.readouterr().err
     assert "agent_options.push_target_q_bonus" in err and "<= 1" in err and len(err.strip().splitlines()) == 1
+
+
+def test_train_export_gives_the_bundle_the_bonus_it_is_told(tmp_path, capsys):
+    import argparse
+
+    from tso_app.cli import main
+    from tso_app.commands.train import add_arguments, export_agent_options
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert export_agent_options(parser.parse_args(["export", "--push-target-q-bonus", "0.1"])) == {
+        "mask_unchanged_push_obstacle": True, "push_target_q_bonus": 0.1}
+    assert "push_target_q_bonus" not in export_agent_options(parser.parse_args(["export"]))  # 0: off, left out
+    for bad in ("1.5", "-0.1", "nan"):
+        assert main(["train", "export", "--out", str(tmp_path / "w"), "--push-target-q-bonus", bad]) == 2
+        assert "--push-target-q-bonus" in capsys.readouterr().err
+    assert not (tmp_path / "w").exists()

@@ -114,6 +114,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --backend ray: shards in flight (default: the cluster's CPUs)")
 
 
+def export_agent_options(args: argparse.Namespace) -> dict:
+    """The agent options export and all give the bundle (manifest "agent_options", besides the
+    fall guard's margin, which the high level's settings carry)."""
+    options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
+    if args.roll_guard > 0:
+        options["roll_guard_per_radius"] = float(args.roll_guard)
+    if args.push_target_q_bonus > 0:
+        options["push_target_q_bonus"] = float(args.push_target_q_bonus)
+    return options
+
+
 def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     import torch
 
@@ -148,11 +159,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
             raise BadInput("is for the high-level and sdqn stages and their export", field="--from-bundle")
     if args.fine_tune and (stage != "high_level" or from_bundle is None):
         raise BadInput("is for the high-level stage with --from-bundle DIR", field="--fine-tune")
-    options = {"mask_unchanged_push_obstacle": True} if args.mask_unchanged_push_obstacle else {}
-    if args.roll_guard > 0:
-        options["roll_guard_per_radius"] = float(args.roll_guard)
-    if args.push_target_q_bonus > 0:
-        options["push_target_q_bonus"] = float(args.push_target_q_bonus)
+    options = export_agent_options(args)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         try:
