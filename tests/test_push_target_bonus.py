@@ -89,8 +89,10 @@ def test_the_shipped_bundle_asks_for_the_bonus_and_the_config_sets_another():
     agent, desc = make_agent(off, SPEC, None, None)
     assert agent.push_target_bonus == 0.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
     assert desc.endswith("tso-env1, push_target_q_bonus=0.0)")
-    # The other bundles do not ask for it.
-    for name in ("tso-env2", "tso-walls-3", "tso-env1-robust"):
+    # tso-walls-3 asks for it too (README, Walls and slide); the other bundles do not.
+    walls3 = json.loads((REPO_ROOT / "policies/exported/tso-walls-3/manifest.json").read_text())
+    assert walls3["agent_options"]["push_target_q_bonus"] == 0.1
+    for name in ("tso-env2", "tso-env1-robust"):
         m = json.loads((REPO_ROOT / "policies/exported" / name / "manifest.json").read_text())
         assert "push_target_q_bonus" not in m["agent_options"]
 
