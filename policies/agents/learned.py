@@ -47,8 +47,8 @@ unusable choice until the step limit in such a state (it is deterministic).
 Option ``push_target_bonus`` (a bundle's agent option ``push_target_q_bonus``, 0 = off): the
 high level picks another primitive over push-target only when its Q-value beats push-target's
 by more than this (Q units; the Decision keeps the networks' own values, and the note says when
-the bonus decided). tso-env1 runs with 0.1: fewer actions for a little success (README, Fewer
-actions).
+the bonus decided). tso-env1 and tso-walls-3 run with 0.1: fewer actions for a little success
+(README, Fewer actions).
 """
 
 from __future__ import annotations
