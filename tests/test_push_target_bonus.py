@@ -5,7 +5,6 @@ push-target only when its Q-value beats push-target's by more than the bonus
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
 import pytest
@@ -14,6 +13,7 @@ import torch
 from policies.bundle import BundleError, load_agent
 from policies.features import observe
 from tests.conftest import REPO_ROOT
+from tests.test_rolling import _with_options
 from tests.synthetic import Box, default_spec, obstacle, rasterize
 
 SPEC = default_spec()
@@ -39,13 +39,8 @@ def _scene():
 
 
 def _bundle(tmp_path, **options):
-    folder = tmp_path / "b"
-    shutil.copytree(BUNDLE, folder)
-    m = json.loads((folder / "manifest.json").read_text())
-    m["agent_options"].pop("push_target_q_bonus", None)
-    m["agent_options"].update(options)
-    (folder / "manifest.json").write_text(json.dumps(m))
-    return folder
+    """tso-env1 with no bonus of its own, then ``options``."""
+    return _with_options(tmp_path, "b", **{"push_target_q_bonus": None, **options})
 
 
 def _with_push_obstacle_ahead(agent, obs, ahead: float):
