@@ -21,10 +21,10 @@ A push along u sends a roller across its axis by its speed's component there: th
 ``per_radius * r * (u . n) |u . n|`` (``Roller.offset``) along the axis's normal n (rolling distance grows as the
 square of the speed); along the axis it slides and stops with the finger.
 
-No shipped bundle turns it on (agent option ``roll_guard_per_radius``): measured on tso-env1
-it saved a few rolling falls in arm mode and lost more episodes to timeouts in fingertip mode,
-where the floating finger lets a roller pass over it (the README's Sim-to-real section has the
-figures).
+``tso-env1`` turns it on (agent option ``roll_guard_per_radius`` = 25): the arm, as the real
+cell has it, pushes with a fingertip on a rod, and rollers roll on from it. On the Real-proxy
+row's seeds it cut the arm's falls and cost a little in fingertip mode, where the floating
+finger lets a roller pass over it (the README's Sim-to-real section has the figures).
 """
 
 from __future__ import annotations

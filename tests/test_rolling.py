@@ -140,8 +140,9 @@ def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(t
     u = np.array([math.cos(d.action[0]), math.sin(d.action[0])])
     end = predicted_target_centre(obs, d.push, SPEC) + roller.offset(u)
     assert np.all(np.abs(end) <= 0.25 - 0.04 + 1e-9)
-    # The shipped bundle, which does not ask for the option.
-    plain = load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC)
+    # The same bundle without the option (the shipped tso-env1 asks for it: 25 radii).
+    assert load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC).roll_per_radius == 25.0
+    plain = load_agent(_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
     assert plain.roll_per_radius == 0.0
     p = plain.decide(obs)  # without the guard it pushes toward the near edge, and the roll ends off the table
     u = np.array([math.cos(p.action[0]), math.sin(p.action[0])])
@@ -160,29 +161,30 @@ def test_a_bundle_refuses_a_roll_guard_out_of_range(tmp_path, value):
     assert e.value.field == "agent_options" and "roll_guard_per_radius" in str(e.value)
 
 
-def test_the_config_turns_an_agent_option_on_over_the_bundles_own(tmp_path, capsys):
+def test_the_config_turns_an_agent_option_off_over_the_bundles_own(tmp_path, capsys):
     """[policy] agent_options (--set policy.agent_options={...}) runs the shipped bundle with
-    the option: the same decision as a bundle whose manifest has it, named in the description."""
+    an option changed: the same decision as a bundle whose manifest says so, named in the
+    description."""
     from tso_app.agent_setup import make_agent
     from tso_app.cli import main
     from tso_app.config import apply_overrides, load_config, parse_override
 
     cfg = load_config()
-    on = apply_overrides(cfg, *parse_override("policy.agent_options={roll_guard_per_radius=25.0}"))
-    agent, desc = make_agent(on, SPEC, None, None)
-    assert agent.roll_per_radius == 25.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
-    assert desc.endswith("tso-env1, roll_guard_per_radius=25.0)")
-    plain, plain_desc = make_agent(cfg, SPEC, None, None)
-    assert plain.roll_per_radius == 0.0 and "roll_guard" not in plain_desc
-    manifest = load_agent(_with_options(tmp_path, "on", roll_guard_per_radius=25.0), SPEC)
+    shipped, shipped_desc = make_agent(cfg, SPEC, None, None)
+    assert shipped.roll_per_radius == 25.0 and "roll_guard" not in shipped_desc  # tso-env1's own option
+    off = apply_overrides(cfg, *parse_override("policy.agent_options={roll_guard_per_radius=0.0}"))
+    agent, desc = make_agent(off, SPEC, None, None)
+    assert agent.roll_per_radius == 0.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
+    assert desc.endswith("tso-env1, roll_guard_per_radius=0.0)")
+    manifest = load_agent(_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
     obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
     a, b = agent.decide(obs), manifest.decide(obs)
     assert (a.primitive, a.action, a.note) == (b.primitive, b.action, b.note)
-    assert "rolls" in a.note and "rolls" not in plain.decide(obs).note
-    # The override wins over the manifest's value, and a baseline takes no options.
-    off = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_margin=0.0}"))
-    assert make_agent(off, SPEC, None, None)[0].fall_guard == 0.0
-    assert make_agent(on, SPEC, None, "heuristic")[1] == "baseline:heuristic"
+    assert "rolls" not in a.note and "rolls" in shipped.decide(obs).note
+    # The override wins over any of the manifest's values, and a baseline takes no options.
+    no_fall_guard = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_margin=0.0}"))
+    assert make_agent(no_fall_guard, SPEC, None, None)[0].fall_guard == 0.0
+    assert make_agent(off, SPEC, None, "heuristic")[1] == "baseline:heuristic"
     # eval's row names the options it ran with.
     assert main(["eval", "--episodes", "1", "--workers", "1", "--json", "--set",
                  "policy.agent_options={roll_guard_per_radius=25.0}"]) == 0
