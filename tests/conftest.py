@@ -1,4 +1,5 @@
-"""Shared test setup: a headless GL backend before anything imports mujoco, and config helpers."""
+"""Shared test setup: a headless GL backend before anything imports mujoco, config helpers, and
+copies of the shipped bundle with other agent options."""
 
 from __future__ import annotations
 
@@ -8,12 +9,29 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
+import json  # noqa: E402
+import shutil  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_CONFIG = REPO_ROOT / "config.toml"
+
+
+def tso_env1_with_options(tmp_path, name, **options):
+    """A copy of the shipped tso-env1 in tmp_path/name with its agent options changed (None
+    deletes one); the networks are the shipped ones."""
+    folder = tmp_path / name
+    shutil.copytree(REPO_ROOT / "policies/exported/tso-env1", folder)
+    m = json.loads((folder / "manifest.json").read_text())
+    for k, v in options.items():
+        if v is None:
+            m["agent_options"].pop(k, None)
+        else:
+            m["agent_options"][k] = v
+    (folder / "manifest.json").write_text(json.dumps(m))
+    return folder
 
 
 @pytest.fixture

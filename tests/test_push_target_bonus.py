@@ -12,8 +12,7 @@ import torch
 
 from policies.bundle import BundleError, load_agent
 from policies.features import observe
-from tests.conftest import REPO_ROOT
-from tests.test_rolling import _with_options
+from tests.conftest import REPO_ROOT, tso_env1_with_options
 from tests.synthetic import Box, default_spec, obstacle, rasterize
 
 SPEC = default_spec()
@@ -40,7 +39,7 @@ def _scene():
 
 def _bundle(tmp_path, **options):
     """tso-env1 with no bonus of its own, then ``options``."""
-    return _with_options(tmp_path, "b", **{"push_target_q_bonus": None, **options})
+    return tso_env1_with_options(tmp_path, "b", **{"push_target_q_bonus": None, **options})
 
 
 def _with_push_obstacle_ahead(agent, obs, ahead: float):
@@ -118,6 +117,10 @@ def test_train_export_gives_the_bundle_the_bonus_it_is_told(tmp_path, capsys):
     assert export_agent_options(parser.parse_args(["export", "--push-target-q-bonus", "0.1"])) == {
         "mask_unchanged_push_obstacle": True, "push_target_q_bonus": 0.1}
     assert "push_target_q_bonus" not in export_agent_options(parser.parse_args(["export"]))  # 0: off, left out
+    # The chain's tso-env1 export (README, Learned policy): both options, as the shipped manifest has them.
+    shipped = json.loads((BUNDLE / "manifest.json").read_text())["agent_options"]
+    chain = export_agent_options(parser.parse_args(["all", "--push-target-q-bonus", "0.1", "--roll-guard", "25"]))
+    assert chain == {k: shipped[k] for k in ("mask_unchanged_push_obstacle", "push_target_q_bonus", "roll_guard_per_radius")}
     for bad in ("1.5", "-0.1", "nan"):
         assert main(["train", "export", "--out", str(tmp_path / "w"), "--push-target-q-bonus", bad]) == 2
         assert "--push-target-q-bonus" in capsys.readouterr().err

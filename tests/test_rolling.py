@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from policies.features import observe
 from policies.primitives import push_target
 from policies.push import Push
 from policies.rolling import roll_axis
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, tso_env1_with_options
 from tests.synthetic import Box, default_spec, rasterize
 
 SPEC = default_spec()
@@ -115,22 +114,8 @@ def test_the_fall_guard_checks_where_a_roller_stops():
     assert isinstance(away, Push) and guard_push_target(obs, away, SPEC, 0.04, roller) is away
 
 
-def _with_options(tmp_path, name, **options):
-    """A copy of the shipped tso-env1 with its agent options changed (None deletes one)."""
-    folder = tmp_path / name
-    shutil.copytree(REPO_ROOT / "policies/exported/tso-env1", folder)
-    m = json.loads((folder / "manifest.json").read_text())
-    for k, v in options.items():
-        if v is None:
-            m["agent_options"].pop(k, None)
-        else:
-            m["agent_options"][k] = v
-    (folder / "manifest.json").write_text(json.dumps(m))
-    return folder
-
-
 def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(tmp_path):
-    agent = load_agent(_with_options(tmp_path, "on", roll_guard_per_radius=25.0), SPEC)
+    agent = load_agent(tso_env1_with_options(tmp_path, "on", roll_guard_per_radius=25.0), SPEC)
     assert agent.roll_per_radius == 25.0
     obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
     d = agent.decide(obs)
@@ -142,7 +127,7 @@ def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(t
     assert np.all(np.abs(end) <= 0.25 - 0.04 + 1e-9)
     # The same bundle without the option (the shipped tso-env1 asks for it: 25 radii).
     assert load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC).roll_per_radius == 25.0
-    plain = load_agent(_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
+    plain = load_agent(tso_env1_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
     assert plain.roll_per_radius == 0.0
     p = plain.decide(obs)  # without the guard it pushes toward the near edge, and the roll ends off the table
     u = np.array([math.cos(p.action[0]), math.sin(p.action[0])])
@@ -157,7 +142,7 @@ def test_the_agent_with_the_option_turns_a_push_that_would_roll_the_target_off(t
 @pytest.mark.parametrize("value", [-1.0, 101.0, float("nan"), "25", True])
 def test_a_bundle_refuses_a_roll_guard_out_of_range(tmp_path, value):
     with pytest.raises(BundleError) as e:
-        load_agent(_with_options(tmp_path, "b", roll_guard_per_radius=value), SPEC)
+        load_agent(tso_env1_with_options(tmp_path, "b", roll_guard_per_radius=value), SPEC)
     assert e.value.field == "agent_options" and "roll_guard_per_radius" in str(e.value)
 
 
@@ -176,7 +161,7 @@ def test_the_config_turns_an_agent_option_off_over_the_bundles_own(tmp_path, cap
     agent, desc = make_agent(off, SPEC, None, None)
     assert agent.roll_per_radius == 0.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
     assert desc.endswith("tso-env1, roll_guard_per_radius=0.0)")
-    manifest = load_agent(_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
+    manifest = load_agent(tso_env1_with_options(tmp_path, "off", roll_guard_per_radius=None), SPEC)
     obs = _obs(*cylinder((0.13, 0.0), math.pi / 2, 0.01, 0.03))
     a, b = agent.decide(obs), manifest.decide(obs)
     assert (a.primitive, a.action, a.note) == (b.primitive, b.action, b.note)

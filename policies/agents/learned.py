@@ -36,7 +36,7 @@ push-target sends it rolling on across its axis after the finger stops, this man
 push speed (times the square of the push's share across the axis). The fall guard then checks
 where the roll ends, so a push across the axis toward a near edge is shortened or refused
 (theta turns, often to a push along the axis, which slides it). A box is never a roller: the
-option changes nothing on the plain twin.
+option changes nothing on the plain twin. tso-env1 runs with 25 (policies.rolling says why).
 
 Option ``fallback`` (a bundle's agent option ``fallback_when_unusable``, off unless asked): when
 the high level's choice has no usable action in any direction (a push-target boxed in on every

@@ -98,7 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roll-guard", type=number(0.0, 100.0), default=0.0, metavar="K",
                         help="export / all: the agent's roll guard (policies.rolling): a target that looks like a lying "
                         "cylinder is taken to roll on K radii across its axis after a push-target, and the fall guard "
-                        "checks where it stops (default 0 = off; no shipped bundle has it, see the README)")
+                        "checks where it stops (default 0 = off; tso-env1 ships with 25, see the README)")
     parser.add_argument("--push-target-q-bonus", type=number(0.0, 1.0), default=0.0, metavar="B",
                         help="export / all: the agent's push-target Q bonus (agent option push_target_q_bonus): the "
                         "high level takes another primitive only when its Q-value beats push-target's by more than B "
