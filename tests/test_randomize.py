@@ -458,6 +458,28 @@ def test_sweep_writes_every_point_with_wilson_intervals_and_a_plot(tmp_path, cap
     assert main(["sweep", "--factors", "nope", "--out", str(tmp_path / "t")]) == 2
 
 
+def test_sweep_in_arm_mode_runs_every_point_on_the_arm_twin(tmp_path, monkeypatch):
+    """--mode arm reaches every evaluation (the plain reference too) and the record says so."""
+    import tso_app.evaluate
+    from tso_app.sweep import factor
+
+    modes = []
+
+    def fake_evaluate(job, episodes, workers):
+        modes.append(job.mode)
+        entries = [{"outcome": "singulated", "actions": 2, "seed": job.seed + k} for k in range(episodes)]
+        return entries, "fake (test)", 0.0
+
+    monkeypatch.setattr(tso_app.evaluate, "evaluate", fake_evaluate)
+    out = tmp_path / "s"
+    assert main(["sweep", "--mode", "arm", "--factors", "push_speed", "--episodes", "2", "--out", str(out)]) == 0
+    result = json.loads((out / "sweep.json").read_text())
+    assert modes == ["arm"] * (1 + len(factor("push_speed").values))
+    assert result["mode"] == "arm"
+    assert [p["successes"] for p in result["factors"]["push_speed"]["points"]] == [2] * 5
+    assert main(["sweep", "--mode", "wrist", "--out", str(tmp_path / "t")]) == 2
+
+
 def test_contact_draws_rule_the_table_and_finger_contacts(cfg):
     twin = _twin(cfg, neutral().with_values(friction=0.9, finger_friction=0.7, finger_timeconst=0.02))
     twin.new_scene("env1", 0)

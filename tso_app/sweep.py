@@ -1,9 +1,11 @@
 """Where the agent breaks: one randomised factor at a time, over its range and beyond.
 
-Each point of a factor's grid is an evaluation (fingertip mode, the same seeds at every point)
-on the neutral profile (hardware.sim.randomize.neutral: the plain twin's physics, boxes, no
-noise, the camera where the app believes it, seen through the rendered overhead camera) with
-that one factor fixed at the point's value. The plain twin (its exact top view) on the same
+Each point of a factor's grid is an evaluation (the same seeds at every point) on the neutral
+profile (hardware.sim.randomize.neutral: the plain twin's physics, boxes, no noise, the camera
+where the app believes it) with that one factor fixed at the point's value. Fingertip mode (the
+paper's floating finger, seen through the rendered overhead camera) by default; arm mode is
+the UR5e twin, its rod, its rendered wrist D415, the planner and the gate (the real cell's
+physics: a lying roller rolls on from the rod). The plain twin of the same mode on the same
 seeds is the reference line. Success rates carry 95 % Wilson intervals (tso_app.table.wilson).
 """
 
@@ -91,18 +93,21 @@ def eval_range(cfg, f: Factor):
 
 
 def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, workers: int, factors,
-              log=print, on_point=None) -> dict:
-    """Every point of every factor (a name list), N episodes each on seeds seed..seed+N-1."""
+              mode: str = "fingertip", log=print, on_point=None) -> dict:
+    """Every point of every factor (a name list), N episodes each on seeds seed..seed+N-1, in
+    ``mode`` (fingertip or arm)."""
     from tso_app.evaluate import EvalJob, evaluate
 
     def job(randomize):
-        return EvalJob(cfg, env, seed, "fingertip", policy, None, cfg.episode.max_steps, None, "tso", randomize)
+        return EvalJob(cfg, env, seed, mode, policy, None, cfg.episode.max_steps, None, "tso", randomize)
 
-    out = {"env": env, "episodes": episodes, "seed": seed, "mode": "fingertip", "factors": {}}
+    if mode not in ("fingertip", "arm"):
+        raise ValueError(f"mode must be fingertip or arm, not {mode!r}")
+    out = {"env": env, "episodes": episodes, "seed": seed, "mode": mode, "factors": {}}
     entries, desc, wall = evaluate(job("none"), episodes, workers)
     out["policy"] = desc.split(" (")[0]
     out["plain_twin"] = point_result("plain", entries) | {"wall_s": wall}
-    log(f"sweep: plain twin {100 * out['plain_twin']['success_rate']:.1f} % ({wall:.0f} s)")
+    log(f"sweep: plain twin ({mode} mode) {100 * out['plain_twin']['success_rate']:.1f} % ({wall:.0f} s)")
     for name in factors:
         f = factor(name)
         points: list[dict] = []
@@ -133,7 +138,7 @@ def plot_sweep(result: dict, png) -> None:
     img = Image.new("RGB", (_W * _COLS, 34 + _H * rows), "white")
     d = ImageDraw.Draw(img)
     plain = result.get("plain_twin", {}).get("success_rate")
-    d.text((10, 6), f"{result.get('policy', '')} on {result['env']}, fingertip mode, {result['episodes']} episodes per "
+    d.text((10, 6), f"{result.get('policy', '')} on {result['env']}, {result.get('mode', 'fingertip')} mode, {result['episodes']} episodes per "
                     f"point (seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}); bars: 95 % Wilson; "
                     f"filled: inside --randomize eval's range; dashed: the plain twin "
                     f"({'' if plain is None else f'{100 * plain:.0f} %'})", fill="black")

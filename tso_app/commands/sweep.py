@@ -1,7 +1,7 @@
 """``tso-app sweep``: where the agent breaks, one randomised factor at a time (tso_app.sweep).
 
-Every point of each factor's grid is N fingertip-mode episodes on the same seeds, on the
-neutral profile with that factor alone fixed; ``--out DIR`` (new or empty) gets ``sweep.json``
+Every point of each factor's grid is N episodes on the same seeds (fingertip mode, or the UR5e
+twin with --mode arm), on the neutral profile with that factor alone fixed; ``--out DIR`` (new or empty) gets ``sweep.json``
 (per point: episodes, successes, success rate with its 95 % Wilson interval, mean actions,
 outcomes; the factor's [randomize_eval] range) and ``sweep.png`` (success against each factor).
 sweep.json is rewritten after every point, so a long sweep can be looked at as it runs.
@@ -30,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=positive, default=40, help="episodes per point (default 40)")
     parser.add_argument("--seed", type=seed, default=0, help="episode k of every point uses scene seed SEED + k")
     parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None, help="scenes (default: [episode] env)")
+    parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip",
+                        help="twin mode (default fingertip; arm: the UR5e twin, its wrist camera and the planner)")
     parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle (default: [policy] dir)")
     parser.add_argument("--workers", type=positive, default=1, help="local worker processes (default 1)")
     parser.add_argument("--json", action="store_true", help="end stdout with the sweep as one JSON line")
@@ -54,7 +56,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         atomic_write(out_dir / "sweep.json", json.dumps(result, indent=1).encode())
 
     result = run_sweep(cfg, policy=args.policy, env=args.env or cfg.episode.env, episodes=args.episodes,
-                       seed=args.seed, workers=workers, factors=factors, log=lambda m: print(m, file=out, flush=True),
+                       seed=args.seed, workers=workers, factors=factors, mode=args.mode, log=lambda m: print(m, file=out, flush=True),
                        on_point=save)
     save(result)
     plot_sweep(result, out_dir / "sweep.png")
