@@ -182,7 +182,8 @@ def test_the_config_turns_an_agent_option_off_over_the_bundles_own(tmp_path, cap
 
 
 @pytest.mark.parametrize("bad", [{"roll_guard_per_radius": 500.0}, {"nope": True}, {"fall_guard_margin": float("inf")},
-                                 {"mask_unchanged_push_obstacle": 1}, ["roll_guard_per_radius"]])
+                                 {"mask_unchanged_push_obstacle": 1}, {"fall_guard_chain": 1},
+                                 ["roll_guard_per_radius"]])
 def test_load_agent_checks_overrides_itself(bad):
     with pytest.raises(BundleError) as e:
         load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC, bad, overrides_from="--here")

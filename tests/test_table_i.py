@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from policies.agents.learned import guard_push_target, predicted_target_centre
+from policies.agents.learned import chain_length, guard_push_target, predicted_target_centre
 from policies.features import observe
 from policies.outcome import StepFacts, episode_outcome
 from policies.primitives import push_target
@@ -20,6 +20,11 @@ from tso_app.paper import TABLE_I
 from tso_app.table import wilson
 
 SPEC = default_spec()
+
+
+def _observe(*boxes):
+    """The exact features of boxes on the table (no walls)."""
+    return observe(*rasterize(list(boxes), SPEC.grid()), SPEC.grid(), SPEC, walls=False)
 
 
 def test_an_empty_push_fails_only_under_the_paper_random_rules():
@@ -44,9 +49,7 @@ def test_wilson_interval_numbers():
 def test_the_fall_guard_shortens_a_push_that_would_leave_the_target_near_the_edge():
     # A lone target 10 cm from the +x edge (the table is 0.5 m across), pushed 10 cm toward it:
     # its centre would end 10 cm + fingertip radius + its half size further on.
-    target = Box((0.15, 0.0), (0.015, 0.015, 0.01))
-    H, M = rasterize([target], SPEC.grid())
-    obs = observe(H, M, SPEC.grid(), SPEC, walls=False)
+    obs = _observe(Box((0.15, 0.0), (0.015, 0.015, 0.01)))
     p = push_target(obs, 0.0, 0.10, SPEC)
     assert isinstance(p, Push)
     assert predicted_target_centre(obs, p, SPEC)[0] > 0.25 - 0.04  # unguarded: within 4 cm of the edge
@@ -57,6 +60,63 @@ def test_the_fall_guard_shortens_a_push_that_would_leave_the_target_near_the_edg
     away = push_target(obs, math.pi, 0.10, SPEC)
     assert guard_push_target(obs, away, SPEC, 0.04) is away
     assert guard_push_target(obs, p, SPEC, 0.09) is None
+
+
+def test_the_chain_rule_counts_an_obstacle_the_finger_shoves_into_the_target():
+    # An obstacle 3 cm long 1 cm behind the target: too close for the finger to start between
+    # them, so the push starts behind the obstacle and shoves it into the target, which ends
+    # the obstacle's length further on than the plain prediction says.
+    target = Box((0.10, 0.0), (0.015, 0.015, 0.01))
+    obstacle = Box((0.06, 0.0), (0.015, 0.03, 0.01), rgba=(0.2, 0.6, 0.2, 1.0))
+    obs = _observe(target, obstacle)
+    p = push_target(obs, 0.0, 0.10, SPEC)
+    assert isinstance(p, Push) and p.segments[0][0][0] < 0.045  # the start is behind the obstacle
+    plain, chained = predicted_target_centre(obs, p, SPEC), predicted_target_centre(obs, p, SPEC, chain=True)
+    assert chained[0] - plain[0] == pytest.approx(0.03, abs=SPEC.pixel_size + 1e-9)
+    assert chained[1] == plain[1]
+    g, gc = guard_push_target(obs, p, SPEC, 0.04), guard_push_target(obs, p, SPEC, 0.04, chain=True)
+    assert isinstance(gc, Push) and gc.action[1] < g.action[1] - 0.02  # shortened by the obstacle's length
+    assert predicted_target_centre(obs, gc, SPEC, chain=True)[0] <= 0.25 - 0.04 + 1e-9
+    # Nothing in the path: the chain adds nothing.
+    lone = _observe(target)
+    q = push_target(lone, 0.0, 0.10, SPEC)
+    start, back = q.segments[0][0][:2], np.array([0.085, 0.0])
+    assert chain_length(lone, start, back, np.array([1.0, 0.0]), SPEC) == 0.0
+
+
+def test_the_chain_rule_refuses_a_push_along_an_edge_inside_the_margin():
+    # The target already 3 cm from the +y edge (inside the 4 cm margin band), pushed along it:
+    # no length brings its centre back inside, which the plain guard let through.
+    obs = _observe(Box((0.0, 0.22), (0.015, 0.015, 0.01)))
+    along = push_target(obs, 0.0, 0.05, SPEC)
+    assert isinstance(along, Push)
+    assert isinstance(guard_push_target(obs, along, SPEC, 0.04), Push)
+    assert guard_push_target(obs, along, SPEC, 0.04, chain=True) is None
+    inward = push_target(obs, -math.pi / 2, 0.05, SPEC)  # toward the centre: it stays
+    assert guard_push_target(obs, inward, SPEC, 0.04, chain=True) is inward
+
+
+def test_the_chain_rule_is_an_agent_option_off_in_tso_env1(tmp_path):
+    """Off unless asked; on from [policy] agent_options or a manifest. A lone target 3 cm from
+    the +x edge: tso-env1 turns theta to a push that leaves its centre inside the margin band,
+    with the rule on to one that leaves it outside the band no more."""
+    from policies.bundle import load_agent
+    from tests.conftest import tso_env1_with_options
+    from tso_app.agent_setup import make_agent
+    from tso_app.config import apply_overrides, load_config, parse_override
+
+    cfg = load_config()
+    shipped = make_agent(cfg, SPEC, None, None)[0]
+    assert shipped.fall_guard_chain is False
+    on = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_chain=true}"))
+    agent, desc = make_agent(on, SPEC, None, None)
+    assert agent.fall_guard_chain is True and desc.endswith("fall_guard_chain=True)")
+    assert load_agent(tso_env1_with_options(tmp_path, "chain", fall_guard_chain=True), SPEC).fall_guard_chain is True
+    obs = _observe(Box((0.22, 0.0), (0.015, 0.015, 0.01)))
+    before, after = shipped.decide(obs), agent.decide(obs)
+    assert before.primitive == after.primitive == "push_target"
+    assert predicted_target_centre(obs, before.push, SPEC)[0] > 0.25 - 0.04  # the plain guard let it through
+    assert predicted_target_centre(obs, after.push, SPEC, chain=True)[0] <= 0.25 - 0.04 + 1e-9
 
 
 def test_table_rows_carry_protocol_intervals_and_the_papers_figures(capsys):

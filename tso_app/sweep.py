@@ -134,17 +134,20 @@ def plot_sweep(result: dict, png) -> None:
     from PIL import Image, ImageDraw
 
     names = list(result["factors"])
-    rows = max(1, math.ceil(len(names) / _COLS))
-    img = Image.new("RGB", (_W * _COLS, 34 + _H * rows), "white")
-    d = ImageDraw.Draw(img)
+    cols = max(1, min(_COLS, len(names)))
+    rows = max(1, math.ceil(len(names) / cols))
     plain = result.get("plain_twin", {}).get("success_rate")
-    d.text((10, 6), f"{result.get('policy', '')} on {result['env']}, {result.get('mode', 'fingertip')} mode, {result['episodes']} episodes per "
-                    f"point (seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}); bars: 95 % Wilson; "
-                    f"filled: inside --randomize eval's range; dashed: the plain twin "
-                    f"({'' if plain is None else f'{100 * plain:.0f} %'})", fill="black")
+    title = (f"{result.get('policy', '')} on {result['env']}, {result.get('mode', 'fingertip')} mode, {result['episodes']} "
+             f"episodes per point (seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}); bars: 95 % Wilson; "
+             f"filled: inside --randomize eval's range; dashed: the plain twin "
+             f"({'' if plain is None else f'{100 * plain:.0f} %'})")
+    width = max(_W * cols, int(ImageDraw.Draw(Image.new("RGB", (1, 1))).textlength(title)) + 20)
+    img = Image.new("RGB", (width, 34 + _H * rows), "white")
+    d = ImageDraw.Draw(img)
+    d.text((10, 6), title, fill="black")
     for i, name in enumerate(names):
         fr = result["factors"][name]
-        x0, y0 = (i % _COLS) * _W, 34 + (i // _COLS) * _H
+        x0, y0 = (i % cols) * _W, 34 + (i // cols) * _H
         box = (x0 + 42, y0 + 22, x0 + _W - 14, y0 + _H - 40)
         d.rectangle(box, outline=(150, 150, 150))
         d.text((x0 + 42, y0 + 6), f"{name}" + (f" ({fr['unit']})" if fr["unit"] else ""), fill="black")

@@ -30,6 +30,13 @@ push-target whose target would end closer than this to a table edge (or beyond i
 shortened, or, if no length keeps the target on the table, refused like one with no free
 start (theta turns). Most of the learned agent's failures were targets pushed off the table.
 
+Option ``fall_guard_chain`` (a bundle's agent option, off unless asked): the fall guard's
+prediction also counts the obstacles in the finger's path before the target, which the finger
+shoves into it (a push-target started behind an obstacle moves the target that much further
+than the finger), and it refuses a push that leaves the predicted centre inside the margin band
+along an axis that shortening cannot fix (a target already near one edge pushed along it). No
+shipped bundle has it yet; the README (Sim-to-real) has what it measured.
+
 Option ``roll_per_radius`` (a bundle's agent option ``roll_guard_per_radius``, 0 = off): when
 the target looks like a cylinder or capsule lying on its side (policies.rolling.roll_axis), a
 push-target sends it rolling on across its axis after the finger stops, this many radii at the
@@ -97,29 +104,56 @@ class PrimitiveNets(NamedTuple):
     q: str | None  # None without a high level
 
 
-def predicted_target_centre(obs, push: Push, spec) -> np.ndarray:
+def predicted_target_centre(obs, push: Push, spec, chain: bool = False) -> np.ndarray:
     """Where a push-target leaves the target's centre (xy): the finger ends at p2 touching the
     target's back face, so the centre is the fingertip radius plus the target's extent behind
-    its centre further along the push."""
+    its centre further along the push. ``chain``: obstacles in the finger's path before the
+    target (chain_length) end up between the finger and the target, which travels that much
+    further."""
     seg = push.segments[0]
     p1, p2 = seg[0, :2], seg[-1, :2]
     u = (p2 - p1) / max(float(np.linalg.norm(p2 - p1)), 1e-9)
     c = np.asarray(obs.target_xy, float)
     back = float(np.max((obs.target_hull - c) @ -u)) if len(obs.target_hull) else obs.target_half_size
-    return p2 + (spec.fingertip_radius + back) * u
+    extra = chain_length(obs, p1, c - back * u, u, spec) if chain else 0.0
+    return p2 + (spec.fingertip_radius + back + extra) * u
 
 
-def guard_push_target(obs, push: Push, spec, margin: float, roller: Roller | None = None) -> Push | None:
+def chain_length(obs, p1: np.ndarray, back: np.ndarray, u: np.ndarray, spec) -> float:
+    """m of the finger's path from the push start ``p1`` toward the target's back point ``back``
+    (along unit ``u``) that obstacles fill, in the finger's corridor (the fingertip's width):
+    a push-target started behind an obstacle shoves it into the target, and the target then
+    ends that much further on than the finger. Read from the heightmap in cell steps."""
+    step = obs.grid.pixel_size
+    span = float(np.dot(np.asarray(back, float) - p1, u))
+    if span <= step:
+        return 0.0
+    normal = np.array([-u[1], u[0]])
+    s = np.arange(step, span, step)
+    lateral = np.array([-spec.fingertip_radius, 0.0, spec.fingertip_radius])
+    pts = p1[None, None, :] + s[:, None, None] * u + lateral[None, :, None] * normal
+    rc = obs.grid.xy_to_rc(pts.reshape(-1, 2))
+    inside = obs.grid.in_bounds(rc)
+    hit = np.zeros(len(rc), dtype=bool)
+    hit[inside] = obs.obstacles[rc[inside, 0], rc[inside, 1]]
+    return float(hit.reshape(len(s), len(lateral)).any(axis=1).sum() * step)
+
+
+def guard_push_target(obs, push: Push, spec, margin: float, roller: Roller | None = None,
+                      chain: bool = False) -> Push | None:
     """The fall guard: a push-target whose predicted target centre stays ``margin`` inside the
     table edges, shortened if it must be (down to the shortest push); None if no length of
     this push keeps the target on the table. ``roller``: the target rolls on after the push
-    (policies.rolling), and it is where the roll ends that must stay inside."""
+    (policies.rolling), and it is where the roll ends that must stay inside. ``chain``: the
+    prediction counts the obstacles the finger shoves into the target (chain_length), and a
+    push whose shortened end is still outside along an axis that shortening cannot fix (a
+    target already in the margin band, pushed along the edge) is refused as well."""
     from policies.primitives import push_target
 
     hx, hy = 0.5 * obs.grid.size_x - margin, 0.5 * obs.grid.size_y - margin
     theta, d = push.action
     u = np.array([math.cos(theta), math.sin(theta)])
-    centre = predicted_target_centre(obs, push, spec)
+    centre = predicted_target_centre(obs, push, spec, chain)
     if roller is not None:
         centre = centre + roller.offset(u)
     if abs(centre[0]) <= hx and abs(centre[1]) <= hy:
@@ -134,24 +168,29 @@ def guard_push_target(obs, push: Push, spec, margin: float, roller: Roller | Non
     dmin = spec.push_target_distance[0]
     if d_max < dmin:
         return None
+    if chain:
+        end = np.asarray(obs.target_xy, float) + extra + d_max * u
+        if abs(end[0]) > hx + 1e-9 or abs(end[1]) > hy + 1e-9:
+            return None
     shorter = push_target(obs, theta, float(d_max), spec)
     return shorter if isinstance(shorter, Push) else None
 
 
 def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16, fall_guard: float = 0.0,
-                       roller: Roller | None = None):
+                       roller: Roller | None = None, chain: bool = False):
     """(push, action_used, turns): the push of ``action``, or, when its geometry refuses it
     and the primitive has a theta, of the nearest theta +- k * THETA_STEP that works;
     (Invalid, action, -1) when none does. ``fall_guard`` (m, 0 = off): a push-target must also
     leave the target at least this far inside the table (guard_push_target), else it counts as
-    refused and theta turns; ``roller``, for a target that rolls: where its roll ends."""
+    refused and theta turns; ``roller``, for a target that rolls: where its roll ends; ``chain``:
+    the guard's chain rule (guard_push_target)."""
     prim = REGISTRY[name]
     names = prim.action_space(spec).names
 
     def usable(a):
         p = prim.push(obs, tuple(a), spec)
         if isinstance(p, Push) and (fall_guard > 0 or roller is not None) and name == "push_target":
-            guarded = guard_push_target(obs, p, spec, fall_guard, roller)
+            guarded = guard_push_target(obs, p, spec, fall_guard, roller, chain)
             return guarded if guarded is not None else None, p
         return (p if isinstance(p, Push) else None), p
 
@@ -189,7 +228,8 @@ class LearnedAgent:
 
     def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
                  seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0,
-                 fallback: bool = False, roll_per_radius: float = 0.0, push_target_bonus: float = 0.0):
+                 fallback: bool = False, roll_per_radius: float = 0.0, push_target_bonus: float = 0.0,
+                 fall_guard_chain: bool = False):
         unknown = [p for p in primitives if p not in REGISTRY]
         if unknown or not primitives:
             raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
@@ -201,6 +241,7 @@ class LearnedAgent:
         self.high_level = all(n.q is not None for n in primitives.values())
         self.mask_unchanged_push_obstacle = bool(mask_unchanged_push_obstacle)
         self.fall_guard = float(fall_guard)
+        self.fall_guard_chain = bool(fall_guard_chain)
         self.fallback = bool(fallback)
         self.roll_per_radius = float(roll_per_radius)
         self.push_target_bonus = float(push_target_bonus)
@@ -278,12 +319,13 @@ class LearnedAgent:
                 chosen = "push_target"
         action = actions[chosen]
         roller = roll_axis(obs, self.roll_per_radius) if self.roll_per_radius > 0 and "push_target" in candidates else None
-        push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roller=roller)
+        push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roller=roller,
+                                                 chain=self.fall_guard_chain)
         note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked + bonus_note
         if self.fallback and self.high_level and turns < 0 and not isinstance(push, Push):
             for alt in sorted((p for p in candidates if p != chosen), key=scores.get, reverse=True):
                 a_push, a_used, a_turns = resolve_with_turns(obs, alt, actions[alt], spec, fall_guard=self.fall_guard,
-                                                             roller=roller)
+                                                             roller=roller, chain=self.fall_guard_chain)
                 if isinstance(a_push, Push):
                     note += (f"; {chosen.replace('_', '-')} has no usable direction, "
                              f"fell back to {alt.replace('_', '-')}")
