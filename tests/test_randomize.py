@@ -41,14 +41,6 @@ SCENES_2MS = {
     "env2/7": "4f24d5ad4f7e4cf24203a39b0483ee06c377fdc5fdf82c17d2af28f76d0a938a",
     "env3/1": "1c56842b74db63e282e8c3ae592e79e77abdbc18f18ecdc62225c4c4f61c9f85",
 }
-# tso-env1 on env1 seeds 0-3, fingertip mode: (actions, outcome, final nearest obstacle distance),
-# with the twin's rubber fingertip (hardware.sim.randomize.PLAIN_FINGER_FRICTION).
-PLAIN_TSO_ROW = [(3, "singulated", 0.03886870705888393), (5, "singulated", 0.030058668816155015),
-                 (4, "singulated", 0.047607875035199754), (6, "singulated", 0.0786890411570116)]
-PLAIN_RANDOM_ROW = [(13, "singulated", 0.038774172080923645), (6, "singulated", 0.0744553844715737),
-                    (11, "singulated", 0.0883763216924942), (11, "fell", 0.0017287192746819314)]
-
-
 def _sha(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -70,15 +62,27 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
         assert _sha(twin.world.xml) == sha, mode
     from tso_app.evaluate import EvalJob, evaluate
 
-    for policy, baseline, want in (("policies/exported/tso-env1", None, PLAIN_TSO_ROW), (None, "random", PLAIN_RANDOM_ROW)):
-        job = EvalJob(cfg, "env1", 0, "fingertip", policy, baseline, cfg.episode.max_steps, None, "tso", "none")
-        entries, _, _ = evaluate(job, 4, 1)
-        assert [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in entries] == want
+    # The rows: "none" said out loud runs exactly what a job that never names randomisation
+    # runs. (Recorded figures are not compared: MuJoCo's contact solver differs in the last
+    # bits from one CPU to another, and on a second machine one of these episodes took 7
+    # actions instead of 5; the scene and model hashes above are what must not move.)
+    rows: list[dict] = []
+    for policy, baseline in (("policies/exported/tso-env1", None), (None, "random")):
+        said = EvalJob(cfg, "env1", 0, "fingertip", policy, baseline, cfg.episode.max_steps, None, "tso", "none")
+        unsaid = EvalJob(cfg, "env1", 0, "fingertip", policy, baseline, cfg.episode.max_steps, None, "tso")
+        entries, _, _ = evaluate(said, 4, 1)
+        plain, _, _ = evaluate(unsaid, 4, 1)
+        key = [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in entries]
+        assert key == [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in plain]
+        assert all(e["outcome"] in ("singulated", "fell", "timeout", "lost", "collision") for e in entries)
         assert all("randomization" not in e for e in entries)
+        rows = rows if policy is None else entries
     # The same row through the CLI's table, with --randomize none said out loud.
     assert main(["table", "--rows", "TSO/env1", "--episodes", "4", "--randomize", "none", "--json"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["rows"][0]
-    assert row["success_rate"] == 1.0 and row["mean_actions"] == 4.5 and row["randomize"] == "none"
+    wins = [e["actions"] for e in rows if e["outcome"] == "singulated"]
+    assert row["success_rate"] == len(wins) / 4 and row["randomize"] == "none"
+    assert row["mean_actions"] == pytest.approx(sum(wins) / len(wins))
 
 
 def test_the_2ms_scene_step_still_gives_the_earlier_twins_scenes(cfg):
