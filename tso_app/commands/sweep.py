@@ -1,9 +1,10 @@
 """``tso-app sweep``: where the agent breaks, one randomised factor at a time (tso_app.sweep).
 
 Every point of each factor's grid is N episodes on the same seeds (fingertip mode, or the UR5e
-twin with --mode arm), on the neutral profile with that factor alone fixed; ``--out DIR`` (new or empty) gets ``sweep.json``
-(per point: episodes, successes, success rate with its 95 % Wilson interval, mean actions,
-outcomes; the factor's [randomize_eval] range) and ``sweep.png`` (success against each factor).
+twin with --mode arm), on the neutral profile with that factor alone fixed; ``--out DIR`` (new
+or empty) gets ``sweep.json`` (per point: episodes, successes, success rate with its 95 % Wilson
+interval, mean actions, outcomes; the factor's [randomize_eval] range) and ``sweep.png``
+(success against each factor).
 sweep.json is rewritten after every point, so a long sweep can be looked at as it runs.
 """
 
