@@ -119,8 +119,11 @@ def test_train_export_gives_the_bundle_the_bonus_it_is_told(tmp_path, capsys):
     assert "push_target_q_bonus" not in export_agent_options(parser.parse_args(["export"]))  # 0: off, left out
     # The chain's tso-env1 export (README, Learned policy): both options, as the shipped manifest has them.
     shipped = json.loads((BUNDLE / "manifest.json").read_text())["agent_options"]
-    chain = export_agent_options(parser.parse_args(["all", "--push-target-q-bonus", "0.1", "--roll-guard", "25"]))
-    assert chain == {k: shipped[k] for k in ("mask_unchanged_push_obstacle", "push_target_q_bonus", "roll_guard_per_radius")}
+    chain = export_agent_options(parser.parse_args(["all", "--push-target-q-bonus", "0.1", "--roll-guard", "25",
+                                                    "--fall-guard-chain"]))
+    assert chain == {k: shipped[k] for k in ("mask_unchanged_push_obstacle", "push_target_q_bonus", "roll_guard_per_radius",
+                                             "fall_guard_chain")}
+    assert "fall_guard_chain" not in export_agent_options(parser.parse_args(["export"]))  # off unless asked
     for bad in ("1.5", "-0.1", "nan"):
         assert main(["train", "export", "--out", str(tmp_path / "w"), "--push-target-q-bonus", bad]) == 2
         assert "--push-target-q-bonus" in capsys.readouterr().err

@@ -14,6 +14,7 @@ from policies.features import observe
 from policies.outcome import StepFacts, episode_outcome
 from policies.primitives import push_target
 from policies.push import Push
+from tests.conftest import REPO_ROOT, tso_env1_with_options
 from tests.synthetic import Box, default_spec, rasterize
 from tso_app.cli import main
 from tso_app.paper import TABLE_I
@@ -96,24 +97,26 @@ def test_the_chain_rule_refuses_a_push_along_an_edge_inside_the_margin():
     assert guard_push_target(obs, inward, SPEC, 0.04, chain=True) is inward
 
 
-def test_the_chain_rule_is_an_agent_option_off_in_tso_env1(tmp_path):
-    """Off unless asked; on from [policy] agent_options or a manifest. A lone target 3 cm from
-    the +x edge: tso-env1 turns theta to a push that leaves its centre inside the margin band,
-    with the rule on to one that leaves it outside the band no more."""
+def test_the_chain_rule_is_on_in_the_shipped_tso_bundles_and_can_be_turned_off(tmp_path):
+    """On in tso-env1, tso-env2 and tso-walls-3; off from [policy] agent_options or a manifest.
+    A lone target 3 cm from the +x edge: without the rule tso-env1 turns theta to a push that
+    leaves its centre inside the margin band, with it to one that leaves it outside the band no more."""
     from policies.bundle import load_agent
-    from tests.conftest import tso_env1_with_options
     from tso_app.agent_setup import make_agent
     from tso_app.config import apply_overrides, load_config, parse_override
 
+    for name in ("tso-env1", "tso-env2", "tso-walls-3"):
+        assert load_agent(REPO_ROOT / "policies/exported" / name, SPEC).fall_guard_chain is True, name
     cfg = load_config()
     shipped = make_agent(cfg, SPEC, None, None)[0]
-    assert shipped.fall_guard_chain is False
-    on = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_chain=true}"))
-    agent, desc = make_agent(on, SPEC, None, None)
-    assert agent.fall_guard_chain is True and desc.endswith("fall_guard_chain=True)")
-    assert load_agent(tso_env1_with_options(tmp_path, "chain", fall_guard_chain=True), SPEC).fall_guard_chain is True
+    assert shipped.fall_guard_chain is True
+    off = apply_overrides(cfg, *parse_override("policy.agent_options={fall_guard_chain=false}"))
+    plain, desc = make_agent(off, SPEC, None, None)
+    assert plain.fall_guard_chain is False and desc.endswith("fall_guard_chain=False)")
+    assert load_agent(tso_env1_with_options(tmp_path, "plain", fall_guard_chain=False), SPEC).fall_guard_chain is False
+    assert load_agent(tso_env1_with_options(tmp_path, "unset", fall_guard_chain=None), SPEC).fall_guard_chain is False
     obs = _observe(Box((0.22, 0.0), (0.015, 0.015, 0.01)))
-    before, after = shipped.decide(obs), agent.decide(obs)
+    before, after = plain.decide(obs), shipped.decide(obs)
     assert before.primitive == after.primitive == "push_target"
     assert predicted_target_centre(obs, before.push, SPEC)[0] > 0.25 - 0.04  # the plain guard let it through
     assert predicted_target_centre(obs, after.push, SPEC, chain=True)[0] <= 0.25 - 0.04 + 1e-9

@@ -30,12 +30,12 @@ push-target whose target would end closer than this to a table edge (or beyond i
 shortened, or, if no length keeps the target on the table, refused like one with no free
 start (theta turns). Most of the learned agent's failures were targets pushed off the table.
 
-Option ``fall_guard_chain`` (a bundle's agent option, off unless asked): the fall guard's
+Option ``fall_guard_chain`` (a bundle's agent option; off when a manifest leaves it out): the fall guard's
 prediction also counts the obstacles in the finger's path before the target, which the finger
 shoves into it (a push-target started behind an obstacle moves the target that much further
 than the finger), and it refuses a push that leaves the predicted centre inside the margin band
-along an axis that shortening cannot fix (a target already near one edge pushed along it). No
-shipped bundle has it yet; the README (Sim-to-real) has what it measured.
+along an axis that shortening cannot fix (a target already near one edge pushed along it). On in
+tso-env1, tso-env2 and tso-walls-3; the README (Sim-to-real) has what it measured.
 
 Option ``roll_per_radius`` (a bundle's agent option ``roll_guard_per_radius``, 0 = off): when
 the target looks like a cylinder or capsule lying on its side (policies.rolling.roll_axis), a

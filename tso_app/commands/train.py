@@ -103,6 +103,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="export / all: the agent's push-target Q bonus (agent option push_target_q_bonus): the "
                         "high level takes another primitive only when its Q-value beats push-target's by more than B "
                         "(default 0 = off)")
+    parser.add_argument("--fall-guard-chain", action="store_true",
+                        help="export / all: the fall guard's chain rule (agent option fall_guard_chain): it counts the "
+                        "obstacles the finger shoves into the target, and refuses a push it cannot make safe by "
+                        "shortening (default off; tso-env1, tso-env2 and tso-walls-3 ship with it, see the README)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
@@ -122,6 +126,8 @@ def export_agent_options(args: argparse.Namespace) -> dict:
         options["roll_guard_per_radius"] = float(args.roll_guard)
     if args.push_target_q_bonus > 0:
         options["push_target_q_bonus"] = float(args.push_target_q_bonus)
+    if args.fall_guard_chain:
+        options["fall_guard_chain"] = True
     return options
 
 
