@@ -117,7 +117,7 @@ def test_train_export_gives_the_bundle_the_bonus_it_is_told(tmp_path, capsys):
     assert export_agent_options(parser.parse_args(["export", "--push-target-q-bonus", "0.1"])) == {
         "mask_unchanged_push_obstacle": True, "push_target_q_bonus": 0.1}
     assert "push_target_q_bonus" not in export_agent_options(parser.parse_args(["export"]))  # 0: off, left out
-    # The chain's tso-env1 export (README, Learned policy): both options, as the shipped manifest has them.
+    # The chain's tso-env1 export (README, Learned policy): the options the shipped manifest has, besides the margin.
     shipped = json.loads((BUNDLE / "manifest.json").read_text())["agent_options"]
     chain = export_agent_options(parser.parse_args(["all", "--push-target-q-bonus", "0.1", "--roll-guard", "25",
                                                     "--fall-guard-chain"]))
