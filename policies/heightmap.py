@@ -193,7 +193,7 @@ def project_rgbd(frame, T_table_camera: np.ndarray, grid: TableGrid, spec, *, co
     hmax, top, points = _splat(np.ascontiguousarray(depth), K, A, grid, spec.max_point_height)
 
     n_cells = grid.rows * grid.cols
-    level = fit_table_plane(hmax, grid) if level_table else None
+    level = fit_table_plane(hmax, grid, spec.obstacle_min_height) if level_table else None
     plane = None
     if level is not None and level.applied:
         plane = plane_heights(level, grid).reshape(-1)

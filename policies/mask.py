@@ -107,7 +107,9 @@ def _check_pixels(n: int, spec) -> None:
 def detect_target_mask(color_rgb: np.ndarray, spec, valid: np.ndarray | None = None) -> np.ndarray:
     """Target mask M (bool) from an orthographic RGB image: thresholds, opening, largest
     component, convex hull. ``valid`` (bool, same size) limits the search, e.g. to the table.
-    Raises TargetNotVisible when the component has fewer than spec.min_target_pixels pixels."""
+    Raises TargetNotVisible when the filled component has fewer than spec.min_target_pixels
+    pixels: the count is the hull's, so holes that depth noise punches into the target (a hole
+    has no colour) do not count against it."""
     raw = color_mask(color_rgb, spec)
     if valid is not None:
         raw &= valid
@@ -127,8 +129,9 @@ def detect_target_mask(color_rgb: np.ndarray, spec, valid: np.ndarray | None = N
         m = largest_component(raw & cv2.dilate(comp.view(np.uint8), kernel).view(bool))
     else:
         m = largest_component(raw)
-    _check_pixels(int(np.count_nonzero(m)), spec)
-    out[win] = fill_convex_hull(m)[0]
+    hull = fill_convex_hull(m)[0]
+    _check_pixels(int(np.count_nonzero(hull)), spec)
+    out[win] = hull
     return out
 
 
@@ -170,15 +173,15 @@ class TargetGeometry:
     height: float  # target top above the table
     half_size: float  # b: half of the longer side of the minimum-area rectangle
     hull_xy: np.ndarray  # N x 2 hull vertices (cell centres), table frame
-    pixels: int  # visible pixels of the component before the hull fill
+    pixels: int  # pixels of the largest component filled to its hull (what min_target_pixels is held to)
 
 
 def target_geometry(M: np.ndarray, H: np.ndarray | None, grid: TableGrid, spec) -> TargetGeometry:
     """Geometry of the target from any mask on ``grid`` (raw or already hull-filled)."""
     comp = largest_component(np.asarray(M, bool))
-    n = int(np.count_nonzero(comp))
-    _check_pixels(n, spec)
     filled, hull_rc = fill_convex_hull(comp)
+    n = int(np.count_nonzero(filled))  # as detect_target_mask counts: holes are no evidence against it
+    _check_pixels(n, spec)
     # the centroid's moments, on the target's window (sums of whole numbers: exact)
     win = _window(filled.view(np.uint8), 0)
     rr, cc = np.nonzero(filled[win])

@@ -26,7 +26,8 @@ import numpy as np
 
 from policies.grid import TableGrid
 
-__all__ = ["TableLevel", "fit_table_plane", "plane_heights", "LEVEL_BAND", "LEVEL_TOLERANCE", "LEVEL_MAX"]
+__all__ = ["TableLevel", "fit_table_plane", "plane_heights", "LEVEL_BAND", "LEVEL_TOLERANCE", "LEVEL_MAX",
+           "SPECK_WARN"]
 
 LEVEL_BAND = 0.006  # m: measured table cells within this of the believed level take part
 LEVEL_TOLERANCE = 0.0005  # m: a plane within this of the believed level everywhere is left alone
@@ -34,6 +35,7 @@ LEVEL_MAX = 0.006  # m: a plane further off than this somewhere on the table is 
 MIN_FRACTION = 0.2  # of the table's cells (sampled) that must take part
 MIN_RESIDUAL = 0.0005  # m: the inlier band never narrows below this
 STRIDE = 5  # every STRIDE-th row and column is sampled
+SPECK_WARN = 0.07  # share of the table's cells above the obstacle level past which the depth is too noisy
 
 
 @dataclass(frozen=True)
@@ -44,10 +46,25 @@ class TableLevel:
     max_offset: float  # the plane's largest |z| over the table surface (m)
     cells: int  # sampled cells in the final fit
     applied: bool  # whether the heights were corrected by the plane
+    noise_m: float = 0.0  # robust sigma of the final fit's residuals (m): the depth noise on the table
+    speck_fraction: float = 0.0  # share of the sampled cells near the table more than speck_height above the plane
+
+    def noise_problem(self, obstacle_min_height: float) -> str:
+        """One line for the person when noise specks on the bare table read as obstacles in
+        more than SPECK_WARN of its cells ("" when they do not). The push-target start search
+        wants a finger patch of bare table, so specks that dense leave it no start in any
+        direction, and the agent asks for refused pushes until the step limit."""
+        if self.speck_fraction <= SPECK_WARN:
+            return ""
+        return (f"the depth image is too noisy: {self.speck_fraction:.1%} of the table's cells read more than "
+                f"obstacle_min_height = {obstacle_min_height * 1000:.0f} mm above it (noise {self.noise_m * 1000:.1f} mm); "
+                f"noise specks look like obstacles, so pushes find no free start. Check the camera (lens, exposure, "
+                f"distance: the D415's depth error grows with the square of the range)")
 
     def to_dict(self) -> dict:
         return {"slope_x": self.a, "slope_y": self.b, "offset_m": self.c, "max_offset_m": self.max_offset,
-                "cells": self.cells, "applied": self.applied}
+                "cells": self.cells, "applied": self.applied, "noise_m": self.noise_m,
+                "speck_fraction": self.speck_fraction}
 
 
 @lru_cache(maxsize=8)
@@ -75,7 +92,7 @@ def _fit(x, y, z) -> np.ndarray:
     return np.linalg.solve(M, v)
 
 
-def fit_table_plane(hmax: np.ndarray, grid: TableGrid) -> TableLevel | None:
+def fit_table_plane(hmax: np.ndarray, grid: TableGrid, speck_height: float = 0.002) -> TableLevel | None:
     """The table plane of a raw heightmap (rows x cols, or flat; unmeasured cells -inf or NaN),
     or None when too few table cells were measured near the believed level."""
     idx, xs, ys = _samples(grid)
@@ -86,6 +103,7 @@ def fit_table_plane(hmax: np.ndarray, grid: TableGrid) -> TableLevel | None:
         return None
     x, y, z = xs[near], ys[near], z[near]
     keep = np.ones(z.size, dtype=bool)
+    sigma = 0.0
     for _ in range(3):
         if keep.sum() < 3:
             return None
@@ -101,7 +119,8 @@ def fit_table_plane(hmax: np.ndarray, grid: TableGrid) -> TableLevel | None:
     hx, hy = 0.5 * grid.size_x, 0.5 * grid.size_y
     max_offset = abs(c) + abs(a) * hx + abs(b) * hy
     applied = LEVEL_TOLERANCE < max_offset <= LEVEL_MAX and int(keep.sum()) >= MIN_FRACTION * n_table
-    return TableLevel(a, b, c, float(max_offset), int(keep.sum()), bool(applied))
+    specks = float(np.count_nonzero(r > speck_height)) / float(z.size)
+    return TableLevel(a, b, c, float(max_offset), int(keep.sum()), bool(applied), sigma, specks)
 
 
 def plane_heights(level: TableLevel, grid: TableGrid) -> np.ndarray:

@@ -238,6 +238,31 @@ def test_target_not_visible(render):
     assert issubclass(TargetNotVisible, ValueError)
 
 
+def test_visibility_counts_the_target_with_its_depth_holes_filled():
+    """Depth holes take the colour out of the cells they hit, so a target seen through a noisy
+    camera shows as a component with holes. It counts as visible by the mask the features use
+    (filled to its convex hull), not by its raw pixels; a target that small without holes is
+    still not visible."""
+    from policies.mask import detect_target_mask
+
+    color = np.zeros((60, 60, 3), np.uint8)
+    color[20:36, 20:36] = (230, 30, 30)  # 256 pixels of the target's red
+    color[24:32, 24:32] = 0  # an 8 x 8 hole: 192 pixels left, below min_target_pixels = 200
+    assert SPEC.min_target_pixels == 200
+    M = detect_target_mask(color, SPEC)
+    assert np.count_nonzero(M) == 256 and M[28, 28]
+    from policies.mask import target_geometry
+
+    raw = np.zeros(GRID.shape, bool)  # a raw mask (observe's input) is held to the same count
+    raw[100:116, 100:116] = True
+    raw[104:112, 104:112] = False
+    assert target_geometry(raw, None, GRID, SPEC).pixels == 256
+    color[20:36, 20:36] = 0
+    color[20:33, 20:35] = (230, 30, 30)  # 195 pixels, solid
+    with pytest.raises(TargetNotVisible, match="195 pixels"):
+        detect_target_mask(color, SPEC)
+
+
 def test_walls_give_wall_distances():
     H, M = rasterize([Box((0.2, 0.0), (0.02, 0.02, 0.01))], GRID)
     obs = observe(H, M, GRID, SPEC, walls=True)

@@ -534,3 +534,82 @@ def test_depth_frames_leave_the_plain_arm_twin_observation_bit_identical(cfg):
         finally:
             s.close()
     assert np.array_equal(obs[0].H, obs[1].H) and np.array_equal(obs[0].M, obs[1].M)
+
+
+def test_a_camera_too_noisy_for_the_features_is_named_once_an_episode(tmp_path, capsys):
+    """At 3x the D415 model (fingertip mode's overhead camera) noise specks read as obstacles all
+    over the table and push-target finds no start: the run says so, once an episode, and logs
+    it with every look; at the model's own noise it says nothing."""
+    from policies.table_level import SPECK_WARN
+
+    noisy = tmp_path / "noisy"
+    assert main(["run", "--fake", "--mode", "fingertip", "--randomize", "eval", "--seed", "30000", "--episodes", "2",
+                 "--out", str(noisy), "--set", "episode.max_steps=2",
+                 "--set", "randomize_eval.depth_noise_scale=[3.0,3.0]"]) == 0
+    out = capsys.readouterr().out
+    warnings = [ln for ln in out.splitlines() if "warning: the depth image is too noisy" in ln]
+    assert [ln.split()[1] for ln in warnings] == ["1", "2"]  # one line in each episode
+    steps = [json.loads(ln) for ln in (noisy / "steps.jsonl").read_text().splitlines()]
+    assert len(steps) == 4 and all("too noisy" in s["visual"]["depth_noise"] for s in steps)
+    assert all(s["visual"]["table_level"]["speck_fraction"] > SPECK_WARN for s in steps)
+    quiet = tmp_path / "quiet"
+    assert main(["run", "--fake", "--mode", "fingertip", "--randomize", "eval", "--seed", "30000",
+                 "--out", str(quiet), "--set", "episode.max_steps=2",
+                 "--set", "randomize_eval.depth_noise_scale=[1.0,1.0]"]) == 0
+    assert "too noisy" not in capsys.readouterr().out
+    steps = [json.loads(ln) for ln in (quiet / "steps.jsonl").read_text().splitlines()]
+    assert steps and all("depth_noise" not in s["visual"] and s["visual"]["table_level"]["speck_fraction"] < 0.01
+                         for s in steps)
+
+
+def test_leave_one_out_puts_one_group_back_at_the_plain_twin_and_draws_the_rest(cfg, tmp_path, monkeypatch, capsys):
+    """--leave-one-out: each run is [randomize_eval] with one group of factors at the plain twin's
+    values and every other factor as the Real-proxy row draws it; plain and all are the two
+    references; every run has the same seeds and mode; the picture has a bar a run."""
+    import tso_app.evaluate
+    from hardware.sim.randomize import neutral
+    from tso_app.cell import randomization
+    from tso_app.sweep import GROUPS, LEAVE_OUT_RUNS
+
+    full, plain = randomization(cfg, "eval"), neutral()
+    groups_seen: dict = {}
+    jobs = []
+
+    def fake_evaluate(job, episodes, workers):
+        groups_seen[len(groups_seen)] = job.randomize
+        jobs.append((job.seed, job.mode))
+        wins = 1 + len(groups_seen) % 2
+        entries = [{"outcome": "singulated" if k < wins else "fell", "actions": 3, "seed": job.seed + k}
+                   for k in range(episodes)]
+        return entries, "policy:fake (test)", 0.0
+
+    monkeypatch.setattr(tso_app.evaluate, "evaluate", fake_evaluate)
+    out = tmp_path / "loo"
+    assert main(["sweep", "--leave-one-out", "--mode", "arm", "--episodes", "2", "--seed", "7", "--out", str(out)]) == 0
+    result = json.loads((out / "sweep.json").read_text())
+    assert list(result["runs"]) == list(LEAVE_OUT_RUNS) and result["kind"] == "leave_one_out"
+    assert groups_seen[0] == "none" and groups_seen[1] == "eval" and jobs == [(7, "arm")] * 6
+    for i, group in enumerate(GROUPS, start=2):
+        r = groups_seen[i]
+        for field in GROUPS[group]:
+            assert getattr(r, field) == getattr(plain, field), (group, field)
+        others = [f for g, fs in GROUPS.items() if g != group for f in fs if f != "finger_friction"]
+        assert all(getattr(r, f) == getattr(full, f) for f in others), group
+        assert r.name == f"eval without {group}"
+    assert [r["successes"] for r in result["runs"].values()] == [2, 1, 2, 1, 2, 1]
+    assert result["runs"]["shapes"]["what"] == "all but shapes: boxes, plain sizes"
+    assert (out / "sweep.png").stat().st_size > 1000
+    # every factor of the profile belongs to exactly one group
+    assert sorted(f for fs in GROUPS.values() for f in fs) == sorted(
+        f for f in plain.to_dict() if f != "name")
+    # runs by name; bad names or mixing with --factors: one line, exit 2
+    assert main(["sweep", "--leave-one-out", "--runs", "shapes", "--episodes", "1", "--out", str(tmp_path / "b")]) == 0
+    assert list(json.loads((tmp_path / "b" / "sweep.json").read_text())["runs"]) == ["shapes"]
+    capsys.readouterr()
+    for bad, message in ((["--runs", "nope"], "--runs: 'nope'"), (["--runs", "all,all"], "--runs: twice"),
+                         (["--factors", "mass"], "with --leave-one-out give --runs")):
+        assert main(["sweep", "--leave-one-out", *bad, "--out", str(tmp_path / "x")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1
+    assert main(["sweep", "--runs", "all", "--out", str(tmp_path / "y")]) == 2
+    assert "--runs goes with --leave-one-out" in capsys.readouterr().err

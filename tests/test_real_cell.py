@@ -205,6 +205,22 @@ def test_check_on_the_twin_runs_every_step_and_writes_a_report(tmp_path, capsys)
     for name in ("camera_rgb.png", "camera_depth.png", "calibration_overlay.png", "dry_run_push.png"):
         assert (out / name).stat().st_size > 0
     assert "look at" not in report["steps"][0] and report["steps"][0]["look"]
+    assert "the table's depth noise 0.0 mm, 0.0% of its cells" in report["steps"][5]["detail"]
+
+
+def test_check_refuses_a_camera_too_noisy_for_the_features_before_any_push(tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    import policies.heightmap
+
+    fit = policies.heightmap.fit_table_plane
+    monkeypatch.setattr(policies.heightmap, "fit_table_plane",  # every look: 20 % of the table specks
+                        lambda *a, **k: dataclasses.replace(fit(*a, **k), speck_fraction=0.2))
+    out = tmp_path / "check"
+    rc = main(["check", "--fake", "--yes", "--push", "--baseline", "heuristic", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 4 and "step 6 (dry_run_push) failed: the depth image is too noisy: 20.0% of the table's cells" in err
+    assert [s["name"] for s in json.loads((out / "report.json").read_text())["steps"]][-1] == "dry_run_push"
 
 
 def test_check_stops_at_a_failed_step_with_exit_4(tmp_path, capsys):

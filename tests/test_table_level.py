@@ -108,3 +108,30 @@ def test_plane_far_off_or_few_cells_is_not_applied():
     H = (0.001 + 0.0 * X).astype(np.float32)
     lvl = fit_table_plane(H, GRID)
     assert lvl.applied and lvl.c == pytest.approx(0.001, abs=1e-6) and abs(lvl.a) < 1e-6
+
+
+def test_depth_noise_on_the_table_is_measured_and_named():
+    """The fit reports the table's noise (robust sigma) and the share of table cells that the
+    noise lifts above the obstacle level; past SPECK_WARN the person is told, in one line."""
+    from policies.table_level import SPECK_WARN
+
+    rng = np.random.default_rng(7)
+    quiet = fit_table_plane(np.zeros(GRID.shape, np.float32), GRID)
+    assert quiet.noise_m == 0.0 and quiet.speck_fraction == 0.0 and quiet.noise_problem(0.002) == ""
+    for sigma in (0.0005, 0.001, 0.0015):
+        H = rng.normal(0.0, sigma, GRID.shape).astype(np.float32)
+        lvl = fit_table_plane(H, GRID, speck_height=0.002)
+        assert lvl.noise_m == pytest.approx(sigma, rel=0.1)
+        share = float((H.reshape(-1)[np.abs(H.reshape(-1)) <= 0.006] > 0.002).mean())  # all cells, about the sample's
+        assert lvl.speck_fraction == pytest.approx(share, abs=0.01)
+    # 0.5 mm of noise: 0.0 % above 2 mm, nothing said; 1.5 mm: about 9 %, said, naming the level
+    low = fit_table_plane(rng.normal(0.0, 0.0005, GRID.shape).astype(np.float32), GRID)
+    assert low.speck_fraction < SPECK_WARN and low.noise_problem(0.002) == ""
+    high = fit_table_plane(rng.normal(0.0, 0.0015, GRID.shape).astype(np.float32), GRID)
+    msg = high.noise_problem(0.002)
+    assert high.speck_fraction > SPECK_WARN and "too noisy" in msg and "obstacle_min_height = 2 mm" in msg
+    assert "\n" not in msg and high.to_dict()["speck_fraction"] == high.speck_fraction
+    # objects on the table are no specks: only cells within the band near the table are counted
+    H = np.zeros(GRID.shape, np.float32)
+    H[: GRID.rows // 3] = 0.03
+    assert fit_table_plane(H, GRID).speck_fraction == 0.0

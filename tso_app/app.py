@@ -83,6 +83,7 @@ class Episode:
     last_truth: object = None  # the ground truth at the last observation (for "empty push")
     randomization: dict | None = None  # a randomised twin's draws for this episode
     guard_stops: int = 0  # pushes the arm driver's push guard ended early
+    noise_warned: bool = False  # the person was told this episode's depth is too noisy
 
     def to_dict(self) -> dict:
         out = {
@@ -278,6 +279,7 @@ class App:
                                      "target_xy": obs.target_xy, "target_height": obs.target_height}
             if obs.table_level is not None:
                 ep.step_log["visual"]["table_level"] = obs.table_level.to_dict()
+                self._check_depth_noise(obs.table_level)
             self._save_observation(observed)
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
@@ -415,6 +417,18 @@ class App:
                     except HardwareFault as e:  # the last summary written stays valid
                         self._warn(f"tso-app: {' '.join(str(e).split())}")
                     self.record.close()
+
+    def _check_depth_noise(self, level) -> None:
+        """Say once an episode, when it is so, that the depth is too noisy for the features
+        (policies.table_level.TableLevel.noise_problem); every such look is logged."""
+        problem = level.noise_problem(self.session.spec.obstacle_min_height)
+        if not problem:
+            return
+        ep = self.episode
+        ep.step_log["visual"]["depth_noise"] = problem
+        if not ep.noise_warned:
+            ep.noise_warned = True
+            self.say(f"  ep {ep.index + 1} warning: {problem}")
 
     @staticmethod
     def _warn(text: str) -> None:

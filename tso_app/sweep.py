@@ -123,6 +123,97 @@ def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, wo
     return out
 
 
+# --- leave one group out ---------------------------------------------------------------------
+# The Real-proxy profile ([randomize_eval]) with one group of its factors back at the plain
+# twin's values (hardware.sim.randomize.neutral) and every other factor still drawn: what each
+# kind of real condition costs among all the others, which a one-factor sweep cannot show.
+# "plain" (nothing drawn) and "all" (the Real-proxy profile itself) are the two references.
+GROUPS: dict[str, tuple[str, ...]] = {
+    "physics": ("friction", "finger_friction", "mass", "finger_timeconst", "finger_dampratio", "finger_impedance",
+                "push_speed_scale", "push_offset"),
+    "shapes": ("shapes", "size_scale"),
+    "sensing": ("depth_noise_scale", "light_scale", "color_gain", "color_noise", "target_hue_offset"),
+    "calibration": ("camera_offset", "camera_rotation", "focal_error", "principal_point_error"),
+}
+GROUP_WHAT = {"physics": "plain friction, mass, finger, push", "shapes": "boxes, plain sizes",
+              "sensing": "no depth noise, plain light and colour", "calibration": "the camera where believed"}
+LEAVE_OUT_RUNS = ("plain", "all", *GROUPS)
+
+
+def leave_out_ranges(cfg, group: str):
+    """[randomize_eval] with ``group``'s factors at the plain twin's values."""
+    from hardware.sim.randomize import neutral
+    from tso_app.cell import randomization
+
+    if group not in GROUPS:
+        raise ValueError(f"unknown group {group!r}; groups: {', '.join(GROUPS)}")
+    base, plain = randomization(cfg, "eval"), neutral()
+    return base.with_values(name=f"eval without {group}", **{k: getattr(plain, k) for k in GROUPS[group]})
+
+
+def leave_out_label(name: str) -> str:
+    return {"plain": "plain twin: nothing drawn", "all": "Real-proxy: everything drawn"}.get(
+        name, f"all but {name}: {GROUP_WHAT.get(name, '')}")
+
+
+def run_leave_one_out(cfg, *, policy: str | None, env: str, episodes: int, seed: int, workers: int, runs,
+                      mode: str = "fingertip", log=print, on_point=None) -> dict:
+    """Each of ``runs`` (names from LEAVE_OUT_RUNS) over the same N seeds in ``mode``."""
+    from tso_app.evaluate import EvalJob, evaluate
+
+    if mode not in ("fingertip", "arm"):
+        raise ValueError(f"mode must be fingertip or arm, not {mode!r}")
+    unknown = [r for r in runs if r not in LEAVE_OUT_RUNS]
+    if unknown or not runs:
+        raise ValueError(f"unknown run {unknown[0] if unknown else '(none)'!r}; runs: {', '.join(LEAVE_OUT_RUNS)}")
+    out = {"kind": "leave_one_out", "env": env, "episodes": episodes, "seed": seed, "mode": mode, "runs": {}}
+    for name in runs:
+        randomize = {"plain": "none", "all": "eval"}.get(name) or leave_out_ranges(cfg, name)
+        job = EvalJob(cfg, env, seed, mode, policy, None, cfg.episode.max_steps, None, "tso", randomize)
+        entries, desc, wall = evaluate(job, episodes, workers)
+        out["policy"] = desc.split(" (")[0]
+        p = point_result(name, entries) | {"wall_s": wall, "what": leave_out_label(name)}
+        out["runs"][name] = p
+        log(f"sweep: {name}: {100 * p['success_rate']:.1f} % ({p['successes']}/{p['episodes']}, {wall:.0f} s)")
+        if on_point is not None:
+            on_point(out)
+    return out
+
+
+def plot_leave_one_out(result: dict, png) -> None:
+    """One bar a run: success (%) with its 95 % Wilson interval, the references first."""
+    from PIL import Image, ImageDraw
+
+    runs = result["runs"]
+    title = (f"{result.get('policy', '')} on {result['env']}, {result.get('mode', 'fingertip')} mode, {result['episodes']} "
+             f"episodes a run (seeds {result['seed']}..{result['seed'] + result['episodes'] - 1}); leave one group out of "
+             f"--randomize eval; bars: 95 % Wilson")
+    label_w, bar_w, row_h = 370, 520, 30
+    width = max(label_w + bar_w + 90, int(ImageDraw.Draw(Image.new("RGB", (1, 1))).textlength(title)) + 20)
+    img = Image.new("RGB", (width, 60 + row_h * len(runs) + 24), "white")
+    d = ImageDraw.Draw(img)
+    d.text((10, 6), title, fill="black")
+    lo_pct = 50.0  # the axis starts at 50 %: every run of interest is above it
+
+    def px(rate):
+        return label_w + max(0.0, (100 * rate - lo_pct) / (100 - lo_pct)) * bar_w
+
+    y0 = 34
+    for g in (0.5, 0.6, 0.7, 0.8, 0.9, 1.0):
+        d.line([(px(g), y0), (px(g), y0 + row_h * len(runs))], fill=(225, 225, 225))
+        d.text((px(g) - 10, y0 + row_h * len(runs) + 4), f"{100 * g:.0f}%", fill="black")
+    for i, (name, p) in enumerate(runs.items()):
+        y = y0 + i * row_h
+        d.text((10, y + 8), p.get("what") or leave_out_label(name), fill="black")
+        colour = (120, 120, 120) if name in ("plain", "all") else (31, 119, 180)
+        d.rectangle([px(0.5), y + 6, px(p["success_rate"]), y + row_h - 6], fill=colour)
+        lo, hi = p["success_rate_95"]
+        ym = y + row_h // 2
+        d.line([(px(lo), ym), (px(hi), ym)], fill="black", width=2)
+        d.text((px(1.0) + 8, y + 8), f"{100 * p['success_rate']:.1f} %", fill="black")
+    img.save(png)
+
+
 # --- the picture ---------------------------------------------------------------------------
 _W, _H, _COLS = 380, 230, 3
 

@@ -10,7 +10,8 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 3. the calibration is loaded and its overlay is drawn on a camera image;
 4. the safety limits in force equal the config (and the controller's tool settings the rod);
 5. a slow move to the observation pose (moves);
-6. a dry-run push, planned and drawn on the image (does not move);
+6. a dry-run push, planned and drawn on the image (does not move); a camera whose depth is too
+   noisy for the features (policies.table_level.TableLevel.noise_problem) fails it;
 7. one slow push in the air, the same push 5 cm above the table (moves);
 8. one real push (moves; only with ``--push``).
 
@@ -171,6 +172,14 @@ def _dry_push(c: Checklist) -> str:
     from tso_app.visualize import push_image
 
     c.observed = c.s.perception.observe()
+    noise = ""
+    level = c.observed.obs.table_level  # the camera's depth on the bare table (policies.table_level)
+    if level is not None:
+        problem = level.noise_problem(c.s.spec.obstacle_min_height)
+        if problem:
+            raise StepFailed(problem)
+        noise = (f"; the table's depth noise {level.noise_m * 1000:.1f} mm, {level.speck_fraction:.1%} of its cells "
+                 f"above the obstacle level")
     d = c.agent.decide(c.observed.obs)
     c.decision = d
     if not isinstance(d.push, Push):
@@ -180,7 +189,7 @@ def _dry_push(c: Checklist) -> str:
         raise StepFailed(c.plan.reason)
     c.save("dry_run_push.png", push_image(c.observed.obs, d.push, f"{d.primitive} (planned, not moved)"))
     return (f"{d.primitive} {[round(float(a), 3) for a in d.action]}, planned: {c.plan.trajectory.duration:.1f} s, "
-            f"IK error {c.plan.info['ik_max_position_error_m'] * 1000:.2f} mm; picture dry_run_push.png")
+            f"IK error {c.plan.info['ik_max_position_error_m'] * 1000:.2f} mm{noise}; picture dry_run_push.png")
 
 
 def _air_push(c: Checklist) -> str:

@@ -6,6 +6,10 @@ or empty) gets ``sweep.json`` (per point: episodes, successes, success rate with
 interval, mean actions, outcomes; the factor's [randomize_eval] range) and ``sweep.png``
 (success against each factor).
 sweep.json is rewritten after every point, so a long sweep can be looked at as it runs.
+
+``--leave-one-out``: instead, the Real-proxy profile ([randomize_eval]) with one group of
+factors at a time back at the plain twin's values (``--runs``: plain, all, physics, shapes,
+sensing, calibration), the same seeds in every run; sweep.png is a bar a run.
 """
 
 from __future__ import annotations
@@ -26,8 +30,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from tso_app.sweep import FACTOR_NAMES
 
     parser.add_argument("--out", metavar="DIR", required=True, help="sweep.json and sweep.png go here (new or empty)")
-    parser.add_argument("--factors", default=",".join(FACTOR_NAMES), metavar="A,B",
+    from tso_app.sweep import LEAVE_OUT_RUNS
+
+    parser.add_argument("--factors", default=None, metavar="A,B",
                         help=f"factors to sweep (default all: {', '.join(FACTOR_NAMES)})")
+    parser.add_argument("--leave-one-out", action="store_true",
+                        help="leave one group of factors out of --randomize eval at a time, instead of one factor alone")
+    parser.add_argument("--runs", default=None, metavar="A,B",
+                        help=f"with --leave-one-out: which runs (default all: {', '.join(LEAVE_OUT_RUNS)})")
     parser.add_argument("--episodes", type=positive, default=40, help="episodes per point (default 40)")
     parser.add_argument("--seed", type=seed, default=0, help="episode k of every point uses scene seed SEED + k")
     parser.add_argument("--env", choices=("env1", "env2", "env3"), default=None, help="scenes (default: [episode] env)")
@@ -41,13 +51,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.commands.eval import available_cores
     from tso_app.record import atomic_write, claim_out_dir
-    from tso_app.sweep import FACTOR_NAMES, plot_sweep, run_sweep
+    from tso_app.sweep import (FACTOR_NAMES, LEAVE_OUT_RUNS, plot_leave_one_out, plot_sweep, run_leave_one_out,
+                               run_sweep)
 
-    factors = [f.strip() for f in args.factors.split(",") if f.strip()]
-    unknown = [f for f in factors if f not in FACTOR_NAMES]
-    if unknown or not factors:
-        raise BadInput(f"unknown factor {unknown[0] if unknown else '(none)'!r}; factors: {', '.join(FACTOR_NAMES)}",
-                       field="--factors")
+    if args.leave_one_out:
+        if args.factors is not None:
+            raise BadInput("--factors sweeps one factor at a time; with --leave-one-out give --runs", field="--factors")
+        names, known, field = args.runs or ",".join(LEAVE_OUT_RUNS), LEAVE_OUT_RUNS, "--runs"
+    else:
+        if args.runs is not None:
+            raise BadInput("--runs goes with --leave-one-out", field="--runs")
+        names, known, field = args.factors or ",".join(FACTOR_NAMES), FACTOR_NAMES, "--factors"
+    factors = [f.strip() for f in names.split(",") if f.strip()]
+    unknown = [f for f in factors if f not in known]
+    if unknown or not factors or len(set(factors)) != len(factors):
+        what = "twice" if factors and not unknown else repr(unknown[0] if unknown else "(none)")
+        raise BadInput(f"{field}: {what}; choose from {', '.join(known)}", field=field)
     cores = available_cores()
     workers = min(args.workers, cores, args.episodes)
     out_dir = claim_out_dir(args.out)
@@ -56,11 +75,14 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     def save(result) -> None:
         atomic_write(out_dir / "sweep.json", json.dumps(result, indent=1).encode())
 
-    result = run_sweep(cfg, policy=args.policy, env=args.env or cfg.episode.env, episodes=args.episodes,
-                       seed=args.seed, workers=workers, factors=factors, mode=args.mode, log=lambda m: print(m, file=out, flush=True),
-                       on_point=save)
+    common = dict(policy=args.policy, env=args.env or cfg.episode.env, episodes=args.episodes, seed=args.seed,
+                  workers=workers, mode=args.mode, log=lambda m: print(m, file=out, flush=True), on_point=save)
+    if args.leave_one_out:
+        result = run_leave_one_out(cfg, runs=factors, **common)
+    else:
+        result = run_sweep(cfg, factors=factors, **common)
     save(result)
-    plot_sweep(result, out_dir / "sweep.png")
+    (plot_leave_one_out if args.leave_one_out else plot_sweep)(result, out_dir / "sweep.png")
     print(f"tso-app sweep: {out_dir / 'sweep.json'}, {out_dir / 'sweep.png'}", file=out)
     if args.json:
         print(json.dumps(result))
