@@ -48,8 +48,9 @@ class TableLevel:
     applied: bool  # whether the heights were corrected by the plane
     noise_m: float = 0.0  # robust sigma of the final fit's residuals (m): the depth noise on the table
     speck_fraction: float = 0.0  # share of the sampled cells near the table more than speck_height above the plane
+    speck_height: float = 0.002  # m: what a speck is counted against (the features' obstacle_min_height)
 
-    def noise_problem(self, obstacle_min_height: float) -> str:
+    def noise_problem(self) -> str:
         """One line for the person when noise specks on the bare table read as obstacles in
         more than SPECK_WARN of its cells ("" when they do not). The push-target start search
         wants a finger patch of bare table, so specks that dense leave it no start in any
@@ -57,14 +58,14 @@ class TableLevel:
         if self.speck_fraction <= SPECK_WARN:
             return ""
         return (f"the depth image is too noisy: {self.speck_fraction:.1%} of the table's cells read more than "
-                f"obstacle_min_height = {obstacle_min_height * 1000:.0f} mm above it (noise {self.noise_m * 1000:.1f} mm); "
+                f"obstacle_min_height = {self.speck_height * 1000:.0f} mm above it (noise {self.noise_m * 1000:.1f} mm); "
                 f"noise specks look like obstacles, so pushes find no free start. Check the camera (lens, exposure, "
                 f"distance: the D415's depth error grows with the square of the range)")
 
     def to_dict(self) -> dict:
         return {"slope_x": self.a, "slope_y": self.b, "offset_m": self.c, "max_offset_m": self.max_offset,
                 "cells": self.cells, "applied": self.applied, "noise_m": self.noise_m,
-                "speck_fraction": self.speck_fraction}
+                "speck_fraction": self.speck_fraction, "speck_height_m": self.speck_height}
 
 
 @lru_cache(maxsize=8)
@@ -120,7 +121,7 @@ def fit_table_plane(hmax: np.ndarray, grid: TableGrid, speck_height: float = 0.0
     max_offset = abs(c) + abs(a) * hx + abs(b) * hy
     applied = LEVEL_TOLERANCE < max_offset <= LEVEL_MAX and int(keep.sum()) >= MIN_FRACTION * n_table
     specks = float(np.count_nonzero(r > speck_height)) / float(z.size)
-    return TableLevel(a, b, c, float(max_offset), int(keep.sum()), bool(applied), sigma, specks)
+    return TableLevel(a, b, c, float(max_offset), int(keep.sum()), bool(applied), sigma, specks, float(speck_height))
 
 
 def plane_heights(level: TableLevel, grid: TableGrid) -> np.ndarray:

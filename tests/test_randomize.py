@@ -456,6 +456,9 @@ def test_sweep_writes_every_point_with_wilson_intervals_and_a_plot(tmp_path, cap
         assert p["episodes"] == 1 and 0.0 <= lo <= p["success_rate"] <= hi <= 1.0
     assert result["factors"]["push_offset"]["eval_range"] == pytest.approx([0.0, 2.0])
     assert result["plain_twin"]["episodes"] == 1
+    names = sorted(p.name for p in (out / "episodes").iterdir())
+    assert names == sorted(["plain.jsonl"] + [f"push_offset={v}.jsonl" for v in factor("push_offset").values])
+    assert len((out / "episodes" / "plain.jsonl").read_text().splitlines()) == 1
     assert (out / "sweep.png").stat().st_size > 1000
     assert main(["sweep", "--factors", "nope", "--out", str(tmp_path / "t")]) == 2
 
@@ -469,7 +472,7 @@ def test_sweep_in_arm_mode_runs_every_point_on_the_arm_twin(tmp_path, monkeypatc
 
     def fake_evaluate(job, episodes, workers):
         modes.append(job.mode)
-        entries = [{"outcome": "singulated", "actions": 2, "seed": job.seed + k} for k in range(episodes)]
+        entries = [{"episode": k, "outcome": "singulated", "actions": 2, "seed": job.seed + k} for k in range(episodes)]
         return entries, "fake (test)", 0.0
 
     monkeypatch.setattr(tso_app.evaluate, "evaluate", fake_evaluate)
@@ -579,7 +582,7 @@ def test_leave_one_out_puts_one_group_back_at_the_plain_twin_and_draws_the_rest(
         groups_seen[len(groups_seen)] = job.randomize
         jobs.append((job.seed, job.mode))
         wins = 1 + len(groups_seen) % 2
-        entries = [{"outcome": "singulated" if k < wins else "fell", "actions": 3, "seed": job.seed + k}
+        entries = [{"episode": k, "outcome": "singulated" if k < wins else "fell", "actions": 3, "seed": job.seed + k}
                    for k in range(episodes)]
         return entries, "policy:fake (test)", 0.0
 
@@ -598,6 +601,10 @@ def test_leave_one_out_puts_one_group_back_at_the_plain_twin_and_draws_the_rest(
         assert r.name == f"eval without {group}"
     assert [r["successes"] for r in result["runs"].values()] == [2, 1, 2, 1, 2, 1]
     assert result["runs"]["shapes"]["what"] == "all but shapes: boxes, plain sizes"
+    # every run's episodes, for paired comparisons
+    lines = [json.loads(ln) for ln in (out / "episodes" / "shapes.jsonl").read_text().splitlines()]
+    assert [(e["scene_seed"], e["outcome"]) for e in lines] == [(7, "singulated"), (8, "fell")]
+    assert sorted(p.stem for p in (out / "episodes").iterdir()) == sorted(LEAVE_OUT_RUNS)
     assert (out / "sweep.png").stat().st_size > 1000
     # every factor of the profile belongs to exactly one group
     assert sorted(f for fs in GROUPS.values() for f in fs) == sorted(

@@ -117,7 +117,7 @@ def test_depth_noise_on_the_table_is_measured_and_named():
 
     rng = np.random.default_rng(7)
     quiet = fit_table_plane(np.zeros(GRID.shape, np.float32), GRID)
-    assert quiet.noise_m == 0.0 and quiet.speck_fraction == 0.0 and quiet.noise_problem(0.002) == ""
+    assert quiet.noise_m == 0.0 and quiet.speck_fraction == 0.0 and quiet.noise_problem() == ""
     for sigma in (0.0005, 0.001, 0.0015):
         H = rng.normal(0.0, sigma, GRID.shape).astype(np.float32)
         lvl = fit_table_plane(H, GRID, speck_height=0.002)
@@ -126,9 +126,9 @@ def test_depth_noise_on_the_table_is_measured_and_named():
         assert lvl.speck_fraction == pytest.approx(share, abs=0.01)
     # 0.5 mm of noise: 0.0 % above 2 mm, nothing said; 1.5 mm: about 9 %, said, naming the level
     low = fit_table_plane(rng.normal(0.0, 0.0005, GRID.shape).astype(np.float32), GRID)
-    assert low.speck_fraction < SPECK_WARN and low.noise_problem(0.002) == ""
+    assert low.speck_fraction < SPECK_WARN and low.noise_problem() == ""
     high = fit_table_plane(rng.normal(0.0, 0.0015, GRID.shape).astype(np.float32), GRID)
-    msg = high.noise_problem(0.002)
+    msg = high.noise_problem()
     assert high.speck_fraction > SPECK_WARN and "too noisy" in msg and "obstacle_min_height = 2 mm" in msg
     assert "\n" not in msg and high.to_dict()["speck_fraction"] == high.speck_fraction
     # objects on the table are no specks: only cells within the band near the table are counted

@@ -421,7 +421,7 @@ class App:
     def _check_depth_noise(self, level) -> None:
         """Say once an episode, when it is so, that the depth is too noisy for the features
         (policies.table_level.TableLevel.noise_problem); every such look is logged."""
-        problem = level.noise_problem(self.session.spec.obstacle_min_height)
+        problem = level.noise_problem()
         if not problem:
             return
         ep = self.episode

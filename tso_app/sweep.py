@@ -93,9 +93,10 @@ def eval_range(cfg, f: Factor):
 
 
 def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, workers: int, factors,
-              mode: str = "fingertip", log=print, on_point=None) -> dict:
+              mode: str = "fingertip", log=print, on_point=None, on_run=None) -> dict:
     """Every point of every factor (a name list), N episodes each on seeds seed..seed+N-1, in
-    ``mode`` (fingertip or arm)."""
+    ``mode`` (fingertip or arm). ``on_point(result)`` after every point; ``on_run(name, entries)``
+    with each evaluation's episode entries ("plain", then "factor=value")."""
     from tso_app.evaluate import EvalJob, evaluate
 
     def job(randomize):
@@ -105,6 +106,8 @@ def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, wo
         raise ValueError(f"mode must be fingertip or arm, not {mode!r}")
     out = {"env": env, "episodes": episodes, "seed": seed, "mode": mode, "factors": {}}
     entries, desc, wall = evaluate(job("none"), episodes, workers)
+    if on_run is not None:
+        on_run("plain", entries)
     out["policy"] = desc.split(" (")[0]
     out["plain_twin"] = point_result("plain", entries) | {"wall_s": wall}
     log(f"sweep: plain twin ({mode} mode) {100 * out['plain_twin']['success_rate']:.1f} % ({wall:.0f} s)")
@@ -114,6 +117,8 @@ def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, wo
         out["factors"][f.name] = {"unit": f.unit, "what": f.what, "eval_range": eval_range(cfg, f), "points": points}
         for v in f.values:
             entries, _, wall = evaluate(job(point_ranges(f, v)), episodes, workers)
+            if on_run is not None:
+                on_run(f"{f.name}={v}", entries)
             p = point_result(v, entries) | {"wall_s": wall}
             points.append(p)
             log(f"sweep: {f.name} = {v}{f.unit}: {100 * p['success_rate']:.1f} % "
@@ -157,8 +162,9 @@ def leave_out_label(name: str) -> str:
 
 
 def run_leave_one_out(cfg, *, policy: str | None, env: str, episodes: int, seed: int, workers: int, runs,
-                      mode: str = "fingertip", log=print, on_point=None) -> dict:
-    """Each of ``runs`` (names from LEAVE_OUT_RUNS) over the same N seeds in ``mode``."""
+                      mode: str = "fingertip", log=print, on_point=None, on_run=None) -> dict:
+    """Each of ``runs`` (names from LEAVE_OUT_RUNS) over the same N seeds in ``mode``;
+    ``on_point`` and ``on_run`` as run_sweep's."""
     from tso_app.evaluate import EvalJob, evaluate
 
     if mode not in ("fingertip", "arm"):
@@ -171,6 +177,8 @@ def run_leave_one_out(cfg, *, policy: str | None, env: str, episodes: int, seed:
         randomize = {"plain": "none", "all": "eval"}.get(name) or leave_out_ranges(cfg, name)
         job = EvalJob(cfg, env, seed, mode, policy, None, cfg.episode.max_steps, None, "tso", randomize)
         entries, desc, wall = evaluate(job, episodes, workers)
+        if on_run is not None:
+            on_run(name, entries)
         out["policy"] = desc.split(" (")[0]
         p = point_result(name, entries) | {"wall_s": wall, "what": leave_out_label(name)}
         out["runs"][name] = p

@@ -175,7 +175,7 @@ def _dry_push(c: Checklist) -> str:
     noise = ""
     level = c.observed.obs.table_level  # the camera's depth on the bare table (policies.table_level)
     if level is not None:
-        problem = level.noise_problem(c.s.spec.obstacle_min_height)
+        problem = level.noise_problem()
         if problem:
             raise StepFailed(problem)
         noise = (f"; the table's depth noise {level.noise_m * 1000:.1f} mm, {level.speck_fraction:.1%} of its cells "

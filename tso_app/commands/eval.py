@@ -65,7 +65,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         progress.update(e["outcome"] == "singulated")
         if out_dir is not None:
             with open(out_dir / "episodes.jsonl", "a") as f:
-                f.write(dumps(_episode_line(e)) + "\n")
+                f.write(dumps(episode_line(e)) + "\n")
 
     def warn(text):
         print(f"tso-app eval: {text}", file=sys.stderr)
@@ -104,7 +104,8 @@ def available_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _episode_line(e: dict) -> dict:
+def episode_line(e: dict) -> dict:
+    """One line of episodes.jsonl (eval --out, sweep's episodes/): what re-runs and compares an episode."""
     line = {"episode": e["episode"], "scene_seed": e["seed"], "actions": e["actions"], "outcome": e["outcome"],
             "final_nearest_obstacle_distance": e.get("ground_truth_nearest_obstacle"), "reason": e.get("reason", "")}
     if "randomization" in e:  # a randomised twin's draws: the episode re-runs from its seed

@@ -5,7 +5,9 @@ twin with --mode arm), on the neutral profile with that factor alone fixed; ``--
 or empty) gets ``sweep.json`` (per point: episodes, successes, success rate with its 95 % Wilson
 interval, mean actions, outcomes; the factor's [randomize_eval] range) and ``sweep.png``
 (success against each factor).
-sweep.json is rewritten after every point, so a long sweep can be looked at as it runs.
+sweep.json is rewritten after every point, so a long sweep can be looked at as it runs;
+``episodes/NAME.jsonl`` holds each evaluation's episodes (``plain``, ``FACTOR=VALUE``, or a
+leave-one-out run's name), one line each, as ``eval --out`` writes them.
 
 ``--leave-one-out``: instead, the Real-proxy profile ([randomize_eval]) with one group of
 factors at a time back at the plain twin's values (``--runs``: plain, all, physics, shapes,
@@ -27,11 +29,9 @@ if TYPE_CHECKING:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tso_app.sweep import FACTOR_NAMES
+    from tso_app.sweep import FACTOR_NAMES, LEAVE_OUT_RUNS
 
     parser.add_argument("--out", metavar="DIR", required=True, help="sweep.json and sweep.png go here (new or empty)")
-    from tso_app.sweep import LEAVE_OUT_RUNS
-
     parser.add_argument("--factors", default=None, metavar="A,B",
                         help=f"factors to sweep (default all: {', '.join(FACTOR_NAMES)})")
     parser.add_argument("--leave-one-out", action="store_true",
@@ -49,8 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.commands.eval import available_cores
-    from tso_app.record import atomic_write, claim_out_dir
+    from tso_app.commands.eval import available_cores, episode_line
+    from tso_app.record import atomic_write, claim_out_dir, dumps
     from tso_app.sweep import (FACTOR_NAMES, LEAVE_OUT_RUNS, plot_leave_one_out, plot_sweep, run_leave_one_out,
                                run_sweep)
 
@@ -75,8 +75,13 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     def save(result) -> None:
         atomic_write(out_dir / "sweep.json", json.dumps(result, indent=1).encode())
 
+    def save_episodes(name: str, entries: list[dict]) -> None:  # for paired, episode-by-episode comparisons
+        (out_dir / "episodes").mkdir(exist_ok=True)
+        atomic_write(out_dir / "episodes" / f"{name}.jsonl", "".join(dumps(episode_line(e)) + "\n" for e in entries).encode())
+
     common = dict(policy=args.policy, env=args.env or cfg.episode.env, episodes=args.episodes, seed=args.seed,
-                  workers=workers, mode=args.mode, log=lambda m: print(m, file=out, flush=True), on_point=save)
+                  workers=workers, mode=args.mode, log=lambda m: print(m, file=out, flush=True), on_point=save,
+                  on_run=save_episodes)
     if args.leave_one_out:
         result = run_leave_one_out(cfg, runs=factors, **common)
     else:
