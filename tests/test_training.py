@@ -83,6 +83,27 @@ def test_ddpg_critic_and_actor_learn():
     assert _drops([o[1] for o in out], 20)  # actor loss (-Q) falls as the actor improves
 
 
+def test_ddpg_critic_only_update_leaves_the_actor_and_its_target():
+    from policies.training.push_target import DDPG, DDPGSettings, Replay
+
+    rng = np.random.default_rng(1)
+    agent = DDPG(4, 3, DDPGSettings(hidden=(16, 16), tau=0.5), seed=0)
+    rep = Replay(4, 3, capacity=100)
+    for _ in range(50):
+        rep.add(rng.normal(size=4), rng.normal(size=3), rng.uniform(-1, 1, 2), 1.0, None, None, True)
+    before = {k: {n: v.clone() for n, v in getattr(agent, k).state_dict().items()}
+              for k in ("actor", "actor_t", "critic", "critic_t")}
+
+    def same(k):
+        return all(torch.equal(v, before[k][n]) for n, v in getattr(agent, k).state_dict().items())
+
+    for _ in range(3):
+        agent.update(rep.sample(rng, 8), train_actor=False)
+    assert same("actor") and same("actor_t") and not same("critic") and not same("critic_t")
+    agent.update(rep.sample(rng, 8))
+    assert not same("actor") and not same("actor_t")
+
+
 def test_push_obstacle_regressor_loss_falls():
     from policies.training.push_obstacle import angular_error_deg, train_regressor
 
@@ -522,6 +543,76 @@ def test_fine_tuning_starts_from_the_bundles_q_networks(tmp_path):
     assert high_level.init_from_bundle(dqn, env1, spec) == ["push_target", "push_obstacle"]
     with pytest.raises(ValueError, match="fine-tuning needs a bundle"):
         high_level.stage(replace(ctx, work=tmp_path / "w3"), 1, fine_tune=True)
+
+
+def test_push_target_fine_tune_warms_a_critic_on_the_frozen_actor_then_moves_it(tmp_path):
+    """push-target --fine-tune: while only the critic learns the actor stays the bundle's, bit for
+    bit; after the warm-up it moves; export swaps that one network into a copy of the bundle
+    (everything else the bundle's own), records what it trained on, and refuses a folder that
+    already holds a bundle."""
+    from dataclasses import replace
+
+    from policies.training import pipeline, push_target
+    from policies.training.push_target import FINE_TUNE
+
+    ctx, spec, env1 = _short_ctx("env1", tmp_path / "w")
+    b = load_bundle(env1, spec)
+    theirs = {k: v.float() for k, v in b.nets["actor"].state_dict().items()}
+    small = dataclasses.replace(FINE_TUNE, updates_per_step=2, batch=4)
+    final = push_target.fine_tune_stage(ctx, 2, env1, critic_warmup=2, settings=small, min_replay=1)
+    ck = torch.load(final, weights_only=False)
+    assert all(torch.equal(ck["actor"][k], theirs[k]) for k in theirs)
+    assert ck["metrics"]["critic_warmup"] == 2 and ck["metrics"]["from_bundle"] == str(env1)
+    rows = (ctx.dir("push_target_ft") / "curve.csv").read_text().strip().splitlines()
+    assert len(rows) == 3 and all(r.split(",")[5] not in ("", "nan") for r in rows[1:])  # the critic learned
+    # one more episode with the actor learning
+    ctx2 = replace(ctx, work=tmp_path / "w2")
+    final2 = push_target.fine_tune_stage(ctx2, 3, env1, critic_warmup=2, settings=small, min_replay=1)
+    moved = torch.load(final2, weights_only=False)["actor"]
+    assert any(not torch.equal(moved[k], theirs[k]) for k in theirs)
+    out = pipeline.export_fine_tuned(ctx2, tmp_path / "ft", env1)
+    nb = load_bundle(out, spec)
+    assert nb.manifest["primitives"] == b.manifest["primitives"]
+    assert nb.manifest["agent_options"] == b.manifest["agent_options"] and nb.manifest["metrics"] == {}
+    assert nb.manifest["training"]["stages"]["push_target_fine_tune"]["episodes"] == 3
+    assert nb.manifest["training"]["randomize"]["push_target_fine_tune"] == "none"
+    assert nb.manifest["training"]["fine_tuned_from"]["name"] == b.manifest["name"]
+    for k, v in nb.nets["actor"].state_dict().items():
+        assert torch.equal(v, moved[k].half().float()), k  # stored in float16, like the bundle
+    for net in ("encoder", "std_push_target", "regressor", "q_push_target", "q_push_obstacle"):
+        for k, v in nb.nets[net].state_dict().items():
+            assert torch.equal(v, b.nets[net].state_dict()[k]), (net, k)
+    with pytest.raises(FileExistsError, match="already holds a bundle"):
+        pipeline.export_fine_tuned(ctx2, out, env1)
+    with pytest.raises(FileNotFoundError, match="fine-tuned"):
+        pipeline.export_fine_tuned(ctx2, tmp_path / "other", tmp_path / "ft")
+    with pytest.raises(ValueError, match="critic_warmup"):
+        push_target.fine_tune_stage(replace(ctx, work=tmp_path / "w3"), 2, env1, critic_warmup=3)
+    # resumable from its checkpoint, and only for the bundle it started from
+    (ctx2.dir("push_target_ft") / "final.pt").unlink()
+    with pytest.raises(ValueError, match="fine-tunes"):
+        push_target.fine_tune_stage(replace(ctx2, resume=True), 4, out, critic_warmup=2, settings=small)
+    push_target.fine_tune_stage(replace(ctx2, resume=True), 4, env1, critic_warmup=2, settings=small, min_replay=1)
+    rows = (ctx2.dir("push_target_ft") / "curve.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3", "4"]
+
+
+@pytest.mark.parametrize("argv, field", [
+    (["train", "push-target", "--from-bundle", "policies/exported/tso-env1"], "--from-bundle"),
+    (["train", "push-target", "--critic-warmup", "5"], "--critic-warmup"),
+    (["train", "push-obstacle", "--fine-tune", "--from-bundle", "policies/exported/tso-env1"], "--fine-tune"),
+    (["train", "push-target", "--fine-tune", "--from-bundle", "policies/exported/tso-env1", "--episodes", "2",
+      "--critic-warmup", "3"], "--critic-warmup"),
+])
+def test_train_push_target_fine_tune_arguments_are_checked(argv, field, tmp_path, capsys):
+    from tests.conftest import REPO_ROOT
+    from tso_app.cli import main
+
+    argv = [str(REPO_ROOT / a) if a.startswith("policies/") else a for a in argv]
+    assert main(argv + ["--out", str(tmp_path / "w")]) == 2
+    err = capsys.readouterr().err
+    assert field in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "w" / "push_target_ft").exists()
 
 
 def test_the_fine_tuned_bundle_records_its_ranges_and_loads():

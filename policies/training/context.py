@@ -21,7 +21,8 @@ PUSH_TARGET_EPISODES = 5745
 PUSH_OBSTACLE_EPOCHS = 40
 HIGH_LEVEL_EPISODES = 2500
 
-SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3, "sdqn": 4}
+SEED_OFFSETS = {"data": 0, "push_target": 1, "push_target_sym": 2, "high_level": 3, "sdqn": 4, "push_target_ft": 5}
+FINE_TUNE_EPISODES = 1000  # push-target --fine-tune's default
 SDQN_EPISODES = 2660  # sdqn-env1's (an 18-minute budget)
 
 

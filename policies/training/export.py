@@ -95,3 +95,42 @@ def _work_stages(ctx, symmetric: bool) -> dict:
         ck = load_checkpoint(ctx.dir(stage) / ("ae_final.pt" if stage == "ae" else "final.pt"))
         stages[stage] = (ck or {}).get("metrics", {})
     return stages
+
+
+def export_fine_tuned_push_target(ctx, bundle: Path, from_bundle: Path, name: str | None = None,
+                                  dtype: str = "float16") -> Path:
+    """A copy of ``from_bundle`` with its push-target actor replaced by the push_target_ft stage's
+    (the encoder, standardisers, push-obstacle regressor, Q-networks and agent options are the
+    bundle's own). The manifest keeps the bundle's training record and adds the fine-tune's
+    (``stages.push_target_fine_tune``, its ranges under ``randomize``); its metrics start empty,
+    since none of the bundle's measured figures holds for the new actor. Refuses a folder that
+    already holds a bundle."""
+    from policies.bundle import MANIFEST, load_bundle
+    from policies.networks import Actor
+    from policies.training.context import log
+
+    bundle = Path(bundle)
+    if (bundle / MANIFEST).exists():
+        raise FileExistsError(f"{bundle} already holds a bundle; export the fine-tuned one to a new folder")
+    ft = load_checkpoint(ctx.dir("push_target_ft") / "final.pt")
+    if ft is None:
+        raise FileNotFoundError("the push_target_ft stage (push-target --fine-tune) has not finished")
+    src = Path(ft["metrics"].get("from_bundle", ""))
+    if src.resolve() != Path(from_bundle).resolve():
+        raise FileNotFoundError(f"the push_target_ft stage fine-tuned {src}, not {from_bundle}")
+    b = load_bundle(from_bundle, ctx.spec)
+    wiring = b.manifest["primitives"]["push_target"]
+    actor = Actor(ft["x_dim"], tuple(ft["hidden"]), 2)
+    actor.load_state_dict(ft["actor"])
+    nets = dict(b.nets)
+    nets[wiring["policy"]] = actor
+    training = json.loads(json.dumps(b.manifest.get("training", {})))
+    training.setdefault("stages", {})["push_target_fine_tune"] = ft["metrics"]
+    training.setdefault("randomize", {})["push_target_fine_tune"] = ft["metrics"].get("randomize", "unrecorded")
+    training["fine_tuned_from"] = {"bundle": str(from_bundle), "name": b.manifest.get("name"),
+                                   "files": b.manifest.get("files", [])}
+    save_bundle(bundle, nets, ctx.spec, name=name or f"{b.manifest.get('name', 'bundle')}-pt-ft",
+                primitives=b.manifest["primitives"], kind=b.manifest.get("kind", "tso"), training=training,
+                dtype=dtype, agent_options=b.manifest.get("agent_options", {}))
+    log(f"export: {from_bundle} with the fine-tuned push-target actor -> {bundle}")
+    return bundle

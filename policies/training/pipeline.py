@@ -16,13 +16,14 @@ from policies.training.context import (
     DATA_STEPS_PER_EPISODE,
     HIGH_LEVEL_EPISODES,
     PUSH_OBSTACLE_EPOCHS,
+    FINE_TUNE_EPISODES,
     PUSH_TARGET_EPISODES,
     SDQN_EPISODES,
     Context,
     log,
 )
 
-__all__ = ["Context", "log", "run_stage", "run_all", "export", "evaluate_bundle", "evaluate_agent"]
+__all__ = ["Context", "log", "run_stage", "run_all", "export", "export_fine_tuned", "evaluate_bundle", "evaluate_agent"]
 
 def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
     from policies.training.data import collect
@@ -39,7 +40,8 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
 
 
 def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,
-              high_level_settings=None, from_bundle: Path | None = None, fine_tune: bool = False) -> None:
+              high_level_settings=None, from_bundle: Path | None = None, fine_tune: bool = False,
+              critic_warmup: int | None = None) -> None:
     if stage == "data":
         stage_data(ctx, episodes)
     elif stage == "ae":
@@ -50,7 +52,14 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
     elif stage == "push_target":
         from policies.training import push_target
 
-        push_target.stage(ctx, episodes or PUSH_TARGET_EPISODES, symmetric=symmetric)
+        if fine_tune:
+            if from_bundle is None:
+                raise ValueError("fine-tuning push-target needs a bundle (from_bundle)")
+            n = episodes or FINE_TUNE_EPISODES
+            warm = push_target.FINE_TUNE_WARMUP if critic_warmup is None else critic_warmup
+            push_target.fine_tune_stage(ctx, n, from_bundle, critic_warmup=min(warm, n))
+        else:
+            push_target.stage(ctx, episodes or PUSH_TARGET_EPISODES, symmetric=symmetric)
     elif stage == "push_obstacle":
         from policies.training import push_obstacle
 
@@ -81,6 +90,12 @@ def export(ctx: Context, bundle: Path, push_target_only: bool = False, symmetric
 
     return export_from_work(ctx, bundle, push_target_only=push_target_only, symmetric=symmetric,
                             agent_options=agent_options, from_bundle=from_bundle, name=name)
+
+
+def export_fine_tuned(ctx: Context, bundle: Path, from_bundle: Path, name: str | None = None) -> Path:
+    from policies.training.export import export_fine_tuned_push_target
+
+    return export_fine_tuned_push_target(ctx, bundle, from_bundle, name=name)
 
 
 def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = False) -> dict:

@@ -96,8 +96,10 @@ class DDPG:
         self.opt_a = torch.optim.Adam(self.actor.parameters(), lr=settings.lr_actor)
         self.opt_c = torch.optim.Adam(self.critic.parameters(), lr=settings.lr_critic)
 
-    def update(self, batch) -> tuple[float, float, float]:
-        """One DDPG update; (critic loss, actor loss, mean Q)."""
+    def update(self, batch, train_actor: bool = True) -> tuple[float, float, float]:
+        """One DDPG update; (critic loss, actor loss, mean Q). With ``train_actor=False`` only the
+        critic learns (the fine-tune's warm-up: a fresh critic against a frozen actor); the actor
+        loss is then still reported, and the actor and its target stay as they are."""
         x, s, a, r, x2, s2, term = batch
         c = self.cfg
         with torch.no_grad():
@@ -108,6 +110,11 @@ class DDPG:
         self.opt_c.zero_grad()
         lc.backward()
         self.opt_c.step()
+        if not train_actor:
+            with torch.no_grad():
+                la = -self.critic(s, self.actor(x)).mean()
+            soft_update(self.critic_t, self.critic, c.tau)
+            return lc.item(), la.item(), q.mean().item()
         pre = self.actor.pre_tanh(x)
         la = -self.critic(s, torch.tanh(pre)).mean()
         m = pre.abs().mean()
@@ -159,13 +166,8 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
     agent = DDPG(x_dim, s_dim, cfg, seed=ctx.seed)
     replay = Replay(x_dim, s_dim)
     ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
-    cols = ["episode", "success", "fell", "steps", "return", "critic_loss", "actor_loss", "q_mean", "seconds"]
     if ck is not None:
-        agent.load(ck["ddpg"])
-        replay.load(ck["replay"])
-        start, rng, seconds0 = ck["episode"], np.random.default_rng(), ck["seconds"]
-        rng.bit_generator.state = ck["rng"]
-        log(f"{name}: resuming after episode {start} ({replay.n} transitions in the replay)")
+        start, rng, seconds0 = _resume(ck, agent, replay, name)
     else:
         data = load_shards(shard_paths(ctx.dir("data")))
         zt = np.load(ctx.dir("ae") / "latents.npz")["zt"]
@@ -175,10 +177,45 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
         start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 7]), 0.0
         log(f"{name}: replay preloaded with {n} random transitions; {episodes} episodes, "
             f"critic on the {'latent (symmetric)' if symmetric else 'full state (asymmetric)'}")
-    curve = Curve(d / "curve.csv", cols, keep_until=start if ck is not None else None)
+    seed_base = ctx.scene_seed_base("push_target_sym" if symmetric else "push_target")
+    secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, symmetric, cfg, episodes, start, rng, seconds0,
+                                  seed_base, resumed=ck is not None)
+    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
+               "randomize": ctx.randomize,
+               "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
+    save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
+                            "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})
+    log(f"{name}: done in {secs:.0f} s -> {final}")
+    return final
+
+
+def _resume(ck: dict, agent: DDPG, replay: Replay, name: str) -> tuple[int, np.random.Generator, float]:
+    """Load a stage's checkpoint into ``agent`` and ``replay``; (next episode, the RNG, seconds so far)."""
+    from policies.training.context import log
+
+    agent.load(ck["ddpg"])
+    replay.load(ck["replay"])
+    rng = np.random.default_rng()
+    rng.bit_generator.state = ck["rng"]
+    log(f"{name}: resuming after episode {ck['episode']} ({replay.n} transitions in the replay)")
+    return ck["episode"], rng, ck["seconds"]
+
+
+COLUMNS = ["episode", "success", "fell", "steps", "return", "critic_loss", "actor_loss", "q_mean", "seconds"]
+
+
+def _learn(ctx, d: Path, name: str, agent: DDPG, replay: Replay, enc, std_t, symmetric: bool, cfg: DDPGSettings,
+           episodes: int, start: int, rng: np.random.Generator, seconds0: float, seed_base: int, resumed: bool,
+           actor_from: int = 0, min_replay: int = 1, extra_ckpt: dict | None = None) -> tuple[float, int, list]:
+    """The online loop of both stages: push-target episodes on scene seeds ``seed_base + ep``,
+    a checkpoint every ``cfg.ckpt_every`` episodes. The actor learns from episode ``actor_from``
+    on (before it, only the critic), and no update runs while the replay holds fewer than
+    ``min_replay`` transitions. Returns (seconds, episodes done, the last 200 curve rows)."""
+    from policies.training.context import log
+
+    curve = Curve(d / "curve.csv", COLUMNS, keep_until=start if resumed else None)
     env = ctx.make_env()
     space = action_spaces(ctx.spec)["push_target"]
-    seed_base = ctx.scene_seed_base("push_target_sym" if symmetric else "push_target")
     t0 = time.time() - seconds0
     window: list[dict] = []
 
@@ -190,10 +227,11 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
 
     def ckpt(ep):
         return {"ddpg": agent.state(), "replay": replay.state(), "episode": ep + 1,
-                "rng": rng.bit_generator.state, "seconds": time.time() - t0}
+                "rng": rng.bit_generator.state, "seconds": time.time() - t0, **(extra_ckpt or {})}
 
     for ep in range(start, episodes):
         eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, ep / max(1.0, cfg.eps_decay_frac * episodes))
+        train_actor = ep >= actor_from
         try:
             obs, fs = env.reset(seed_base + ep)
         except TargetNotVisible:
@@ -217,14 +255,15 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
             if r.terminal or x2 is not None:
                 replay.add(x, s, u, r.reward, x2 if not r.terminal else None, s2 if not r.terminal else None,
                            r.terminal)
-            for _ in range(cfg.updates_per_step):
-                losses.append(agent.update(replay.sample(rng, cfg.batch)))
+            if replay.n >= min_replay:
+                for _ in range(cfg.updates_per_step):
+                    losses.append(agent.update(replay.sample(rng, cfg.batch), train_actor=train_actor))
             ret += r.reward
             steps += 1
             if r.done:
                 break
             obs, x, s = r.obs, x2, s2
-        lc, la, qm = (float(np.mean([l[k] for l in losses])) for k in range(3))
+        lc, la, qm = (float(np.mean([l[k] for l in losses])) if losses else float("nan") for k in range(3))
         row = dict(episode=ep + 1, success=int(r.info["singulated"]), fell=int(r.info["fell"]), steps=steps,
                    ret=ret, critic_loss=lc, actor_loss=la, q_mean=qm)
         curve.add(**{**row, "return": round(ret, 3), "seconds": round(time.time() - t0, 1)})
@@ -233,9 +272,9 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
             w = window[-ctx.log_every:]
             log(f"{name} ep {ep + 1}/{episodes}: success {np.mean([a['success'] for a in w]):.2f}, fell "
                 f"{np.mean([a['fell'] for a in w]):.2f}, steps {np.mean([a['steps'] for a in w]):.1f}, return "
-                f"{np.mean([a['ret'] for a in w]):.2f}, critic loss {np.mean([a['critic_loss'] for a in w]):.4f}, "
-                f"actor loss {np.mean([a['actor_loss'] for a in w]):.3f}, eps {eps:.2f}, "
-                f"{time.time() - t0:.0f} s")
+                f"{np.mean([a['ret'] for a in w]):.2f}, critic loss {_mean(w, 'critic_loss', 4)}, "
+                f"actor loss {_mean(w, 'actor_loss', 3)}, eps {eps:.2f}"
+                f"{'' if train_actor else ' (critic only)'}, {time.time() - t0:.0f} s")
             window = window[-ctx.log_every:]
         if (ep + 1) % cfg.ckpt_every == 0 or ep + 1 == episodes:
             save_checkpoint(d / "ckpt.pt", ckpt(ep))
@@ -248,11 +287,82 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
     if curve.rows():
         curve.plot(ys=["success", "return", "steps", "critic_loss", "actor_loss"], smooth=50)
     rows = curve.rows()[-200:]
-    done_eps = int(rows[-1]["episode"]) if rows else 0
-    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
-               "randomize": ctx.randomize,
+    return secs, (int(rows[-1]["episode"]) if rows else 0), rows
+
+
+def _mean(rows: list[dict], key: str, digits: int) -> str:
+    """The mean of the rows' ``key`` over those with updates (NaN: an episode without any), or
+    "none" while the replay is still filling."""
+    v = [r[key] for r in rows if not math.isnan(r[key])]
+    return f"{np.mean(v):.{digits}f}" if v else "none"
+
+
+# Fine-tuning a bundle's push-target policy (e.g. on --randomize train): the actor starts as the
+# bundle's, gently (a tenth of the learning rate, little exploration); the bundle has no critic,
+# so a fresh asymmetric critic first learns the frozen actor's values for ``critic_warmup``
+# episodes, on an empty replay (the data stage's random transitions are another world's).
+FINE_TUNE = DDPGSettings(lr_actor=1e-4, eps_start=0.05, eps_end=0.02, tau=0.005)
+FINE_TUNE_WARMUP = 150
+FINE_TUNE_MIN_REPLAY = 256
+
+
+def bundle_push_target(path, spec):
+    """(encoder, push-target standardiser, actor) of a bundle, float32, as the agent wires them."""
+    from policies.bundle import load_bundle
+
+    b = load_bundle(path, spec)
+    wiring = b.manifest["primitives"].get("push_target")
+    if not wiring or not wiring.get("policy"):
+        raise ValueError(f"{path}: the bundle has no push-target policy to fine-tune")
+    actor = b.nets[wiring["policy"]]
+    if not isinstance(actor, Actor):
+        raise ValueError(f"{path}: its push-target policy is a {type(actor).__name__}, not a DDPG actor")
+    return b.nets["encoder"], b.nets[wiring["latent"]], actor, wiring["policy"]
+
+
+def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = FINE_TUNE_WARMUP,
+                    settings: DDPGSettings | None = None, min_replay: int = FINE_TUNE_MIN_REPLAY) -> Path:
+    """Fine-tune ``from_bundle``'s push-target actor in ``ctx``'s twin (folder push_target_ft;
+    resumable). The bundle's encoder and standardiser stay frozen, as its other primitives."""
+    from policies.training.context import log
+
+    name = "push_target_ft"
+    d = ctx.dir(name)
+    final = d / "final.pt"
+    if final.exists() and ctx.resume:
+        log(f"{name}: done already ({final})")
+        return final
+    if not 0 <= critic_warmup <= episodes:
+        raise ValueError(f"critic_warmup must be within 0..{episodes} episodes, got {critic_warmup}")
+    cfg = settings or FINE_TUNE
+    enc, std_t, actor, _ = bundle_push_target(from_bundle, ctx.spec)
+    x_dim = LATENT_DIM + 4
+    if actor.net[0].in_features != x_dim:
+        raise ValueError(f"{from_bundle}: the actor takes {actor.net[0].in_features} inputs, not {x_dim}")
+    hidden = tuple(m.out_features for m in actor.net if isinstance(m, torch.nn.Linear))[:-1]
+    agent = DDPG(x_dim, FULL_STATE_DIM, DDPGSettings(**{**cfg.__dict__, "hidden": hidden}), seed=ctx.seed)
+    agent.actor.load_state_dict(actor.state_dict())
+    agent.actor_t.load_state_dict(actor.state_dict())
+    cfg = agent.cfg
+    replay = Replay(x_dim, FULL_STATE_DIM)
+    ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
+    if ck is not None:
+        if ck.get("from_bundle") != str(from_bundle):
+            raise ValueError(f"{d / 'ckpt.pt'} fine-tunes {ck.get('from_bundle')}, not {from_bundle}")
+        start, rng, seconds0 = _resume(ck, agent, replay, name)
+    else:
+        start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 11]), 0.0
+        log(f"{name}: fine-tuning {from_bundle}'s push-target actor for {episodes} episodes; a fresh critic "
+            f"(full state) alone for the first {critic_warmup}; actor lr {cfg.lr_actor:g}, epsilon "
+            f"{cfg.eps_start:g} -> {cfg.eps_end:g}")
+    secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, False, cfg, episodes, start, rng, seconds0,
+                                  ctx.scene_seed_base(name), resumed=ck is not None, actor_from=critic_warmup,
+                                  min_replay=min_replay, extra_ckpt={"from_bundle": str(from_bundle)})
+    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": False,
+               "from_bundle": str(from_bundle), "critic_warmup": critic_warmup, "lr_actor": cfg.lr_actor,
+               "eps_start": cfg.eps_start, "eps_end": cfg.eps_end, "tau": cfg.tau, "randomize": ctx.randomize,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
-                            "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})
+                            "x_dim": x_dim, "s_dim": FULL_STATE_DIM, "hidden": list(hidden), "metrics": metrics})
     log(f"{name}: done in {secs:.0f} s -> {final}")
     return final

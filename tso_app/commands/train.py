@@ -85,8 +85,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tau", type=number(0.0, 1.0, low_open=True), default=0.01,
                         help="high-level: soft target update rate (default 0.01)")
     parser.add_argument("--fine-tune", action="store_true",
-                        help="high-level with --from-bundle: start from the bundle's Q-networks, epsilon from 0.2 "
-                        "(e.g. with --randomize train), instead of learning the high level afresh")
+                        help="with --from-bundle: high-level starts from the bundle's Q-networks, epsilon from 0.2, "
+                        "instead of learning the high level afresh; push-target fine-tunes the bundle's actor (a "
+                        "fresh critic first, --critic-warmup); export --fine-tune writes the bundle with the "
+                        "fine-tuned actor (e.g. with --randomize train)")
+    parser.add_argument("--critic-warmup", type=positive, default=None, metavar="N",
+                        help="push-target --fine-tune: episodes in which only the fresh critic learns, the bundle's "
+                        "actor frozen (default 150)")
     parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
                         help="high-level: Double-DQN bootstrap target (default on)")
     parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
@@ -161,15 +166,27 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         from_bundle = Path(args.from_bundle)
         if not (from_bundle / "manifest.json").is_file():
             raise BadInput("no policy bundle here (manifest.json missing)", file=from_bundle, field="--from-bundle")
-        if stage not in ("high_level", "sdqn", "export"):
-            raise BadInput("is for the high-level and sdqn stages and their export", field="--from-bundle")
-    if args.fine_tune and (stage != "high_level" or from_bundle is None):
-        raise BadInput("is for the high-level stage with --from-bundle DIR", field="--fine-tune")
+        if stage not in ("high_level", "sdqn", "export", "push_target"):
+            raise BadInput("is for the high-level and sdqn stages and their export, and push-target with --fine-tune",
+                           field="--from-bundle")
+        if stage == "push_target" and not args.fine_tune:
+            raise BadInput("push-target takes a bundle only to fine-tune its actor (add --fine-tune)",
+                           field="--from-bundle")
+    if args.fine_tune and (stage not in ("high_level", "push_target", "export") or from_bundle is None):
+        raise BadInput("is for the high-level and push-target stages and export, with --from-bundle DIR",
+                       field="--fine-tune")
+    if args.critic_warmup is not None and not (stage == "push_target" and args.fine_tune):
+        raise BadInput("is for push-target --fine-tune", field="--critic-warmup")
     options = export_agent_options(args)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
         try:
-            if args.sdqn:
+            if args.fine_tune:
+                if args.bundle is None:
+                    raise BadInput("export --fine-tune needs --bundle DIR (a new folder for the fine-tuned bundle)",
+                                   field="--bundle")
+                pipeline.export_fine_tuned(ctx, bundle, from_bundle, name=args.name)
+            elif args.sdqn:
                 from policies.training import sdqn
 
                 sdqn.export(ctx, Path(args.bundle or f"policies/exported/sdqn-{env}"), from_bundle=from_bundle)
@@ -178,6 +195,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
                                 agent_options=options, from_bundle=from_bundle, name=args.name)
         except FileNotFoundError as e:
             raise BadInput(f"export: {e}", field=f"--out {work}") from None
+        except FileExistsError as e:
+            raise BadInput(f"export: {e}", file=bundle, field="--bundle") from None
         return 0
     if stage == "evaluate" and args.baseline:
         from policies.agents import BASELINES
@@ -204,8 +223,11 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         pipeline.run_all(ctx, Path(args.bundle or f"policies/exported/tso-{env}"), high_level_settings=hl,
                          agent_options=options)
         return 0
+    if stage == "push_target" and args.fine_tune:
+        if args.critic_warmup is not None and args.episodes is not None and args.critic_warmup > args.episodes:
+            raise BadInput(f"is more than the {args.episodes} episodes", field="--critic-warmup")
     pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
-                       from_bundle=from_bundle, fine_tune=args.fine_tune)
+                       from_bundle=from_bundle, fine_tune=args.fine_tune, critic_warmup=args.critic_warmup)
     return 0
 
 
