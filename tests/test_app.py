@@ -224,3 +224,30 @@ def test_arm_run_leaves_a_browsable_record(tmp_path, capsys):
             assert s["execution"]["fingertip_tracking"]["max_m"] < 0.001
     assert (ep / "episode.gif").exists()
     assert f"record in {out}" in captured.err  # with --json, stdout holds only the result line
+
+
+def test_a_look_that_loses_the_target_is_kept_in_the_record(tmp_path, capsys, monkeypatch):
+    """The episode ends lost, and the record holds the camera's colour and depth images of the
+    look that lost the target (there are no features to draw), beside the steps before it."""
+    import policies.features as features
+    from policies.mask import TargetNotVisible
+
+    real, calls = features.observe_rgbd, []
+
+    def second_look_loses(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise TargetNotVisible("target mask has 0 pixels, fewer than min_target_pixels=200")
+        return real(*a, **k)
+
+    monkeypatch.setattr(features, "observe_rgbd", second_look_loses)
+    out = tmp_path / "rec"
+    rc = main(["run", "--fake", "--mode", "fingertip", "--episodes", "1", "--seed", "0", "--baseline", "heuristic",
+               "--out", str(out), "--json", "--set", 'sim.fingertip_camera="render"'])
+    captured = capsys.readouterr()
+    assert rc == 4, captured.err  # a lost target stops the run for a person to look
+    assert _last_json(captured.out)["outcomes"]["lost"] == 1
+    ep = out / "episode_000"
+    assert (ep / "step_00_heightmap.png").exists() and (ep / "step_00_push.png").exists()
+    assert (ep / "step_01_rgb.png").stat().st_size > 1000 and (ep / "step_01_depth.png").exists()
+    assert not (ep / "step_01_heightmap.png").exists()

@@ -267,6 +267,7 @@ class App:
             observed = self.session.perception.observe()
         except TargetNotVisible as e:
             lost = f"target not visible: {e}"
+            self._save_frame(getattr(e, "frame", None))
         gt = self.session.ground_truth()
         vis = None
         if observed is not None:
@@ -496,15 +497,24 @@ class App:
                 self.record.arrays(self.record.step_file(log["step"], name), times=traj.times,
                                    positions=traj.positions, segments=np.array(traj.segments))
 
+    def _save_frame(self, frame) -> None:
+        """The camera's look (colour and depth) into the record: every observation's, and the one
+        that lost the target, so that a person sees what the camera saw."""
+        if not self.record or frame is None:
+            return
+        from tso_app.visualize import depth_image
+
+        r, s = self.record, self.episode.steps
+        r.image(r.step_file(s, "rgb.png"), frame.color)
+        r.image(r.step_file(s, "depth.png"), depth_image(frame.depth))
+
     def _save_observation(self, observed) -> None:
         if not self.record:
             return
-        from tso_app.visualize import depth_image, heightmap_image, state_image
+        from tso_app.visualize import heightmap_image, state_image
 
         r, s = self.record, self.episode.steps
-        if observed.frame is not None:
-            r.image(r.step_file(s, "rgb.png"), observed.frame.color)
-            r.image(r.step_file(s, "depth.png"), depth_image(observed.frame.depth))
+        self._save_frame(observed.frame)
         r.image(r.step_file(s, "heightmap.png"), heightmap_image(observed.obs.H))
         r.image(r.step_file(s, "V_push_target.png"), state_image(observed.obs.V_push_target))
         r.image(r.step_file(s, "V_push_obstacle.png"), state_image(observed.obs.V_push_obstacle))

@@ -57,6 +57,7 @@ class CameraPerception:
 
     def observe(self) -> Observed:
         from policies.features import observe_rgbd
+        from policies.mask import TargetNotVisible
 
         from hardware.depth_median import median_frame
 
@@ -69,7 +70,11 @@ class CameraPerception:
             raise DepthFault(f"camera: {holes:.0%} of the depth image is missing "
                              f"(limit {self.max_hole_fraction:.0%}); check the lens and the lighting")
         T_table_camera = self.camera_pose_in_table()
-        obs = observe_rgbd(frame, T_table_camera, self.grid, self.spec, walls=self.walls)
+        try:
+            obs = observe_rgbd(frame, T_table_camera, self.grid, self.spec, walls=self.walls)
+        except TargetNotVisible as e:
+            e.frame = frame  # the look that lost the target, for the run record
+            raise
         t2 = time.perf_counter()
         return Observed(obs, frame, T_table_camera, {"capture": (t1 - t0) * 1e3, "features": (t2 - t1) * 1e3})
 

@@ -14,6 +14,7 @@ Layout::
             step_00.json     decision (with scores / Q-values), plan or refusal, timings
             step_00_trajectory.npz   the planned joint trajectory (times, positions, segments)
             step_00_retreat.npz      a push the push guard ended: the lift off and move home run instead
+            step_03_rgb.png, step_03_depth.png   a look that lost the target (no features: only the camera's images)
             episode.gif      the episode's push drawings, one frame per step
 
 An existing folder is never reused: a clash gets a numeric suffix. Nothing already written is
