@@ -104,6 +104,36 @@ def test_ddpg_critic_only_update_leaves_the_actor_and_its_target():
     assert not same("actor") and not same("actor_t")
 
 
+def test_ddpg_pull_to_the_starting_actor_keeps_the_fine_tuned_actor_near_it():
+    """bc_weight: the same updates, from the same start, move the actor less the harder it is
+    pulled to where it started; without a reference actor the weight does nothing."""
+    import copy
+
+    from policies.training.push_target import DDPG, DDPGSettings, Replay
+
+    rng = np.random.default_rng(2)
+    rep = Replay(4, 3, capacity=200)
+    for _ in range(100):
+        s = rng.uniform(-1, 1, 3)
+        rep.add(np.r_[s, 0.0], s, rng.uniform(-1, 1, 2), -abs(s[0]), None, None, True)
+    x = torch.from_numpy(rep.x[:100])
+
+    def drift(weight, reference=True):
+        agent = DDPG(4, 3, DDPGSettings(hidden=(32, 32), bc_weight=weight, lr_actor=1e-2), seed=0)
+        start = copy.deepcopy(agent.actor)
+        if reference:
+            agent.reference = copy.deepcopy(agent.actor).requires_grad_(False)
+        r = np.random.default_rng(0)
+        for _ in range(60):
+            agent.update(rep.sample(r, 16))
+        with torch.no_grad():
+            return float((agent.actor(x) - start(x)).abs().mean())
+
+    free, pulled = drift(0.0), drift(10.0)
+    assert pulled < 0.5 * free, (free, pulled)
+    assert drift(10.0, reference=False) == free
+
+
 def test_push_obstacle_regressor_loss_falls():
     from policies.training.push_obstacle import angular_error_deg, train_regressor
 

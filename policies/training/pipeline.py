@@ -41,7 +41,7 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
 
 def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: bool = False,
               high_level_settings=None, from_bundle: Path | None = None, fine_tune: bool = False,
-              critic_warmup: int | None = None) -> None:
+              critic_warmup: int | None = None, bc_weight: float = 0.0) -> None:
     if stage == "data":
         stage_data(ctx, episodes)
     elif stage == "ae":
@@ -57,7 +57,10 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
                 raise ValueError("fine-tuning push-target needs a bundle (from_bundle)")
             n = episodes or FINE_TUNE_EPISODES
             warm = push_target.FINE_TUNE_WARMUP if critic_warmup is None else critic_warmup
-            push_target.fine_tune_stage(ctx, n, from_bundle, critic_warmup=min(warm, n))
+            import dataclasses
+
+            settings = dataclasses.replace(push_target.FINE_TUNE, bc_weight=bc_weight)
+            push_target.fine_tune_stage(ctx, n, from_bundle, critic_warmup=min(warm, n), settings=settings)
         else:
             push_target.stage(ctx, episodes or PUSH_TARGET_EPISODES, symmetric=symmetric)
     elif stage == "push_obstacle":

@@ -45,6 +45,10 @@ class DDPGSettings:
     penalty: float = 0.05
     hidden: tuple = (400, 300)
     ckpt_every: int = 25
+    # Fine-tuning only: the actor loss adds bc_weight * |a - a_ref|^2 (summed over the unit action,
+    # meaned over the batch), a_ref the starting actor's action, so that a young critic's gradient
+    # cannot carry the policy far from the one it started as (0: the plain DDPG actor loss).
+    bc_weight: float = 0.0
 
 
 class Replay:
@@ -89,6 +93,7 @@ class DDPG:
     def __init__(self, x_dim: int, s_dim: int, settings: DDPGSettings, seed: int = 0):
         torch.manual_seed(seed)
         self.cfg = settings
+        self.reference: Actor | None = None  # the starting actor, frozen (set by the fine-tune)
         self.actor = Actor(x_dim, settings.hidden, 2)
         self.critic = Critic(s_dim, 2, settings.hidden)
         self.actor_t = copy.deepcopy(self.actor)
@@ -117,6 +122,10 @@ class DDPG:
             return lc.item(), la.item(), q.mean().item()
         pre = self.actor.pre_tanh(x)
         la = -self.critic(s, torch.tanh(pre)).mean()
+        if c.bc_weight > 0 and self.reference is not None:
+            with torch.no_grad():
+                a_ref = self.reference(x)
+            la = la + c.bc_weight * ((torch.tanh(pre) - a_ref) ** 2).sum(dim=1).mean()
         m = pre.abs().mean()
         if m > 1:
             la = la + c.penalty * (m - 1) ** 2
@@ -343,6 +352,7 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
     agent = DDPG(x_dim, FULL_STATE_DIM, DDPGSettings(**{**cfg.__dict__, "hidden": hidden}), seed=ctx.seed)
     agent.actor.load_state_dict(actor.state_dict())
     agent.actor_t.load_state_dict(actor.state_dict())
+    agent.reference = copy.deepcopy(agent.actor).eval().requires_grad_(False)
     cfg = agent.cfg
     replay = Replay(x_dim, FULL_STATE_DIM)
     ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
@@ -354,13 +364,14 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
         start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 11]), 0.0
         log(f"{name}: fine-tuning {from_bundle}'s push-target actor for {episodes} episodes; a fresh critic "
             f"(full state) alone for the first {critic_warmup}; actor lr {cfg.lr_actor:g}, epsilon "
-            f"{cfg.eps_start:g} -> {cfg.eps_end:g}")
+            f"{cfg.eps_start:g} -> {cfg.eps_end:g}, pull to the starting actor {cfg.bc_weight:g}")
     secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, False, cfg, episodes, start, rng, seconds0,
                                   ctx.scene_seed_base(name), resumed=ck is not None, actor_from=critic_warmup,
                                   min_replay=min_replay, extra_ckpt={"from_bundle": str(from_bundle)})
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": False,
                "from_bundle": str(from_bundle), "critic_warmup": critic_warmup, "lr_actor": cfg.lr_actor,
-               "eps_start": cfg.eps_start, "eps_end": cfg.eps_end, "tau": cfg.tau, "randomize": ctx.randomize,
+               "eps_start": cfg.eps_start, "eps_end": cfg.eps_end, "tau": cfg.tau, "bc_weight": cfg.bc_weight,
+               "randomize": ctx.randomize,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
                             "x_dim": x_dim, "s_dim": FULL_STATE_DIM, "hidden": list(hidden), "metrics": metrics})

@@ -92,6 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--critic-warmup", type=positive, default=None, metavar="N",
                         help="push-target --fine-tune: episodes in which only the fresh critic learns, the bundle's "
                         "actor frozen (default 150)")
+    parser.add_argument("--bc-weight", type=number(0.0, 100.0), default=0.0, metavar="W",
+                        help="push-target --fine-tune: the actor loss adds W * |a - a_start|^2, holding the policy "
+                        "near the bundle's while the young critic learns (default 0 = plain DDPG)")
     parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
                         help="high-level: Double-DQN bootstrap target (default on)")
     parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
@@ -177,6 +180,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
                        field="--fine-tune")
     if args.critic_warmup is not None and not (stage == "push_target" and args.fine_tune):
         raise BadInput("is for push-target --fine-tune", field="--critic-warmup")
+    if args.bc_weight > 0 and not (stage == "push_target" and args.fine_tune):
+        raise BadInput("is for push-target --fine-tune", field="--bc-weight")
     options = export_agent_options(args)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
@@ -227,7 +232,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         if args.critic_warmup is not None and args.episodes is not None and args.critic_warmup > args.episodes:
             raise BadInput(f"is more than the {args.episodes} episodes", field="--critic-warmup")
     pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
-                       from_bundle=from_bundle, fine_tune=args.fine_tune, critic_warmup=args.critic_warmup)
+                       from_bundle=from_bundle, fine_tune=args.fine_tune, critic_warmup=args.critic_warmup,
+                       bc_weight=args.bc_weight)
     return 0
 
 
