@@ -665,3 +665,33 @@ def test_the_fine_tuned_bundle_records_its_ranges_and_loads():
                                          "real_proxy_seeds_200000-200199"}
     agent = load_agent(folder, feature_spec(cfg))
     assert list(agent.primitives) == ["push_target", "push_obstacle"] and agent.high_level
+
+
+def test_the_push_target_fine_tuned_bundle_is_tso_env1_but_its_actor():
+    """tso-env1-ptft: tso-env1 with its push-target actor fine-tuned on --randomize train at
+    household sizes; every other weight file is tso-env1's, byte for byte, the manifest says
+    which bundle it started from (its file hashes), what it trained on and how, and holds its
+    measured rows; the agent loads with tso-env1's options."""
+    import json
+
+    from tests.conftest import REPO_ROOT
+    from tso_app.cell import feature_spec, randomization
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    exported = REPO_ROOT / "policies" / "exported"
+    m = json.loads((exported / "tso-env1-ptft" / "manifest.json").read_text())
+    src = json.loads((exported / "tso-env1" / "manifest.json").read_text())
+    ours = {f["path"]: f["sha256"] for f in m["files"]}
+    theirs = {f["path"]: f["sha256"] for f in src["files"]}
+    assert set(ours) == set(theirs)
+    assert [p for p in ours if ours[p] != theirs[p]] == ["actor.pt"]
+    assert m["training"]["fine_tuned_from"]["files"] == src["files"]
+    ft = m["training"]["stages"]["push_target_fine_tune"]
+    assert ft["from_bundle"] == "policies/exported/tso-env1" and ft["bc_weight"] == 1.0 and ft["critic_warmup"] == 300
+    trained = dict(randomization(cfg, "train").to_dict(), size_scale=[0.8, 1.6])
+    assert ft["randomize"] == trained == m["training"]["randomize"]["push_target_fine_tune"]
+    assert m["agent_options"] == src["agent_options"] and m["primitives"] == src["primitives"]
+    assert {"env1_seeds_100000-100999", "proxy_finger_seeds_200000-200199"} <= set(m["metrics"]["eval"])
+    agent = load_agent(exported / "tso-env1-ptft", feature_spec(cfg))
+    assert agent.fall_guard == 0.04 and list(agent.primitives) == ["push_target", "push_obstacle"]

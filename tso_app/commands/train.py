@@ -7,7 +7,9 @@ Stages (paper, Section III and Appendix A), each resumable from its own folder u
 - ``data``           random push-target episodes: V of both primitives, full state, rewards
 - ``ae``             the autoencoder (runs ``data`` first if it is not complete)
 - ``push-target``    DDPG with the asymmetric critic (``--symmetric``: the no-asymmetry ablation,
-                     its critic on the latent, in its own folder)
+                     its critic on the latent, in its own folder; ``--fine-tune --from-bundle B``:
+                     B's actor fine-tuned, a fresh critic first, in push_target_ft; export it with
+                     ``export --fine-tune --from-bundle B --bundle NEW``)
 - ``push-obstacle``  regression of the scripted push-obstacle angle from the latent
 - ``high-level``     SplitDQN over the trained primitives (slide too in a walled cell, e.g. on
                      Env-1's primitives with ``--env env3 --from-bundle policies/exported/tso-env1``)
