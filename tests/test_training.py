@@ -620,8 +620,13 @@ def test_push_target_fine_tune_warms_a_critic_on_the_frozen_actor_then_moves_it(
         push_target.fine_tune_stage(replace(ctx, work=tmp_path / "w3"), 2, env1, critic_warmup=3)
     # resumable from its checkpoint, and only for the bundle it started from
     (ctx2.dir("push_target_ft") / "final.pt").unlink()
-    with pytest.raises(ValueError, match="fine-tunes"):
+    with pytest.raises(BundleError, match="fine-tunes"):
         push_target.fine_tune_stage(replace(ctx2, resume=True), 4, out, critic_warmup=2, settings=small)
+    # a bundle without a DDPG push-target actor is refused, naming the network
+    sdqn = Path(env1).parent / "sdqn-env1"
+    with pytest.raises(BundleError, match="not a DDPG actor") as e:
+        push_target.fine_tune_stage(replace(ctx, work=tmp_path / "w4"), 2, sdqn, critic_warmup=1)
+    assert e.value.field.startswith("networks.")
     push_target.fine_tune_stage(replace(ctx2, resume=True), 4, env1, critic_warmup=2, settings=small, min_replay=1)
     rows = (ctx2.dir("push_target_ft") / "curve.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3", "4"]
@@ -633,6 +638,9 @@ def test_push_target_fine_tune_warms_a_critic_on_the_frozen_actor_then_moves_it(
     (["train", "push-obstacle", "--fine-tune", "--from-bundle", "policies/exported/tso-env1"], "--fine-tune"),
     (["train", "push-target", "--fine-tune", "--from-bundle", "policies/exported/tso-env1", "--episodes", "2",
       "--critic-warmup", "3"], "--critic-warmup"),
+    (["train", "push-target", "--fine-tune", "--from-bundle", "policies/exported/tso-env1", "--critic-warmup", "1001"],
+     "--critic-warmup"),  # beyond the default 1000 episodes
+    (["train", "push-target", "--fine-tune", "--from-bundle", "policies/exported/sdqn-env1"], "networks."),
 ])
 def test_train_push_target_fine_tune_arguments_are_checked(argv, field, tmp_path, capsys):
     from tests.conftest import REPO_ROOT

@@ -317,15 +317,17 @@ FINE_TUNE_MIN_REPLAY = 256
 
 def bundle_push_target(path, spec):
     """(encoder, push-target standardiser, actor) of a bundle, float32, as the agent wires them."""
-    from policies.bundle import load_bundle
+    from policies.bundle import MANIFEST, BundleError, load_bundle
 
     b = load_bundle(path, spec)
     wiring = b.manifest["primitives"].get("push_target")
     if not wiring or not wiring.get("policy"):
-        raise ValueError(f"{path}: the bundle has no push-target policy to fine-tune")
+        raise BundleError("the bundle has no push-target policy to fine-tune", file=Path(path) / MANIFEST,
+                          field="primitives.push_target")
     actor = b.nets[wiring["policy"]]
-    if not isinstance(actor, Actor):
-        raise ValueError(f"{path}: its push-target policy is a {type(actor).__name__}, not a DDPG actor")
+    if not isinstance(actor, Actor) or actor.net[0].in_features != LATENT_DIM + 4:
+        raise BundleError(f"its push-target policy is not a DDPG actor on the latent and 4 edge distances "
+                          f"({type(actor).__name__})", file=Path(path) / MANIFEST, field=f"networks.{wiring['policy']}")
     return b.nets["encoder"], b.nets[wiring["latent"]], actor, wiring["policy"]
 
 
@@ -336,8 +338,7 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
     from policies.training.context import log
 
     name = "push_target_ft"
-    d = ctx.dir(name)
-    final = d / "final.pt"
+    final = Path(ctx.work) / name / "final.pt"
     if final.exists() and ctx.resume:
         log(f"{name}: done already ({final})")
         return final
@@ -345,9 +346,8 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
         raise ValueError(f"critic_warmup must be within 0..{episodes} episodes, got {critic_warmup}")
     cfg = settings or FINE_TUNE
     enc, std_t, actor, _ = bundle_push_target(from_bundle, ctx.spec)
+    d = ctx.dir(name)  # only once the bundle is known to be fine-tunable
     x_dim = LATENT_DIM + 4
-    if actor.net[0].in_features != x_dim:
-        raise ValueError(f"{from_bundle}: the actor takes {actor.net[0].in_features} inputs, not {x_dim}")
     hidden = tuple(m.out_features for m in actor.net if isinstance(m, torch.nn.Linear))[:-1]
     agent = DDPG(x_dim, FULL_STATE_DIM, DDPGSettings(**{**cfg.__dict__, "hidden": hidden}), seed=ctx.seed)
     agent.actor.load_state_dict(actor.state_dict())
@@ -358,7 +358,10 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
     ck = load_checkpoint(d / "ckpt.pt") if ctx.resume else None
     if ck is not None:
         if ck.get("from_bundle") != str(from_bundle):
-            raise ValueError(f"{d / 'ckpt.pt'} fine-tunes {ck.get('from_bundle')}, not {from_bundle}")
+            from policies.bundle import BundleError
+
+            raise BundleError(f"the checkpoint {d / 'ckpt.pt'} fine-tunes {ck.get('from_bundle')}, not this bundle; "
+                              "resume with that one, or use a new --out", file=from_bundle, field="--from-bundle")
         start, rng, seconds0 = _resume(ck, agent, replay, name)
     else:
         start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 11]), 0.0

@@ -144,6 +144,7 @@ def export_agent_options(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     import torch
 
+    from policies.bundle import BundleError
     from policies.training import pipeline
     from tso_app.cell import episode_settings, feature_spec, make_twin
 
@@ -204,6 +205,8 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
             raise BadInput(f"export: {e}", field=f"--out {work}") from None
         except FileExistsError as e:
             raise BadInput(f"export: {e}", file=bundle, field="--bundle") from None
+        except BundleError as e:
+            raise BadInput(str(e), file=e.file or from_bundle, field=e.field) from None
         return 0
     if stage == "evaluate" and args.baseline:
         from policies.agents import BASELINES
@@ -216,8 +219,6 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     if stage == "evaluate":
         if not args.policy:
             raise BadInput("evaluate needs --policy DIR (or --baseline NAME)", field="--policy")
-        from policies.bundle import BundleError
-
         try:
             pipeline.evaluate_bundle(ctx, Path(args.policy), args.episodes or 100, record=args.record)
         except BundleError as e:
@@ -231,11 +232,17 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
                          agent_options=options)
         return 0
     if stage == "push_target" and args.fine_tune:
-        if args.critic_warmup is not None and args.episodes is not None and args.critic_warmup > args.episodes:
-            raise BadInput(f"is more than the {args.episodes} episodes", field="--critic-warmup")
-    pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
-                       from_bundle=from_bundle, fine_tune=args.fine_tune, critic_warmup=args.critic_warmup,
-                       bc_weight=args.bc_weight)
+        from policies.training.context import FINE_TUNE_EPISODES
+
+        episodes = args.episodes or FINE_TUNE_EPISODES
+        if args.critic_warmup is not None and args.critic_warmup > episodes:
+            raise BadInput(f"is more than the {episodes} episodes", field="--critic-warmup")
+    try:
+        pipeline.run_stage(ctx, stage, episodes=args.episodes, symmetric=args.symmetric, high_level_settings=hl,
+                           from_bundle=from_bundle, fine_tune=args.fine_tune, critic_warmup=args.critic_warmup,
+                           bc_weight=args.bc_weight)
+    except BundleError as e:
+        raise BadInput(str(e), file=e.file or from_bundle, field=e.field) from None
     return 0
 
 
