@@ -33,6 +33,8 @@ class TargetNotVisible(ValueError):
     """The target's mask has fewer pixels than spec.min_target_pixels (occluded, fallen off the
     table, out of view, or the colour thresholds do not match the lighting)."""
 
+    frame = None  # the camera frame of that look, when the perception that made it attaches it (run records)
+
 
 def color_mask(color_rgb: np.ndarray, spec) -> np.ndarray:
     """Raw HSV threshold mask (bool) of an RGB uint8 image, both hue ranges of the spec."""

@@ -614,7 +614,7 @@ def test_push_target_fine_tune_warms_a_critic_on_the_frozen_actor_then_moves_it(
             assert torch.equal(v, b.nets[net].state_dict()[k]), (net, k)
     with pytest.raises(FileExistsError, match="already holds a bundle"):
         pipeline.export_fine_tuned(ctx2, out, env1)
-    with pytest.raises(FileNotFoundError, match="fine-tuned"):
+    with pytest.raises(BundleError, match="fine-tuned"):
         pipeline.export_fine_tuned(ctx2, tmp_path / "other", tmp_path / "ft")
     with pytest.raises(ValueError, match="critic_warmup"):
         push_target.fine_tune_stage(replace(ctx, work=tmp_path / "w3"), 2, env1, critic_warmup=3)

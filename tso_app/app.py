@@ -267,7 +267,7 @@ class App:
             observed = self.session.perception.observe()
         except TargetNotVisible as e:
             lost = f"target not visible: {e}"
-            self._save_frame(getattr(e, "frame", None))
+            self._save_frame(e.frame)
         gt = self.session.ground_truth()
         vis = None
         if observed is not None:

@@ -105,7 +105,7 @@ def export_fine_tuned_push_target(ctx, bundle: Path, from_bundle: Path, name: st
     (``stages.push_target_fine_tune``, its ranges under ``randomize``); its metrics start empty,
     since none of the bundle's measured figures holds for the new actor. Refuses a folder that
     already holds a bundle."""
-    from policies.bundle import MANIFEST, load_bundle
+    from policies.bundle import MANIFEST, BundleError, load_bundle
     from policies.networks import Actor
     from policies.training.context import log
 
@@ -117,7 +117,8 @@ def export_fine_tuned_push_target(ctx, bundle: Path, from_bundle: Path, name: st
         raise FileNotFoundError("the push_target_ft stage (push-target --fine-tune) has not finished")
     src = Path(ft["metrics"].get("from_bundle", ""))
     if src.resolve() != Path(from_bundle).resolve():
-        raise FileNotFoundError(f"the push_target_ft stage fine-tuned {src}, not {from_bundle}")
+        raise BundleError(f"the push_target_ft stage fine-tuned {src}, not this bundle", file=from_bundle,
+                          field="--from-bundle")
     b = load_bundle(from_bundle, ctx.spec)
     wiring = b.manifest["primitives"]["push_target"]
     actor = Actor(ft["x_dim"], tuple(ft["hidden"]), 2)

@@ -7,6 +7,7 @@ never this one, so the arrows point one way: pipeline -> stages -> context.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -57,8 +58,6 @@ def run_stage(ctx: Context, stage: str, episodes: int | None = None, symmetric: 
                 raise ValueError("fine-tuning push-target needs a bundle (from_bundle)")
             n = episodes or FINE_TUNE_EPISODES
             warm = push_target.FINE_TUNE_WARMUP if critic_warmup is None else critic_warmup
-            import dataclasses
-
             settings = dataclasses.replace(push_target.FINE_TUNE, bc_weight=bc_weight)
             push_target.fine_tune_stage(ctx, n, from_bundle, critic_warmup=min(warm, n), settings=settings)
         else:

@@ -14,6 +14,7 @@ Checkpoint (networks, optimisers, replay, counters, RNG) every ``ckpt_every`` ep
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -93,6 +94,7 @@ class DDPG:
     def __init__(self, x_dim: int, s_dim: int, settings: DDPGSettings, seed: int = 0):
         torch.manual_seed(seed)
         self.cfg = settings
+        self.x_dim, self.s_dim = x_dim, s_dim
         self.reference: Actor | None = None  # the starting actor, frozen (set by the fine-tune)
         self.actor = Actor(x_dim, settings.hidden, 2)
         self.critic = Critic(s_dim, 2, settings.hidden)
@@ -189,11 +191,20 @@ def stage(ctx, episodes: int, symmetric: bool = False, settings: DDPGSettings | 
     seed_base = ctx.scene_seed_base("push_target_sym" if symmetric else "push_target")
     secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, symmetric, cfg, episodes, start, rng, seconds0,
                                   seed_base, resumed=ck is not None)
-    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": symmetric,
+    return _finish(ctx, final, name, agent, secs, done_eps, episodes, rows, symmetric=symmetric)
+
+
+def _finish(ctx, final: Path, name: str, agent: DDPG, secs: float, done_eps: int, episodes: int, rows: list,
+            **extra) -> Path:
+    """Write a stage's final.pt: the networks, their sizes, and its metrics (``extra`` added)."""
+    from policies.training.context import log
+
+    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), **extra,
                "randomize": ctx.randomize,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
-                            "x_dim": x_dim, "s_dim": s_dim, "hidden": list(cfg.hidden), "metrics": metrics})
+                            "x_dim": agent.x_dim, "s_dim": agent.s_dim,
+                            "hidden": list(agent.cfg.hidden), "metrics": metrics})
     log(f"{name}: done in {secs:.0f} s -> {final}")
     return final
 
@@ -328,7 +339,7 @@ def bundle_push_target(path, spec):
     if not isinstance(actor, Actor) or actor.net[0].in_features != LATENT_DIM + 4:
         raise BundleError(f"its push-target policy is not a DDPG actor on the latent and 4 edge distances "
                           f"({type(actor).__name__})", file=Path(path) / MANIFEST, field=f"networks.{wiring['policy']}")
-    return b.nets["encoder"], b.nets[wiring["latent"]], actor, wiring["policy"]
+    return b.nets["encoder"], b.nets[wiring["latent"]], actor
 
 
 def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = FINE_TUNE_WARMUP,
@@ -345,11 +356,11 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
     if not 0 <= critic_warmup <= episodes:
         raise ValueError(f"critic_warmup must be within 0..{episodes} episodes, got {critic_warmup}")
     cfg = settings or FINE_TUNE
-    enc, std_t, actor, _ = bundle_push_target(from_bundle, ctx.spec)
+    enc, std_t, actor = bundle_push_target(from_bundle, ctx.spec)
     d = ctx.dir(name)  # only once the bundle is known to be fine-tunable
     x_dim = LATENT_DIM + 4
     hidden = tuple(m.out_features for m in actor.net if isinstance(m, torch.nn.Linear))[:-1]
-    agent = DDPG(x_dim, FULL_STATE_DIM, DDPGSettings(**{**cfg.__dict__, "hidden": hidden}), seed=ctx.seed)
+    agent = DDPG(x_dim, FULL_STATE_DIM, dataclasses.replace(cfg, hidden=hidden), seed=ctx.seed)
     agent.actor.load_state_dict(actor.state_dict())
     agent.actor_t.load_state_dict(actor.state_dict())
     agent.reference = copy.deepcopy(agent.actor).eval().requires_grad_(False)
@@ -371,12 +382,6 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
     secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, False, cfg, episodes, start, rng, seconds0,
                                   ctx.scene_seed_base(name), resumed=ck is not None, actor_from=critic_warmup,
                                   min_replay=min_replay, extra_ckpt={"from_bundle": str(from_bundle)})
-    metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), "symmetric": False,
-               "from_bundle": str(from_bundle), "critic_warmup": critic_warmup, "lr_actor": cfg.lr_actor,
-               "eps_start": cfg.eps_start, "eps_end": cfg.eps_end, "tau": cfg.tau, "bc_weight": cfg.bc_weight,
-               "randomize": ctx.randomize,
-               "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
-    save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
-                            "x_dim": x_dim, "s_dim": FULL_STATE_DIM, "hidden": list(hidden), "metrics": metrics})
-    log(f"{name}: done in {secs:.0f} s -> {final}")
-    return final
+    return _finish(ctx, final, name, agent, secs, done_eps, episodes, rows, symmetric=False,
+                   from_bundle=str(from_bundle), critic_warmup=critic_warmup, lr_actor=cfg.lr_actor,
+                   eps_start=cfg.eps_start, eps_end=cfg.eps_end, tau=cfg.tau, bc_weight=cfg.bc_weight)
