@@ -6,6 +6,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -201,3 +202,56 @@ def test_exit_codes_are_documented_in_the_readme():
     text = (REPO / "README.md").read_text()
     for code in ("`0`", "`1`", "`2`", "`3`", "`4`", "`130`", "`143`", "`129`"):
         assert code in text, code
+
+
+# A setting that refuses every twin scene (the target must show more pixels than any does) is
+# the person's input: one line naming the key, exit 2, not a traceback.
+_NO_SCENE = ("--set", "features.min_target_pixels=4000")
+
+
+def _no_scene_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert re.search(r"\[features\] min_target_pixels = 4000: no env1 scene can be drawn for seed \d+ with it "
+                     r"\(the target never shows that many pixels: 50 of 50 attempts refused", lines[0]), lines[0]
+    return lines[0]
+
+
+def test_a_setting_that_refuses_every_scene_ends_a_run_as_bad_input(tmp_path, capsys):
+    out = tmp_path / "rec"
+    rc = main(_fingertip("--episodes", "1", "--out", str(out), *_NO_SCENE))
+    line = _no_scene_line(capsys.readouterr().err)
+    assert rc == 2 and line.endswith(f"; run record: {out}")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "bad input" and summary["exit_code"] == 2
+    assert summary["fault"] in line and summary["episodes"] == 0
+
+
+def test_a_setting_that_refuses_every_scene_is_bad_input_outside_a_run(tmp_path, capsys):
+    # Training generates its scenes without the App: the CLI names the key all the same.
+    rc = main(["train", "data", "--episodes", "1", "--out", str(tmp_path / "w"), *_NO_SCENE])
+    assert rc == 2
+    _no_scene_line(capsys.readouterr().err)
+
+
+def test_the_scene_generator_says_which_setting_refused_its_scenes():
+    import pickle
+
+    from hardware.sim.scenes import GeneratorSettings, SceneGenerationError, generate_scene
+    from tso_app import cell
+    from tso_app.config import load_config
+
+    cfg = load_config(None)
+    with pytest.raises(SceneGenerationError) as e:
+        generate_scene("env1", 3, cell.cell_spec(cfg), GeneratorSettings(min_target_pixels=100_000, max_attempts=3))
+    err = e.value
+    assert (err.env, err.seed, err.setting, err.refused, len(err.reasons)) == ("env1", 3, "min_target_pixels", 3, 3)
+    back = pickle.loads(pickle.dumps(err))  # as it comes back from an eval worker
+    assert (back.setting, back.reasons, str(back)) == (err.setting, err.reasons, str(err))
+    bad = cell.scene_generation_input(cfg, back)
+    assert bad.exit_code == 2 and bad.field == "[features] min_target_pixels" and bad.value == "200"
+    # Refusals by the draws' physics name no setting: those stay internal errors.
+    physics = SceneGenerationError("env1", 3, ["target flipped", "target off the table", "target shows 90 pixels"])
+    assert physics.setting is None and cell.scene_generation_input(cfg, physics) is None
+    singulated = SceneGenerationError("env2", 5, ["target already singulated"] * 2 + ["target flipped"])
+    assert cell.scene_generation_input(cfg, singulated).field == "[episode] d_sing"

@@ -11,6 +11,8 @@ the record's summary once, whatever led there:
   end the run after the safe stop (exit 130 / 143 / 129); a second signal during the safe stop
   does not cut it short;
 - the person's "q" or Ctrl-D at a prompt ends it normally;
+- a BadInput raised while running (a setting that refuses every twin scene) goes through the
+  safe stop, with the summary's status "bad input" and exit code 2, and is raised again;
 - any other exception (a bug) still goes through the safe stop, with the summary's status
   "error", and is raised again with ``run_dir`` set so the CLI can say where the record is.
 
@@ -29,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.errors import HardwareFault
-from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, Interrupted, RunStopped
+from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
@@ -198,6 +200,14 @@ class App:
         except KeyboardInterrupt as e:  # between two states: the same safe stop
             e = Interrupted.of(e)
             self.status, self.exit_code, self.fault_message = "interrupted", e.exit_code, f"stopped by {e.name}"
+        except BadInput as e:  # a setting found wrong only while running: stop safely, exit 2
+            self.status = "bad input"
+            self.exit_code = e.exit_code
+            self.fault_message = str(e)
+            self.safe_stop()
+            if self.record is not None:
+                e.run_dir = str(self.record.path)  # type: ignore[attr-defined]
+            raise
         except BaseException as e:  # a bug: still stop safely, then let the CLI report it (exit 1)
             self.status = "error"
             self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"

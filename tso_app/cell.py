@@ -293,6 +293,29 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
     )
 
 
+# The config key behind each GeneratorSettings field that can refuse a scene (twin_settings
+# above sets them): a setting that refuses every scene is the person's input, not a bug.
+GENERATOR_KEYS = {"min_target_pixels": ("features", "min_target_pixels"), "d_sing": ("episode", "d_sing")}
+
+
+def scene_generation_input(cfg: AppConfig, error) -> "BadInput | None":
+    """The one-line BadInput (exit 2) for a hardware.sim.scenes.SceneGenerationError whose
+    refusals point at a config setting, naming it; None when the draws' physics refused them."""
+    from tso_app.errors import BadInput
+
+    key = GENERATOR_KEYS.get(getattr(error, "setting", None))
+    if key is None:
+        return None
+    section, name = key
+    value = getattr(getattr(cfg, section), name)
+    why = {"min_target_pixels": "the target never shows that many pixels",
+           "d_sing": "the target is already singulated at that distance"}[error.setting]
+    return BadInput(f"no {error.env} scene can be drawn for seed {error.seed} with it ({why}: {error.refused} of "
+                    f"{len(error.reasons)} attempts refused, the last: {error.reasons[-1]}); choose a value the "
+                    f"twin's scenes can meet", file=cfg.source or "config.toml", field=f"[{section}] {name}",
+                    value=f"{value:g}" if isinstance(value, float) else str(value))
+
+
 def episode_settings(cfg: AppConfig, env: str | None = None, randomize="none"):
     """A training episode (policies.training.env.EpisodeSettings) as the app's config has it.
     A randomised twin is observed through the paper's overhead camera (rendered, with the D415

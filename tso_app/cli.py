@@ -92,11 +92,23 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def _scene_input(e: Exception, cfg):
+    """The BadInput for a twin scene generator's refusal that a config setting caused, else None.
+    Only looked for when the generator was imported (so the CLI imports no MuJoCo for it)."""
+    scenes = sys.modules.get("hardware.sim.scenes")
+    if cfg is None or scenes is None or not isinstance(e, scenes.SceneGenerationError):
+        return None
+    from tso_app.cell import scene_generation_input
+
+    return scene_generation_input(cfg, e)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # Import only the chosen command's module (the first word that is not an option).
     command = next((a for a in argv if not a.startswith("-")), None)
     label = f"tso-app {command}" if command in COMMANDS else "tso-app"
+    cfg = None
     try:
         parser = build_parser([command] if command in COMMANDS else [])
         try:
@@ -110,7 +122,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         choose_gl_backend(cfg.sim.gl_backend)
         return int(_module(args.command).run(args, cfg) or 0)
     except BadInput as e:
-        print(_one_line(e), file=sys.stderr)
+        run_dir = getattr(e, "run_dir", None)  # found while running: the App attached its record
+        print(_one_line(e) + (f"; run record: {run_dir}" if run_dir else ""), file=sys.stderr)
         return EXIT_BAD_INPUT
     except LOWER_BAD_INPUT as e:
         print(f"{label}: {_one_line(e)}", file=sys.stderr)
@@ -123,6 +136,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{label}: stopped by {e.name}", file=sys.stderr)
         return e.exit_code
     except Exception as e:
+        bad = _scene_input(e, cfg)
+        if bad is not None:  # a setting that refuses every twin scene (outside a run: training, bench)
+            print(_one_line(bad), file=sys.stderr)
+            return EXIT_BAD_INPUT
         traceback.print_exc()
         run_dir = getattr(e, "run_dir", None)  # a command may attach its run record folder
         where = f"; run record: {run_dir}" if run_dir else ""

@@ -23,11 +23,22 @@ class ScenarioSource(Protocol):
 class TwinScenarios:
     """Scene ``seed`` of generator ``env`` (hardware.sim.scenes), loaded into the twin."""
 
-    def __init__(self, twin) -> None:
+    def __init__(self, twin, explain: Callable[[Exception], Exception | None] | None = None) -> None:
         self.twin = twin
+        # explain(SceneGenerationError): the BadInput naming the setting that refused every
+        # scene (tso_app.cell.scene_generation_input), or None to let the error through.
+        self.explain = explain
 
     def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
-        scene = self.twin.new_scene(env, seed)
+        from hardware.sim.scenes import SceneGenerationError
+
+        try:
+            scene = self.twin.new_scene(env, seed)
+        except SceneGenerationError as e:
+            bad = self.explain(e) if self.explain is not None else None
+            if bad is None:
+                raise
+            raise bad from e
         info = {"scene": {"env": scene.env, "seed": scene.seed, "objects": len(scene.objects),
                           "walls": self.twin.settings.cell.walls, **scene.info}}
         drawn = self.twin.draw_record()

@@ -38,8 +38,30 @@ OBSTACLE_COLOURS = [
 ]
 
 
+# The generator setting (GeneratorSettings field) that refuses a drawn scene, by the start of
+# the reason _attempt gives; the other reasons (a target that flipped, fell or still moves) are
+# the physics of one draw.
+_REFUSED_BY = {"target shows": "min_target_pixels", "target already singulated": "d_sing"}
+
+
 class SceneGenerationError(RuntimeError):
-    pass
+    """No drawn scene was accepted. ``reasons``: why each attempt was refused; ``setting``: the
+    GeneratorSettings field that refused most of them (None when the physics of the draws did),
+    so that a caller can name the setting a person gave."""
+
+    def __init__(self, env: str, seed: int, reasons: list[str] | tuple[str, ...]) -> None:
+        self.env, self.seed, self.reasons = env, int(seed), tuple(reasons)
+        counts: dict[str | None, int] = {}
+        for r in self.reasons:
+            key = next((f for start, f in _REFUSED_BY.items() if r.startswith(start)), None)
+            counts[key] = counts.get(key, 0) + 1
+        self.setting = max(counts, key=counts.get) if counts else None
+        self.refused = counts.get(self.setting, 0)
+        last = self.reasons[-1] if self.reasons else "no attempts"
+        super().__init__(f"{env} seed {seed}: no acceptable scene in {len(self.reasons)} attempts ({last})")
+
+    def __reduce__(self):  # pickles across a worker pool with its attributes
+        return (type(self), (self.env, self.seed, self.reasons))
 
 
 @dataclass(frozen=True)
@@ -501,4 +523,4 @@ def generate_scene(env: str, seed: int, cell: CellSpec, settings: GeneratorSetti
             out.info["attempts"] = attempt + 1
             return out
         reasons.append(out)
-    raise SceneGenerationError(f"{env} seed {seed}: no acceptable scene in {settings.max_attempts} attempts ({reasons[-1]})")
+    raise SceneGenerationError(env, seed, reasons)
