@@ -376,7 +376,8 @@ def _state_dict_problem(e: Exception) -> str:
 # A bundle's agent options (manifest "agent_options"): name -> (types, largest value or None).
 AGENT_OPTIONS = {"mask_unchanged_push_obstacle": (bool, None), "fall_guard_margin": (float, 0.1),
                  "fallback_when_unusable": (bool, None), "roll_guard_per_radius": ((int, float), 100.0),
-                 "push_target_q_bonus": ((int, float), 1.0), "fall_guard_chain": (bool, None)}
+                 "push_target_q_bonus": ((int, float), 1.0), "fall_guard_chain": (bool, None),
+                 "turn_after_blocked_push": (bool, None)}
 
 
 def agent_options_problem(opts) -> str | None:
@@ -390,6 +391,7 @@ def agent_options_problem(opts) -> str | None:
         return None
     return (f"agent_options must be an object with mask_unchanged_push_obstacle (true/false), "
             f"fallback_when_unusable (true/false), fall_guard_margin (m, 0 to 0.1), fall_guard_chain (true/false), "
+            f"turn_after_blocked_push (true/false), "
             f"roll_guard_per_radius (0 to 100) and push_target_q_bonus (0 to 1), got {opts!r}")
 
 
@@ -417,4 +419,5 @@ def load_agent(folder, spec, overrides: dict | None = None, overrides_from: str 
                         fallback=bool(opts.get("fallback_when_unusable", False)),
                         roll_per_radius=float(roll),
                         push_target_bonus=float(opts.get("push_target_q_bonus", 0.0)),
-                        fall_guard_chain=bool(opts.get("fall_guard_chain", False)))
+                        fall_guard_chain=bool(opts.get("fall_guard_chain", False)),
+                        turn_after_blocked=bool(opts.get("turn_after_blocked_push", False)))

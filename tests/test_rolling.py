@@ -183,8 +183,18 @@ def test_the_config_turns_an_agent_option_off_over_the_bundles_own(tmp_path, cap
 
 @pytest.mark.parametrize("bad", [{"roll_guard_per_radius": 500.0}, {"nope": True}, {"fall_guard_margin": float("inf")},
                                  {"mask_unchanged_push_obstacle": 1}, {"fall_guard_chain": 1},
-                                 ["roll_guard_per_radius"]])
+                                 {"turn_after_blocked_push": "yes"}, ["roll_guard_per_radius"]])
 def test_load_agent_checks_overrides_itself(bad):
     with pytest.raises(BundleError) as e:
         load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC, bad, overrides_from="--here")
     assert e.value.field == "--here"
+
+
+def test_turn_after_blocked_push_is_an_agent_option_off_unless_asked():
+    from tso_app.config import apply_overrides, load_config, parse_override
+
+    assert load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC).turn_after_blocked is False
+    cfg = apply_overrides(load_config(None), *parse_override("policy.agent_options={turn_after_blocked_push=true}"))
+    overrides = cfg.policy.agent_options.overrides()
+    assert overrides == {"turn_after_blocked_push": True}
+    assert load_agent(REPO_ROOT / "policies/exported/tso-env1", SPEC, overrides).turn_after_blocked is True

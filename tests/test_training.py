@@ -431,6 +431,41 @@ def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
     twin.new_scene("env1", 3)
 
 
+def test_agent_turns_away_from_a_push_target_that_left_the_target_where_it_was(twin_setup):
+    from policies.agents.learned import BLOCKED_TURN, LearnedAgent
+    from policies.push import Push
+    from policies.twin_sensing import TwinTopViewSensor
+
+    cfg, spec, twin = twin_setup
+    twin.new_scene("env1", 3)
+    obs = TwinTopViewSensor(twin, spec, method="boxes").observe()
+    nets = _nets(3)
+    with torch.no_grad():
+        nets["q_push_target"].net[-1].bias.fill_(100.0)  # always prefers push-target
+    plain = LearnedAgent(spec, nets, _agent_nets())
+    a, b = plain.decide(obs), plain.decide(obs)
+    assert a.primitive == b.primitive == "push_target" and isinstance(a.push, Push) and a.action == b.action
+    turning = LearnedAgent(spec, nets, _agent_nets(), turn_after_blocked=True)
+    first = turning.decide(obs)
+    second = turning.decide(obs)  # the same observation: the target did not follow the push
+    assert first.action == a.action and isinstance(second.push, Push)
+    apart = abs(math.remainder(second.action[0] - first.action[0], 2 * math.pi))
+    assert apart >= BLOCKED_TURN - 1e-9 and "left the target where it was" in second.note
+    # A target that followed its push: nothing is avoided. Moved 30 % of the push or more
+    # counts as followed (here the observation's target, moved by hand along the push).
+    turning.reseed(0)
+    turning.decide(obs)
+    theta, d = first.action[:2]
+    u = np.array([math.cos(theta), math.sin(theta)])
+    stuck = turning.decide(dataclasses.replace(obs, target_xy=np.asarray(obs.target_xy) + 0.29 * d * u))
+    assert "left the target where it was" in stuck.note
+    turning.reseed(0)
+    turning.decide(obs)
+    followed = turning.decide(dataclasses.replace(obs, target_xy=np.asarray(obs.target_xy) + 0.31 * d * u))
+    assert "left the target where it was" not in followed.note and followed.action == first.action
+    twin.new_scene("env1", 3)
+
+
 def test_bundle_refuses_unknown_agent_options(bundle_dir, tmp_path):
     d, spec = bundle_dir
     bad = tmp_path / "o"

@@ -356,6 +356,7 @@ class AgentOptionsConfig(_Section):
     roll_guard_per_radius: float | None = Field(default=None, ge=0.0, le=100.0)
     push_target_q_bonus: float | None = Field(default=None, ge=0.0, le=1.0)  # Q units
     fall_guard_chain: bool | None = None
+    turn_after_blocked_push: bool | None = None
 
     def overrides(self) -> dict:
         """The options set here (name -> value)."""

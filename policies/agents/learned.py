@@ -51,6 +51,14 @@ side, so the step would be wasted as an invalid action), the next valid primitiv
 that has one is taken instead, and the note says so. Without it the agent repeats the same
 unusable choice until the step limit in such a state (it is deterministic).
 
+Option ``turn_after_blocked`` (a bundle's agent option ``turn_after_blocked_push``, off unless
+asked): the policy is deterministic, so a push-target that the target did not follow (a finger
+jammed on an obstacle before it, which the push guard ends; a finger that slid past) would be
+chosen again in the same state until the step limit. With the option, after a push-target that
+moved the target (as seen, ``obs.target_xy``) less than BLOCKED_SHARE of its length, the next
+push-target counts every direction within BLOCKED_TURN of the blocked one as refused, so theta
+turns to the nearest other usable one, and the note says so.
+
 Option ``push_target_bonus`` (a bundle's agent option ``push_target_q_bonus``, 0 = off): the
 high level picks another primitive over push-target only when its Q-value beats push-target's
 by more than this (Q units; the Decision keeps the networks' own values, and the note says when
@@ -72,11 +80,15 @@ from policies.agents.base import Decision, valid_primitives
 from policies.features import FeatureSpec, Observation
 from policies.networks import EDGE_SCALE
 from policies.primitives import REGISTRY
-from policies.push import Push
+from policies.push import Invalid, Push
 from policies.rolling import Roller, roll_axis
 
 THETA_STEP = 2 * math.pi / 32
 UNCHANGED_TOL = 5e-3  # mean |change| of V_push_obstacle; a D415 frame-to-frame noise alone changes it by ~2.5e-3
+# A push-target whose target moved less than this share of the push's length was blocked; the
+# next push-target avoids directions within BLOCKED_TURN of it (option turn_after_blocked).
+BLOCKED_SHARE = 0.3
+BLOCKED_TURN = math.radians(45.0)
 
 
 @contextmanager
@@ -177,23 +189,28 @@ def guard_push_target(obs, push: Push, spec, margin: float, roller: Roller | Non
 
 
 def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16, fall_guard: float = 0.0,
-                       roller: Roller | None = None, chain: bool = False):
+                       roller: Roller | None = None, chain: bool = False, avoid: tuple[float, float] | None = None):
     """(push, action_used, turns): the push of ``action``, or, when its geometry refuses it
     and the primitive has a theta, of the nearest theta +- k * THETA_STEP that works;
     (Invalid, action, -1) when none does. ``fall_guard`` (m, 0 = off): a push-target must also
     leave the target at least this far inside the table (guard_push_target), else it counts as
     refused and theta turns; ``roller``, for a target that rolls: where its roll ends; ``chain``:
-    the guard's chain rule (guard_push_target)."""
+    the guard's chain rule (guard_push_target); ``avoid`` = (theta, half width): directions that
+    close to theta count as refused too (a push just blocked along it)."""
     prim = REGISTRY[name]
     names = prim.action_space(spec).names
 
     def usable(a):
+        if avoid is not None and abs(math.remainder(a[names.index("theta")] - avoid[0], 2 * math.pi)) < avoid[1]:
+            return None, None
         p = prim.push(obs, tuple(a), spec)
         if isinstance(p, Push) and (fall_guard > 0 or roller is not None) and name == "push_target":
             guarded = guard_push_target(obs, p, spec, fall_guard, roller, chain)
             return guarded if guarded is not None else None, p
         return (p if isinstance(p, Push) else None), p
 
+    if avoid is not None and "theta" not in names:
+        raise ValueError(f"resolve_with_turns: {name} has no theta to avoid")
     ok, first = usable(action)
     if ok is not None:
         return ok, tuple(float(v) for v in ok.action) if len(action) else tuple(action), 0
@@ -204,9 +221,12 @@ def resolve_with_turns(obs, name: str, action: tuple, spec, max_turns: int = 16,
         for sgn in (1, -1):
             a = list(action)
             a[i] = math.remainder(action[i] + sgn * k * THETA_STEP, 2 * math.pi)
-            ok, _ = usable(a)
+            ok, p = usable(a)
+            first = first if first is not None else p
             if ok is not None:
                 return ok, tuple(float(v) for v in ok.action), k
+    if first is None:  # every direction tried was avoided
+        first = Invalid(name, "every direction is too close to the push that was just blocked")
     return first, tuple(action), -1
 
 
@@ -229,7 +249,7 @@ class LearnedAgent:
     def __init__(self, spec: FeatureSpec, nets: dict, primitives: dict[str, PrimitiveNets], name: str = "tso",
                  seed: int = 0, mask_unchanged_push_obstacle: bool = False, fall_guard: float = 0.0,
                  fallback: bool = False, roll_per_radius: float = 0.0, push_target_bonus: float = 0.0,
-                 fall_guard_chain: bool = False):
+                 fall_guard_chain: bool = False, turn_after_blocked: bool = False):
         unknown = [p for p in primitives if p not in REGISTRY]
         if unknown or not primitives:
             raise ValueError(f"LearnedAgent: primitives must be a non-empty subset of {list(REGISTRY)}, got {list(primitives)}")
@@ -245,7 +265,9 @@ class LearnedAgent:
         self.fallback = bool(fallback)
         self.roll_per_radius = float(roll_per_radius)
         self.push_target_bonus = float(push_target_bonus)
-        self._last: tuple[str, np.ndarray] | None = None
+        self.turn_after_blocked = bool(turn_after_blocked)
+        # The last decision: (primitive, V_push_obstacle, target_xy, action used, whether it pushed)
+        self._last: tuple | None = None
         # Wall time (ms) of the last decision's encoder call and of the rest (validity, the
         # policies and Q-networks, the push geometry), for benchmarks.
         self.last_timings: dict[str, float] = {}
@@ -258,10 +280,20 @@ class LearnedAgent:
             return False
         return float(np.mean(np.abs(obs.V_push_obstacle - self._last[1]))) < UNCHANGED_TOL
 
+    def _blocked_push_target(self, obs: Observation) -> float | None:
+        """theta of the last push-target if the target did not follow it (moved less than
+        BLOCKED_SHARE of its length), else None."""
+        if not self.turn_after_blocked or self._last is None or self._last[0] != "push_target" or not self._last[4]:
+            return None
+        theta, d = self._last[3][:2]
+        moved = float(np.linalg.norm(np.asarray(obs.target_xy, float) - self._last[2]))
+        return float(theta) if moved < BLOCKED_SHARE * float(d) else None
+
     def decide(self, obs: Observation) -> Decision:
         with one_thread():
             d = self._decide(obs)
-        self._last = (d.primitive, np.array(obs.V_push_obstacle, copy=True))
+        self._last = (d.primitive, np.array(obs.V_push_obstacle, copy=True), np.array(obs.target_xy, float),
+                      tuple(d.action), isinstance(d.push, Push))
         return d
 
     @torch.no_grad()
@@ -319,9 +351,13 @@ class LearnedAgent:
                 chosen = "push_target"
         action = actions[chosen]
         roller = roll_axis(obs, self.roll_per_radius) if self.roll_per_radius > 0 and "push_target" in candidates else None
+        blocked = self._blocked_push_target(obs) if chosen == "push_target" else None
+        avoid = (blocked, BLOCKED_TURN) if blocked is not None else None
         push, used, turns = resolve_with_turns(obs, chosen, action, spec, fall_guard=self.fall_guard, roller=roller,
-                                                 chain=self.fall_guard_chain)
+                                                 chain=self.fall_guard_chain, avoid=avoid)
         note = (f"high level: {chosen.replace('_', '-')}" if self.high_level else f"{chosen.replace('_', '-')} only") + masked + bonus_note
+        if avoid is not None:
+            note += f"; the last push-target (theta {math.degrees(blocked):.0f} deg) left the target where it was"
         if self.fallback and self.high_level and turns < 0 and not isinstance(push, Push):
             for alt in sorted((p for p in candidates if p != chosen), key=scores.get, reverse=True):
                 a_push, a_used, a_turns = resolve_with_turns(obs, alt, actions[alt], spec, fall_guard=self.fall_guard,
