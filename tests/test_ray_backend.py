@@ -143,3 +143,14 @@ def test_the_gymnasium_registry_works_in_a_ray_worker(local_ray):
     scene, fs, V = local_ray.get(local_ray.remote(reset_in_a_worker).remote(4))
     here, _ = gymnasium.make("tso/Env1-v0").reset(seed=4)
     assert scene == 4 and np.array_equal(fs, here["full_state"]) and np.array_equal(V, here["V_push_target"])
+
+
+@pytest.mark.slow
+def test_a_setting_that_refuses_every_scene_is_its_own_line_on_ray_too(local_ray, capsys):
+    # The worker's BadInput comes back inside Ray's error; the CLI prints the worker's line.
+    rc = main(["eval", "--env", "env1", "--baseline", "heuristic", "--episodes", "1", "--backend", "ray",
+               "--workers", "1", "--set", "features.min_target_pixels=4000"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "ray::" not in err and "Traceback" not in err
+    line = err.strip().splitlines()[-1]
+    assert "[features] min_target_pixels = 4000: no env1 scene can be drawn for seed 0" in line

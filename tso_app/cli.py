@@ -96,6 +96,8 @@ def _scene_input(e: Exception, cfg):
     """The BadInput for a twin scene generator's refusal that a config setting caused, else None.
     Only looked for when the generator was imported (so the CLI imports no MuJoCo for it)."""
     scenes = sys.modules.get("hardware.sim.scenes")
+    if scenes is not None and isinstance(getattr(e, "cause", None), scenes.SceneGenerationError):
+        e = e.cause  # raised in a Ray worker: Ray's error carries the worker's as its cause
     if cfg is None or scenes is None or not isinstance(e, scenes.SceneGenerationError):
         return None
     from tso_app.cell import scene_generation_input
@@ -122,6 +124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         choose_gl_backend(cfg.sim.gl_backend)
         return int(_module(args.command).run(args, cfg) or 0)
     except BadInput as e:
+        if isinstance(getattr(e, "cause", None), BadInput):
+            e = e.cause  # found in a Ray worker: its own line, not Ray's traceback around it
         run_dir = getattr(e, "run_dir", None)  # found while running: the App attached its record
         print(_one_line(e) + (f"; run record: {run_dir}" if run_dir else ""), file=sys.stderr)
         return EXIT_BAD_INPUT
