@@ -200,17 +200,13 @@ class App:
         except KeyboardInterrupt as e:  # between two states: the same safe stop
             e = Interrupted.of(e)
             self.status, self.exit_code, self.fault_message = "interrupted", e.exit_code, f"stopped by {e.name}"
-        except BadInput as e:  # a setting found wrong only while running: stop safely, exit 2
-            self.status = "bad input"
-            self.exit_code = e.exit_code
-            self.fault_message = str(e)
-            self.safe_stop()
-            if self.record is not None:
-                e.run_dir = str(self.record.path)  # type: ignore[attr-defined]
-            raise
-        except BaseException as e:  # a bug: still stop safely, then let the CLI report it (exit 1)
-            self.status = "error"
-            self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
+        except BaseException as e:  # a bug (exit 1), or a setting found wrong only while running
+            # (BadInput, exit 2): still stop safely, then let the CLI report it
+            if isinstance(e, BadInput):
+                self.status, self.exit_code, self.fault_message = "bad input", e.exit_code, str(e)
+            else:
+                self.status = "error"
+                self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
             self.safe_stop()
             if self.record is not None:
                 e.run_dir = str(self.record.path)  # type: ignore[attr-defined]

@@ -294,8 +294,10 @@ def twin_settings(cfg: AppConfig, mode: str | None = None, env: str | None = Non
 
 
 # The config key behind each GeneratorSettings field that can refuse a scene (twin_settings
-# above sets them): a setting that refuses every scene is the person's input, not a bug.
-GENERATOR_KEYS = {"min_target_pixels": ("features", "min_target_pixels"), "d_sing": ("episode", "d_sing")}
+# above sets them), and what a refusal by it means: a setting that refuses every scene is the
+# person's input, not a bug.
+GENERATOR_KEYS = {"min_target_pixels": ("features", "min_target_pixels", "the target never shows that many pixels"),
+                  "d_sing": ("episode", "d_sing", "the target is already singulated at that distance")}
 
 
 def scene_generation_input(cfg: AppConfig, error) -> "BadInput | None":
@@ -303,13 +305,10 @@ def scene_generation_input(cfg: AppConfig, error) -> "BadInput | None":
     refusals point at a config setting, naming it; None when the draws' physics refused them."""
     from tso_app.errors import BadInput
 
-    key = GENERATOR_KEYS.get(getattr(error, "setting", None))
-    if key is None:
+    if error.setting not in GENERATOR_KEYS:
         return None
-    section, name = key
+    section, name, why = GENERATOR_KEYS[error.setting]
     value = getattr(getattr(cfg, section), name)
-    why = {"min_target_pixels": "the target never shows that many pixels",
-           "d_sing": "the target is already singulated at that distance"}[error.setting]
     return BadInput(f"no {error.env} scene can be drawn for seed {error.seed} with it ({why}: {error.refused} of "
                     f"{len(error.reasons)} attempts refused, the last: {error.reasons[-1]}); choose a value the "
                     f"twin's scenes can meet", file=cfg.source or "config.toml", field=f"[{section}] {name}",

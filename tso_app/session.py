@@ -15,6 +15,7 @@ arm that moves it runs (the UR controller emulator runs it in another process).
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Protocol
 
 from tso_app.config import AppConfig
@@ -182,7 +183,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
                                   cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env),
                                   depth_frames=cfg.camera.depth_frames)
-    scenarios = TwinScenarios(twin, _scene_input(cfg)) if twin is not None else OperatorScenarios(ask)
+    scenarios = TwinScenarios(twin, partial(cell.scene_generation_input, cfg)) if twin is not None else OperatorScenarios(ask)
     first = None
     if confirm_first_motion is not None:
         from tso_app.execution import FirstMotion
@@ -192,13 +193,6 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     return CellSession(spec=spec, mode="arm", perception=perception, execution=execution, scenarios=scenarios,
                        d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration_used,
                        twin=twin, description=f"robot {robot_driver}, camera {camera_driver}", closers=closers)
-
-
-def _scene_input(cfg: AppConfig):
-    """The twin's scenes explain a setting of ``cfg`` that refuses every scene as bad input."""
-    from tso_app import cell
-
-    return lambda error: cell.scene_generation_input(cfg, error)
 
 
 def _emulated_arm(cfg: AppConfig, env: str, faults: dict | None):
@@ -272,6 +266,6 @@ def _fingertip_session(cfg: AppConfig, spec, env: str, randomize="none") -> Cell
                              force_limit=cfg.safety.contact_force_limit)
     execution = FingertipExecution(pusher, cfg.safety.workspace_min, cfg.safety.workspace_max, cfg.robot.fingertip_radius)
     return CellSession(spec=spec, mode="fingertip", perception=perception, execution=execution,
-                       scenarios=TwinScenarios(twin, _scene_input(cfg)), d_sing=cfg.episode.d_sing, camera=camera,
+                       scenarios=TwinScenarios(twin, partial(cell.scene_generation_input, cfg)), d_sing=cfg.episode.d_sing, camera=camera,
                        calibration=calibration, twin=twin, description="twin, fingertip mode")
 

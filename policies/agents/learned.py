@@ -108,6 +108,16 @@ def one_thread():
         torch.set_num_threads(n)
 
 
+class _LastDecision(NamedTuple):
+    """What the agent remembers of its last decision (the options that look back use it)."""
+
+    primitive: str
+    V_push_obstacle: np.ndarray
+    target_xy: np.ndarray
+    action: tuple
+    pushed: bool  # it had a usable push
+
+
 class PrimitiveNets(NamedTuple):
     """The networks of one primitive in a bundle (names of ``nets`` entries)."""
 
@@ -266,8 +276,7 @@ class LearnedAgent:
         self.roll_per_radius = float(roll_per_radius)
         self.push_target_bonus = float(push_target_bonus)
         self.turn_after_blocked = bool(turn_after_blocked)
-        # The last decision: (primitive, V_push_obstacle, target_xy, action used, whether it pushed)
-        self._last: tuple | None = None
+        self._last: _LastDecision | None = None
         # Wall time (ms) of the last decision's encoder call and of the rest (validity, the
         # policies and Q-networks, the push geometry), for benchmarks.
         self.last_timings: dict[str, float] = {}
@@ -276,24 +285,26 @@ class LearnedAgent:
         self._last = None
 
     def _unchanged_after_push_obstacle(self, obs: Observation) -> bool:
-        if not self.mask_unchanged_push_obstacle or self._last is None or self._last[0] != "push_obstacle":
+        last = self._last
+        if not self.mask_unchanged_push_obstacle or last is None or last.primitive != "push_obstacle":
             return False
-        return float(np.mean(np.abs(obs.V_push_obstacle - self._last[1]))) < UNCHANGED_TOL
+        return float(np.mean(np.abs(obs.V_push_obstacle - last.V_push_obstacle))) < UNCHANGED_TOL
 
     def _blocked_push_target(self, obs: Observation) -> float | None:
         """theta of the last push-target if the target did not follow it (moved less than
         BLOCKED_SHARE of its length), else None."""
-        if not self.turn_after_blocked or self._last is None or self._last[0] != "push_target" or not self._last[4]:
+        last = self._last
+        if not self.turn_after_blocked or last is None or last.primitive != "push_target" or not last.pushed:
             return None
-        theta, d = self._last[3][:2]
-        moved = float(np.linalg.norm(np.asarray(obs.target_xy, float) - self._last[2]))
+        theta, d = last.action[:2]
+        moved = float(np.linalg.norm(np.asarray(obs.target_xy, float) - last.target_xy))
         return float(theta) if moved < BLOCKED_SHARE * float(d) else None
 
     def decide(self, obs: Observation) -> Decision:
         with one_thread():
             d = self._decide(obs)
-        self._last = (d.primitive, np.array(obs.V_push_obstacle, copy=True), np.array(obs.target_xy, float),
-                      tuple(d.action), isinstance(d.push, Push))
+        self._last = _LastDecision(d.primitive, np.array(obs.V_push_obstacle, copy=True),
+                                   np.array(obs.target_xy, float), tuple(d.action), isinstance(d.push, Push))
         return d
 
     @torch.no_grad()
