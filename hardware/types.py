@@ -199,6 +199,20 @@ class JointTrajectory:
         a = (t - self.times[i]) / (self.times[i + 1] - self.times[i])
         return (1 - a) * self.positions[i] + a * self.positions[i + 1]
 
+    def sample_many(self, ts: np.ndarray) -> np.ndarray:
+        """``sample`` at each of ``ts`` (len(ts) x joints), bit for bit what it gives one by one."""
+        ts = np.asarray(ts, dtype=float)
+        times, pos = self.times, self.positions
+        i = np.clip(np.searchsorted(times, ts) - 1, 0, max(len(times) - 2, 0))
+        if len(times) > 1:
+            a = ((ts - times[i]) / (times[i + 1] - times[i]))[:, None]
+            out = (1 - a) * pos[i] + a * pos[i + 1]
+        else:
+            out = np.repeat(pos[:1], len(ts), axis=0).astype(float)
+        out[ts >= times[-1]] = pos[-1]
+        out[ts <= times[0]] = pos[0]  # as sample: the start wins
+        return out
+
     def segment_at(self, t: float) -> str:
         """The segment label of the point the motion is heading to at time t ("" if none)."""
         if not self.segments:

@@ -183,3 +183,16 @@ def test_a_planner_on_a_narrow_box_refuses_rather_than_leaves_it():
     seg = np.array([[0.0, 0.0, 0.01], [0.03, 0.0, 0.01]])
     plan = planner.plan_push(Push("push_target", (0.0, 0.03), (seg,)), Q_HOME)
     assert not plan.ok and "workspace" in plan.reason
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(steps=st.lists(st.floats(1e-4, 0.5), min_size=1, max_size=12), t0=st.floats(0.0, 0.2),
+       seed=st.integers(0, 2**31), dt=st.sampled_from([0.002, 0.004, 0.0013]))
+def test_sampling_a_trajectory_at_once_gives_the_numbers_of_sampling_it_step_by_step(steps, t0, seed, dt):
+    """The twin robot takes its whole reference from sample_many: it must be sample's, bit for
+    bit (ends clamped, the start winning), or arm episodes would change with the code's speed."""
+    times = t0 + np.concatenate([[0.0], np.cumsum(steps)])
+    pos = np.random.default_rng(seed).normal(size=(len(times), 6))
+    traj = JointTrajectory(times=times, positions=pos)
+    ts = np.arange(-2, int(np.ceil(traj.duration / dt)) + 3) * dt
+    assert np.array_equal(traj.sample_many(ts), np.array([traj.sample(float(t)) for t in ts]))

@@ -15,20 +15,25 @@ def robot_contacts(world) -> tuple[float, str, float, str]:
     pushing end on the table or a wall, any other part of the arm or tool touching anything) is
     a collision."""
     m, d = world.model, world.data
-    robot, tool, objects = world.robot_geom_set, world.push_tool_geoms, world.object_geom_set
-    force = np.zeros(6)
     worst = [0.0, "", 0.0, ""]
-    for i in range(d.ncon):
-        c = d.contact[i]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if g1 not in robot and g2 not in robot:
-            continue
-        k = 2 if (g1 in tool and g2 in objects) or (g2 in tool and g1 in objects) else 0
-        mujoco.mj_contactForce(m, d, i, force)
+    if d.ncon == 0:
+        return 0.0, "", 0.0, ""
+    g = d.contact.geom  # ncon x 2
+    g1, g2 = g[:, 0], g[:, 1]
+    robot = world.robot_geom_mask
+    involved = np.flatnonzero(robot[g1] | robot[g2])
+    if involved.size == 0:
+        return 0.0, "", 0.0, ""
+    tool, objects = world.push_tool_mask, world.object_geom_mask
+    pushing = (tool[g1] & objects[g2]) | (tool[g2] & objects[g1])
+    force = np.zeros(6)
+    for i in involved:  # in contact order, so the first of equal forces names the pair
+        k = 2 if pushing[i] else 0
+        mujoco.mj_contactForce(m, d, int(i), force)
         f = abs(float(force[0]))
         if f > worst[k]:
-            n1 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g1)
-            n2 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g2)
+            n1 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g1[i]))
+            n2 = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g2[i]))
             worst[k], worst[k + 1] = f, f"{n1} and {n2}"
     return worst[0], worst[1], worst[2], worst[3]
 

@@ -160,13 +160,18 @@ class TwinRobot:
         contact_at = trajectory.in_contact()
         push_at = trajectory.in_push()
         last = len(contact_at) - 1
+        # The whole reference at once (the same numbers as sampling it step by step): velocity
+        # feed-forward, as a real servo loop has, since a pure position servo trails a moving
+        # reference by damping/kp seconds.
+        ts = np.arange(1, n + 1) * dt
+        q_ref = trajectory.sample_many(ts)
+        qd_ref = (trajectory.sample_many(ts + dt) - q_ref) / dt
+        ctrl = q_ref + ACTUATOR_LAG_S * qd_ref
+        seg = np.minimum(np.searchsorted(trajectory.times, ts), last)
+        nq = len(qadr)
         for k in range(1, n + 1):
             t = k * dt
-            # Velocity feed-forward, as a real servo loop has: a pure position servo trails a
-            # moving reference by damping/kp seconds.
-            q_ref = trajectory.sample(t)
-            qd_ref = (trajectory.sample(t + dt) - q_ref) / dt
-            d.ctrl[: len(qadr)] = q_ref + ACTUATOR_LAG_S * qd_ref
+            d.ctrl[:nq] = ctrl[k - 1]
             mujoco.mj_step(m, d)
             if fault_at is not None and k >= fault_at[1]:
                 self.stop()
@@ -177,7 +182,7 @@ class TwinRobot:
                     raise RobotDisconnected("twin robot: connection to the controller lost during a motion (injected fault)")
                 self._protective_stop(f"protective stop during the motion (injected fault) at t = {t:.2f} s")
             check = k % _CHECK_EVERY == 0
-            i = min(int(np.searchsorted(trajectory.times, t)), last)
+            i = int(seg[k - 1])
             contact = contact_at[i]
             if not contact:
                 window.clear()

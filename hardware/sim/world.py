@@ -257,6 +257,13 @@ class TwinWorld:
         m.geom_group[self.robot_geoms] = ROBOT_GROUP
         self.robot_geom_set = set(int(g) for g in self.robot_geoms)
         self.object_geom_set = {g for gs in self.object_geoms.values() for g in gs}
+        # The same sets as lookups by geom id, for the per-step contact pass (hardware.sim.contact).
+        self.robot_geom_mask = np.zeros(m.ngeom, dtype=bool)
+        self.robot_geom_mask[self.robot_geoms] = True
+        self.push_tool_mask = np.zeros(m.ngeom, dtype=bool)
+        self.push_tool_mask[list(self.push_tool_geoms)] = True
+        self.object_geom_mask = np.zeros(m.ngeom, dtype=bool)
+        self.object_geom_mask[list(self.object_geom_set)] = True
         if opts.contact is not None:
             apply_contact(m, self.table_geom, self.fingertip_geom, opts.contact)
         elif self.fingertip_geom >= 0:

@@ -43,6 +43,10 @@ class Context:
     # How the data stage runs its shards elsewhere (policies.training.data.ShardMap; None:
     # here, one after another). The RL stages learn online, so they always run here.
     map_shards: object | None = None
+    # Where the RL stages' episodes run, when not the floating finger on ``twin`` (a callable
+    # giving a SingulationEnv: tso_app.arm_training's, the UR5e twin's arm and wrist camera).
+    make_env_with: object | None = None
+    mode: str = "fingertip"  # what the stages record of it ("fingertip" or "arm")
 
     @property
     def env(self) -> str:
@@ -67,6 +71,8 @@ class Context:
         return 1_000_000 * (1 + self.seed) + 100_000 * SEED_OFFSETS[stage]
 
     def make_env(self) -> SingulationEnv:
+        if self.make_env_with is not None:
+            return self.make_env_with()
         return SingulationEnv(self.twin, self.spec, self.episode)
 
     def dir(self, stage: str) -> Path:

@@ -7,6 +7,12 @@ rule the app uses, judged by ground truth. The reward (REFERENCE.md "Learning"):
 singulated, -1 for any failure (fell, lost, collision at the push start, refused), -0.1 if the
 push made the clutter around the target sparser, -0.25 otherwise. An episode ends on success,
 on a failure, or after ``max_steps`` (a time limit: not terminal for bootstrapping).
+
+The push goes to an *executor* and the look comes from a *sensor*, both given by the caller
+where the default (the floating finger; the exact top view or the episode's camera) is not
+wanted: tso_app.arm_training gives the UR5e twin's arm and wrist camera, as the app's arm mode
+runs them. A hardware fault there (a protective stop, a depth fault) ends the episode as a
+failure ("fault", -1), as it ends an app episode.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hardware.errors import HardwareFault
 from hardware.sim.fingertip import FingertipPusher
 from policies.full_state import clutter_measure, full_state_from_twin
 from policies.mask import TargetNotVisible
@@ -58,19 +65,50 @@ class StepResult:
     info: dict = field(default_factory=dict)
 
 
-class SingulationEnv:
+@dataclass(frozen=True)
+class Executed:
+    """What became of one push: hit something at its start, refused (why, or ""), or ended in
+    a hardware fault (what the driver said, or "")."""
+
+    start_collision: bool = False
+    refused: str = ""
+    fault: str = ""
+
+
+class FingertipExecutor:
+    """The floating finger, after the arm-free gate (inside the workspace box, not below the table)."""
+
     def __init__(self, twin, spec, settings: EpisodeSettings):
+        self.spec = spec
+        self.settings = settings
+        self.pusher = FingertipPusher(twin, push_speed=settings.push_speed, settle_time=settings.settle_time,
+                                      force_limit=settings.force_limit)
+
+    def begin(self) -> None:
+        """Called after each new scene (the finger needs nothing)."""
+
+    def push(self, push: Push) -> Executed:
+        problems = push_problems(push, self.settings.workspace_min, self.settings.workspace_max,
+                                 self.spec.fingertip_radius)
+        if problems:
+            return Executed(refused="; ".join(problems))
+        return Executed(start_collision=self.pusher.execute(push.segments).start_collision)
+
+
+class SingulationEnv:
+    def __init__(self, twin, spec, settings: EpisodeSettings, *, executor=None, sensor=None):
         self.twin = twin
         self.spec = spec
         self.settings = settings
         self.env = settings.env
         self.max_steps = settings.max_steps
-        if settings.camera is not None:
+        if sensor is not None:
+            self.sensor = sensor  # observe() -> Observation, raising TargetNotVisible
+        elif settings.camera is not None:
             self.sensor = TwinCameraSensor(twin, spec, settings.camera, np.reshape(settings.camera_pose, (4, 4)))
         else:
             self.sensor = TwinTopViewSensor(twin, spec)
-        self.pusher = FingertipPusher(twin, push_speed=settings.push_speed, settle_time=settings.settle_time,
-                                      force_limit=settings.force_limit)
+        self.executor = executor if executor is not None else FingertipExecutor(twin, spec, settings)
         self.steps = 0
         self._clutter = 0.0
 
@@ -80,6 +118,7 @@ class SingulationEnv:
     def reset(self, seed: int):
         """(obs, full_state) of scene ``seed``; raises TargetNotVisible if the target is hidden."""
         self.twin.new_scene(self.env, int(seed))
+        self.executor.begin()
         self.steps = 0
         obs = self.sensor.observe()
         self._clutter = self._measure()
@@ -88,15 +127,17 @@ class SingulationEnv:
     def step(self, push) -> StepResult:
         self.steps += 1
         info: dict = {"singulated": False, "fell": False, "collision": False, "invalid": False, "refused": "",
-                      "hidden": False, "outcome": None}
+                      "hidden": False, "fault": "", "outcome": None}
         collision, refused = False, ""
         if isinstance(push, Push):
-            problems = push_problems(push, self.settings.workspace_min, self.settings.workspace_max,
-                                     self.spec.fingertip_radius)
-            if problems:
-                refused = "; ".join(problems)
-            else:
-                collision = self.pusher.execute(push.segments).start_collision
+            try:
+                done = self.executor.push(push)
+            except HardwareFault as e:  # a protective stop mid-push: the episode ends there
+                done = Executed(fault=" ".join(str(e).split()))
+            if done.fault:
+                info["fault"], info["outcome"] = done.fault, "fault"
+                return StepResult(None, None, R_FAIL, True, True, info)
+            collision, refused = done.start_collision, done.refused
         else:  # an Invalid: nothing moves
             info["invalid"] = True
         gt = self.twin.ground_truth(self.spec.d_sing)
@@ -106,6 +147,9 @@ class SingulationEnv:
                 obs = self.sensor.observe()
             except TargetNotVisible:
                 pass
+            except HardwareFault as e:  # the camera's (a depth fault)
+                info["fault"], info["outcome"] = " ".join(str(e).split()), "fault"
+                return StepResult(None, None, R_FAIL, True, True, info)
         facts = StepFacts(actions=self.steps, max_steps=self.max_steps, start_collision=collision, refused=refused,
                           target_visible=obs is not None, fell=gt.target_fell,
                           singulated_ground_truth=gt.singulated)

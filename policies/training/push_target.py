@@ -200,7 +200,7 @@ def _finish(ctx, final: Path, name: str, agent: DDPG, secs: float, done_eps: int
     from policies.training.context import log
 
     metrics = {"episodes": done_eps, "episodes_planned": episodes, "seconds": round(secs, 1), **extra,
-               "randomize": ctx.randomize,
+               "randomize": ctx.randomize, "mode": ctx.mode,
                "train_success_last200": float(np.mean([float(r["success"]) for r in rows])) if rows else None}
     save_checkpoint(final, {"actor": agent.actor.state_dict(), "critic": agent.critic.state_dict(),
                             "x_dim": agent.x_dim, "s_dim": agent.s_dim,
@@ -373,15 +373,20 @@ def fine_tune_stage(ctx, episodes: int, from_bundle: Path, critic_warmup: int = 
 
             raise BundleError(f"the checkpoint {d / 'ckpt.pt'} fine-tunes {ck.get('from_bundle')}, not this bundle; "
                               "resume with that one, or use a new --out", file=from_bundle, field="--from-bundle")
+        if ck.get("mode", "fingertip") != ctx.mode:
+            from policies.bundle import BundleError
+
+            raise BundleError(f"the checkpoint {d / 'ckpt.pt'} fine-tunes in {ck.get('mode', 'fingertip')} mode, not "
+                              f"{ctx.mode}; resume in that mode, or use a new --out", file=d / "ckpt.pt", field="--mode")
         start, rng, seconds0 = _resume(ck, agent, replay, name)
     else:
         start, rng, seconds0 = 0, np.random.default_rng([ctx.seed, 11]), 0.0
         log(f"{name}: fine-tuning {from_bundle}'s push-target actor for {episodes} episodes; a fresh critic "
             f"(full state) alone for the first {critic_warmup}; actor lr {cfg.lr_actor:g}, epsilon "
-            f"{cfg.eps_start:g} -> {cfg.eps_end:g}, pull to the starting actor {cfg.bc_weight:g}")
+            f"{cfg.eps_start:g} -> {cfg.eps_end:g}, pull to the starting actor {cfg.bc_weight:g}, {ctx.mode} mode")
     secs, done_eps, rows = _learn(ctx, d, name, agent, replay, enc, std_t, False, cfg, episodes, start, rng, seconds0,
                                   ctx.scene_seed_base(name), resumed=ck is not None, actor_from=critic_warmup,
-                                  min_replay=min_replay, extra_ckpt={"from_bundle": str(from_bundle)})
+                                  min_replay=min_replay, extra_ckpt={"from_bundle": str(from_bundle), "mode": ctx.mode})
     return _finish(ctx, final, name, agent, secs, done_eps, episodes, rows, symmetric=False,
                    from_bundle=str(from_bundle), critic_warmup=critic_warmup, lr_actor=cfg.lr_actor,
                    eps_start=cfg.eps_start, eps_end=cfg.eps_end, tau=cfg.tau, bc_weight=cfg.bc_weight)

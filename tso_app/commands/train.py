@@ -46,6 +46,7 @@ here whatever the backend.
 from __future__ import annotations
 
 import argparse
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -97,6 +98,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bc-weight", type=number(0.0, 100.0), default=0.0, metavar="W",
                         help="push-target --fine-tune: the actor loss adds W * |a - a_start|^2, holding the policy "
                         "near the bundle's while the young critic learns (default 0 = plain DDPG)")
+    parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip",
+                        help="push-target --fine-tune: where its episodes run: the floating finger (default), or the "
+                        "UR5e twin's arm with its wrist camera, as eval --mode arm runs them (about 4 times slower "
+                        "per push)")
     parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
                         help="high-level: Double-DQN bootstrap target (default on)")
     parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
@@ -144,7 +149,6 @@ def export_agent_options(args: argparse.Namespace) -> dict:
 def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     import torch
 
-    from policies.bundle import BundleError
     from policies.training import pipeline
     from tso_app.cell import episode_settings, feature_spec, make_twin
 
@@ -159,13 +163,6 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
             what = "export" if args.stage == "export" else "--resume"
             raise BadInput(f"{what} needs a work folder with trained stages, and this one is empty or missing "
                            "(train first, e.g. tso-app train all)", field=f"--out {work}")
-    spec = feature_spec(cfg)
-    twin = make_twin(cfg, "fingertip", env, args.randomize)
-    ctx = pipeline.Context(spec=spec, twin=twin, episode=episode_settings(cfg, env, args.randomize), work=work,
-                           seed=args.seed,
-                           resume=args.resume, log_every=args.log_every,
-                           max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
-                           map_shards=map_shards)
     stage = args.stage.replace("-", "_")
     from_bundle = None
     if args.from_bundle:
@@ -185,6 +182,34 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
         raise BadInput("is for push-target --fine-tune", field="--critic-warmup")
     if args.bc_weight > 0 and not (stage == "push_target" and args.fine_tune):
         raise BadInput("is for push-target --fine-tune", field="--bc-weight")
+    if args.mode == "arm" and not (stage == "push_target" and args.fine_tune):
+        raise BadInput("is for push-target --fine-tune (the other stages train in fingertip mode)", field="--mode")
+    spec = feature_spec(cfg)
+    episode = episode_settings(cfg, env, args.randomize)
+    session = make_env_with = None
+    if args.mode == "arm":
+        from tso_app.arm_training import arm_env, arm_session
+
+        session = arm_session(cfg, env, args.randomize)
+        twin = session.twin
+        make_env_with = partial(arm_env, session, spec, episode)
+    else:
+        twin = make_twin(cfg, "fingertip", env, args.randomize)
+    ctx = pipeline.Context(spec=spec, twin=twin, episode=episode, work=work, seed=args.seed,
+                           resume=args.resume, log_every=args.log_every,
+                           max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
+                           map_shards=map_shards, make_env_with=make_env_with, mode=args.mode)
+    try:
+        return _run_stage(args, ctx, stage, env, work, spec, from_bundle)
+    finally:
+        if session is not None:
+            session.close()
+
+
+def _run_stage(args: argparse.Namespace, ctx, stage: str, env: str, work: Path, spec, from_bundle) -> int:
+    from policies.bundle import BundleError
+    from policies.training import pipeline
+
     options = export_agent_options(args)
     if stage == "export":
         bundle = Path(args.bundle or f"policies/exported/tso-{env}")
