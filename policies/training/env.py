@@ -4,7 +4,7 @@ One step: a Push (or an Invalid, which moves nothing) goes through the same chec
 app's fingertip mode (``policies.push.push_problems``: inside the workspace box, not below the
 table) to the FingertipPusher; the episode's end is ``policies.outcome.episode_outcome``, the
 rule the app uses, judged by ground truth. The reward (REFERENCE.md "Learning"): +1
-singulated, -1 for any failure (fell, lost, collision at the push start, refused), -0.1 if the
+singulated, -1 for any failure (fell, lost, collision at the push start, refused, fault), -0.1 if the
 push made the clutter around the target sparser, -0.25 otherwise. An episode ends on success,
 on a failure, or after ``max_steps`` (a time limit: not terminal for bootstrapping).
 

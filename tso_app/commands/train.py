@@ -100,8 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "near the bundle's while the young critic learns (default 0 = plain DDPG)")
     parser.add_argument("--mode", choices=("fingertip", "arm"), default="fingertip",
                         help="push-target --fine-tune: where its episodes run: the floating finger (default), or the "
-                        "UR5e twin's arm with its wrist camera, as eval --mode arm runs them (about 4 times slower "
-                        "per push)")
+                        "UR5e twin's arm with its wrist camera, as eval --mode arm runs them (about 6 times slower "
+                        "per episode)")
     parser.add_argument("--double-dqn", action=argparse.BooleanOptionalAction, default=True,
                         help="high-level: Double-DQN bootstrap target (default on)")
     parser.add_argument("--fall-guard", type=number(0.0, 0.1), default=0.04, metavar="M",
