@@ -191,26 +191,21 @@ class JointTrajectory:
 
     def sample(self, t: float) -> np.ndarray:
         """Linearly interpolated joint positions at time t (clamped to the ends)."""
-        if t <= self.times[0]:
-            return self.positions[0].copy()
-        if t >= self.times[-1]:
-            return self.positions[-1].copy()
-        i = int(np.searchsorted(self.times, t)) - 1
-        a = (t - self.times[i]) / (self.times[i + 1] - self.times[i])
-        return (1 - a) * self.positions[i] + a * self.positions[i + 1]
+        return self.sample_many(np.array([float(t)]))[0]
 
     def sample_many(self, ts: np.ndarray) -> np.ndarray:
-        """``sample`` at each of ``ts`` (len(ts) x joints), bit for bit what it gives one by one."""
+        """Linearly interpolated joint positions at each of ``ts`` (len(ts) x joints), clamped to
+        the ends (the start winning on a one-point trajectory)."""
         ts = np.asarray(ts, dtype=float)
         times, pos = self.times, self.positions
         i = np.clip(np.searchsorted(times, ts) - 1, 0, max(len(times) - 2, 0))
         if len(times) > 1:
             a = ((ts - times[i]) / (times[i + 1] - times[i]))[:, None]
             out = (1 - a) * pos[i] + a * pos[i + 1]
-        else:
-            out = np.repeat(pos[:1], len(ts), axis=0).astype(float)
+        else:  # one point: every t is at or past an end, set below
+            out = np.empty((len(ts), pos.shape[1]))
         out[ts >= times[-1]] = pos[-1]
-        out[ts <= times[0]] = pos[0]  # as sample: the start wins
+        out[ts <= times[0]] = pos[0]
         return out
 
     def segment_at(self, t: float) -> str:

@@ -119,12 +119,13 @@ def test_train_push_target_fine_tune_in_arm_mode_records_its_mode_and_resumes_on
             "--out", str(w), "--set", "episode.max_steps=2", "--log-every", "1"]
     assert main(argv + ["--mode", "arm"]) == 0
     out = capsys.readouterr().out
-    assert "arm mode" in out and "ep 2/2" in out
+    assert "arm mode" in out and "ep 2/2" in out and ", fault " in out
     final = w / "push_target_ft" / "final.pt"
     assert torch.load(final, weights_only=False)["metrics"]["mode"] == "arm"
     assert torch.load(w / "push_target_ft" / "ckpt.pt", weights_only=False)["mode"] == "arm"
     rows = (w / "push_target_ft" / "curve.csv").read_text().strip().splitlines()
     assert len(rows) == 3
+    assert rows[0].split(",")[-1] == "fault" and all(r.split(",")[-1] in ("0", "1") for r in rows[1:])
     # a run stopped before its end resumes in its own mode only
     final.unlink()
     assert main(argv + ["--episodes", "3", "--resume"]) == 2

@@ -185,14 +185,31 @@ def test_a_planner_on_a_narrow_box_refuses_rather_than_leaves_it():
     assert not plan.ok and "workspace" in plan.reason
 
 
+def _sample_one_by_one(traj: JointTrajectory, t: float) -> np.ndarray:
+    """The reference: linear interpolation between the points around t, clamped to the ends,
+    one time at a time (what the twin robot computed per step before it took the whole
+    reference at once)."""
+    times, pos = traj.times, traj.positions
+    if t <= times[0]:
+        return pos[0].copy()
+    if t >= times[-1]:
+        return pos[-1].copy()
+    i = int(np.searchsorted(times, t)) - 1
+    a = (t - times[i]) / (times[i + 1] - times[i])
+    return (1 - a) * pos[i] + a * pos[i + 1]
+
+
 @settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
 @given(steps=st.lists(st.floats(1e-4, 0.5), min_size=1, max_size=12), t0=st.floats(0.0, 0.2),
        seed=st.integers(0, 2**31), dt=st.sampled_from([0.002, 0.004, 0.0013]))
 def test_sampling_a_trajectory_at_once_gives_the_numbers_of_sampling_it_step_by_step(steps, t0, seed, dt):
-    """The twin robot takes its whole reference from sample_many: it must be sample's, bit for
-    bit (ends clamped, the start winning), or arm episodes would change with the code's speed."""
+    """The twin robot takes its whole reference from sample_many: it must be the step-by-step
+    interpolation's, bit for bit (ends clamped, the start winning), or arm episodes would change
+    with the code's speed."""
     times = t0 + np.concatenate([[0.0], np.cumsum(steps)])
     pos = np.random.default_rng(seed).normal(size=(len(times), 6))
     traj = JointTrajectory(times=times, positions=pos)
     ts = np.arange(-2, int(np.ceil(traj.duration / dt)) + 3) * dt
-    assert np.array_equal(traj.sample_many(ts), np.array([traj.sample(float(t)) for t in ts]))
+    reference = np.array([_sample_one_by_one(traj, float(t)) for t in ts])
+    assert np.array_equal(traj.sample_many(ts), reference)
+    assert np.array_equal(np.array([traj.sample(float(t)) for t in ts]), reference)

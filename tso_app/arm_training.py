@@ -17,7 +17,7 @@ from policies.training.env import Executed, SingulationEnv
 
 
 class ArmExecutor:
-    """A push as the app's arm mode makes it: plan, then execute; the arm ends it at home."""
+    """A push as the app's arm mode makes it: plan, then execute (ending at home)."""
 
     def __init__(self, session):
         if session.mode != "arm" or session.robot is None:
@@ -37,11 +37,9 @@ class ArmExecutor:
         plan = execution.plan(push)
         if not plan.ok:
             return Executed(refused=plan.reason)
-        execution.execute(plan)  # a protective stop raises (HardwareFault): the episode's end
-        status = self.session.robot.status()
-        if status.protective_stop or status.emergency_stop:
-            return Executed(fault=f"robot not ready after the motion: {status.mode.value} {status.message}".strip())
-        self.session.go_home()  # a guard stop's retreat ends at home already; a no-op then
+        # The plan returns to the observation pose (a guard stop's retreat too); a protective
+        # stop raises (HardwareFault), the episode's end.
+        execution.execute(plan)
         return Executed()
 
 

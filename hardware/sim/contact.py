@@ -16,8 +16,6 @@ def robot_contacts(world) -> tuple[float, str, float, str]:
     a collision."""
     m, d = world.model, world.data
     worst = [0.0, "", 0.0, ""]
-    if d.ncon == 0:
-        return 0.0, "", 0.0, ""
     g = d.contact.geom  # ncon x 2
     g1, g2 = g[:, 0], g[:, 1]
     robot = world.robot_geom_mask

@@ -221,7 +221,7 @@ def _resume(ck: dict, agent: DDPG, replay: Replay, name: str) -> tuple[int, np.r
     return ck["episode"], rng, ck["seconds"]
 
 
-COLUMNS = ["episode", "success", "fell", "steps", "return", "critic_loss", "actor_loss", "q_mean", "seconds"]
+COLUMNS = ["episode", "success", "fell", "steps", "return", "critic_loss", "actor_loss", "q_mean", "seconds", "fault"]
 
 
 def _learn(ctx, d: Path, name: str, agent: DDPG, replay: Replay, enc, std_t, symmetric: bool, cfg: DDPGSettings,
@@ -284,14 +284,16 @@ def _learn(ctx, d: Path, name: str, agent: DDPG, replay: Replay, enc, std_t, sym
                 break
             obs, x, s = r.obs, x2, s2
         lc, la, qm = (float(np.mean([l[k] for l in losses])) if losses else float("nan") for k in range(3))
-        row = dict(episode=ep + 1, success=int(r.info["singulated"]), fell=int(r.info["fell"]), steps=steps,
+        row = dict(episode=ep + 1, success=int(r.info["singulated"]), fell=int(r.info["fell"]),
+                   fault=int(r.info["outcome"] == "fault"), steps=steps,
                    ret=ret, critic_loss=lc, actor_loss=la, q_mean=qm)
         curve.add(**{**row, "return": round(ret, 3), "seconds": round(time.time() - t0, 1)})
         window.append(row)
         if (ep + 1) % ctx.log_every == 0 or ep + 1 == episodes:
             w = window[-ctx.log_every:]
             log(f"{name} ep {ep + 1}/{episodes}: success {np.mean([a['success'] for a in w]):.2f}, fell "
-                f"{np.mean([a['fell'] for a in w]):.2f}, steps {np.mean([a['steps'] for a in w]):.1f}, return "
+                f"{np.mean([a['fell'] for a in w]):.2f}, fault {np.mean([a['fault'] for a in w]):.2f}, steps "
+                f"{np.mean([a['steps'] for a in w]):.1f}, return "
                 f"{np.mean([a['ret'] for a in w]):.2f}, critic loss {_mean(w, 'critic_loss', 4)}, "
                 f"actor loss {_mean(w, 'actor_loss', 3)}, eps {eps:.2f}"
                 f"{'' if train_actor else ' (critic only)'}, {time.time() - t0:.0f} s")
