@@ -8,4 +8,4 @@ run: setup
 	.venv/bin/tso-app run --fake
 
 test: setup
-	MUJOCO_GL=egl .venv/bin/python -m pytest $(PYTEST_ARGS)
+	.venv/bin/python -m pytest $(PYTEST_ARGS)

@@ -9,7 +9,8 @@ import json
 import numpy as np
 import pytest
 
-from hardware.sim import CellSpec, Twin, TwinSettings
+from hardware.sim.cell import CellSpec
+from hardware.sim.twin import Twin, TwinSettings
 from hardware.sim import scenes
 from hardware.sim.fingertip import FingertipPusher
 from hardware.sim.ground_truth import footprint, ground_truth, polygon_distance

@@ -252,7 +252,8 @@ def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_f
     # Before the slide came down from above, its first segment started pressed into the target:
     # a collision at the push start, which ended the episode, every time.
     pytest.importorskip("mujoco")
-    from hardware.sim import CellSpec, Twin, TwinSettings
+    from hardware.sim.cell import CellSpec
+    from hardware.sim.twin import Twin, TwinSettings
     from hardware.sim.fingertip import FingertipPusher
     from hardware.sim.scene import ObjectSpec, SceneSpec, yaw_quat
     from policies.twin_sensing import TwinTopViewSensor

@@ -415,7 +415,8 @@ def test_recording_refuses_what_the_sdk_cannot_write(tmp_path):
 
 
 def test_twin_frames_round_trip_through_a_recording(tmp_path):
-    from hardware.sim import CellSpec, Twin, TwinSettings
+    from hardware.sim.cell import CellSpec
+    from hardware.sim.twin import Twin, TwinSettings
     from hardware.sim.camera import TwinCamera, TwinCameraSettings
 
     T = np.eye(4)

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from hardware.sim import CellSpec, Twin, TwinSettings
+from hardware.sim.cell import CellSpec
+from hardware.sim.twin import Twin, TwinSettings
 from hardware.sim.camera import TwinCamera
 from hardware.sim.fingertip import FingertipPusher
 from hardware.sim.ground_truth import footprint, polygon_distance
