@@ -57,3 +57,26 @@ def config_file(tmp_path):
         return path
 
     return make
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder no one may write in, root included: a read-only tmpfs mounted there when the
+    tests run as root (permissions bind root in nothing), a folder without write permission
+    otherwise. The mount is undone at the end."""
+    import subprocess
+
+    ro = tmp_path / "read-only"
+    ro.mkdir()
+    if os.geteuid() != 0:
+        ro.chmod(0o555)
+        yield ro
+        ro.chmod(0o755)
+        return
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tso-app-test-ro", str(ro)],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, f"as root, a read-only folder is a read-only mount, and mount failed: {done.stderr}"
+    try:
+        yield ro
+    finally:
+        subprocess.run(["umount", str(ro)], check=True)

@@ -37,10 +37,23 @@ def test_every_command_takes_config(name, tmp_path, capsys):
     assert capsys.readouterr().err == f"{missing}: config file not found\n"
 
 
-def test_usage_error_exits_2(capsys):
-    assert cli.main(["nope"]) == 2
-    assert cli.main([]) == 2
-    assert "usage:" in capsys.readouterr().err
+@pytest.mark.parametrize("argv, names", [
+    (["nope"], "'nope'"),
+    ([], "COMMAND"),
+    (["--bogus-flag"], "--bogus-flag"),
+    (["run", "--bogus-flag"], "--bogus-flag"),
+    (["run", "--episodes", "notanumber"], "--episodes"),
+    (["train"], "stage"),
+    (["calibrate", "--poses", "0"], "--poses"),
+    (["eval", "--episodes", "-3"], "--episodes"),
+])
+def test_a_usage_error_is_one_line_naming_the_flag_and_one_hint(argv, names, capsys):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.splitlines()
+    command = next((a for a in argv if not a.startswith("-")), None)
+    prog = f"tso-app {command}" if command in cli.COMMANDS else "tso-app"
+    assert len(err) == 2 and err[0].startswith(f"{prog}: ") and names in err[0], err
+    assert err[1] == f"see: {prog} --help" and "usage:" not in "\n".join(err)
 
 
 def test_bad_override_exits_2(capsys):

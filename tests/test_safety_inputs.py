@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import stat
 from pathlib import Path
 
 import pytest
@@ -199,37 +198,34 @@ def test_bundle_primitive_the_app_does_not_know(bundle_copy, tmp_path, capsys):
 
 
 # ---- output folders ----------------------------------------------------------------------------
-def _bad_out_paths(tmp_path: Path) -> dict[str, Path]:
+def _bad_out_paths(tmp_path: Path, read_only: Path) -> dict[str, Path]:
     a_file = tmp_path / "a_file"
     a_file.write_text("x")
     loop = tmp_path / "loop"
     os.symlink(loop, loop)
-    paths = {
+    return {
         "a file": a_file,
         "/dev/null": Path("/dev/null"),
         "under a file": a_file / "sub",
         "symlink loop": loop,
         "over-long name": tmp_path / ("x" * 300),
         "not writable": Path("/proc/tso-app-cannot-write-here"),
+        "read-only folder": read_only / "rec",  # a read-only mount as root (conftest.read_only_dir)
     }
-    if os.geteuid() != 0:  # root writes anywhere; then /proc stands in for a read-only place
-        ro = tmp_path / "ro"
-        ro.mkdir()
-        ro.chmod(stat.S_IRUSR | stat.S_IXUSR)
-        paths["read-only folder"] = ro / "rec"
-    return paths
 
 
 @pytest.mark.parametrize("command", ["run", "eval", "sim"])
-def test_a_bad_out_is_exit_2_for_every_command(command, tmp_path, capsys):
+def test_a_bad_out_is_exit_2_for_every_command(command, tmp_path, read_only_dir, capsys):
     base = {"run": ["run", "--fake", "--mode", "fingertip", "--dry-run", "--baseline", "heuristic"],
             "eval": ["eval", "--episodes", "1", "--workers", "1", "--baseline", "heuristic"],
             "sim": ["sim", "--mode", "fingertip"]}[command]
-    for what, path in _bad_out_paths(tmp_path).items():
+    for what, path in _bad_out_paths(tmp_path, read_only_dir).items():
         rc = main(base + ["--out", str(path)])
         err = capsys.readouterr().err.strip().splitlines()
         assert rc == 2, (what, err)
         assert len(err) == 1 and "Traceback" not in err[0], (what, err)
+        assert err[0].startswith(f"{str(path)[:60]}") and ": --out: " in err[0], (what, err)
+    assert list(read_only_dir.iterdir()) == [] and (tmp_path / "a_file").read_text() == "x"
 
 
 def test_a_bad_data_dir_is_exit_2(tmp_path, capsys):
@@ -288,7 +284,8 @@ def test_train_needs_a_work_folder_for_export_and_resume(argv, tmp_path, capsys)
                                   ["--threads", "0"]])
 def test_train_refuses_numbers_that_make_no_progress(argv, tmp_path, capsys):
     rc = main(["train", "data", "--out", str(tmp_path / "w"), *argv])
-    assert rc == 2 and "usage" in capsys.readouterr().err
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2 and err[0].startswith(f"tso-app train: argument {argv[0]}: ") and err[1:] == ["see: tso-app train --help"]
     assert not (tmp_path / "w").exists()
 
 

@@ -33,7 +33,7 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
         path, where = cfg.resolve_path(cfg.policy.path), "[policy] dir"
     else:
         raise BadInput("no policy: [policy] dir is empty and no --policy or --baseline was given",
-                       file=cfg.source or "config.toml", field="[policy] dir")
+                       file=cfg.origin("policy", "dir"), field="[policy] dir")
     if not (path / "manifest.json").is_file():
         hint = "train one with tso-app train all, or pass --baseline heuristic"
         raise BadInput(f"no policy bundle here (manifest.json missing); {hint}", file=path, field=where)
@@ -43,7 +43,7 @@ def make_agent(cfg, spec, policy: str | None, baseline: str | None, seed: int = 
     try:
         agent = load_agent(path, spec, overrides, overrides_from="[policy] agent_options")
     except BundleError as e:
-        raise BadInput(e.problem, file=e.file or (cfg.source if e.field == "[policy] agent_options" else path),
+        raise BadInput(e.problem, file=e.file or (cfg.origin("policy", "agent_options") if e.field == "[policy] agent_options" else path),
                        field=e.field) from None
     options = "".join(f", {k}={v}" for k, v in overrides.items())
     return agent, f"policy:{path.name} ({path}{options})"

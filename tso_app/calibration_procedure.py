@@ -152,6 +152,7 @@ def real_cell(cfg: AppConfig, mount: str) -> CalibrationCell:
     from tso_app import cell
 
     driver = cfg.robot.driver if cfg.robot.driver != "twin" else "ur5e"
+    cell.check_real_arm_camera(cfg, driver, cfg.camera.driver)
     robot = make_robot(driver, cell.robot_settings(cfg, driver))
     camera = make_camera(cfg.camera.driver, cell.camera_settings(cfg, cfg.camera.driver))
     robot.connect()

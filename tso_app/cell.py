@@ -64,6 +64,19 @@ def robot_settings(cfg: AppConfig, driver: str):
     return {"twin": twin_robot_settings, "ur5e": ur5e_settings}[driver](cfg)
 
 
+def check_real_arm_camera(cfg: AppConfig, robot_driver: str, camera_driver: str, field: str = "[camera] driver"):
+    """A real arm needs a real camera: the UR5e driver with the twin's camera would push, again
+    and again, on a simulated image that never changes. BadInput (exit 2) naming the setting.
+    (The UR controller emulator, ``run --fake --rtde``, moves the twin's arm and may use it.)"""
+    from tso_app.errors import BadInput
+
+    if robot_driver == "ur5e" and camera_driver == "twin":
+        raise BadInput("the real UR5e needs a real camera: the twin's camera never sees the real table; use "
+                       "realsense (or run --fake --rtde for the emulated arm with the twin's camera)",
+                       file=cfg.origin("camera", "driver") if field == "[camera] driver" else None, field=field,
+                       value=camera_driver)
+
+
 def camera_settings(cfg: AppConfig, driver: str, *, playback_file: str = "", record_file: str | None = None):
     """The settings object of the camera driver registered as ``driver`` (a D415 playing a
     recording, or recording the run, with ``playback_file`` / ``record_file``)."""
@@ -233,7 +246,7 @@ def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
 
     if path is None:
         if cfg.calibration.path is None:
-            raise BadInput("no calibration file set", file=cfg.source or "config.toml", field="[calibration] file")
+            raise BadInput("no calibration file set", file=cfg.origin("calibration", "file"), field="[calibration] file")
         path = cfg.resolve_path(cfg.calibration.path)
     try:
         return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table,
@@ -311,7 +324,7 @@ def scene_generation_input(cfg: AppConfig, error) -> "BadInput | None":
     value = getattr(getattr(cfg, section), name)
     return BadInput(f"no {error.env} scene can be drawn for seed {error.seed} with it ({why}: {error.refused} of "
                     f"{len(error.reasons)} attempts refused, the last: {error.reasons[-1]}); choose a value the "
-                    f"twin's scenes can meet", file=cfg.source or "config.toml", field=f"[{section}] {name}",
+                    f"twin's scenes can meet", file=cfg.origin(section, name), field=f"[{section}] {name}",
                     value=f"{value:g}" if isinstance(value, float) else str(value))
 
 

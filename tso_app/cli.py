@@ -51,6 +51,16 @@ def _module(name: str) -> ModuleType:
     return importlib.import_module(COMMANDS[name][0])
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line naming the flag, and one hint line, not the
+    usage block (exit 2, as for any bad input)."""
+
+    def error(self, message: str):
+        print(f"{self.prog}: {_one_line(message)}", file=sys.stderr)
+        print(f"see: {self.prog} --help", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
 def _common_options() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -73,7 +83,7 @@ def _common_options() -> argparse.ArgumentParser:
 def build_parser(load: Iterable[str] | None = None) -> argparse.ArgumentParser:
     """The full parser. ``load`` names the commands whose own arguments to add (None: all)."""
     wanted = set(COMMANDS if load is None else load)
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="tso-app",
         description="Total singulation of a target object by pushing, on a UR5e + RealSense "
         "D415 or its MuJoCo twin.",
@@ -106,6 +116,19 @@ def _scene_input(e: Exception, cfg):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from tso_app.console import ClosedPipeSafe
+
+    stdout = sys.stdout
+    sys.stdout = ClosedPipeSafe(stdout)  # `tso-app run | head -1`: no BrokenPipe traceback
+    try:
+        return _main(argv)
+    finally:
+        if isinstance(sys.stdout, ClosedPipeSafe):
+            sys.stdout.flush()
+            sys.stdout = stdout
+
+
+def _main(argv: Sequence[str] | None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # Import only the chosen command's module (the first word that is not an option).
     command = next((a for a in argv if not a.startswith("-")), None)
@@ -114,12 +137,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser([command] if command in COMMANDS else [])
         try:
-            args = parser.parse_args(argv)
-        except SystemExit as e:  # --help, --version, usage errors (argparse exits 2)
+            stray = [a for a in argv if a.startswith("-") and a not in ("-h", "--help", "--version")]
+            if command is None and stray:  # argparse would only say that COMMAND is missing
+                parser.error(f"{stray[0]}: not an option of tso-app itself; options follow a command")
+            args, extra = parser.parse_known_args(argv)
+            if extra:  # said by the command's parser, so the hint is its --help
+                sub = parser._subparsers._group_actions[0].choices[args.command]
+                sub.error(f"unrecognized argument{'s' if len(extra) > 1 else ''}: {' '.join(extra)}")
+        except SystemExit as e:  # --help, --version, usage errors (one line and a hint, exit 2)
             return e.code if isinstance(e.code, int) else (0 if e.code is None else EXIT_BAD_INPUT)
         cfg = load_config(args.config)
-        for text in args.overrides:
-            cfg = apply_overrides(cfg, *parse_override(text))
+        cfg = apply_overrides(cfg, [parse_override(text) for text in args.overrides])
         # Before any command can import mujoco: it reads MUJOCO_GL once, on import.
         choose_gl_backend(cfg.sim.gl_backend)
         return int(_module(args.command).run(args, cfg) or 0)

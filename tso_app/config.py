@@ -597,6 +597,7 @@ class AppConfig(BaseModel):
     run: RunConfig
 
     _source: Path | None = PrivateAttr(default=None)
+    _overridden: frozenset[str] = PrivateAttr(default=frozenset())  # "section.key" set by --set
 
     @model_validator(mode="after")
     def _across_sections(self) -> "AppConfig":
@@ -623,6 +624,13 @@ class AppConfig(BaseModel):
     @property
     def source(self) -> Path | None:
         return self._source
+
+    def origin(self, section: str, key: str) -> str:
+        """Where ``[section] key`` came from, for an error line: ``--set section.key`` when the
+        command line overrode it, else the config file."""
+        if f"{section}.{key}" in self._overridden:
+            return f"--set {section}.{key}"
+        return str(self._source or "config.toml")
 
     def resolve_path(self, path: Path) -> Path:
         """A path named in the config, relative to the config file's folder (the packaged
@@ -766,18 +774,41 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, value
 
 
-def apply_overrides(cfg: AppConfig, dotted_key: str, value: Any) -> AppConfig:
-    """A new, validated config with ``section.key`` set to ``value`` (cfg is unchanged)."""
-    section, _, key = dotted_key.partition(".")
+def apply_overrides(cfg: AppConfig, overrides: "list[tuple[str, Any]] | tuple[str, Any]",
+                    value: Any = None) -> AppConfig:
+    """A new, validated config with every ``(section.key, value)`` of ``overrides`` set (cfg is
+    unchanged). All are applied first and the result validated once, so coupled keys
+    (``workspace_min`` and ``workspace_max``) are judged together, whatever their order. The
+    old form ``apply_overrides(cfg, "section.key", value)`` sets one."""
+    if isinstance(overrides, str):
+        overrides = [(overrides, value)]
     data = cfg.model_dump()
-    label = f"--set {dotted_key}"
-    if not key or section not in data:
-        allowed = ", ".join(SECTIONS)
-        raise BadInput(f"unknown section {section!r}; allowed: {allowed}", field=label)
-    data[section][key] = list(value) if isinstance(value, tuple) else value
-    new = validate_config(data, label)
+    keys = []
+    for dotted_key, v in overrides:
+        section, _, key = dotted_key.partition(".")
+        if not key or section not in data:
+            allowed = ", ".join(SECTIONS)
+            raise BadInput(f"unknown section {section!r}; allowed: {allowed}", field=f"--set {dotted_key}")
+        data[section][key] = list(v) if isinstance(v, tuple) else v
+        keys.append(dotted_key)
+    if not keys:
+        return cfg
+    try:
+        new = validate_config(data, "--set " + ", --set ".join(dict.fromkeys(keys)))
+    except BadInput as e:
+        raise _blame_the_override(e, keys) from None
     new._source = cfg.source
+    new._overridden = cfg._overridden | frozenset(keys)
     return new
+
+
+def _blame_the_override(e: BadInput, keys: list[str]) -> BadInput:
+    """The refusal of several --set values, naming the one whose key the error is about when
+    there is one (``[safety] workspace_max`` -> ``--set safety.workspace_max``)."""
+    m = re.match(r"\[(\w+)\] (\w+)", e.field or "")
+    if len(keys) > 1 and m and f"{m.group(1)}.{m.group(2)}" in keys:
+        return BadInput(e.problem, file=f"--set {m.group(1)}.{m.group(2)}", field=e.field, value=e.value)
+    return e
 
 
 # --------------------------------------------------------------------------- messages

@@ -49,3 +49,48 @@ def table(rows: list[dict], stream=None) -> None:
         sa = "-" if r["std_actions"] is None else f"{r['std_actions']:.2f}"
         print(f"{r['policy'][:28]:<28s} {r['env']:<5s} {r['episodes']:>8d} {100 * r['success_rate']:>9.1f} {ma:>8s} {sa:>5s}  {fails}",
               file=stream)
+
+
+class ClosedPipeSafe:
+    """Standard output that survives its reader going away (``tso-app run ... | head -1``): the
+    first BrokenPipeError points the file descriptor at /dev/null, says so once on stderr, and
+    the command goes on (a run's record is still written, the robot still stops safely), with
+    no traceback now or at exit."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+        self.closed_pipe = False
+
+    def _lost(self) -> None:
+        if not self.closed_pipe:
+            self.closed_pipe = True
+            import os
+
+            try:
+                devnull = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(devnull, self._stream.fileno())
+                os.close(devnull)
+            except (OSError, ValueError, AttributeError):
+                pass
+            print("tso-app: standard output was closed (its reader ended); going on without it", file=sys.stderr,
+                  flush=True)
+
+    def write(self, text: str) -> int:
+        if self.closed_pipe:
+            return len(text)
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._lost()
+            return len(text)
+
+    def flush(self) -> None:
+        if self.closed_pipe:
+            return
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._lost()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)

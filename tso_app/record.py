@@ -8,6 +8,7 @@ Layout::
         steps.jsonl          one JSON line per step (appended and flushed as it happens)
         episodes.jsonl       one JSON line per finished episode
         summary.json         rewritten after every episode; final once the run ends
+        .summary-reserve     room kept on the disk for the last summary.json (removed at the end)
         episode_000/
             step_00_rgb.png, step_00_depth.png, step_00_heightmap.png,
             step_00_V_push_target.png, step_00_V_push_obstacle.png, step_00_push.png,
@@ -23,7 +24,10 @@ overwritten except summary.json, which the record itself owns.
 Every file is written atomically (to a temporary name, flushed, then renamed), and the two
 .jsonl files are appended line by line with the line taken back if the write fails, so a full
 disk or a crash leaves valid JSON behind, never a half-written file. A write that fails raises
-``RecordWriteError``: the run stops safely (the robot first) and exits 3 with one line.
+``RecordWriteError``: the run stops safely (the robot first) and exits 3 with one line. So that
+the summary itself survives a full disk, the record keeps SUMMARY_RESERVE bytes of the disk in
+``.summary-reserve`` from its start; a summary that cannot be written gives that room back and
+is written again.
 """
 
 from __future__ import annotations
@@ -62,25 +66,15 @@ def dumps(obj) -> str:
 
 def _out_dir_problem(path: Path) -> str:
     """Why ``path`` cannot be a new record / output folder ("" if it can)."""
-    try:
-        if path.is_symlink() and not path.exists():
-            return "is a broken symbolic link (or a loop)"
-        if path.exists() and not path.is_dir():
-            return "exists and is not a folder"
-        for parent in path.parents:
-            if parent.exists():
-                if not parent.is_dir():
-                    return f"{parent} is not a folder"
-                break
-    except OSError as e:  # a symlink loop, a name too long
-        return e.strerror or str(e)
-    return ""
+    from tso_app.outputs import output_problem
+
+    return output_problem(path, folder=True)
 
 
-def _make_dir(path: Path, *, exist_ok: bool) -> None:
+def _make_dir(path: Path, *, exist_ok: bool, field: str | None = None) -> None:
     problem = _out_dir_problem(path)
     if problem:
-        raise BadInput(problem, file=path)
+        raise BadInput(problem, file=path, field=field)
     try:
         path.mkdir(parents=True, exist_ok=exist_ok)
         probe = path / ".tso-app-write-test"
@@ -89,7 +83,7 @@ def _make_dir(path: Path, *, exist_ok: bool) -> None:
     except FileExistsError:
         raise
     except OSError as e:
-        raise BadInput(f"cannot write here: {e.strerror or e}", file=path) from None
+        raise BadInput(f"cannot write here: {e.strerror or e}", file=path, field=field) from None
 
 
 def new_run_dir(root: Path, kind: str) -> Path:
@@ -97,7 +91,7 @@ def new_run_dir(root: Path, kind: str) -> Path:
     root = Path(root)
     if root.exists() and not root.is_dir():
         raise BadInput("exists and is not a folder; choose another [run] data_dir", file=root)
-    _make_dir(root, exist_ok=True)
+    _make_dir(root, exist_ok=True, field="[run] data_dir")
     stamp = time.strftime("%Y%m%d-%H%M%S")
     for i in range(1000):
         path = root / (f"{stamp}-{kind}" + (f"-{i}" if i else ""))
@@ -111,19 +105,33 @@ def new_run_dir(root: Path, kind: str) -> Path:
     raise BadInput("too many runs started in the same second", file=root)
 
 
-def claim_out_dir(path: Path) -> Path:
+# The first file of a claimed --out folder, made exclusively: of two commands given the same
+# new or empty folder at once, the second finds it taken (exit 2), however close their starts.
+CLAIM_FILE = ".tso-app-out"
+
+
+def claim_out_dir(path: Path, field: str = "--out") -> Path:
     """A user-named output folder: created if absent, refused if it already holds files, is
-    not a folder, or cannot be written (one line, exit 2)."""
+    not a folder, cannot be written, or another command has just claimed it (one line, exit 2)."""
     path = Path(path)
     problem = _out_dir_problem(path)
     if problem:
-        raise BadInput(problem, file=path)
+        raise BadInput(problem, file=path, field=field)
+    taken = BadInput("already exists and is not empty (another command's output, or one running now); refusing to "
+                     "overwrite it (choose a new --out)", file=path, field=field)
     try:
         if path.exists() and any(path.iterdir()):
-            raise BadInput("already exists and is not empty; refusing to overwrite it (choose a new --out)", file=path)
+            raise taken
     except OSError as e:
-        raise BadInput(f"cannot read the folder: {e.strerror or e}", file=path) from None
-    _make_dir(path, exist_ok=True)
+        raise BadInput(f"cannot read the folder: {e.strerror or e}", file=path, field=field) from None
+    _make_dir(path, exist_ok=True, field=field)
+    try:
+        with open(path / CLAIM_FILE, "x") as f:
+            f.write(f"{os.getpid()}\n")
+    except FileExistsError:
+        raise taken from None
+    except OSError as e:
+        raise BadInput(f"cannot write here: {e.strerror or e}", file=path, field=field) from None
     return path
 
 
@@ -177,14 +185,20 @@ class _JsonLines:
                 pass
 
 
+SUMMARY_RESERVE = 1 << 20  # bytes: several times the largest summary (200 trace lines, the episodes' counts)
+
+
 class RunRecord:
     def __init__(self, path: Path, save_images: bool = True, save_animation: bool = True):
         self.path = Path(path)
         self.save_images = save_images
         self.save_animation = save_animation
+        self._reserve = self.path / ".summary-reserve"
         try:
             self._steps = _JsonLines(self.path / "steps.jsonl")
             self._episodes = _JsonLines(self.path / "episodes.jsonl")
+            with open(self._reserve, "xb") as f:  # real blocks (not a sparse file): written out
+                _write_file(f, bytes(SUMMARY_RESERVE))
         except OSError as e:
             raise BadInput(f"cannot write the run record: {e.strerror or e}", file=self.path) from None
         self._frames: list[np.ndarray] = []
@@ -262,11 +276,25 @@ class RunRecord:
         self._frames = []
 
     def write_summary(self, summary: dict) -> None:
-        atomic_write(self.path / "summary.json", _pretty(summary).encode())
+        data = _pretty(summary).encode()
+        try:
+            atomic_write(self.path / "summary.json", data)
+        except RecordWriteError:
+            if not self._release_reserve():
+                raise
+            atomic_write(self.path / "summary.json", data)  # into the room the reserve gave back
+
+    def _release_reserve(self) -> bool:
+        try:
+            self._reserve.unlink()
+            return True
+        except OSError:
+            return False
 
     def close(self) -> None:
         self._steps.close()
         self._episodes.close()
+        self._release_reserve()
 
 
 def _pretty(obj) -> str:

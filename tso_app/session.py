@@ -140,11 +140,18 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     spec = cell.feature_spec(cfg)
     robot_driver = "twin" if fake else (robot or cfg.robot.driver)
     camera_driver = "twin" if fake else (camera or cfg.camera.driver)
+    cell.check_real_arm_camera(cfg, robot_driver, camera_driver, "--camera" if camera else "[camera] driver")
     randomized = cell.randomization(cfg, randomize) is not None
     if randomized and (rtde or not (robot_driver == "twin" and camera_driver == "twin")):
         raise BadInput("randomises the local twin only: both drivers the twin's (--fake), without the UR controller "
                        "emulator (--rtde)", field="--randomize")
     if robot_driver == "twin" and mode == "fingertip":
+        if calibration:
+            raise BadInput("fingertip mode has no camera to calibrate (the finger is seen from straight above); "
+                           "use it with arm mode", field="--calibration")
+        if cfg.calibration.path is not None:
+            # Unused here, but named in the config: a broken file is found now, not on the real cell.
+            cell.calibration_from_file(cfg)
         return _fingertip_session(cfg, spec, env, randomize)
     from hardware.factory import make_camera, make_robot
     from tso_app.execution import ArmExecution
@@ -178,7 +185,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     if cfg.camera.mount == "wrist":
         problem = planner.observation_pose_problem(cfg.robot.home_joints, calibration_used.T_flange_camera)
         if problem and not planner_offset:
-            raise BadInput(f"{problem}; set the home pose for this table", file=cfg.source or "config.toml",
+            raise BadInput(f"{problem}; set the home pose for this table", file=cfg.origin("robot", "home_joints_deg"),
                            field="[robot] home_joints_deg")
     perception = CameraPerception(camera_obj, robot_obj, calibration_used, spec, cfg.camera.mount,
                                   cfg.camera.timeout_s, walls=cell.cell_walls(cfg, env),
@@ -236,7 +243,7 @@ def _calibration(cfg: AppConfig, *, real: bool, path: str | None):
         return cell.calibration_from_file(cfg)
     if real:
         raise BadInput("the real cell needs a calibration file: run tso-app calibrate, then set it here or pass "
-                       "--calibration FILE", file=cfg.source or "config.toml", field="[calibration] file")
+                       "--calibration FILE", file=cfg.origin("calibration", "file"), field="[calibration] file")
     return cell.twin_calibration(cfg) if cfg.camera.mount == "wrist" else cell.overhead_calibration(cfg)
 
 

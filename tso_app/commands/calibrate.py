@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
+from tso_app.outputs import NAME_ROOM, check_output
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -102,8 +103,7 @@ def _print_board(args: argparse.Namespace, cfg: AppConfig) -> int:
     path = Path(args.print_board)
     if path.suffix.lower() != ".png":
         raise BadInput("must end in .png", field="--print-board", value=str(path))
-    if path.exists():
-        raise BadInput("exists; a board file is never overwritten, choose another name", file=path)
+    check_output(path, "--print-board")  # never over an existing file, a link or a device
     if not 50 <= args.dpi <= 2400:
         raise BadInput("must be in [50, 2400]", field="--dpi", value=str(args.dpi))
     spec = board_spec(cfg)
@@ -161,6 +161,10 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     if want < 3:
         raise BadInput("must be >= 3 (hand-eye calibration needs three poses)", field="--poses", value=str(want))
     fake = _fake(args, cfg)
+    if not fake:
+        from tso_app.cell import check_real_arm_camera
+
+        check_real_arm_camera(cfg, cfg.robot.driver, cfg.camera.driver)
     if not fake and (args.depth_noise is not None or args.image_noise):
         raise BadInput("is for the twin; add --fake", field="--depth-noise" if args.depth_noise is not None
                        else "--image-noise")
@@ -169,9 +173,10 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     if not fake and not args.manual and not sys.stdin.isatty():
         raise BadInput("the real arm visits the calibration poses only after a person confirms, and stdin is not a "
                        "terminal", field="calibrate")
-    out_path = _out_path(args, cfg)
-    if out_path.is_dir():
-        raise BadInput("is a folder; give a file name for the calibration", file=out_path)
+    # Before the poses: an existing calibration is kept as a backup, and the report goes to a
+    # folder beside it (both names longer than the file's).
+    out_path = check_output(_out_path(args, cfg), "--out" if args.out else "[calibration] file", keep_old=True,
+                            room=NAME_ROOM)
     spec = board_spec(cfg)
     stream = sys.stderr if args.json else sys.stdout
 
@@ -384,11 +389,15 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
         out = Path.cwd() / "config.target.toml"
     else:
         out = src.with_name(f"{src.stem}.target.toml")
-    if out.exists():
-        raise BadInput("exists; the config copy is never written over an existing file, choose another name",
-                       file=out, field="--config-out")
-    if out.resolve() == src.resolve():
+    try:
+        itself = out.exists() and out.resolve() == src.resolve()
+    except (OSError, RuntimeError):  # a loop, a name too long: check_output names it
+        itself = False
+    if itself:
         raise BadInput("is the config itself; the config is never overwritten", file=out, field="--config-out")
+    check_output(out, "--config-out")  # never over an existing file
+    # The mask picture beside it is this command's own, redrawn each try: never a link or a device.
+    check_output(out.with_name(f"{out.stem}_mask.png"), "--config-out", keep_old=True)
     fake = _fake(args, cfg)
     if fake:
         from tso_app.session import build_session

@@ -209,11 +209,9 @@ def _with(cfg, key: str, value):
 
 
 def _check_new_file(name: str, field: str) -> None:
-    from pathlib import Path
+    from tso_app.outputs import check_output
 
-    p = Path(name)
-    if p.exists() or p.is_symlink():
-        raise BadInput("exists; a recording is never overwritten", file=p, field=field)
+    p = check_output(name, field)  # a recording is never overwritten
     if not p.parent.is_dir():
         raise BadInput("its folder does not exist", file=p, field=field)
     if p.suffix != ".db3":

@@ -48,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="end stdout with the sweep as one JSON line")
 
 
+def _given(names: str | None, default) -> str:
+    """The list a flag named (an empty one stays empty and is refused), or all when it is left out."""
+    return ",".join(default) if names is None else names
+
+
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.commands.eval import available_cores, episode_line
     from tso_app.record import atomic_write, claim_out_dir, dumps
@@ -57,11 +62,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if args.leave_one_out:
         if args.factors is not None:
             raise BadInput("--factors sweeps one factor at a time; with --leave-one-out give --runs", field="--factors")
-        names, known, field = args.runs or ",".join(LEAVE_OUT_RUNS), LEAVE_OUT_RUNS, "--runs"
+        names, known, field = _given(args.runs, LEAVE_OUT_RUNS), LEAVE_OUT_RUNS, "--runs"
     else:
         if args.runs is not None:
             raise BadInput("--runs goes with --leave-one-out", field="--runs")
-        names, known, field = args.factors or ",".join(FACTOR_NAMES), FACTOR_NAMES, "--factors"
+        names, known, field = _given(args.factors, FACTOR_NAMES), FACTOR_NAMES, "--factors"
     factors = [f.strip() for f in names.split(",") if f.strip()]
     unknown = [f for f in factors if f not in known]
     if unknown or not factors or len(set(factors)) != len(factors):

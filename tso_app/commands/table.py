@@ -49,8 +49,10 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.table import ROWS, print_table, with_paper
 
     rows = list(ROWS)
-    if args.rows:
+    if args.rows is not None:
         wanted = [w.strip() for w in args.rows.split(",") if w.strip()]
+        if not wanted:
+            raise BadInput("names no row; give rows as POLICY/ENV,... or leave --rows out for all", field="--rows")
         known = {f"{r.policy}/{r.env}" for r in ROWS}
         unknown = [w for w in wanted if w not in known]
         if unknown:

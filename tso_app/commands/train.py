@@ -155,9 +155,11 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     torch.set_num_threads(args.threads)
     map_shards = _shard_map(args)
     env = args.env or cfg.episode.env
-    work = Path(args.out)
-    if work.exists() and not work.is_dir():
-        raise BadInput("exists and is not a folder", field=f"--out {work}")
+    from tso_app.outputs import check_output
+
+    work = check_output(args.out, "--out", folder=True)  # an existing work folder is resumed from
+    if args.bundle is not None and args.stage in ("export", "all"):
+        check_output(args.bundle, "--bundle", folder=True)
     if args.stage == "export" or args.resume:
         if not work.is_dir() or not any(work.iterdir()):
             what = "export" if args.stage == "export" else "--resume"

@@ -116,10 +116,13 @@ def _check_path(path: Path) -> None:
     field = f"--rerun-save {path}"
     if path.suffix != ".rrd":
         raise BadInput("must end in .rrd", field=field)
+    from tso_app.outputs import output_problem
+
+    problem = output_problem(path)  # a new file, in a folder that can be written: a recording is never overwritten
+    if problem:
+        raise BadInput(problem, field=field)
     if not path.parent.is_dir():
         raise BadInput(f"folder {path.parent} does not exist", field=field)
-    if path.exists() or path.is_symlink():
-        raise BadInput("exists; a recording is never overwritten: give a new file name", field=field)
 
 
 def _claim(path: Path) -> Path:
