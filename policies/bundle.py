@@ -58,6 +58,15 @@ NETWORK_CLASSES = {
     "DiscreteQNet": N.DiscreteQNet,
 }
 REQUIRED = ("encoder",)
+# What a bundle is (export.py): the modular agent, its push-target-only ablation, the SDQN baseline.
+KINDS = ("tso", "push_target_only", "sdqn")
+# How weights may be stored (manifest networks.<name>.dtype); they are loaded as float32.
+DTYPES = {"float16": torch.float16, "float32": torch.float32}
+SECTIONS = ("format_version", "name", "kind", "feature_spec", "primitives", "agent_options", "networks", "files",
+            "training", "metrics")
+# The network classes each role may take, and what their shapes must be (_check_wiring).
+POLICY_CLASSES = ("Actor", "ObstacleRegressor", "DiscreteQNet")
+Q_CLASSES = ("QNet", "DiscreteQNet")
 # Largest layer a bundle may ask for: a manifest cannot make the loader allocate gigabytes.
 _MAX_WIDTH = 1 << 16
 
@@ -142,7 +151,7 @@ def _json_safe(obj):
 
 def _write_manifest(folder: Path, manifest: dict) -> None:
     tmp = folder / (MANIFEST + ".tmp")
-    tmp.write_text(json.dumps(_json_safe(manifest), indent=2, sort_keys=False) + "\n")
+    tmp.write_text(json.dumps(_json_safe(manifest), indent=2, sort_keys=False, allow_nan=False) + "\n")
     os.replace(tmp, folder / MANIFEST)
 
 
@@ -229,6 +238,15 @@ def _read_manifest(folder: Path) -> dict:
     for key in ("agent_options", "training", "metrics"):
         if not isinstance(manifest.get(key, {}), dict):
             raise BundleError("must be an object", file=mpath, field=key)
+    extra = [k for k in manifest if k not in SECTIONS]
+    if extra:
+        raise BundleError(f"unknown section {extra[0]!r}; a manifest has {', '.join(SECTIONS)}", file=mpath,
+                          field=str(extra[0]))
+    if not isinstance(manifest.get("name"), str) or not manifest["name"].strip():
+        raise BundleError(f"must be a non-empty string, got {manifest.get('name')!r}", file=mpath, field="name")
+    if manifest.get("kind") not in KINDS:
+        raise BundleError(f"unknown bundle kind {manifest.get('kind')!r}; this app reads {', '.join(KINDS)}",
+                          file=mpath, field="kind")
     return manifest
 
 
@@ -325,6 +343,10 @@ def load_bundle(folder, spec) -> Bundle:
         if p is None:
             raise BundleError(f"file {entry.get('file')!r} is not in the manifest's file list", file=mpath,
                               field=f"{field}.file")
+        dtype = entry.get("dtype")
+        if dtype not in DTYPES:
+            raise BundleError(f"weight dtype {dtype!r} is not one this app loads ({', '.join(DTYPES)})", file=mpath,
+                              field=f"{field}.dtype")
         kwargs = entry.get("kwargs", {})
         problem = _kwargs_problem(kwargs)
         if problem:
@@ -336,15 +358,77 @@ def load_bundle(folder, spec) -> Bundle:
                               field=f"{field}.kwargs") from None
         try:
             state = torch.load(p, map_location="cpu", weights_only=True)
-            if not isinstance(state, dict):
-                raise ValueError("not a state_dict")
-            state = {k: v.to(torch.float32) for k, v in state.items()}
-            module.load_state_dict(state, strict=True)
+            if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+                raise ValueError("not a state_dict (a dict of tensors)")
         except Exception as e:  # a broken or foreign file: say which, in one line
             raise BundleError(f"cannot load weights into {entry['class']}: {_state_dict_problem(e)}",
                               file=p, field=field) from None
+        _check_tensors(state, dtype, p, field)
+        try:
+            module.load_state_dict({k: v.to(torch.float32) for k, v in state.items()}, strict=True)
+        except Exception as e:  # missing keys, a shape that is not the manifest's kwargs
+            raise BundleError(f"cannot load weights into {entry['class']}: {_state_dict_problem(e)}",
+                              file=p, field=field) from None
         nets[net_name] = module.eval()
+    _check_wiring(manifest, nets, spec, mpath)
     return Bundle(folder, manifest, nets)
+
+
+def _check_tensors(state: dict, dtype: str, path: Path, field: str) -> None:
+    """Every tensor stored as the manifest's dtype says, and every weight finite (a NaN or an
+    inf would only show as a NaN decision, or a crash, on the robot)."""
+    for key, v in state.items():
+        if v.dtype != DTYPES[dtype]:
+            raise BundleError(f"tensor {key} is stored as {str(v.dtype).replace('torch.', '')}, the manifest says "
+                              f"{dtype}", file=path, field=f"{field}.dtype")
+        bad = int((~torch.isfinite(v)).sum())
+        if bad:
+            raise BundleError(f"weights not finite: tensor {key} has {bad} NaN or inf value(s)", file=path, field=field)
+
+
+def _check_wiring(manifest: dict, nets: dict, spec, mpath: Path) -> None:
+    """The networks fit together as the agent calls them (policies.agents.learned): the
+    encoder reads the spec's visual state; each primitive's standardiser has the encoder's
+    latent size; its policy reads that latent (the push-target actor: plus 4 edge distances)
+    and gives the primitive's parameters; its Q-network reads the latent and those parameters.
+    A mismatch names the network's kwargs (else it is a crash at the first decision)."""
+    from policies.primitives import REGISTRY
+
+    def refuse(net_name, problem):
+        raise BundleError(problem, file=mpath, field=f"networks.{net_name}.kwargs")
+
+    enc = nets["encoder"]
+    if not isinstance(enc, N.Encoder):
+        raise BundleError(f"the encoder must be an Encoder, got {type(enc).__name__}", file=mpath,
+                          field="networks.encoder.class")
+    if enc.feat_side * 16 != spec.pooled_px:
+        refuse("encoder", f"image_px {enc.feat_side * 16} is not the visual state's side ({spec.pooled_px} px, "
+                          "[features] pooled_px)")
+    latent = enc.fc.out_features
+    for prim, entry in manifest["primitives"].items():
+        dim = len(REGISTRY[prim].params)
+        std = nets[entry["latent"]]
+        if not isinstance(std, N.Standardizer):
+            raise BundleError(f"the latent network must be a Standardizer, got {type(std).__name__}", file=mpath,
+                              field=f"primitives.{prim}.latent")
+        if std.mean.numel() != latent:
+            refuse(entry["latent"], f"dim {std.mean.numel()} is not the encoder's latent_dim {latent}")
+        for role, classes in (("policy", POLICY_CLASSES), ("q", Q_CLASSES)):
+            if entry[role] is None:
+                continue
+            net = nets[entry[role]]
+            cls = type(net).__name__
+            if cls not in classes:
+                raise BundleError(f"a {role} network must be one of {', '.join(classes)}, got {cls}", file=mpath,
+                                  field=f"primitives.{prim}.{role}")
+            _, kw = network_config(net)
+            n_in = kw.get("n_in", kw.get("latent_dim"))
+            want_in = latent + 4 if cls == "Actor" else latent
+            n_out = {"Actor": kw.get("n_out"), "ObstacleRegressor": 1}.get(cls, kw.get("action_dim"))
+            if n_in != want_in:
+                refuse(entry[role], f"{prim}'s {role} reads {n_in} inputs; the encoder's latent makes {want_in}")
+            if n_out != dim:
+                refuse(entry[role], f"{prim} has {dim} parameter(s) but its {role} network's action has {n_out}")
 
 
 def _kwargs_problem(kwargs) -> str:

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware.errors import HardwareFault
-from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
+from hardware.errors import DriverUnavailable, HardwareFault
+from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
@@ -96,7 +96,7 @@ class Episode:
             "reason": self.reason,
             "visual_singulated": self.visual_singulated,
             "ground_truth_singulated": self.gt_singulated,
-            "ground_truth_nearest_obstacle": self.gt_nearest,
+            "ground_truth_nearest_obstacle": _distance(self.gt_nearest),
             "wall_s": round(time.perf_counter() - self.started, 3),
         }
         if self.guard_stops:
@@ -104,6 +104,12 @@ class Episode:
         if self.randomization is not None:
             out["randomization"] = self.randomization
         return out
+
+
+def _distance(d: float | None) -> float | None:
+    """A distance to the nearest obstacle for the record: None when there is none (the rules
+    say infinity, which JSON cannot hold)."""
+    return None if d is None or not np.isfinite(d) else float(d)
 
 
 @dataclass
@@ -204,6 +210,10 @@ class App:
             # (BadInput, exit 2): still stop safely, then let the CLI report it
             if isinstance(e, BadInput):
                 self.status, self.exit_code, self.fault_message = "bad input", e.exit_code, str(e)
+            elif isinstance(e, DriverUnavailable):  # the CLI's exit 2 too: a driver's input (a file
+                # it cannot play) or a library that cannot load; the record says the same
+                self.status, self.exit_code = "bad input", EXIT_BAD_INPUT
+                self.fault_message = " ".join(str(e).split())
             else:
                 self.status = "error"
                 self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
@@ -282,7 +292,7 @@ class App:
             obs = observed.obs
             vis = visual_singulated(obs)
             ep.visual_singulated = vis.singulated
-            ep.step_log["visual"] = {"singulated": vis.singulated, "min_distance": vis.min_distance,
+            ep.step_log["visual"] = {"singulated": vis.singulated, "min_distance": _distance(vis.min_distance),
                                      "target_xy": obs.target_xy, "target_height": obs.target_height}
             if obs.table_level is not None:
                 ep.step_log["visual"]["table_level"] = obs.table_level.to_dict()
@@ -291,7 +301,7 @@ class App:
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
             ep.step_log["ground_truth"] = {"singulated": gt.singulated, "fell": gt.target_fell,
-                                           "nearest_obstacle": gt.nearest_obstacle_distance}
+                                           "nearest_obstacle": _distance(gt.nearest_obstacle_distance)}
         moved = None
         if gt is not None and ep.last_truth is not None and ep.steps > 0:
             from hardware.sim.ground_truth import largest_displacement
@@ -329,6 +339,11 @@ class App:
         ep.plan = None
         ep.steps += 1
         ep.step_log["decision"] = decision.to_dict()
+        refused = decision.refusal()
+        if refused:  # numbers that are not finite: refused as a plan is, before anything moves
+            ep.step_log["refused"] = refused
+            ep.last_refused = refused
+            return Event.REFUSED
         if not isinstance(decision.push, Push):
             ep.step_log["invalid"] = f"{decision.primitive} invalid: {decision.push.reason}"
             return Event.INVALID

@@ -56,8 +56,36 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def dumps(obj) -> str:
-    return json.dumps(obj, default=_json_default)
+class NotFiniteError(ValueError):
+    """A number that is not finite reached a JSON record (a bug: JSON has no NaN, and what
+    reads the record would not read it)."""
+
+
+def dumps(obj, **kwargs) -> str:
+    """JSON text of ``obj`` (numpy values as Python's); a NaN or an infinity anywhere is a
+    NotFiniteError naming where it is, never a bare NaN in the file."""
+    try:
+        return json.dumps(obj, **({"default": _json_default} | kwargs), allow_nan=False)
+    except ValueError:
+        where = _not_finite_at(obj, "")
+        if where is None:
+            raise
+        raise NotFiniteError(f"record: {where[0] or 'the value'} = {where[1]} is not a finite number; "
+                             "records hold finite numbers only") from None
+
+
+def _not_finite_at(obj, path: str):
+    """(path, value) of the first number in ``obj`` that is not finite, or None."""
+    if isinstance(obj, np.ndarray):
+        obj = obj.tolist()
+    if isinstance(obj, (float, np.floating)):
+        return None if np.isfinite(obj) else (path, float(obj))
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(obj, (list, tuple)) else ()
+    for k, v in items:
+        found = _not_finite_at(v, f"{path}.{k}" if isinstance(k, str) else f"{path}[{k}]")
+        if found is not None:
+            return found[0].lstrip("."), found[1]
+    return None
 
 
 def _out_dir_problem(path: Path) -> str:
@@ -270,4 +298,4 @@ class RunRecord:
 
 
 def _pretty(obj) -> str:
-    return json.dumps(json.loads(dumps(obj)), indent=2)
+    return json.dumps(json.loads(dumps(obj)), indent=2, allow_nan=False)

@@ -8,7 +8,7 @@ import numpy as np
 
 from hardware.errors import MotionRefused
 from hardware.types import RobotMode, RobotStatus
-from tso_app.errors import RunStopped
+from tso_app.errors import BadInput, RunStopped
 
 
 class ParkedRobot:
@@ -58,13 +58,16 @@ class RecordingScenarios:
 class EveryNth:
     """Perception over a playing recording: observes looks 0, N, 2N, ... (skipping the
     N - 1 between them), a look being [camera] depth_frames frames, as the run that recorded
-    it looked; the end of the recording ends the run (RunStopped, exit 0)."""
+    it looked; the end of the recording ends the run (RunStopped, exit 0). A recording that
+    ends before its first whole look (no frames, or none readable: a damaged file) is bad
+    input (exit 2), never a replay that is done."""
 
-    def __init__(self, perception, every: int):
+    def __init__(self, perception, every: int, recording: str = ""):
         from hardware.realsense.errors import RecordingEnded
 
         self.inner = perception
         self.every = every
+        self.recording = recording
         self.frames_read = 0
         self._ended = RecordingEnded
 
@@ -79,6 +82,10 @@ class EveryNth:
             self.frames_read += per_look
             return observed
         except self._ended:
+            if not self.frames_read:
+                raise BadInput(f"the recording gave no whole look ({self.inner.depth_frames} frame(s), "
+                               "[camera] depth_frames): it has no frames, or they cannot be read",
+                               file=self.recording or None) from None
             raise RunStopped(f"the recording ended after {self.frames_read} frames") from None
 
 
@@ -97,7 +104,7 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     perception = CameraPerception(camera, robot, cal, spec, cfg.camera.mount, cfg.camera.timeout_s,
                                   walls=cell.cell_walls(cfg), depth_frames=cfg.camera.depth_frames)  # as the run looked
     planner = cell.make_planner(cfg, cal.T_base_table)
-    return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every),
+    return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every, str(recording)),
                        execution=ArmExecution(robot, planner, cfg.robot.home_joints), scenarios=RecordingScenarios(),
                        d_sing=cfg.episode.d_sing, robot=robot, camera=camera, calibration=cal,
                        description=f"recording {recording}, the arm parked at the observation pose")

@@ -60,6 +60,7 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.OBSERVE, E.COLLISION): S.DONE,
     (S.DECIDE, E.OK): S.PLAN,
     (S.DECIDE, E.INVALID): S.CHECK,  # nothing to plan; the step counts
+    (S.DECIDE, E.REFUSED): S.CHECK,  # the decision's numbers are not finite: refused as a plan is
     (S.PLAN, E.OK): S.CONFIRM,
     (S.PLAN, E.REFUSED): S.CHECK,
     (S.CONFIRM, E.OK): S.EXECUTE,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -22,20 +23,45 @@ class Decision:
     scores: dict[str, float] = field(default_factory=dict)
     valid: dict[str, bool] = field(default_factory=dict)
     note: str = ""
+    # Why this decision must not be carried out ("" if it may): the agent's numbers are not
+    # finite. The app refuses it as it refuses a plan (the episode ends "refused"; run: exit 4).
+    refused: str = ""
+
+    def refusal(self) -> str:
+        """Why the decision is refused ("" if it is not): the agent's own reason, or any
+        action parameter or score that is not a finite number (whichever agent made it)."""
+        if self.refused:
+            return self.refused
+        bad = [f"action {self.primitive} {[float(a) for a in self.action]}"] if not _all_finite(self.action) else []
+        bad += [f"score {k} {float(v)}" for k, v in self.scores.items() if not _all_finite([v])]
+        return "decision not finite: " + "; ".join(bad) if bad else ""
 
     def to_dict(self) -> dict:
+        """For the record: a number that is not finite is written as null (JSON has no NaN);
+        ``refused`` then says which it was."""
         out = {
             "primitive": self.primitive,
-            "action": [float(a) for a in self.action],
-            "scores": {k: float(v) for k, v in self.scores.items()},
+            "action": [_finite_or_none(a) for a in self.action],
+            "scores": {k: _finite_or_none(v) for k, v in self.scores.items()},
             "valid": self.valid,
             "note": self.note,
         }
+        if self.refusal():
+            out["refused"] = self.refusal()
         if isinstance(self.push, Push):
             out["push"] = {"segments": [s.round(5).tolist() for s in self.push.segments]}
         else:
             out["invalid"] = self.push.reason
         return out
+
+
+def _all_finite(values) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
+
+
+def _finite_or_none(v) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
 
 
 class Agent(Protocol):

@@ -354,6 +354,13 @@ class LearnedAgent:
         if self.high_level:
             for p in candidates:
                 scores[p] = float(n[self.primitives[p].q](z[p], units[p])[0])
+        bad = [f"{p} action {list(a)}" for p, a in actions.items() if not all(math.isfinite(v) for v in a)]
+        bad += [f"{p} Q-value {q}" for p, q in scores.items() if not math.isfinite(q)]
+        if bad:  # never a push (nor a choice) from numbers that are not finite
+            reason = "decision not finite: " + "; ".join(bad)
+            self.last_timings = {"encoder": (t1 - t0) * 1e3, "policies": (time.perf_counter() - t1) * 1e3}
+            return Decision(chosen, actions[chosen], Invalid(chosen, reason), scores, valid, reason, refused=reason)
+        if self.high_level:
             chosen = max(scores, key=scores.get)
             if self.push_target_bonus > 0 and chosen != "push_target" and "push_target" in scores \
                     and scores["push_target"] + self.push_target_bonus >= scores[chosen]:

@@ -33,8 +33,11 @@ def evaluate(env, agent, episodes: int, seed0: int = 0, log=print, log_every: in
         while obs is not None:
             dec = agent.decide(obs)
             primitives[dec.primitive] = primitives.get(dec.primitive, 0) + 1
-            r = env.step(dec.push)
             steps += 1
+            if dec.refusal():  # not finite: refused before anything moves, as tso-app eval does
+                outcome = "refused"
+                break
+            r = env.step(dec.push)
             if r.done:
                 outcome = r.info["outcome"]
                 break

@@ -35,7 +35,7 @@ def stage_data(ctx: Context, episodes: int | None = None) -> list[Path]:
     log(f"data: {n} random push-target episodes (<= {DATA_STEPS_PER_EPISODE} steps) into {ctx.dir('data')}")
     record = ctx.dir("data") / "randomize.json"  # what the first shards were collected on
     if not record.exists():
-        record.write_text(json.dumps(ctx.randomize))
+        record.write_text(json.dumps(ctx.randomize, allow_nan=False))
     return collect(ctx.make_env(), ctx.dir("data"), n, seed_base=ctx.scene_seed_base("data"),
                    steps_per_episode=DATA_STEPS_PER_EPISODE, rng_seed=ctx.seed, log=log, map_shards=ctx.map_shards)
 
@@ -111,7 +111,7 @@ def evaluate_bundle(ctx: Context, bundle: Path, episodes: int, record: bool = Fa
     agent = load_agent(bundle, ctx.spec)
     res = evaluate(ctx.make_env(), agent, episodes, log=log, log_every=ctx.log_every)
     res["command"] = f"tso-app train evaluate --policy {bundle} --episodes {episodes}"
-    print(json.dumps(res), file=sys.stdout, flush=True)
+    print(json.dumps(res, allow_nan=False), file=sys.stdout, flush=True)
     if record:
         import json as _json
 
@@ -129,5 +129,5 @@ def evaluate_agent(ctx: Context, agent, episodes: int) -> dict:
     from policies.training.evaluate import evaluate
 
     res = evaluate(ctx.make_env(), agent, episodes, log=log, log_every=ctx.log_every)
-    print(json.dumps(res), file=sys.stdout, flush=True)
+    print(json.dumps(res, allow_nan=False), file=sys.stdout, flush=True)
     return res

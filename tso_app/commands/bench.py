@@ -13,13 +13,13 @@ the machine; run on an idle machine to compare.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -65,7 +65,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     for k, v in top.items():
         print(f"  {k:<48s} {_fmt(v)}", file=out)
     if args.json:
-        print(json.dumps({**results, **top}))
+        print(dumps({**results, **top}))
     return 0
 
 

@@ -18,7 +18,6 @@ Modes (one per call):
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import re
@@ -29,6 +28,7 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -116,7 +116,7 @@ def _print_board(args: argparse.Namespace, cfg: AppConfig) -> int:
           f"squares {spec.size[0] * 1000:.0f} x {spec.size[1] * 1000:.0f} mm; measure a square and set "
           "[calibration] board_square_m to what you measure")
     if args.json:
-        print(json.dumps(info))
+        print(dumps(info))
     return 0
 
 
@@ -246,7 +246,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     mount_key = "T_flange_camera" if mount == "wrist" else "T_base_camera"
     header = [f"calibration file: {out_path}", f"created: {doc['created']}  source: {doc['source']}  mount: {mount}",
               f"camera: {cell.serial}, {cell.intrinsics.width}x{cell.intrinsics.height}",
-              f"board: {spec.describe()}", f"method: {json.dumps(result.method)}"]
+              f"board: {spec.describe()}", f"method: {dumps(result.method)}"]
     footer = []
     if result.plane is not None:
         dp, dr = result.plane_correction()
@@ -282,7 +282,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
                    "report": str(report), "timings": timings}
         if truth is not None:
             summary["twin_truth_error"] = truth
-        print(json.dumps(summary))
+        print(dumps(summary))
     return code
 
 
@@ -447,7 +447,7 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
     print(f"tso-app calibrate: wrote {out} ([features] target_hsv_*: {list(ranges.low)}..{list(ranges.high)}, "
           f"{list(ranges.low2)}..{list(ranges.high2)}); use it with --config {out}")
     if args.json:
-        print(json.dumps({"config": str(out), "mask_picture": str(picture_path), "target_hsv_low": ranges.low,
+        print(dumps({"config": str(out), "mask_picture": str(picture_path), "target_hsv_low": ranges.low,
                           "target_hsv_high": ranges.high, "target_hsv_low2": ranges.low2,
                           "target_hsv_high2": ranges.high2, "pixels": int(found.sum())}))
     return 0

@@ -22,7 +22,6 @@ it answers only the steps that do not move it: the moving steps always ask.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 
 from tso_app.commands import robot_choice
 from tso_app.errors import EXIT_ATTENTION, BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -282,7 +282,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         failed = results[-1]
         print(f"tso-app check: step {failed['step']} ({failed['name']}) failed: {failed['detail']}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"passed": passed, "steps": len(steps), "results": results, "report": str(out)}))
+        print(dumps({"passed": passed, "steps": len(steps), "results": results, "report": str(out)}))
     return code
 
 
@@ -346,4 +346,4 @@ def _write_report(out: Path, results: list[dict], session, agent: str) -> None:
 
     doc = {"drivers": session.description, "agent": agent, "calibration": session.calibration_record(),
            "steps": results, "passed": all(e["passed"] for e in results)}
-    atomic_write(out / "report.json", json.dumps(doc, indent=2, default=str).encode())
+    atomic_write(out / "report.json", dumps(doc, indent=2, default=str).encode())

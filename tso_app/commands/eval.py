@@ -8,7 +8,6 @@ ground truth (singulated within max_steps), as in the paper's simulations.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from typing import TYPE_CHECKING
@@ -16,6 +15,7 @@ from typing import TYPE_CHECKING
 from tso_app.commands import positive
 from tso_app.commands.run import add_common
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -83,7 +83,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         print(f"tso-app eval: agent options over the bundle's: {', '.join(f'{k}={v}' for k, v in options.items())}",
               file=out)
     if out_dir is not None:
-        (out_dir / "row.json").write_text(json.dumps(r | {"wall_s": wall, "workers": workers, "backend": args.backend,
+        (out_dir / "row.json").write_text(dumps(r | {"wall_s": wall, "workers": workers, "backend": args.backend,
                                                           "mode": args.mode, "randomize": args.randomize},
                                                      indent=2))
         print(f"tso-app eval: episodes in {out_dir / 'episodes.jsonl'}", file=out)
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         keys += ("agent_options",) if options else ()
         extra = {} if args.randomize == "none" else {"randomize": args.randomize, "mode": args.mode,
                                                       "seconds_per_episode": wall / episodes}
-        print(json.dumps({k: r[k] for k in keys} | extra))
+        print(dumps({k: r[k] for k in keys} | extra))
     return 0
 
 

@@ -11,13 +11,13 @@ twin's nominal mount) with the arm at the observation pose.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -80,5 +80,5 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if result.status not in ("stopped", "done"):
         print(f"tso-app replay: {result.fault}", file=sys.stderr)
     if args.json:
-        print(json.dumps(summary))
+        print(dumps(summary))
     return result.exit_code

@@ -8,13 +8,13 @@ check. A record folder is written step by step; Ctrl-C stops the robot and flush
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from typing import TYPE_CHECKING, NamedTuple
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -198,7 +198,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     print(f"tso-app run: record in {record.path}", file=out)
     if args.json:
         keys = ("episodes", "success_rate", "mean_actions", "std_actions", "outcomes", "run_dir", "status")
-        print(json.dumps({k: s[k] for k in keys}))
+        print(dumps({k: s[k] for k in keys}))
     return result.exit_code
 
 

@@ -17,12 +17,12 @@ sensing, calibration), the same seeds in every run; sweep.png is a bar a run.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     out = sys.stderr if args.json else sys.stdout
 
     def save(result) -> None:
-        atomic_write(out_dir / "sweep.json", json.dumps(result, indent=1).encode())
+        atomic_write(out_dir / "sweep.json", dumps(result, indent=1).encode())
 
     def save_episodes(name: str, entries: list[dict]) -> None:  # for paired, episode-by-episode comparisons
         (out_dir / "episodes").mkdir(exist_ok=True)
@@ -90,5 +90,5 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     (plot_leave_one_out if args.leave_one_out else plot_sweep)(result, out_dir / "sweep.png")
     print(f"tso-app sweep: {out_dir / 'sweep.json'}, {out_dir / 'sweep.png'}", file=out)
     if args.json:
-        print(json.dumps(result))
+        print(dumps(result))
     return 0

@@ -13,12 +13,12 @@ twin's Table I).
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
+from tso_app.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -91,6 +91,6 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     if args.json:
         from tso_app.table import proxy_gap
 
-        print(json.dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes,
+        print(dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes,
                           "real_proxy_gap": proxy_gap(results)}))
     return 0

@@ -11,7 +11,8 @@
   linearly from [-1, 1] onto that parameter's range (``ActionSpace.from_unit``; a tanh
   output maps directly): push_target (theta, d) = (pi * u0, d_min + (u1 + 1) / 2 *
   (d_max - d_min)); push_obstacle theta = pi * u0; slide has none. Values outside [-1, 1]
-  are clipped; a non-finite value is a ValueError.
+  are clipped; a non-finite value is a ValueError, and so is a primitive that is not a whole
+number in range (1.7 is refused, not truncated to 1; so are True, NaN and "1").
 """
 
 from __future__ import annotations
@@ -42,11 +43,23 @@ class ActionCodec:
         })
 
     def decode(self, action) -> Decoded:
+        """(primitive, parameters in its units); a ValueError for an action outside the space:
+        a primitive that is not a whole number in range (1.7, True, NaN, "1" and 3 are
+        refused, never truncated), params not ``width`` finite real numbers."""
         try:
-            i = int(action["primitive"])
-            u = np.asarray(action["params"], dtype=float).reshape(-1)
-        except (KeyError, TypeError, ValueError) as e:
+            if set(action) != {"primitive", "params"}:
+                raise KeyError("keys")
+            raw_i, raw_u = action["primitive"], np.asarray(action["params"])
+        except (KeyError, TypeError, IndexError, ValueError) as e:
             raise ValueError(f"action must be {{'primitive': int, 'params': {self.width} floats}}, got {action!r}") from e
+        i = np.asarray(raw_i)
+        if isinstance(raw_i, (bool, np.bool_)) or i.shape != () or i.dtype.kind not in "iu":
+            raise ValueError(f"action primitive must be a whole number 0..{len(self.names) - 1} "
+                             f"({', '.join(self.names)}), got {raw_i!r}")
+        i = int(i)
+        if raw_u.dtype.kind not in "fiu":  # no bools, strings, complex numbers or objects
+            raise ValueError(f"action params must be {self.width} finite numbers in [-1, 1], got {raw_u.tolist()!r}")
+        u = raw_u.astype(float)
         if not 0 <= i < len(self.names):
             raise ValueError(f"action primitive {i} outside 0..{len(self.names) - 1} ({', '.join(self.names)})")
         if u.shape != (self.width,) or not np.all(np.isfinite(u)):
