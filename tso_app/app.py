@@ -7,10 +7,12 @@ the record's summary once, whatever led there:
 - a hardware fault raised inside a state becomes the FAULT event (exit 3);
 - an outcome a person must look at (the target lost, a plan refused: ``attention_outcomes``)
   ends the run after its episode (exit 4);
-- Ctrl-C, SIGTERM and SIGHUP (``Interrupted``; the run command turns the two signals into it)
-  end the run after the safe stop (exit 130 / 143 / 129); a second signal during the safe stop
-  does not cut it short;
-- the person's "q" or Ctrl-D at a prompt ends it normally;
+- Ctrl-C, SIGTERM and SIGHUP (``Interrupted``; the CLI turns the two signals into it,
+  tso_app.stopping) end the run after the safe stop (exit 130 / 143 / 129); a signal during the
+  safe stop does not cut it short (the first one, after a run that ended well or by the
+  person's stop, still ends it with its exit code);
+- the person's "q", Ctrl-D or a terminal gone (EIO) at a prompt (tso_app.prompt) ends it
+  normally;
 - a BadInput raised while running (a setting that refuses every twin scene) goes through the
   safe stop, with the summary's status "bad input" and exit code 2, and is raised again;
 - any other exception (a bug) still goes through the safe stop, with the summary's status
@@ -22,9 +24,7 @@ execution and the scenes. Episodes end by the one outcome rule, ``policies.outco
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +32,8 @@ import numpy as np
 
 from hardware.errors import HardwareFault
 from tso_app.errors import EXIT_ATTENTION, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
+from tso_app.prompt import ask
+from tso_app.stopping import hold_signals
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
@@ -42,8 +44,6 @@ _OUTCOME_EVENTS = {
     "stopped": Event.QUIT,
     "fault": Event.FAULT,
 }
-_STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None),
-                                  getattr(signal, "SIGHUP", None)) if s is not None)
 
 
 @dataclass
@@ -132,28 +132,6 @@ def summarize(episodes: list[dict]) -> dict:
         "std_actions": float(np.std(wins)) if wins else None,
         "outcomes": outcomes,
     }
-
-
-class _HoldSignals:
-    """While the robot is being stopped: Ctrl-C, SIGTERM and SIGHUP only say "wait" (the
-    safe stop is never cut short). Main thread only (Python's rule for signal handlers)."""
-
-    def __init__(self, say) -> None:
-        self.say = say
-        self.saved: dict = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for s in _STOP_SIGNALS:
-                self.saved[s] = signal.signal(s, self._hold)
-        return self
-
-    def _hold(self, signum, frame) -> None:
-        self.say("tso-app: stopping the robot safely; please wait")
-
-    def __exit__(self, *exc) -> None:
-        for s, h in self.saved.items():
-            signal.signal(s, h)
 
 
 def step_status(log: dict, dry_run: bool) -> str:
@@ -351,16 +329,9 @@ class App:
         if not self.opt.confirm:
             return Event.OK
         d = self.episode.decision
-        try:
-            answer = self.confirm_input(f"  {d.primitive} {self._describe(d)}: Enter = go, s = skip, q = stop > ")
-        except EOFError:  # Ctrl-D: the person is done
-            answer = "q"
-        answer = answer.strip().lower()
-        if answer == "q":
-            self.status = "stopped"
-            self.fault_message = "stopped by the person at the confirmation prompt"
-            self._end_episode("stopped", "stopped at the prompt")
-            return Event.QUIT
+        # q, Ctrl-D, a terminal gone: OperatorStopped, the person's stop (_step ends the run)
+        answer = ask(f"  {d.primitive} {self._describe(d)}: Enter = go, s = skip, q = stop > ",
+                     "the confirmation prompt", self.confirm_input)
         if answer == "s":
             self.episode.step_log["skipped"] = True
             return Event.SKIP
@@ -414,10 +385,13 @@ class App:
         if self._stopped:
             return
         self._stopped = True
-        with _HoldSignals(self._warn):
+        with hold_signals(self._warn) as held:
             try:
                 self.session.stop_robot()
             finally:
+                late = held.interrupted()
+                if late is not None and self.status in ("done", "stopped"):  # the first signal came now
+                    self.status, self.exit_code, self.fault_message = "interrupted", late.exit_code, f"stopped by {late.name}"
                 if self.record:
                     try:
                         self.record.write_summary(self.summary())

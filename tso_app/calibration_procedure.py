@@ -10,7 +10,6 @@ IK misses or whose move the gate refuses is skipped (and said so); the next one 
 from __future__ import annotations
 
 import dataclasses
-import sys
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -239,12 +238,16 @@ def visit_generated(cell: CalibrationCell, planner, targets: list[np.ndarray], w
 def visit_manual(cell: CalibrationCell, want: int, ask: Callable[[str], str], log=print,
                  simulated: list[np.ndarray] | None = None) -> list[Capture]:
     """A person moves the arm (freedrive / teach mode) and presses Enter at each pose; 'q'
-    ends early. On the twin, ``simulated`` joint vectors stand in for the person's moves."""
+    ends early. On the twin, ``simulated`` joint vectors stand in for the person's moves. The end
+    of input or a terminal gone stops the calibration (tso_app.errors.OperatorStopped)."""
+    from tso_app.prompt import ask as ask_operator
+
     captures: list[Capture] = []
     for k in range(want):
-        answer = ask(f"pose {k + 1}/{want}: move the arm so the camera sees the whole board from another angle "
-                     "(turn the wrist too), hold still, press Enter (q: done) ")
-        if answer.strip().lower() == "q":
+        answer = ask_operator(f"pose {k + 1}/{want}: move the arm so the camera sees the whole board from another "
+                              "angle (turn the wrist too), hold still, press Enter (q: done) ",
+                              f"pose {k + 1}/{want}", ask, stop=())
+        if answer == "q":
             break
         if simulated is not None:
             if k >= len(simulated):
@@ -274,5 +277,7 @@ def simulated_manual_joints(planner, targets: list[np.ndarray], want: int, q_hom
 
 
 def stdin_ask(prompt: str) -> str:
-    print(prompt, end="", file=sys.stderr, flush=True)
-    return sys.stdin.readline()
+    """A prompt on stderr, the answer from stdin; EOFError at the end of input (tso_app.prompt)."""
+    from tso_app.prompt import stderr_input
+
+    return stderr_input(prompt)

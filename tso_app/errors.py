@@ -28,6 +28,11 @@ class RunStopped(Exception):
     prompt, the end of a recording being replayed. The App stops safely and exits 0."""
 
 
+class OperatorStopped(RunStopped):
+    """The person at the table (or at a prompt) chose to stop: q, Ctrl-D (end of input), or a
+    terminal gone (EIO) at a prompt (tso_app.prompt)."""
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C, SIGTERM or SIGHUP: stop safely, then exit 128 + the signal's number (130, 143,
     129). A plain KeyboardInterrupt counts as Ctrl-C."""
@@ -47,11 +52,6 @@ class Interrupted(KeyboardInterrupt):
     @classmethod
     def of(cls, e: KeyboardInterrupt) -> "Interrupted":
         return e if isinstance(e, cls) else cls(signal.SIGINT)
-
-
-def raise_interrupted(signum, frame) -> None:
-    """A signal handler: SIGTERM / SIGHUP become Interrupted, as Ctrl-C does."""
-    raise Interrupted(signum)
 
 
 def _one_line(text: str) -> str:

@@ -4,6 +4,8 @@ Episode k of seed S is always scene seed S + k (and the agent is reseeded with i
 different policies compare like for like and a split over workers gives the same episodes.
 Backends: "local" (this process, or a pool of spawned processes) and "ray"
 (``tso_app.ray_backend``: a Ray cluster or a local Ray), which give the same episodes.
+Ctrl-C, SIGTERM and SIGHUP end an evaluation (``Interrupted``): the episode under way stops
+safely, the local pool's workers are ended, and the CLI exits 130 / 143 / 129.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import time
 from dataclasses import dataclass
 
 from tso_app.app import App, RunOptions, summarize
+from tso_app.errors import Interrupted
+from tso_app.stopping import hold_signals, ignore_stop_signals_in_children
 
 _WORKER: dict = {}
 
@@ -49,6 +53,8 @@ def _options(job: EvalJob, k: int) -> RunOptions:
 def run_episode(session, agent, job: EvalJob, k: int) -> dict:
     app = App(session, agent, _options(job, k))
     result = app.run()
+    if result.interrupted:  # Ctrl-C, SIGTERM, SIGHUP: the App stopped safely; the evaluation ends
+        raise Interrupted(result.exit_code - 128)
     entry = dict(result.episodes[0]) if result.episodes else {"episode": k, "seed": job.seed + k, "actions": 0,
                                                                "outcome": "fault", "reason": result.fault}
     if result.fault and entry.get("outcome") == "fault":
@@ -109,11 +115,20 @@ def evaluate(job: EvalJob, episodes: int, workers: int | None = 1, on_episode=No
     else:
         desc = _agent_description(job)  # bad input fails here, before any worker starts
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
+        # The workers ignore Ctrl-C and SIGHUP (a terminal sends them to the whole process
+        # group): this process stops, then ends them, so none prints a traceback of its own.
+        with ignore_stop_signals_in_children():
+            pool = ctx.Pool(workers, initializer=_init_worker, initargs=(job,))
+        try:
             for e in pool.imap_unordered(_work, range(episodes)):
                 entries.append(e)
                 if on_episode:
                     on_episode(e)
+            pool.close()
+        finally:
+            with hold_signals(what="ending the worker processes", raise_after=True):
+                pool.terminate()  # done, or stopped: every worker ends (SIGTERM), none is left behind
+                pool.join()
     entries.sort(key=lambda e: e["episode"])
     return entries, desc, time.perf_counter() - t0
 

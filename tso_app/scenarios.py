@@ -8,7 +8,10 @@ from __future__ import annotations
 import sys
 from typing import Callable, Protocol
 
-from tso_app.errors import RunStopped
+from tso_app.errors import OperatorStopped
+from tso_app.prompt import ask as ask_operator
+
+__all__ = ["OperatorStopped", "OperatorScenarios", "ScenarioSource", "TwinScenarios"]
 
 
 class ScenarioSource(Protocol):
@@ -52,13 +55,10 @@ class TwinScenarios:
         return self.twin.ground_truth(d_sing)
 
 
-class OperatorStopped(RunStopped):
-    """The person at the table (or at a prompt) chose to stop: q, or Ctrl-D."""
-
-
 class OperatorScenarios:
     """The real cell: a person resets the table (the target among the clutter) and presses
-    Enter. ``q`` or Ctrl-D (end of input) stops the run before the next episode."""
+    Enter. ``q``, Ctrl-D (end of input) or a terminal gone (tso_app.prompt) stops the run
+    before the next episode."""
 
     def __init__(self, ask: Callable[[str], str] = input, out=None) -> None:
         self.ask = ask
@@ -67,12 +67,7 @@ class OperatorScenarios:
     def next_scene(self, env: str, seed: int, index: int, total: int) -> dict:
         prompt = (f"episode {index + 1}/{total}: reset the table (the target among the clutter, "
                   "the arm's path clear), then press Enter (q = stop) > ")
-        try:
-            answer = self.ask(prompt)
-        except EOFError:
-            raise OperatorStopped("stopped at the table-reset prompt (end of input)") from None
-        if answer.strip().lower() == "q":
-            raise OperatorStopped("stopped at the table-reset prompt")
+        ask_operator(prompt, "the table-reset prompt", self.ask)
         return {"scene": {"env": "real", "set_by": "operator", "label": env}}
 
     def ground_truth(self, d_sing: float):

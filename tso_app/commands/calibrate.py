@@ -27,8 +27,10 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from tso_app import prompt
 from tso_app.commands import positive, seed
-from tso_app.errors import BadInput
+from tso_app.errors import BadInput, OperatorStopped
+from tso_app.stopping import hold_signals
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -193,12 +195,9 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         cell.robot.connect()
         targets = proc.target_flange_poses(cfg, cell, spec, planner, want, seed=args.seed)
         if not fake and not args.manual:
-            answer = proc.stdin_ask(f"the arm visits up to {want} poses around the observation pose at "
-                                    f"{FIRST_MOTION_SCALE:.0%} speed, each planned and gated; keep a hand on the "
-                                    "emergency stop. Enter = go, q = stop ")
-            if answer == "" or answer.strip().lower() not in ("", "y", "yes"):  # "": Ctrl-D (end of input)
-                print("tso-app calibrate: stopped before moving", file=sys.stderr)
-                return EXIT_STOPPED
+            prompt.go(f"the arm visits up to {want} poses around the observation pose at {FIRST_MOTION_SCALE:.0%} "
+                      "speed, each planned and gated; keep a hand on the emergency stop. Enter = go, q = stop ",
+                      "the prompt before moving", proc.stdin_ask)
         skipped: list[str] = []
         if args.manual:
             ask = proc.stdin_ask if sys.stdin.isatty() else (lambda prompt: "")
@@ -211,15 +210,25 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         table_capture = None
         if mount == "fixed":
             if not fake:
-                proc.stdin_ask("take the board off the tool, lay it on the table where [calibration] says, move the "
-                               "arm out of the camera's view, press Enter ")
+                prompt.ask("take the board off the tool, lay it on the table where [calibration] says, move the "
+                           "arm out of the camera's view, press Enter (q = stop) ", "the board-on-the-table prompt",
+                           proc.stdin_ask)
             cell.place_board_on_table()
             table_capture = cell.camera.capture(cfg.camera.timeout_s)
+    except OperatorStopped as e:  # q, the end of input or a terminal gone at a prompt
+        print(f"tso-app calibrate: {e}; no calibration written", file=sys.stderr)
+        return EXIT_STOPPED
     finally:
-        cell.robot.stop()
-        cell.camera.stop()
-        if not fake:
-            cell.robot.disconnect()
+        # Ctrl-C, SIGTERM, SIGHUP (Interrupted): the arm is stopped first (exit 130 / 143 / 129)
+        with hold_signals(raise_after=True):
+            try:
+                cell.robot.stop()
+            finally:
+                try:
+                    cell.camera.stop()
+                finally:
+                    if not fake:
+                        cell.robot.disconnect()
     t_solve = time.perf_counter()
     if len(captures) < 3:
         print(f"tso-app calibrate: {len(captures)} poses captured, need at least 3 "
@@ -436,8 +445,12 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
     if not (args.yes or fake or args.pixel):
         if not sys.stdin.isatty():
             raise BadInput("needs a terminal to confirm the target (or pass --yes / --pixel)", field="--target-color")
-        answer = input(f"is the green outline in {picture_path} the target? [y/N] ")
-        if answer.strip().lower() not in ("y", "yes"):
+        try:
+            right = prompt.yes(f"is the green outline in {picture_path} the target? [y/N] ", "the target prompt")
+        except OperatorStopped as e:  # the end of input or a terminal gone
+            print(f"tso-app calibrate: {e}; not written", file=sys.stderr)
+            return EXIT_STOPPED
+        if not right:
             print("tso-app calibrate: not written; try again with --pixel U,V on the target", file=sys.stderr)
             return EXIT_STOPPED
     text = config_with_hsv(src.read_text(), ranges)

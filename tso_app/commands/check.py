@@ -15,6 +15,10 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 7. one slow push in the air, the same push 5 cm above the table (moves);
 8. one real push (moves; only with ``--push``).
 
+``report.json`` says ``"status"``: running, passed, failed, stopped (the end of input or a
+terminal gone at a prompt: exit 4), interrupted (Ctrl-C / SIGTERM / SIGHUP: the robot stopped,
+exit 130 / 143 / 129) or error; ``"passed"`` is true only for a check that ran every step.
+
 ``--yes`` answers every prompt on the twin (``--fake``, ``--fake --rtde``); on the real arm
 it answers only the steps that do not move it: the moving steps always ask.
 """
@@ -31,7 +35,8 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 import numpy as np
 
 from tso_app.commands import robot_choice
-from tso_app.errors import EXIT_ATTENTION, BadInput
+from tso_app.errors import EXIT_ATTENTION, BadInput, Interrupted, OperatorStopped
+from tso_app.stopping import hold_signals
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -254,8 +259,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     # slow but needs no second confirmation.
     session = build_session(cfg, fake=fake, mode="arm", robot=args.robot, calibration=args.calibration,
                             rtde=args.rtde, confirm_first_motion=lambda what: None)
-    results = []
-    code = 0
+    results: list[dict] = []
+    code, status, note, desc, where = 0, "running", "", None, "the start"
     try:
         agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
         session.begin_episode(cfg.episode.env, 0, 0, 1)  # the twin: a scene; the real cell: a person sets one
@@ -263,26 +268,45 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         shown = _ShownChecklist(checklist)
         with liveview.attached(args, cfg, shown, session, name=out.name):
             for i, step in enumerate(steps, 1):
+                where = f"step {i} ({step.name})"
                 entry = _do(checklist, i, len(steps), step)
                 results.append(entry)
                 shown.after(step.name, entry["passed"])
-                _write_report(out, results, session, desc)
                 if not entry["passed"]:
                     code = EXIT_ATTENTION
                     break
+                with hold_signals(raise_after=True):  # never cut short: a signal comes after it
+                    _write_report(out, results, session, desc, status)
+        status = "failed" if code else "passed"
+    except OperatorStopped as e:  # the end of input or a terminal gone at a prompt: not passed
+        code, status, note = EXIT_ATTENTION, "stopped", str(e)
+    except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM, SIGHUP: the report says so, then exit 130 / 143 / 129
+        status, note = "interrupted", f"stopped by {Interrupted.of(e).name} during {where}"
+        raise
+    except BaseException as e:
+        status, note = "error", f"{type(e).__name__}: {' '.join(str(e).split())} during {where}"
+        raise
     finally:
-        try:
-            if session.robot is not None:
-                session.robot.stop()
-        finally:
-            session.close()
+        with hold_signals(raise_after=True):
+            try:
+                if session.robot is not None:
+                    session.robot.stop()
+            finally:
+                try:
+                    if desc is not None:
+                        _write_report(out, results, session, desc, status, note)
+                finally:
+                    session.close()
     passed = sum(e["passed"] for e in results)
     print(f"tso-app check: {passed}/{len(steps)} steps passed; report in {out}", file=sys.stderr if args.json else sys.stdout)
-    if code:
+    if status == "stopped":
+        print(f"tso-app check: {note}; not passed", file=sys.stderr)
+    elif code:
         failed = results[-1]
         print(f"tso-app check: step {failed['step']} ({failed['name']}) failed: {failed['detail']}", file=sys.stderr)
     if args.json:
-        print(json.dumps({"passed": passed, "steps": len(steps), "results": results, "report": str(out)}))
+        print(json.dumps({"passed": passed, "steps": len(steps), "status": status, "results": results,
+                          "report": str(out)}))
     return code
 
 
@@ -314,7 +338,8 @@ def _do(c: Checklist, i: int, n: int, step: Step) -> dict:
     out = sys.stdout
     print(f"[{i}/{n}] {step.name}{' (the arm moves)' if step.moves else ''}", file=out, flush=True)
     t0 = time.monotonic()
-    if step.moves and not _ask(c, "the arm moves in this step: go?", moving=True):
+    where = f"step {i} ({step.name})"
+    if step.moves and not _ask(c, "the arm moves in this step: go?", True, where):
         return {"step": i, "name": step.name, "passed": False, "detail": "not run: the person said no", "look": step.look}
     try:
         detail = step.run(c)
@@ -327,23 +352,26 @@ def _do(c: Checklist, i: int, n: int, step: Step) -> dict:
                 "look": step.look, "seconds": round(time.monotonic() - t0, 2)}
     print(f"      {detail}", file=out)
     print(f"      look at: {step.look}", file=out, flush=True)
-    ok = _ask(c, "does it look right?", moving=step.moves)
+    ok = _ask(c, "does it look right?", step.moves, where)
     return {"step": i, "name": step.name, "passed": ok, "detail": detail if ok else f"the person said no ({detail})",
             "look": step.look, "seconds": round(time.monotonic() - t0, 2)}
 
 
-def _ask(c: Checklist, question: str, moving: bool) -> bool:
-    if c.yes_moving if moving else c.yes_static:
-        return True
-    try:
-        return c.ask(f"      {question} [y/N] > ").strip().lower() in ("y", "yes")
-    except EOFError:
-        return False
+def _ask(c: Checklist, question: str, moving: bool, where: str) -> bool:
+    """y: True; anything else False; the end of input or a terminal gone: OperatorStopped."""
+    from tso_app.prompt import yes
+
+    return (c.yes_moving if moving else c.yes_static) or yes(f"      {question} [y/N] > ", where, c.ask)
 
 
-def _write_report(out: Path, results: list[dict], session, agent: str) -> None:
+def _write_report(out: Path, results: list[dict], session, agent: str, status: str, note: str = "") -> None:
+    """report.json: ``status`` running (steps still to come), passed, failed, stopped (the person's
+    stop: the end of input or a terminal gone at a prompt), interrupted (Ctrl-C, SIGTERM,
+    SIGHUP) or error; ``passed`` is true only when every step ran and passed."""
     from tso_app.record import atomic_write
 
     doc = {"drivers": session.description, "agent": agent, "calibration": session.calibration_record(),
-           "steps": results, "passed": all(e["passed"] for e in results)}
+           "steps": results, "status": status, "passed": status == "passed"}
+    if note:
+        doc["note"] = note
     atomic_write(out / "report.json", json.dumps(doc, indent=2, default=str).encode())

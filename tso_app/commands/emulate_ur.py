@@ -25,6 +25,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from hardware.sim.ur_controller import EmulatorPortsBusy, start_emulator
     from tso_app.cell import ur_emulator_settings
     from tso_app.errors import BadInput
+    from tso_app.stopping import hold_signals
 
     settings = ur_emulator_settings(cfg)
     try:
@@ -37,9 +38,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     try:
         while emu.alive:
             time.sleep(0.2)
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        emu.stop()
+    finally:  # Ctrl-C, SIGTERM, SIGHUP (Interrupted): the CLI exits 130 / 143 / 129 once it has stopped
+        with hold_signals(what="stopping the emulator", raise_after=True):
+            emu.stop()
     print(f"the emulator stopped (exit code {emu.process.returncode}); log: {emu.log_path}")
     return 1

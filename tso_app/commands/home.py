@@ -34,7 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app import cell
+    from tso_app.errors import OperatorStopped
     from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.stopping import hold_signals
 
     fake, cfg = robot_choice(args, cfg)
     real = not fake
@@ -67,22 +69,23 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         robot.execute(plan.trajectory)
         print("tso-app home: at the observation pose")
         return 0
+    except OperatorStopped as e:  # the end of input or a terminal gone at a prompt
+        print(f"tso-app home: not moved ({e})", file=sys.stderr)
+        return 0
     finally:
-        try:
-            robot.stop()
-            robot.disconnect()
-        finally:
-            for close in closers:
-                close()
+        with hold_signals(raise_after=True):  # a signal now: the arm is stopped first (exit 130 / 143 / 129)
+            try:
+                robot.stop()
+                robot.disconnect()
+            finally:
+                for close in closers:
+                    close()
 
 
 def _ask(question: str, yes: bool) -> bool:
-    if yes:
-        return True
-    try:
-        return input(f"  {question} [y/N] > ").strip().lower() in ("y", "yes")
-    except EOFError:
-        return False
+    from tso_app.prompt import yes as ask_yes
+
+    return yes or ask_yes(f"  {question} [y/N] > ", "the home prompt")
 
 
 def _robot(cfg, fake: bool, rtde: bool):

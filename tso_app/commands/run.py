@@ -2,7 +2,8 @@
 
 Each step: observe (RGB-D -> heightmap, mask, V), decide (policy bundle or baseline), plan
 (push -> mink IK -> joint trajectory through the safety gate), optionally confirm, execute,
-check. A record folder is written step by step; Ctrl-C stops the robot and flushes it.
+check. A record folder is written step by step; Ctrl-C, SIGTERM and SIGHUP stop the robot and
+flush it (exit 130 / 143 / 129).
 """
 
 from __future__ import annotations
@@ -103,6 +104,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.app import App, RunOptions
     from tso_app.record import RunRecord, claim_out_dir, new_run_dir
     from tso_app.session import build_session
+    from tso_app.stopping import hold_signals
 
     if args.viewer and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise BadInput("needs a display (DISPLAY is not set); run without --viewer or under a desktop", field="--viewer")
@@ -180,10 +182,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         if args.viewer:
             _attach_viewer(app, session)
         # After the MuJoCo viewer's and the progress bar's hooks, which it keeps.
-        with liveview.attached(args, cfg, app, session, name=path.name), stop_signals():
-            result = app.run()
+        with liveview.attached(args, cfg, app, session, name=path.name):
+            result = app.run()  # SIGTERM / SIGHUP: Interrupted (tso_app.stopping, installed by the CLI)
     finally:
-        session.close()
+        with hold_signals(raise_after=True):
+            session.close()
     s = result.summary()
     from tso_app.console import table
 
@@ -222,39 +225,10 @@ def _check_new_file(name: str, field: str) -> None:
 
 def _confirm_first_motion(what: str) -> None:
     """Ask before the real arm's first motion of a run; raises OperatorStopped for anything but
-    a plain Enter (or y)."""
-    from tso_app.scenarios import OperatorStopped
+    a plain Enter (or y), the end of input and a terminal gone (tso_app.prompt)."""
+    from tso_app.prompt import go
 
-    try:
-        answer = input(f"  first motion of this run: {what}. The arm moves now: Enter = go, q = stop > ")
-    except EOFError:
-        raise OperatorStopped("stopped before the first motion (end of input)") from None
-    if answer.strip().lower() not in ("", "y", "yes"):
-        raise OperatorStopped("stopped before the first motion")
-
-
-class stop_signals:
-    """SIGTERM and SIGHUP stop a run the way Ctrl-C does (tso_app.errors.Interrupted): the
-    state machine brings the robot to the safe state and flushes the record, then the run
-    exits 143 / 129. The previous handlers come back afterwards."""
-
-    def __enter__(self):
-        import signal
-
-        from tso_app.errors import raise_interrupted
-
-        self.saved = {}
-        for name in ("SIGTERM", "SIGHUP"):
-            sig = getattr(signal, name, None)
-            if sig is not None:
-                self.saved[sig] = signal.signal(sig, raise_interrupted)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        import signal
-
-        for sig, handler in self.saved.items():
-            signal.signal(sig, handler)
+    go(f"  first motion of this run: {what}. The arm moves now: Enter = go, q = stop > ", "the first motion")
 
 
 def _attach_viewer(app, session) -> None:
