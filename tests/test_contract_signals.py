@@ -169,18 +169,27 @@ def test_every_command_gets_the_same_stop_path(sig, monkeypatch, capsys):
     def run(args, cfg):
         try:
             os.kill(os.getpid(), sig)
-            time.sleep(5)  # the signal arrives here
+            time.sleep(1)  # the signal arrives here
             return 0
         finally:
             cleaned.append(args.command)
 
     stub = SimpleNamespace(run=run, add_arguments=lambda p: None)
     monkeypatch.setattr(cli, "_module", lambda name: stub)
-    before = {s: signal.getsignal(s) for s in CODES}
-    for name in cli.COMMANDS:
-        assert cli.main([name]) == CODES[sig], name
-    assert cleaned == list(cli.COMMANDS)
-    assert {s: signal.getsignal(s) for s in CODES} == before  # the handlers come back
+    unhandled = []
+
+    def guard(signum, frame):  # what the test process would do without the CLI's handler (not die)
+        unhandled.append(signum)
+
+    before = {s: signal.signal(s, guard) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        for name in cli.COMMANDS:
+            assert cli.main([name]) == CODES[sig], name
+        assert {s: signal.getsignal(s) for s in before} == {s: guard for s in before}  # the handlers come back
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+    assert cleaned == list(cli.COMMANDS) and unhandled == []
     err = capsys.readouterr().err
     assert err.count(f"stopped by {Interrupted(sig).name}") == len(cli.COMMANDS) and "Traceback" not in err
 
@@ -314,7 +323,11 @@ def test_an_interrupted_eval_ends_its_workers(sig, group, tmp_path):
         time.sleep(0.05)
     children = [c.pid for c in psutil.Process(proc.pid).children(recursive=True)]
     assert len(children) >= 2  # the two workers (and multiprocessing's resource tracker)
-    if group:
+    if group:  # a terminal signals the whole group; the workers first, so they have time to show it
+        for pid in children:
+            os.kill(pid, sig)
+        time.sleep(1.0)
+        assert proc.poll() is None
         os.killpg(proc.pid, sig)
     else:
         proc.send_signal(sig)
@@ -336,8 +349,9 @@ def _controlling_pty_child():
 @pytest.mark.parametrize("controlling", [True, False], ids=["hang-up with SIGHUP", "EIO only"])
 def test_the_terminal_hanging_up_at_the_confirm_prompt(controlling, tmp_path):
     """The terminal closes (its master end) while the run waits at --confirm. As the run's
-    controlling terminal, the kernel sends SIGHUP: exit 129 after the safe stop. Not its
-    controlling terminal, the read gives EIO: the person's stop, exit 0. Never exit 1, never
+    controlling terminal, the kernel sends SIGHUP: exit 129 after the safe stop (before the fix:
+    exit 1, OSError EIO from a write to the dead terminal). Not its controlling terminal, the
+    read gives EIO (or the end of input): the person's stop, exit 0. Never exit 1, never
     a traceback, the summary whole."""
     master, slave = os.openpty()
     out = tmp_path / "rec"
@@ -364,5 +378,58 @@ def test_the_terminal_hanging_up_at_the_confirm_prompt(controlling, tmp_path):
     else:
         assert proc.returncode == 0, err
         assert summary["status"] == "stopped" and summary["exit_code"] == 0
-        assert summary["fault"] == "stopped at the confirmation prompt (the terminal is gone: Input/output error)"
+        # the kernel answers the blocked read with EIO or with the end of input, as the hang-up races it
+        assert summary["fault"] in ("stopped at the confirmation prompt (the terminal is gone: Input/output error)",
+                                    "stopped at the confirmation prompt (end of input)")
     assert summary["episodes"] == 1 and summary["outcomes"]["stopped"] == 1
+
+
+def test_an_evaluation_in_this_process_ends_on_ctrl_c_instead_of_going_on(cfg, monkeypatch):
+    """The App stops an episode safely on Ctrl-C and returns; the evaluation must end there
+    (before: the episode counted as "stopped" and the next one began)."""
+    from policies.agents.heuristic import HeuristicAgent
+    from tso_app.evaluate import EvalJob, evaluate
+
+    decide = HeuristicAgent.decide
+    calls = {"n": 0}
+
+    def interrupted_on_the_third(self, obs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise Interrupted(signal.SIGTERM)
+        return decide(self, obs)
+
+    monkeypatch.setattr(HeuristicAgent, "decide", interrupted_on_the_third)
+    seen = []
+    job = EvalJob(cfg, "env1", 0, "fingertip", None, "heuristic", cfg.episode.max_steps)
+    with pytest.raises(Interrupted) as e:
+        evaluate(job, 20, workers=1, on_episode=seen.append)
+    assert e.value.exit_code == 143 and calls["n"] == 3
+    assert all(s["outcome"] != "stopped" for s in seen)  # no episode recorded as stopped
+
+
+def test_a_hang_up_during_the_safe_stop_after_q_still_ends_with_129(fingertip_session, tmp_path):
+    """The terminal closes: the prompt reads the end of input (the person's stop), and SIGHUP
+    comes while the robot is being stopped. The stop finishes; the run ends as hung up."""
+    from tso_app.app import App, RunOptions
+    from tso_app.record import RunRecord
+
+    stops = []
+    stop = fingertip_session.stop_robot
+
+    def hung_up_meanwhile():
+        os.kill(os.getpid(), signal.SIGHUP)
+        time.sleep(0.05)
+        stop()
+        stops.append(True)
+
+    fingertip_session.stop_robot = hung_up_meanwhile
+    saved = signal.signal(signal.SIGHUP, lambda s, f: None)  # this test process must not die of it
+    try:
+        res = App(fingertip_session, _heuristic(fingertip_session), RunOptions(episodes=2, confirm=True, verbose=False),
+                  RunRecord(tmp_path), confirm_input=_eof).run()
+    finally:
+        signal.signal(signal.SIGHUP, saved)
+    assert stops == [True] and res.exit_code == 129 and res.status == "interrupted"
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["exit_code"] == 129 and summary["fault"] == "stopped by SIGHUP"

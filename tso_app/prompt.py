@@ -3,8 +3,8 @@
 The person's stop is ``OperatorStopped`` (tso_app.errors; a clean safe stop), whichever way
 it comes: a stop answer (``q``), Ctrl-D or a closed stdin (EOFError), or a terminal gone (an
 OSError EIO: the terminal hung up, an ssh connection dropped, a pty's other end closed). The
-last also points the dead terminal's streams at /dev/null (tso_app.stopping), so the stop path
-can still print. Ctrl-C, SIGTERM and SIGHUP (KeyboardInterrupt, tso_app.errors.Interrupted)
+last two also point a hung-up terminal's streams at /dev/null (tso_app.stopping), so the stop
+path can still print. Ctrl-C, SIGTERM and SIGHUP (KeyboardInterrupt, tso_app.errors.Interrupted)
 pass through unchanged: they end with their own exit codes (130 / 143 / 129).
 """
 
@@ -32,16 +32,17 @@ def ask(question: str, where: str, read: Reader | None = None, *, stop: tuple[st
     """The person's answer to ``question`` (stripped, lower case), read by ``read`` (default
     input). Raises OperatorStopped naming ``where`` for an answer in ``stop``, the end of input
     or a terminal gone."""
+    from tso_app.stopping import detach_hung_up_terminal
+
     read = input if read is None else read
     try:
         answer = read(question)
     except EOFError:
+        detach_hung_up_terminal()  # a terminal that hung up reads as the end of input too
         raise OperatorStopped(f"stopped at {where} (end of input)") from None
     except OSError as e:
         if e.errno != errno.EIO:
             raise
-        from tso_app.stopping import detach_hung_up_terminal
-
         detach_hung_up_terminal()
         raise OperatorStopped(f"stopped at {where} (the terminal is gone: {e.strerror or 'EIO'})") from None
     answer = answer.strip().lower()
