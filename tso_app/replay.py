@@ -59,8 +59,9 @@ class EveryNth:
     """Perception over a playing recording: observes looks 0, N, 2N, ... (skipping the
     N - 1 between them), a look being [camera] depth_frames frames, as the run that recorded
     it looked; the end of the recording ends the run (RunStopped, exit 0). A recording that
-    ends before its first whole look (no frames, or none readable: a damaged file) is bad
-    input (exit 2), never a replay that is done."""
+    ends before its first whole look (no frames, too few, or none readable: a damaged file)
+    is bad input (exit 2), never a replay that is done; a whole look in which the target is
+    not seen is a look all the same. ``frames_read``: every frame taken from the recording."""
 
     def __init__(self, perception, every: int, recording: str = ""):
         from hardware.realsense.errors import RecordingEnded
@@ -73,20 +74,22 @@ class EveryNth:
 
     def observe(self):
         camera = self.inner.camera
+        per_look = self.inner.depth_frames
+        before = camera.frames_delivered
         try:
-            per_look = self.inner.depth_frames
             for _ in range((self.every - 1) * per_look if self.frames_read else 0):
                 camera.capture(self.inner.timeout_s)
-                self.frames_read += 1
-            observed = self.inner.observe()
-            self.frames_read += per_look
-            return observed
+            return self.inner.observe()
         except self._ended:
-            if not self.frames_read:
-                raise BadInput(f"the recording gave no whole look ({self.inner.depth_frames} frame(s), "
-                               "[camera] depth_frames): it has no frames, or they cannot be read",
+            read = self.frames_read + camera.frames_delivered - before
+            if read < per_look:  # the first look is frames 0 .. per_look - 1
+                raise BadInput(f"the recording gave no whole look ({per_look} frame(s), [camera] depth_frames): "
+                               + (f"it ended after {read} frame(s)" if read else
+                                  "it has no frames, or they cannot be read"),
                                file=self.recording or None) from None
-            raise RunStopped(f"the recording ended after {self.frames_read} frames") from None
+            raise RunStopped(f"the recording ended after {read} frames") from None
+        finally:
+            self.frames_read += camera.frames_delivered - before
 
 
 def replay_session(cfg, recording: str, every: int, calibration: str | None):

@@ -310,6 +310,8 @@ class RealSenseCamera:
             streams = _recorded_streams(self._rs, path)
         except RuntimeError:  # not a recording at all: the SDK's own words say why
             return f"not a recording pyrealsense2 can read ({error})"
+        if not streams:  # the SDK writes a stream's description with its first frame
+            return "holds no stream: no frame was ever recorded in it"
         return (f"has no colour {s.width}x{s.height} at {s.fps} fps with depth; it holds {'; '.join(streams)} "
                 "(check [camera] width/height/fps)")
 

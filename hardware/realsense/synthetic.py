@@ -27,6 +27,7 @@ _FRAME_HANDOVER_S = 10.0
 _DEPTH_SENSOR, _COLOR_SENSOR = "Stereo Module", "RGB Camera"
 _D415_PRODUCT_ID = "0AD3"
 _COLOR_LAYOUTS = {"rgb8": (0, 1, 2), "bgr8": (2, 1, 0)}
+STREAMS = ("color", "depth")  # a D415's, in the order of a frame's (colour, depth)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,9 +80,14 @@ def recorded_frames(path: str | Path) -> tuple[int, int]:
 
 
 def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndarray]], camera: SyntheticCamera,
-                    *, paced: bool = False) -> int:
+                    *, paced: bool = False, streams: tuple[str, ...] = STREAMS) -> int:
     """Write ``frames`` (colour HxWx3 uint8 RGB, depth HxW metres with 0 = no reading) as a
     recording of ``camera`` at ``camera.fps``; returns how many frames it wrote.
+
+    ``streams``: the streams the device has, ("color", "depth") or one of them (a recording
+    of that stream alone; the other one of each frame is not looked at, and may be None).
+    No frames: the SDK writes a file that holds neither stream (it writes a stream's
+    description with its first frame).
 
     ``path`` must end in .db3 and not exist (recordings are never overwritten). Depth is stored
     as depth units (rounded); a reading beyond what 16 bits of ``depth_scale`` hold is refused.
@@ -100,14 +106,16 @@ def write_recording(path: str | Path, frames: Iterable[tuple[np.ndarray, np.ndar
     # The SDK's software sensor queues frames for the recorder's own thread and drops what it
     # has no room for; on a loaded machine a whole recording came out empty. So each frame is
     # handed over only once the recorder has written the one before (see _push_all).
-    count = _write(path, frames, camera, paced)
+    if not streams or set(streams) - set(STREAMS) or len(set(streams)) != len(streams):
+        raise ValueError(f"streams must be some of {', '.join(STREAMS)}, each once; got {streams}")
+    count = _write(path, frames, camera, paced, streams)
     color, depth = recorded_frames(path)
-    if (color, depth) != (count, count):
+    if (color, depth) != tuple(count if s in streams else 0 for s in STREAMS):
         raise RuntimeError(f"{path}: the SDK's recorder wrote {color} colour and {depth} depth frames of {count}")
     return count
 
 
-def _write(path: Path, frames, camera: SyntheticCamera, paced: bool) -> int:
+def _write(path: Path, frames, camera: SyntheticCamera, paced: bool, streams: tuple[str, ...]) -> int:
     rs = load_sdk()
 
     device = rs.software_device()
@@ -116,18 +124,22 @@ def _write(path: Path, frames, camera: SyntheticCamera, paced: bool) -> int:
                        (rs.camera_info.firmware_version, camera.firmware),
                        (rs.camera_info.product_id, _D415_PRODUCT_ID), (rs.camera_info.product_line, "D400")):
         device.register_info(key, value)
-    depth_sensor, color_sensor = device.add_sensor(_DEPTH_SENSOR), device.add_sensor(_COLOR_SENSOR)
-    depth_profile = depth_sensor.add_video_stream(_video_stream(rs, rs.stream.depth, 0, camera.depth, camera.fps,
-                                                                rs.format.z16, 2))
-    color_fmt = getattr(rs.format, camera.color_format)
-    color_profile = color_sensor.add_video_stream(_video_stream(rs, rs.stream.color, 1, camera.color, camera.fps,
-                                                                color_fmt, 3))
-    depth_sensor.add_read_only_option(rs.option.depth_units, float(camera.depth_scale))
-    depth_profile.register_extrinsics_to(color_profile, _extrinsics(rs, camera.T_color_depth))
+    sensors, profiles = {}, {}
+    if "depth" in streams:
+        sensors["depth"] = device.add_sensor(_DEPTH_SENSOR)
+        profiles["depth"] = sensors["depth"].add_video_stream(
+            _video_stream(rs, rs.stream.depth, 0, camera.depth, camera.fps, rs.format.z16, 2))
+        sensors["depth"].add_read_only_option(rs.option.depth_units, float(camera.depth_scale))
+    if "color" in streams:
+        sensors["color"] = device.add_sensor(_COLOR_SENSOR)
+        profiles["color"] = sensors["color"].add_video_stream(
+            _video_stream(rs, rs.stream.color, 1, camera.color, camera.fps, getattr(rs.format, camera.color_format), 3))
+    if len(profiles) == 2:
+        profiles["depth"].register_extrinsics_to(profiles["color"], _extrinsics(rs, camera.T_color_depth))
 
     recorder = rs.recorder(str(path), device)
     count = 0
-    seen = {"depth": 0, "color": 0}
+    seen = dict.fromkeys(sensors, 0)
     arrived = threading.Condition()
 
     def on_frame(kind: str):
@@ -138,28 +150,29 @@ def _write(path: Path, frames, camera: SyntheticCamera, paced: bool) -> int:
         return callback
 
     try:
-        depth_sensor.open(depth_profile)
-        color_sensor.open(color_profile)
-        depth_sensor.start(on_frame("depth"))
-        color_sensor.start(on_frame("color"))
+        for kind, sensor in sensors.items():
+            sensor.open(profiles[kind])
+            sensor.start(on_frame(kind))
         start = time.monotonic()
         for color, depth in frames:
             if paced:
                 time.sleep(max(0.0, start + count / camera.fps - time.monotonic()))
-            raw = _depth_units(depth, camera)
-            rgb = _checked_color(color, camera)[:, :, list(_COLOR_LAYOUTS[camera.color_format])]
             stamp_ms = count * 1000.0 / camera.fps
-            _push(rs, depth_sensor, depth_profile, np.ascontiguousarray(raw), 2, stamp_ms, count)
-            _push(rs, color_sensor, color_profile, np.ascontiguousarray(rgb), 3, stamp_ms, count)
+            if "depth" in sensors:
+                _push(rs, sensors["depth"], profiles["depth"], np.ascontiguousarray(_depth_units(depth, camera)), 2,
+                      stamp_ms, count)
+            if "color" in sensors:
+                rgb = _checked_color(color, camera)[:, :, list(_COLOR_LAYOUTS[camera.color_format])]
+                _push(rs, sensors["color"], profiles["color"], np.ascontiguousarray(rgb), 3, stamp_ms, count)
             count += 1
-            with arrived:  # hand over the next frame only once these two are through
+            with arrived:  # hand over the next frame only once these are through
                 if not arrived.wait_for(lambda: min(seen.values()) >= count, timeout=_FRAME_HANDOVER_S):
                     raise RuntimeError(f"{path}: the SDK's recorder took frame {count} of "
-                                       f"{seen['color']} colour / {seen['depth']} depth within {_FRAME_HANDOVER_S} s")
-        depth_sensor.stop()
-        color_sensor.stop()
-        depth_sensor.close()
-        color_sensor.close()
+                                       + " / ".join(f"{seen[k]} {k}" for k in seen) + f" within {_FRAME_HANDOVER_S} s")
+        for sensor in sensors.values():
+            sensor.stop()
+        for sensor in sensors.values():
+            sensor.close()
     finally:
         del recorder  # the recorder writes out its queue and closes the file when released
     return count
