@@ -167,8 +167,21 @@ def _home(c: Checklist) -> str:
             f"{np.degrees(np.max(np.abs(q - ex.home_joints))):.1f} deg at most on a joint")
 
 
-def _dry_push(c: Checklist) -> str:
+def _pushable(d):
+    """``d``, if the App would carry it out: refused (StepFailed) as the App refuses it, for
+    numbers that are not finite (Decision.refusal) or a push that cannot be done (Invalid:
+    out of range, off the table)."""
     from policies.push import Push
+
+    refused = d.refusal()
+    if refused:
+        raise StepFailed(f"the agent's {d.primitive} is refused: {refused}")
+    if not isinstance(d.push, Push):
+        raise StepFailed(f"the agent chose {d.primitive}, which is invalid here: {d.push.reason}")
+    return d
+
+
+def _dry_push(c: Checklist) -> str:
     from tso_app.visualize import push_image
 
     c.observed = c.s.perception.observe()
@@ -180,10 +193,8 @@ def _dry_push(c: Checklist) -> str:
             raise StepFailed(problem)
         noise = (f"; the table's depth noise {level.noise_m * 1000:.1f} mm, {level.speck_fraction:.1%} of its cells "
                  f"above the obstacle level")
-    d = c.agent.decide(c.observed.obs)
-    c.decision = d
-    if not isinstance(d.push, Push):
-        raise StepFailed(f"the agent chose {d.primitive}, which is invalid here: {d.push.reason}")
+    c.decision = c.agent.decide(c.observed.obs)
+    d = _pushable(c.decision)
     c.plan = c.s.execution.planner.plan_push(d.push, c.s.robot.joint_positions())
     if not c.plan.ok:
         raise StepFailed(c.plan.reason)
@@ -211,7 +222,7 @@ def _air_push(c: Checklist) -> str:
 
 def _real_push(c: Checklist) -> str:
     c.observed = c.s.perception.observe()
-    d = c.agent.decide(c.observed.obs)
+    d = _pushable(c.agent.decide(c.observed.obs))
     plan = c.s.execution.plan(d.push)
     if not plan.ok:
         raise StepFailed(plan.reason)
