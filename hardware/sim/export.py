@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from hardware.sim.camera import TwinCamera, TwinCameraSettings
 from hardware.sim.ground_truth import footprint
+from hardware.sim.strict_json import finite_dumps
 
 
 def save_png(path: Path, image: np.ndarray) -> None:
@@ -49,7 +50,9 @@ def scene_record(twin, d_sing: float) -> dict:
         "ground_truth": {
             "singulated": gt.singulated,
             "target_fell": gt.target_fell,
-            "nearest_obstacle_distance": gt.nearest_obstacle_distance,
+            # None: no obstacle on the table (the ground truth says infinitely far; JSON has no infinity)
+            "nearest_obstacle_distance": gt.nearest_obstacle_distance if math.isfinite(gt.nearest_obstacle_distance)
+            else None,
             "d_sing": d_sing,
         },
     }
@@ -80,6 +83,6 @@ def export_scene(twin, out_dir: Path, camera: TwinCameraSettings, view: TwinCame
         "T_base_camera": frame.T_base_camera.tolist(),
         "depth_png": "uint16 millimetres, 0 = no reading",
     }
-    (out_dir / "scene.json").write_text(json.dumps(rec, indent=2))
+    (out_dir / "scene.json").write_text(finite_dumps(rec, str(out_dir / "scene.json"), indent=2))
     written.append(out_dir / "scene.json")
     return written

@@ -6,10 +6,11 @@ from it, and `scene.json` serialises it, so a scene can be inspected, stored and
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+
+from hardware.sim.strict_json import finite_dumps
 
 TARGET_RGBA = (0.9, 0.1, 0.1, 1.0)  # the target's distinct colour (red; HSV H ~ 0)
 
@@ -58,7 +59,7 @@ class SceneSpec:
             for key, default in _RANDOMISED_DEFAULTS.items():
                 if o[key] == default:
                     del o[key]
-        return json.dumps(data, indent=2)
+        return finite_dumps(data, f"scene {self.env} seed {self.seed}", indent=2)
 
     @classmethod
     def from_dict(cls, data: dict) -> "SceneSpec":
