@@ -22,13 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def render():
-    """render_rgbd, or skip when no OpenGL backend is available (set MUJOCO_GL=egl)."""
-    mujoco = pytest.importorskip("mujoco")
-    try:
-        render_rgbd([Box((0, 0), (0.01, 0.01, 0.01))], CameraSpec(width=64, height=48))
-    except Exception as e:  # noqa: BLE001 - any GL failure means "cannot render here"
-        pytest.skip(f"MuJoCo offscreen rendering unavailable ({type(e).__name__}: {e}); try MUJOCO_GL=egl")
-    del mujoco
+    """render_rgbd, after one small render: a renderer that fails here fails the tests that
+    use it (the README's set-up gives every machine an offscreen backend: EGL, Mesa's software
+    renderer without a GPU)."""
+    frame, _ = render_rgbd([Box((0, 0), (0.01, 0.01, 0.01))], CameraSpec(width=64, height=48))
+    assert frame.depth.shape == (48, 64) and np.isfinite(frame.depth).any()
     return render_rgbd
 
 

@@ -12,9 +12,9 @@ import warnings
 import numpy as np
 import pytest
 
-gymnasium = pytest.importorskip("gymnasium")
+import gymnasium  # the test extras install it: a missing one fails, never skips
 
-import tso_app  # noqa: E402,F401  (registers the environments)
+import tso_app  # noqa: F401  (registers the environments)
 
 IDS = ("tso/Env1-v0", "tso/Env2-v0", "tso/Env3-v0")
 # check_env's only complaint, and a deliberate one: the full state is scaled, not bounded.

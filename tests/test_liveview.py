@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 import pytest
+import rerun as rr  # the test extras install it: a missing one fails, never skips
 
 from tso_app.cli import main
 
@@ -27,7 +28,6 @@ PROMISED = [
 
 def _rows(path):
     """entity path -> list of (tick or None, row dict) from the .rrd, read by Rerun's SDK."""
-    rr = pytest.importorskip("rerun")
     reader = rr.chunk.RrdReader(path)
     assert [s.application_id for s in reader.recordings()] == ["tso-app"]
     import pyarrow as pa
@@ -57,7 +57,6 @@ def _latest(rows, component):
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """One arm-mode twin run with the shipped policy (Q-values), at most 3 actions."""
-    pytest.importorskip("rerun")
     d = tmp_path_factory.mktemp("live")
     rrd, rec = d / "run.rrd", d / "rec"
     rc = main(["run", "--fake", "--seed", "1", "--out", str(rec), "--rerun-save", str(rrd),
@@ -138,7 +137,6 @@ def test_the_arm_is_drawn_where_the_planning_model_puts_it(recorded, cfg):
 
 
 def test_an_existing_rrd_is_never_overwritten(tmp_path, capsys):
-    pytest.importorskip("rerun")
     f = tmp_path / "old.rrd"
     f.write_bytes(b"keep me")
     rc = main(["run", "--fake", "--mode", "fingertip", "--out", str(tmp_path / "r"), "--rerun-save", str(f)])
@@ -149,7 +147,6 @@ def test_an_existing_rrd_is_never_overwritten(tmp_path, capsys):
 
 @pytest.mark.parametrize("name, problem", [("x.txt", "must end in .rrd"), ("no/such/x.rrd", "does not exist")])
 def test_a_bad_rrd_name_is_one_line(name, problem, tmp_path, capsys):
-    pytest.importorskip("rerun")
     rc = main(["run", "--fake", "--out", str(tmp_path / "r"), "--rerun-save", str(tmp_path / name)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and problem in err[0]
@@ -164,7 +161,6 @@ def test_missing_rerun_sdk_is_one_line(monkeypatch, tmp_path, capsys):
 
 
 def test_rerun_viewer_without_a_display_is_bad_input(monkeypatch, tmp_path, capsys):
-    pytest.importorskip("rerun")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     rc = main(["run", "--fake", "--rerun", "--out", str(tmp_path / "r")])
@@ -213,7 +209,6 @@ def test_a_failing_view_stops_itself_not_the_run(cfg, capsys):
 def test_check_rerun_save_shows_each_step_and_the_dry_run_push(tmp_path, capsys):
     """`check --fake --rerun-save`: a state per checklist step in order, and the dry-run
     push's observation, decision and plan, as a run shows them."""
-    pytest.importorskip("rerun")
     rrd = tmp_path / "check.rrd"
     rc = main(["check", "--fake", "--yes", "--baseline", "heuristic", "--out", str(tmp_path / "c"),
                "--rerun-save", str(rrd), "--json"])
@@ -235,7 +230,6 @@ def cfg_depth_frames() -> int:
 
 def test_replay_rerun_save_shows_every_look(tmp_path, capsys):
     """`replay --rerun-save`: each look at the recording ([camera] depth_frames frames) reaches the view."""
-    pytest.importorskip("rerun")
     rec = tmp_path / "cam.db3"
     assert main(["run", "--fake", "--baseline", "heuristic", "--episodes", "1", "--seed", "3",
                  "--set", "episode.max_steps=2", "--record-camera", str(rec), "--out", str(tmp_path / "r")]) == 0

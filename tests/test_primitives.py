@@ -24,6 +24,9 @@ from tests.synthetic import Box, CameraSpec, default_spec, obstacle, random_scen
 SPEC = default_spec()
 GRID = SPEC.grid()
 THETAS = np.linspace(-math.pi, math.pi, 36, endpoint=False)
+# At seed 11 every direction gives a valid push-target in both rendered scenes (36 of 36);
+# the test asks for 90 %, as of the rasterised scenes, to leave room for another renderer.
+VALID_RENDERED = math.ceil(0.9 * len(THETAS))
 
 
 def obs_of(boxes, spec=SPEC, walls=False):
@@ -70,19 +73,17 @@ def test_push_target_start_never_on_an_obstacle_random_scenes():
 
 
 def test_push_target_start_rendered_scenes():
-    pytest.importorskip("mujoco")
+    """Seen through a rendered camera, every valid push-target starts on free table (the
+    checks of check_push_target against the exact scene), and most directions give one."""
     rng = np.random.default_rng(11)
     cams = [CameraSpec(), CameraSpec(pos=(0.12, -0.1, 0.62), lookat=(0.0, 0.0, 0.0))]
-    for k, cam in enumerate(cams):
+    for cam in cams:
         boxes = random_scene(rng, n_obstacles=10, gap=0.003)
-        try:
-            frame, T = render_rgbd(boxes, cam)
-        except Exception as e:  # noqa: BLE001
-            pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
+        frame, T = render_rgbd(boxes, cam)
         obs = observe_rgbd(frame, T, GRID, SPEC, walls=False)
         H, M = rasterize(boxes, GRID)
-        for theta in THETAS:
-            check_push_target(obs, H, M, float(theta), 0.05)
+        n_valid = sum(check_push_target(obs, H, M, float(theta), 0.05) for theta in THETAS)
+        assert n_valid >= VALID_RENDERED, (cam, n_valid)
 
 
 def test_push_target_first_free_point_and_beside_a_lone_target():
@@ -251,7 +252,6 @@ def test_slide_in_the_twin_comes_down_on_the_target_and_drags_it_with_a_grippy_f
     # Real physics: a target against the +x wall, slid by the primitive as the agent sends it.
     # Before the slide came down from above, its first segment started pressed into the target:
     # a collision at the push start, which ended the episode, every time.
-    pytest.importorskip("mujoco")
     from hardware.sim.cell import CellSpec
     from hardware.sim.twin import Twin, TwinSettings
     from hardware.sim.fingertip import FingertipPusher
@@ -321,15 +321,11 @@ def test_visual_singulated_no_obstacles_and_rendered():
     assert visual_singulated(observe(H, M, GRID, SPEC, walls=False)).singulated
     H[r - 2 : r + 3, c : c + 3] = 0.01  # a 15-cell one is
     assert not visual_singulated(observe(H, M, GRID, SPEC, walls=False)).singulated
-    pytest.importorskip("mujoco")
     target = Box((0.02, -0.01), (0.015, 0.012, 0.01), 0.3)
     left = target.corners()[:, 0].min()  # the yawed target's -x extent
     for gap, expected in [(0.05, True), (0.01, False)]:
         other = obstacle((left - gap - 0.02, -0.01), (0.02, 0.02, 0.015))
-        try:
-            frame, T = render_rgbd([target, other], CameraSpec(pos=(0.1, 0.05, 0.66)))
-        except Exception as e:  # noqa: BLE001
-            pytest.skip(f"MuJoCo offscreen rendering unavailable: {e}")
+        frame, T = render_rgbd([target, other], CameraSpec(pos=(0.1, 0.05, 0.66)))
         s = visual_singulated(observe_rgbd(frame, T, GRID, SPEC, walls=False))
         assert s.singulated is expected, s
         assert s.min_distance == pytest.approx(gap, abs=0.003)

@@ -7,7 +7,9 @@ from __future__ import annotations
 import json
 import sys
 
+import gymnasium  # the test extras install gymnasium and ray: a missing one fails, never skips
 import pytest
+import ray
 
 from tso_app.cli import main
 
@@ -15,7 +17,6 @@ from tso_app.cli import main
 @pytest.fixture(scope="module")
 def local_ray():
     """One local Ray for the module (the backend uses it and leaves it running), shut down after."""
-    ray = pytest.importorskip("ray")
     ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="WARNING")  # never a Ray found here
     yield ray
     ray.shutdown()
@@ -129,7 +130,6 @@ def test_local_data_stage_refuses_workers(tmp_path, capsys):
 
 
 def test_the_gymnasium_registry_works_in_a_ray_worker(local_ray):
-    gymnasium = pytest.importorskip("gymnasium")
     import numpy as np
 
     import tso_app  # noqa: F401

@@ -23,11 +23,8 @@ BOXES = [Box((0.03, 0.02), (0.025, 0.02, 0.015)), obstacle((-0.1, -0.05), (0.025
 
 @pytest.fixture(scope="module")
 def scene():
-    pytest.importorskip("mujoco")
-    try:
-        return render_rgbd(BOXES, CAMERA)
-    except Exception as e:  # noqa: BLE001 - any GL failure means "cannot render here"
-        pytest.skip(f"MuJoCo offscreen rendering unavailable ({type(e).__name__}: {e}); try MUJOCO_GL=egl")
+    # A renderer that fails here fails every test that uses the scene, never skips them.
+    return render_rgbd(BOXES, CAMERA)
 
 
 def _rot(axis, deg):
