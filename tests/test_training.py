@@ -200,16 +200,37 @@ def twin_setup():
     return cfg, spec, twin
 
 
+def _slot_centre_and_top(fs, i):
+    """Slot i of a full state decoded the test's own way: the footprint centre relative to the
+    target (the mean of the 4 corners back from polar), the top height, the present flag."""
+    from policies.full_state import H_SCALE, PER_OBJECT, R_SCALE
+
+    slot = fs[i * PER_OBJECT:(i + 1) * PER_OBJECT].astype(float)
+    r, c, s = slot[:12].reshape(4, 3).T
+    return (r * R_SCALE)[:, None] * np.stack([c, s], axis=1), slot[12] * H_SCALE, slot[13]
+
+
 def test_full_state_target_first_and_padded(twin_setup):
+    """Env1 seed 3 has 8 obstacles, all inside the V crop, listed in the scene out of distance
+    order: slot 0 is the target, slots 1..8 the obstacles nearest first, slots 9..13 all zeros."""
+    from policies.full_state import MAX_OBSTACLES, PER_OBJECT
+
     _, spec, twin = twin_setup
     fs = full_state_from_twin(twin, spec)
     assert fs.shape == (FULL_STATE_DIM,) and np.isfinite(fs).all()
     target, obstacles, _, _ = scene_boxes(twin)
-    assert fs[13] == 1.0  # the target's present flag
-    n = min(len(obstacles), 13)
-    flags = fs[13:14 * 14:14]
-    assert flags[: n + 1].sum() <= n + 1 and flags.sum() >= 1
-    # obstacles sorted by centre distance: the first corner radius grows roughly with the slot
+    dist = [float(np.linalg.norm(o.xy - target.xy)) for o in obstacles]
+    assert len(obstacles) == 8 and dist != sorted(dist)  # the order is the state's to make
+    by_distance = [obstacles[k] for k in np.argsort(dist)]
+    corners, top, flag = _slot_centre_and_top(fs, 0)
+    assert flag == 1.0 and top == pytest.approx(target.top(), abs=1e-6)
+    np.testing.assert_allclose(corners + target.xy, target.footprint_corners(), atol=1e-6)
+    for i, o in enumerate(by_distance, start=1):
+        corners, top, flag = _slot_centre_and_top(fs, i)
+        assert flag == 1.0 and top == pytest.approx(o.top(), abs=1e-6), i
+        np.testing.assert_allclose(corners + target.xy, o.footprint_corners(), atol=1e-6, err_msg=f"slot {i}")
+    padding = fs[(len(obstacles) + 1) * PER_OBJECT:(MAX_OBSTACLES + 1) * PER_OBJECT]
+    assert padding.size == (MAX_OBSTACLES - 8) * PER_OBJECT and not padding.any()
     assert np.allclose(fs[-4:] * 0.5, [0.25 - target.xy[0], target.xy[0] + 0.25, 0.25 - target.xy[1],
                                        target.xy[1] + 0.25], atol=1e-6)
 
@@ -259,8 +280,8 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
     rows = (ctx.dir("push_target") / "curve.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
     assert (ctx.dir("push_target") / "curve.png").exists()
-    if not (data["po_valid"] & np.isfinite(data["po_label"])).any():
-        pytest.skip("no push-obstacle labels in the tiny data")
+    # The tiny data (seed 0) holds push-obstacle labels, so the second half always runs.
+    assert (data["po_valid"] & np.isfinite(data["po_label"])).sum() > 0
     push_obstacle.stage(ctx, epochs=1)
     high_level.stage(ctx, 1, settings=high_level.SplitDQNSettings(fall_guard=0.04))
     bundle = pipeline.export(ctx, tmp_path / "bundle")
@@ -274,7 +295,11 @@ def test_tiny_pipeline_end_to_end_with_resume(twin_setup, tmp_path):
 
     assert load_agent(bundle, spec).fall_guard == 0.04
     res = pipeline.evaluate_bundle(ctx, bundle, 1)
-    assert res["episodes"] == 1 and 0.0 <= res["success_rate"] <= 1.0
+    # Pinned (measured once): the one-epoch agent pushes obstacles on env1 seed 0 until the two
+    # steps are up, and the rate is the singulated share of the episodes it lists.
+    assert res["per_episode"] == [{"episode": 0, "seed": 0, "outcome": "timeout", "actions": 2}]
+    assert res["primitives"] == {"push_obstacle": 2} and res["outcomes"]["timeout"] == 1
+    assert res["episodes"] == 1 and res["success_rate"] == 0.0 and res["mean_actions"] is None
 
 
 # -- bundles ---------------------------------------------------------------------------------------
@@ -400,16 +425,14 @@ def test_bundle_refuses_a_broken_manifest(bundle_dir, tmp_path):
 
 
 def _scene_with_a_valid_push_obstacle(twin, spec):
+    """Env1 seed 0: a scene known to have a valid push-obstacle (asserted, never skipped)."""
     from policies.primitives import push_obstacle_valid
     from policies.twin_sensing import TwinTopViewSensor
 
-    sensor = TwinTopViewSensor(twin, spec, method="boxes")
-    for seed in range(20):
-        twin.new_scene("env1", seed)
-        obs = sensor.observe()
-        if push_obstacle_valid(obs, spec):
-            return obs
-    pytest.skip("no scene with a valid push-obstacle")
+    twin.new_scene("env1", 0)
+    obs = TwinTopViewSensor(twin, spec, method="boxes").observe()
+    assert push_obstacle_valid(obs, spec), "env1 seed 0 no longer has a valid push-obstacle"
+    return obs
 
 
 def test_agent_masks_a_push_obstacle_that_changed_nothing(twin_setup):
