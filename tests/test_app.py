@@ -212,16 +212,17 @@ def test_arm_run_leaves_a_browsable_record(tmp_path, capsys):
     assert res["episodes"] == 1 and res["run_dir"] == str(out)
     ep = out / "episode_000"
     steps = [json.loads(line) for line in (out / "steps.jsonl").read_text().splitlines()]
-    assert steps, "no step recorded"
+    # Seed 1 with the heuristic: every push planned and executed (measured: 7 steps, singulated),
+    # so each step's trajectory and tracking are in the record.
+    assert len(steps) >= 3 and all(s["plan"]["ok"] for s in steps), [s["plan"].get("reason") for s in steps]
     for s in steps:
         k = s["step"]
         for name in ("rgb.png", "depth.png", "heightmap.png", "V_push_target.png", "push.png"):
             assert (ep / f"step_{k:02d}_{name}").exists(), name
         assert s["plan"]["mode"] == "arm"
-        if s["plan"]["ok"]:
-            traj = np.load(ep / f"step_{k:02d}_trajectory.npz")
-            assert traj["positions"].shape[1] == 6 and len(traj["times"]) == len(traj["segments"])
-            assert s["execution"]["fingertip_tracking"]["max_m"] < 0.001
+        traj = np.load(ep / f"step_{k:02d}_trajectory.npz")
+        assert traj["positions"].shape[1] == 6 and len(traj["times"]) == len(traj["segments"]) > 10
+        assert s["execution"]["fingertip_tracking"]["max_m"] < 0.001
     assert (ep / "episode.gif").exists()
     assert f"record in {out}" in captured.err  # with --json, stdout holds only the result line
 

@@ -41,7 +41,9 @@ def test_an_arm_episode_pushes_with_the_arm_and_looks_through_the_wrist_camera(c
         after = session.twin.world.poses()["target"][:3, 3]
         assert session.robot.executions > executions  # the arm made the push
         assert np.linalg.norm(after[:2] - before[:2]) > 0.005  # and moved the target
-        assert r.reward in (R_SINGULATED, R_FAIL, R_SPARSER, R_OTHER) and not r.info["fault"]
+        # Pinned (measured once): on env1 seed 5 this push leaves the target less crowded, short
+        # of singulated: the "sparser" reward, and the episode goes on.
+        assert r.reward == R_SPARSER and not r.done and not r.info["fault"], (r.reward, r.info)
         assert _at_home(session, cfg) < 0.1  # back at the observation pose for the next look
         if not r.done:
             assert r.obs is not None and np.isfinite(r.full_state).all()

@@ -196,15 +196,16 @@ def test_an_env1_bundle_runs_in_a_walled_cell_without_offering_slide(cfg):
     session = build_session(cfg, fake=True, mode="fingertip", env="env3")
     agent, _ = make_agent(cfg, session.spec, None, None)
     assert set(agent.primitives) == {"push_target", "push_obstacle"}
-    walled = 0
+    chosen = []
     for seed in range(12):
         session.begin_episode("env3", seed, 0, 1)
         obs = session.perception.observe().obs
         assert obs.walls and obs.wall_distances is not None
         d = agent.decide(obs)
-        assert d.primitive in ("push_target", "push_obstacle") and d.valid["slide"] is False
-        walled += 1
-    assert walled == 12
+        assert d.valid["slide"] is False
+        chosen.append(d.primitive)
+    # Pinned (measured once): the bundle's choices on env3 seeds 0..11 in the walled cell.
+    assert chosen == ["push_target"] * 7 + ["push_obstacle"] + ["push_target"] * 4
 
 
 def test_walls_are_the_cells_geometry(cfg):

@@ -120,11 +120,14 @@ def test_sim_never_overwrites_a_scene(tmp_path, capsys):
     assert (out / "scene.json").read_text() == "{}" and sorted(p.name for p in out.iterdir()) == ["scene.json"]
 
 
-def test_sim_rejects_bad_arguments(tmp_path):
-    assert cli.main(["sim", "--env", "env9"]) == 2
-    assert cli.main(["sim", "--seed", "-1"]) == 2
-    assert cli.main(["sim", "--seed", "x"]) == 2
-    assert not (tmp_path / "out").exists()
+@pytest.mark.parametrize("bad, option", [(["--env", "env9"], "--env"), (["--seed", "-1"], "--seed"),
+                                         (["--seed", "x"], "--seed")])
+def test_sim_rejects_bad_arguments(bad, option, tmp_path, capsys):
+    """Exit 2, an error naming the option, and the --out folder it was given never made."""
+    out = tmp_path / "out"
+    assert cli.main(["sim", *bad, "--out", str(out)]) == 2
+    assert option in capsys.readouterr().err
+    assert not out.exists()
 
 
 # ----------------------------------------------------------------------------- GL backend

@@ -41,6 +41,16 @@ SCENES_2MS = {
     "env2/7": "4f24d5ad4f7e4cf24203a39b0483ee06c377fdc5fdf82c17d2af28f76d0a938a",
     "env3/1": "1c56842b74db63e282e8c3ae592e79e77abdbc18f18ecdc62225c4c4f61c9f85",
 }
+# The first 4 episodes of env1 seed 0 on the plain twin (fingertip mode): the shipped tso-env1
+# bundle and the random baseline.
+PLAIN_ROWS = {
+    "tso": [(3, "singulated", 0.03886871268948874), (7, "singulated", 0.06269014577159805),
+            (4, "singulated", 0.04760772891090364), (6, "singulated", 0.0786878592970307)],
+    "random": [(13, "singulated", 0.038774172080923645), (6, "singulated", 0.0744553844715737),
+               (11, "singulated", 0.0883763216924942), (11, "fell", 0.0017287192746819314)],
+}
+
+
 def _sha(text: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -62,17 +72,19 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
         assert _sha(twin.world.xml) == sha, mode
     from tso_app.evaluate import EvalJob, evaluate
 
-    # The rows: "none" runs draw nothing, and twice over give the same episodes, so no draw
-    # leaks in from a shared generator. (Figures recorded on one machine are not compared:
-    # MuJoCo's contact solver differs in the last bits from one CPU to another, and on a second
-    # machine one of these episodes took 7 actions instead of 5. The scene and model hashes
-    # above are what must not move.)
+    # The rows: "none" runs draw nothing, and give the episodes pinned below (actions, outcome,
+    # ground-truth nearest obstacle in m, episode by episode; measured once with this code, on
+    # this project's CI machine). MuJoCo's contact solver can differ in the last bits from one
+    # CPU to another (on one other machine an episode of these rows once took 7 actions
+    # instead of 5): a mismatch on a new CPU alone is a reason to re-measure, not to loosen.
     rows = {}
     for policy, baseline in (("policies/exported/tso-env1", None), (None, "random")):
         job = EvalJob(cfg, "env1", 0, "fingertip", policy, baseline, cfg.episode.max_steps, None, "tso", "none")
-        first, again = evaluate(job, 4, 1)[0], evaluate(job, 4, 1)[0]
-        key = [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in first]
-        assert key == [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in again]
+        first = evaluate(job, 4, 1)[0]
+        got = [(e["actions"], e["outcome"], e["ground_truth_nearest_obstacle"]) for e in first]
+        want = PLAIN_ROWS[baseline or "tso"]
+        assert [g[:2] for g in got] == [w[:2] for w in want], baseline
+        assert [g[2] for g in got] == pytest.approx([w[2] for w in want], abs=1e-9), baseline
         assert all("randomization" not in e for e in first)
         rows[baseline or "tso"] = first
     # The same row through the CLI's table, with --randomize none said out loud.
@@ -464,24 +476,31 @@ def test_sweep_writes_every_point_with_wilson_intervals_and_a_plot(tmp_path, cap
 
 
 def test_sweep_in_arm_mode_runs_every_point_on_the_arm_twin(tmp_path, monkeypatch):
-    """--mode arm reaches every evaluation (the plain reference too) and the record says so."""
+    """--mode arm runs every evaluation (the plain reference too) on the UR5e twin: each
+    episode's session is in arm mode and its twin arm executes the push; the record says so.
+    Kept small: push_speed's grid cut to one point, 1 episode of 1 step per evaluation."""
     import tso_app.evaluate
-    from tso_app.sweep import factor
+    from hardware.sim.robot import TwinRobot
+    from tso_app import sweep
 
-    modes = []
+    monkeypatch.setattr(sweep, "FACTORS", tuple(f._replace(values=(1.2,)) if f.name == "push_speed" else f
+                                                for f in sweep.FACTORS))
+    real, ran = tso_app.evaluate.run_episode, []
 
-    def fake_evaluate(job, episodes, workers):
-        modes.append(job.mode)
-        entries = [{"episode": k, "outcome": "singulated", "actions": 2, "seed": job.seed + k} for k in range(episodes)]
-        return entries, "fake (test)", 0.0
+    def watched(session, agent, job, k):
+        before = session.robot.executions
+        entry = real(session, agent, job, k)
+        ran.append((job.mode, session.mode, isinstance(session.robot, TwinRobot), session.robot.executions - before))
+        return entry
 
-    monkeypatch.setattr(tso_app.evaluate, "evaluate", fake_evaluate)
+    monkeypatch.setattr(tso_app.evaluate, "run_episode", watched)
     out = tmp_path / "s"
-    assert main(["sweep", "--mode", "arm", "--factors", "push_speed", "--episodes", "2", "--out", str(out)]) == 0
+    assert main(["sweep", "--mode", "arm", "--factors", "push_speed", "--episodes", "1", "--out", str(out),
+                 "--set", "episode.max_steps=1"]) == 0
+    assert ran == [("arm", "arm", True, 1)] * 2  # the plain twin, then push_speed = 1.2
     result = json.loads((out / "sweep.json").read_text())
-    assert modes == ["arm"] * (1 + len(factor("push_speed").values))
-    assert result["mode"] == "arm"
-    assert [p["successes"] for p in result["factors"]["push_speed"]["points"]] == [2] * 5
+    assert result["mode"] == "arm" and result["plain_twin"]["episodes"] == 1
+    assert [(p["value"], p["episodes"]) for p in result["factors"]["push_speed"]["points"]] == [(1.2, 1)]
     assert main(["sweep", "--mode", "wrist", "--out", str(tmp_path / "t")]) == 2
 
 

@@ -113,7 +113,11 @@ def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsy
     assert "ur-rtde" in run["drivers"] and "camera twin" in run["drivers"]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     moved = [s for s in steps if s.get("executed")]
-    assert moved and all(s["execution"]["tcp_force_max_n"] >= 0 for s in moved)
+    # The pushes met the objects through the emulator's wrist force reading (measured at seed 2:
+    # one push, 4.8 N), and stayed under the push force limit.
+    assert moved and all(1.0 < s["execution"]["tcp_force_max_n"] < 50.0 for s in moved), \
+        [s["execution"]["tcp_force_max_n"] for s in moved]
+    assert all(s["execution"]["tcp_force_max_pushing_n"] <= s["execution"]["tcp_force_max_n"] for s in moved)
     assert all(s["execution"]["final_joint_error_deg"] < 0.1 for s in moved)
     assert (out / "episode_000" / "step_00_rgb.png").exists()  # the twin camera saw the emulator's world
 
