@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from policies.push import Push
-from policies.training.env import R_FAIL, R_OTHER, R_SINGULATED, R_SPARSER, SingulationEnv
+from policies.training.env import R_FAIL, R_SPARSER, SingulationEnv
 from tso_app import cell
 from tso_app.arm_training import ArmExecutor, PerceptionSensor, arm_env, arm_session
 from tso_app.cli import main
