@@ -9,6 +9,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
+import signal  # noqa: E402
+
+# A suite started in the background (`make test &`, nohup) inherits Ctrl-C ignored, and so would
+# every command the tests start, which then never see the Ctrl-C the signal tests send as a
+# terminal would. Python's own handler here means the children start with the default again.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 import json  # noqa: E402
 import shutil  # noqa: E402
 from pathlib import Path  # noqa: E402

@@ -74,7 +74,7 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
 
     # The rows: "none" runs draw nothing, and give the episodes pinned below (actions, outcome,
     # ground-truth nearest obstacle in m, episode by episode; measured once with this code, on
-    # this project's CI machine). MuJoCo's contact solver can differ in the last bits from one
+    # the development machine, the same x86-64 kind as CI's). MuJoCo's contact solver can differ in the last bits from one
     # CPU to another (on one other machine an episode of these rows once took 7 actions
     # instead of 5): a mismatch on a new CPU alone is a reason to re-measure, not to loosen.
     rows = {}
