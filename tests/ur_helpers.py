@@ -73,3 +73,83 @@ def wait_for(condition, timeout: float = 1.0) -> None:
     while not condition():
         assert time.monotonic() < deadline, "timed out waiting for the controller state"
         time.sleep(0.005)
+
+
+# ---- judging real-time behaviour in controller time (the emulator's cycle log) -------------
+# A cycle is "regular" when it and the REGULAR_WINDOW cycles before it each took exactly one
+# new RTDE input package: the servo reference then moved one stream point per cycle, as it
+# does on a quiet machine. A cycle that took none or several (either process was late) gives
+# the reference a pause or a jump, and the servos' answer to it is a few cycles of larger
+# error that says nothing about how well they follow.
+REGULAR_WINDOW = 3
+
+
+class CycleLog:
+    """The emulator's control cycles (``SideChannel.log``) as arrays."""
+
+    def __init__(self, raw: dict):
+        self.time = np.asarray(raw["time"], dtype=float)
+        self.command = np.asarray(raw["command"], dtype=int)
+        self.target = np.asarray(raw["target"], dtype=float).reshape(-1, 6)
+        self.reference = np.asarray(raw["reference"], dtype=float).reshape(-1, 6)
+        self.joints = np.asarray(raw["joints"], dtype=float).reshape(-1, 6)
+        packages = np.asarray(raw["packages"], dtype=int)
+        self.new_packages = np.diff(packages, prepend=packages[:1])  # taken in each cycle
+
+    @classmethod
+    def since(cls, emu, t0: float) -> "CycleLog":
+        return cls(emu.side.log(t0))
+
+    def first(self, command: int, after: float = -1.0) -> int:
+        """Index of the first cycle after controller time ``after`` that took ``command``."""
+        idx = np.nonzero((self.command == command) & (self.time > after))[0]
+        assert len(idx), f"the controller never took command {command} after t = {after:.3f} s"
+        return int(idx[0])
+
+    def regular(self, window: int = REGULAR_WINDOW, most: int = 1, least: int = 1) -> np.ndarray:
+        """Cycles that, with the ``window`` before each, took between ``least`` and ``most``
+        input packages each (the defaults: exactly one, a quiet machine's pace)."""
+        irregular = (self.new_packages < least) | (self.new_packages > most)
+        bad = np.zeros(len(irregular), dtype=bool)
+        for k in range(window + 1):
+            bad[k:] |= irregular[:len(irregular) - k]
+        bad[:window] = True
+        return ~bad
+
+    def calm(self, window: int = REGULAR_WINDOW) -> np.ndarray:
+        """Cycles not just after a burst (a cycle that took three packages or more: the reference
+        jumped, and the jolt reaches every joint for a few cycles)."""
+        return self.regular(window, most=2, least=0)
+
+    def tracking_error(self, cycles: np.ndarray) -> np.ndarray:
+        """rad, per cycle: the measured joints against what the servos were commanded in that
+        same cycle (the worst joint)."""
+        return np.max(np.abs(self.joints[cycles] - self.reference[cycles]), axis=1)
+
+
+def path_error(joints: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """rad, per row of ``joints``: how far it is from the polyline through the points of
+    ``path`` (the worst joint, at the nearest point of the polyline). Where the arm is along
+    the path moves with the stream's timing; how far off it it is does not."""
+    a, d = path[:-1], np.diff(path, axis=0)
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-30)
+    out = np.empty(len(joints))
+    for i, q in enumerate(joints):
+        s = np.clip(np.einsum("ij,ij->i", q - a, d) / dd, 0.0, 1.0)
+        out[i] = np.min(np.max(np.abs(a + s[:, None] * d - q), axis=1))
+    return out
+
+
+def stream_indices(points: np.ndarray, expected: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """For each of ``points`` in turn, the index of the first row of ``expected`` at or after
+    the previous point's that it equals (to ``tol`` rad): the points are the stream's, in its
+    order. An AssertionError names the first point that is not."""
+    idx, j0 = [], 0
+    for i, p in enumerate(points):
+        d = np.max(np.abs(expected[j0:] - p), axis=1)
+        hits = np.nonzero(d < tol)[0]
+        assert len(hits), (f"target {i} ({np.round(p, 5).tolist()}) is no point of the stream at or after point {j0} "
+                           f"(nearest {d.min():.2e} rad off)")
+        j0 += int(hits[0])
+        idx.append(j0)
+    return np.asarray(idx)

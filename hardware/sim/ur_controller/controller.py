@@ -6,12 +6,18 @@ joint reference advances (``reference.JointReference``), the twin arm steps towa
 limit is a protective stop (the rule of ``hardware.sim.robot.TwinRobot``). Then the cycle's
 output values are published for every RTDE client. All of it under one lock, which the
 network threads take to write registers, answer the dashboard or serve the side channel.
+
+Every cycle is also written to a log (``CycleLog``, the last ``LOG_CYCLES`` of them): the
+controller time, the command the program took, the joint target it was given, the reference
+it commanded, the measured joints and how many input packages had arrived. Tests judge the
+real-time behaviour in controller time with it, whatever the host's load did to wall time.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -19,7 +25,7 @@ from hardware.sim.scene import SceneSpec
 from hardware.sim.ur_controller.arm import TwinArm
 from hardware.sim.ur_controller.faults import Fault, SafetyState
 from hardware.sim.ur_controller.reference import JointReference
-from hardware.sim.ur_controller.script import STATE, ControlScript
+from hardware.sim.ur_controller.script import CMD, STATE, ControlScript
 from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S, EmulatorSettings
 from hardware.ur5e.codes import ControllerRobotMode, RobotStatusBit, RuntimeState
 from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED
@@ -27,6 +33,26 @@ from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED
 # joint_mode values (RTDE guide): running / powered off.
 _JOINT_RUNNING, _JOINT_POWER_OFF = 253, 239
 _ZEROS6 = (0.0,) * 6
+# Cycles kept in the log: 60 s of controller time.
+LOG_CYCLES = 30000
+
+
+class CycleLog:
+    """The last ``LOG_CYCLES`` control cycles, one row each: (controller time at the end of
+    the cycle, command code taken, joint target, reference, measured joints, input packages
+    received so far)."""
+
+    def __init__(self):
+        self._rows: deque = deque(maxlen=LOG_CYCLES)
+
+    def add(self, t: float, cmd: int, target, reference, q, packages: int) -> None:
+        self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages))
+
+    def since(self, t0: float) -> dict:
+        """Every row with a time after t0, as columns (plain lists, for JSON)."""
+        rows = [r for r in self._rows if r[0] > t0]
+        names = ("time", "command", "target", "reference", "joints", "packages")
+        return {n: [r[i] for r in rows] for i, n in enumerate(names)}
 
 
 class Controller:
@@ -49,6 +75,8 @@ class Controller:
         self.max_contact_force = 0.0
         self.max_tcp_force = 0.0
         self.programs_started = 0
+        self.input_packages = 0  # input data packages written, all clients
+        self.log = CycleLog()
         self.values: dict = {}
         v = settings.controller_version
         self.version_text = f"URSoftware {v[0]}.{v[1]}.{v[2]}.{v[3]} (Jan 01 2024)"
@@ -74,6 +102,9 @@ class Controller:
             if force > self.force_limit:
                 self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.force_limit:g} N)")
             self.cycles += 1
+            ref = self.reference
+            self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
+                         ref.target, ref.q, self.arm.q(), self.input_packages)
             tcp = self.arm.tcp_pose(self.tcp_offset)
             self._publish(tcp)
             return self.values
@@ -179,6 +210,7 @@ class Controller:
     def write_inputs(self, values: dict) -> None:
         with self.lock:
             self.inputs.update(values)
+            self.input_packages += 1
 
     # ---- the side channel ----------------------------------------------------------------
     @property

@@ -99,6 +99,15 @@ class JointReference:
             self.qd[:] = 0.0
 
     @property
+    def target(self) -> np.ndarray:
+        """Where the running command is heading: the latest servo target, a movej's end, else q."""
+        if self.mode == "servo":
+            return self._target
+        if self.mode == "move" and self._move is not None:
+            return self._move[1]
+        return self.q
+
+    @property
     def at_rest(self) -> bool:
         return self.mode == "hold"
 

@@ -388,6 +388,10 @@ class EmulatorServer:
             st = ctl.state()
             st["late_cycles"], st["worst_lateness_s"] = self.late_cycles, self.worst_lateness_s
             return {"ok": True, **st}
+        if cmd == "log":
+            with ctl.lock:
+                log = ctl.log.since(float(req.get("since", -1.0)))
+            return {"ok": True, **log}
         if cmd == "scene":
             return {"ok": True, "scene": json.loads(ctl.arm.scene.to_json())}
         if cmd in ("load_scene", "set_joints") and ctl.moving:
@@ -420,5 +424,5 @@ class EmulatorServer:
             return {"ok": True}
         if cmd == "shutdown":
             return {"ok": True, "shutdown": True}
-        return {"ok": False, "error": f"unknown command {cmd!r}; choose ping, state, scene, load_scene, set_joints, "
+        return {"ok": False, "error": f"unknown command {cmd!r}; choose ping, state, log, scene, load_scene, set_joints, "
                                       f"inject, clear, configure, reset_stats or shutdown"}

@@ -13,6 +13,12 @@ is false). Requests:
   ``reason``, ``protective_stops``, ``program_running``, ``programs_started``, ``commands``
   (count per control-script command), ``messages``, ``tcp_offset``, ``payload_mass``,
   ``late_cycles`` / ``worst_lateness_s`` (real-time loop overruns).
+- ``{"cmd": "log", "since": t}``: the control cycles after controller time t (the last 60 s
+  at most), as columns: ``time`` (controller s at the end of each cycle), ``command`` (the
+  control-script command code it took, 0 for none), ``target`` (the joint target of the running
+  command: the latest servoj point, a movej's end), ``reference`` (what the servos were
+  commanded), ``joints`` (measured, after the cycle), ``packages`` (RTDE input packages
+  received so far, every client).
 - ``{"cmd": "scene"}``: the loaded ``SceneSpec`` as a dict (``"scene"``).
 - ``{"cmd": "load_scene", "scene": {SceneSpec dict}, "joints": [6 rad] (optional)}``: a new
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.
@@ -86,6 +92,12 @@ class SideChannel:
 
     def state(self) -> dict:
         return self.request(cmd="state")
+
+    def log(self, since: float = -1.0) -> dict:
+        """The control cycles after controller time ``since`` (see ``{"cmd": "log"}``)."""
+        reply = self.request(cmd="log", since=float(since))
+        del reply["ok"]
+        return reply
 
     def scene(self) -> SceneSpec:
         return SceneSpec.from_dict(self.request(cmd="scene")["scene"])
