@@ -17,7 +17,7 @@ from hardware.sim.ur_controller import rtde
 from hardware.sim.ur_controller.reference import JointReference
 from hardware.sim.ur_controller.script import DONE, READY, ControlScript
 from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED, fk_dh
-from ur_helpers import descent, wait_for
+from ur_helpers import CycleLog, descent, stream_indices, wait_for
 
 HOST = "127.0.0.1"
 
@@ -112,6 +112,69 @@ def test_emulator_settings_travel_as_json_and_are_checked(cfg):
         ur_emulator_settings(cfg, timestep=0.003)
     with pytest.raises(ValueError, match="ports must be distinct"):
         ur_emulator_settings(cfg, ports=(30004, 30004, 30003, 30100))
+
+
+# The servo, offline: the emulator's control cycle fed a fixed stream of servoj points, no
+# sockets, no threads, controller time only, so the figures are the same on any machine at
+# any load. A smooth 1 s move from home (sin^2, three joints and the wrist), one point per
+# 2 ms cycle; and the same points as a loaded network delivers them: none in some cycles,
+# several in others (the last one written wins), one per cycle on average.
+SERVO_AMPLITUDE = np.array([0.15, -0.1, 0.1, 0.0, 0.0, 0.2])  # rad
+SERVO_POINTS = 500
+BURSTS = (1, 1, 0, 2, 1, 1, 0, 0, 3, 1, 1, 1, 0, 1, 2, 1, 0, 0, 0, 4, 1, 1)  # packages per cycle, repeated
+# deg: the worst joint's distance from the latest point received, at the end of each cycle
+# (max, median), as measured; a change of the servo model (its feed-forward, the gains, how
+# the reference follows the points, the stream's rate estimate) moves them.
+SERVO_FIGURES = {"regular": (0.0720, 0.0420), "bursts": (0.1810, 0.0293)}
+SERVO_MARGIN = 0.05  # relative, either way
+
+
+def _servo_offline(packages_per_cycle) -> tuple[np.ndarray, dict]:
+    """Stream the points through a fresh controller's control script, as ur-rtde's servoJ
+    writes them (command 11, the joints in double registers 0-5, t in 8); 0.2 s more after
+    the last. Returns the points and the controller's cycle log."""
+    from hardware.sim.ur_controller.controller import Controller
+    from hardware.sim.ur_controller.script import CMD, SERVOJ
+    from tso_app.cell import ur_emulator_settings
+    from tso_app.config import load_config
+
+    ctl = Controller(ur_emulator_settings(load_config(None)))
+    assert ctl.start_program()
+    q0 = ctl.arm.q()
+    points = np.array([q0 + SERVO_AMPLITUDE * math.sin(math.pi * k / SERVO_POINTS) ** 2
+                       for k in range(SERVO_POINTS + 1)])
+    cycle, sent = 0, 0
+    while sent < len(points):
+        for _ in range(packages_per_cycle(cycle)):
+            if sent < len(points):
+                q, sent = points[sent], sent + 1
+                ctl.write_inputs({CMD: SERVOJ, "input_double_register_8": 0.002,
+                                  **{f"input_double_register_{i}": float(v) for i, v in enumerate(q)}})
+        ctl.cycle()
+        cycle += 1
+    for _ in range(100):
+        ctl.cycle()
+    return points, ctl.log.since(-1.0)
+
+
+@pytest.mark.parametrize("stream", ["regular", "bursts"])
+def test_the_servo_follows_a_point_stream_by_the_pinned_figures(stream):
+    per_cycle = (lambda c: 1) if stream == "regular" else (lambda c: BURSTS[c % len(BURSTS)])
+    points, raw = _servo_offline(per_cycle)
+    log = CycleLog(raw)
+    err = np.degrees(np.max(np.abs(log.joints - log.target), axis=1))
+    measured = (float(err.max()), float(np.median(err)))
+    for name, got, pinned in zip(("max", "median"), measured, SERVO_FIGURES[stream]):
+        assert abs(got - pinned) <= SERVO_MARGIN * pinned, \
+            f"{stream} stream: {name} error {got:.4f} deg, pinned {pinned:.4f} deg (+-{SERVO_MARGIN:.0%})"
+    # The targets were the points, in order (a cycle's overwritten ones skipped), and the arm
+    # ends at rest on the last one.
+    servo = log.command == 11
+    idx = stream_indices(log.target[servo], points)
+    assert idx[-1] == len(points) - 1 and np.all(np.diff(idx) <= np.maximum(log.new_packages[servo][1:], 0))
+    assert np.array_equal(log.reference[-1], points[-1])
+    assert np.max(np.abs(log.joints[-1] - log.target[-1])) < 1e-6
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6  # still
 
 
 # --------------------------------------------------------------------------- the process
