@@ -18,7 +18,8 @@ from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotD
 from hardware.types import RobotMode
 from hardware.ur5e.dh import fk_dh
 from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
-from ur_helpers import descent, fingertip, smooth_move, wait_for
+from hardware.sim.ur_controller.script import SERVOJ
+from ur_helpers import CycleLog, clock_slack, descent, fingertip, smooth_move, stream_taken, wait_for
 
 pytestmark = pytest.mark.ur_emulator
 
@@ -78,24 +79,40 @@ def robot(emu, app_cfg):
 
 # --------------------------------------------------------------------------- helpers
 
-def inject_when_moved(emu, fault: str, q0, angle_deg: float = 3.0) -> threading.Thread:
-    """Inject ``fault`` once the twin arm's first joint is ``angle_deg`` past q0 (mid-motion,
-    whatever the machine's pace); the thread also ends after 5 s."""
+def when_moved(emu, q0, action, angle_deg: float = 3.0) -> tuple[threading.Thread, dict]:
+    """Run ``action(side)`` on a thread once the twin arm's first joint is ``angle_deg`` past
+    q0 (mid-motion, whatever the machine's pace; the thread gives up after 10 s), with a side
+    channel connection of its own. The dict gets "time": the controller time read just after
+    action returned."""
+    done: dict = {}
+
     def watch():
         from hardware.sim.ur_controller import SideChannel
 
         side = SideChannel(emu.host, emu.settings.ports.side)  # a connection of its own
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             if abs(side.state()["joints"][0] - q0[0]) > math.radians(angle_deg):
-                side.inject(fault)
+                action(side)
+                done["time"] = side.state()["time"]
                 break
-            time.sleep(0.01)
+            time.sleep(0.005)
         side.close()
 
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
-    return thread
+    return thread, done
+
+
+def inject_when_moved(emu, fault: str, q0, angle_deg: float = 3.0) -> threading.Thread:
+    """Inject ``fault`` once the twin arm's first joint is ``angle_deg`` past q0."""
+    return when_moved(emu, q0, lambda side: side.inject(fault), angle_deg)[0]
+
+
+def log_until(emu, t0: float, until: float) -> CycleLog:
+    """The cycle log from controller time t0, once the controller has run past ``until``."""
+    wait_for(lambda: emu.side.state()["time"] > until, timeout=30.0)
+    return CycleLog.since(emu, t0)
 
 
 def teleport(emu, robot, q) -> None:
@@ -250,6 +267,12 @@ def test_a_non_normal_safety_mode_is_refused(robot, emu):
 
 @pytest.mark.slow
 def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app_cfg):
+    """Judged from the emulator's cycle log, in controller time: what the host's load cannot
+    change. How closely the servos follow a stream is the offline servo test's
+    (tests/test_ur_emulator.py): on a loaded host the points arrive unevenly and the
+    servos' answer to that says nothing about the driver."""
+    from hardware.sim.ur_controller.script import SERVO_STOP, SERVOJ
+    from hardware.ur5e.servo import servo_stream
     from policies.push import Push
     from tso_app.cell import make_planner
 
@@ -258,19 +281,37 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     plan = make_planner(app_cfg).plan_push(push, q_home)
     assert plan.ok, plan.reason
     traj = plan.trajectory
-    box_before = np.array(emu.side.state()["objects"]["target"]["T_table_object"])[:3, 3]
+    period = robot.settings.period_s
+    points = servo_stream(traj, period).q
+    st0 = emu.side.state()
+    box_before = np.array(st0["objects"]["target"]["T_table_object"])[:3, 3]
     q_end = robot.execute(traj)
     rep = robot.last_execution
-    # Ends at the planned last point (back at the observation pose).
+    wait_for(lambda: emu.side.state()["reference_mode"] == "hold")
+    st = emu.side.state()
+    log = CycleLog.since(emu, st0["time"])
+    # Every point reached the servos, in order: none skipped but where the next ones overwrote
+    # it in the same cycle (a late host), and the settling repeated the last one.
+    idx = stream_taken(log, points)
+    servo = np.nonzero(log.command == SERVOJ)[0]
+    stop = log.first(SERVO_STOP)
+    assert servo[-1] < stop and rep.cycles >= len(points)
+    # One package per servoJ: the stream and the settling (rep.cycles), and the servoStop's.
+    packages = int(np.sum(log.new_packages[servo[0]:stop + 1]))
+    assert rep.cycles <= packages <= rep.cycles + 2
+    # In real time, not faster: the driver waits out each period, so it took at least the
+    # planned duration of wall time, and the controller (whose clock never runs ahead of the
+    # wall's and falls behind by its counted lateness at most) took the points over as long.
+    last = servo[np.argmax(idx == len(points) - 1)]
+    span = log.time[last] - log.time[servo[0]]
+    assert rep.duration_s >= (rep.cycles - 1) * period
+    assert (len(points) - 1) * period - clock_slack(st) <= span <= rep.duration_s + period
+    # Ends at the planned last point (back at the observation pose), at rest.
     assert np.max(np.abs(q_end - traj.positions[-1])) < math.radians(0.05)
     assert np.allclose(q_end, q_home, atol=math.radians(0.05))
-    # Every point was sent, one per 2 ms, and the twin followed the stream closely.
-    assert rep.cycles >= len(np.arange(0.0, traj.duration, 0.002))
-    assert rep.duration_s == pytest.approx(traj.duration, rel=0.5, abs=0.3)  # real time, not instant (a loaded machine stretches it)
-    assert rep.max_tracking_error < math.radians(0.5)
+    assert np.max(np.abs(log.joints[-1] - points[-1])) < math.radians(0.01)
     # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
     assert 0.1 < rep.max_contact_force < app_cfg.safety.push_force_limit
-    st = emu.side.state()
     box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
     assert 0.05 < box_after[0] - box_before[0] < 0.08
     assert st["protective_stops"] == 0 and robot.status().ok
@@ -393,16 +434,29 @@ def test_the_check_tool_reports_a_controller_it_cannot_reach(capsys):
 
 
 def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
+    from hardware.ur5e.servo import servo_stream
+
     q0 = robot.joint_positions()
-    q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
-    timer = inject_when_moved(emu, "protective_stop", q0)
+    traj = smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0)
+    t0 = emu.side.state()["time"]
+    timer, injected = when_moved(emu, q0, lambda side: side.inject("protective_stop"))
     with pytest.raises(ProtectiveStop, match="the controller raised a protective stop"):
-        robot.execute(smooth_move(q0, q1, 2.0))
+        robot.execute(traj)
     timer.join()
-    q_stop = robot.joint_positions()
-    assert math.radians(2) < q_stop[0] - q0[0] < math.radians(12)  # stopped soon after, far from the end (20 deg)
-    time.sleep(0.2)
-    assert np.allclose(robot.joint_positions(), q_stop, atol=1e-4)  # and it stays stopped
+    assert "time" in injected, "the arm never moved 3 deg"
+    # In controller time: the stop took the stream mid-motion (past the 3 deg it waited for,
+    # far from the end at 20 deg), the script stopped there and the brakes held the arm
+    # within a cycle's travel of where it was.
+    log = log_until(emu, t0, injected["time"] + 0.2)
+    stream_taken(log, servo_stream(traj, robot.settings.period_s).q, to_the_end=False)
+    moving = np.nonzero(log.command == SERVOJ)[0]
+    halt = moving[-1] + 1  # the first cycle the script no longer ran
+    assert log.command[halt] == 0 and log.time[halt - 1] <= injected["time"]  # the last streaming cycle came first
+    q_halt, q_rest = log.joints[halt], log.joints[-1]
+    assert math.radians(3) < q_halt[0] - q0[0] < math.radians(17)
+    assert np.max(np.abs(q_rest - q_halt)) < math.radians(0.05)
+    assert np.max(np.ptp(log.joints[halt + 10:], axis=0)) < 1e-6  # and it stays stopped
+    assert np.allclose(robot.joint_positions(), q_rest, atol=1e-6)
     robot.unlock_protective_stop(confirm=True)
     assert robot.status().ok
 
@@ -449,25 +503,68 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     assert robot.status().ok
 
 
+class _CountingControl:
+    """ur-rtde's control interface, counting the servoJ calls begun: what the driver sent,
+    whenever the controller gets it (a loaded host delivers packages late, in bursts)."""
+
+    def __init__(self, inner):
+        self._inner = inner
+        self.servoj_calls = 0
+
+    def servoJ(self, *args):
+        self.servoj_calls += 1
+        return self._inner.servoJ(*args)
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+
 def test_stop_from_another_thread_stops_the_motion(robot, emu):
     from hardware.errors import HardwareFault
+    from hardware.sim.ur_controller.script import SERVO_STOP
+    from hardware.ur5e.driver import STOP_DECELERATION
+    from hardware.ur5e.servo import servo_stream
 
     q0 = robot.joint_positions()
+    traj = smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0)
+    period = robot.settings.period_s
+    points = servo_stream(traj, period).q
+    counting = robot._ctrl = _CountingControl(robot._ctrl)
+    t0 = emu.side.state()["time"]
+    sent = {}
 
-    def stop_when_moved():
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and robot.status().mode != RobotMode.RUNNING:
-            time.sleep(0.01)
-        time.sleep(0.3)
+    def stop(side):
         robot.stop()
+        sent["at_return"] = counting.servoj_calls
 
-    t = threading.Thread(target=stop_when_moved, daemon=True)
-    t.start()
+    thread, stopped = when_moved(emu, q0, stop)
     with pytest.raises(HardwareFault, match="stopped on request"):
-        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
-    t.join()
-    q = robot.joint_positions()
-    assert math.radians(0.5) < q[0] - q0[0] < math.radians(10)
+        robot.execute(traj)
+    thread.join()
+    assert "time" in stopped, "the arm never moved 3 deg"
+    # After stop() returned the driver began at most one more servoJ (the check comes after
+    # each cycle's); the controller took the points sent, in order, up to one of the last
+    # (the servoStop's package overwrites those that arrived with it in its cycle), then the
+    # servoStop and no servoj after it.
+    n_sent = counting.servoj_calls
+    assert n_sent - sent["at_return"] <= 1, f"{n_sent - sent['at_return']} servoJ calls after stop() returned"
+    log = log_until(emu, t0, stopped["time"] + 0.3)
+    idx = stream_taken(log, points[:n_sent], to_the_end=False)
+    stop_cycle = log.first(SERVO_STOP)
+    assert idx[-1] >= n_sent - log.new_packages[stop_cycle]
+    assert np.all(log.command[stop_cycle:] != SERVOJ)
+    # Then at rest within the stop's deceleration distance from the reference's speed as the
+    # stop came (measured: a loaded host's bursts of points make it extrapolate faster than
+    # the stream), plus the travel of the points sent after stop() returned and 3 cycles.
+    at_return = points[sent["at_return"] - 1]
+    v = float(np.max(np.abs(np.diff(log.reference[stop_cycle - 4:stop_cycle], axis=0)))) / period
+    step = float(np.max(np.abs(np.diff(points, axis=0))))
+    travel = (n_sent - sent["at_return"]) * step + v ** 2 / (2 * STOP_DECELERATION) + 3 * v * period
+    beyond = float(np.max(np.abs(log.joints[stop_cycle:] - at_return)))
+    assert beyond <= travel, f"the arm went {math.degrees(beyond):.3f} deg past the stop, {math.degrees(travel):.3f} allowed"
+    q_rest = log.joints[-1]
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6  # at rest
+    assert math.radians(3) < q_rest[0] - q0[0] < math.radians(17)  # mid-motion, not at the end (20 deg)
     assert robot.status().ok  # a stop on request needs no unlock
 
 

@@ -17,7 +17,7 @@ from hardware.sim.ur_controller import rtde
 from hardware.sim.ur_controller.reference import JointReference
 from hardware.sim.ur_controller.script import DONE, READY, ControlScript
 from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED, fk_dh
-from ur_helpers import CycleLog, descent, stream_indices, wait_for
+from ur_helpers import CycleLog, clock_slack, descent, stream_taken, wait_for
 
 HOST = "127.0.0.1"
 
@@ -143,6 +143,7 @@ def _servo_offline(packages_per_cycle) -> tuple[np.ndarray, dict]:
     q0 = ctl.arm.q()
     points = np.array([q0 + SERVO_AMPLITUDE * math.sin(math.pi * k / SERVO_POINTS) ** 2
                        for k in range(SERVO_POINTS + 1)])
+    ctl.cycle()  # a first cycle without a point: the log counts each cycle's packages from it
     cycle, sent = 0, 0
     while sent < len(points):
         for _ in range(packages_per_cycle(cycle)):
@@ -169,9 +170,7 @@ def test_the_servo_follows_a_point_stream_by_the_pinned_figures(stream):
             f"{stream} stream: {name} error {got:.4f} deg, pinned {pinned:.4f} deg (+-{SERVO_MARGIN:.0%})"
     # The targets were the points, in order (a cycle's overwritten ones skipped), and the arm
     # ends at rest on the last one.
-    servo = log.command == 11
-    idx = stream_indices(log.target[servo], points)
-    assert idx[-1] == len(points) - 1 and np.all(np.diff(idx) <= np.maximum(log.new_packages[servo][1:], 0))
+    stream_taken(log, points)
     assert np.array_equal(log.reference[-1], points[-1])
     assert np.max(np.abs(log.joints[-1] - log.target[-1])) < 1e-6
     assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6  # still
@@ -284,20 +283,36 @@ def test_speedj_then_speed_stop(control, receive):
 
 
 @pytest.mark.ur_emulator
-def test_servoj_stream_is_followed_closely(control, receive):
+def test_a_servoj_stream_through_ur_rtde_is_taken_point_by_point(control, receive, emu):
+    """Through the real client, judged in the cycle log: every point reaches the servos in
+    order (a point is skipped only where later ones overwrote it in the same cycle), the
+    stream spans its duration in controller time, and after servoStop the arm is at rest on
+    the last point. How closely the servos follow is the offline test's (above): on a loaded
+    host the points arrive unevenly and the servos' answer says nothing more."""
+    from hardware.sim.ur_controller.script import SERVO_STOP, SERVOJ
+
     q0 = np.array(receive.getActualQ())
-    errors = []
-    q_prev = q0
-    for k in range(500):
+    t0, w0 = emu.side.state()["time"], time.monotonic()
+    sent = np.array([q0 + SERVO_AMPLITUDE * math.sin(math.pi * k / SERVO_POINTS) ** 2 for k in range(SERVO_POINTS + 1)])
+    for q in sent:
         t = control.initPeriod()
-        q = q0 + np.array([0.15, -0.1, 0.1, 0.0, 0.0, 0.2]) * math.sin(math.pi * k / 500) ** 2
         assert control.servoJ(list(q), 0.0, 0.0, 0.002, 0.1, 300) is True
-        errors.append(np.max(np.abs(np.array(receive.getActualQ()) - q_prev)))
-        q_prev = q
         control.waitPeriod(t)
+    wall = time.monotonic() - w0
     assert control.servoStop(10.0) is True
-    # The measured joints trail the point sent one cycle earlier by a fraction of a degree.
-    assert math.degrees(max(errors)) < 0.3
+    t_stopped = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stopped + 0.3)
+    st = emu.side.state()
+    log = CycleLog.since(emu, t0)
+    idx = stream_taken(log, sent, to_the_end=False)
+    stop = log.first(SERVO_STOP)
+    assert idx[-1] >= len(sent) - log.new_packages[stop]  # the servoStop overwrote those that came with it
+    servo = np.nonzero(log.command == SERVOJ)[0]
+    span = log.time[servo[-1]] - log.time[servo[0]]
+    assert (len(sent) - 1) * 0.002 - clock_slack(st) - 0.002 * log.new_packages[stop] <= span <= wall + 0.002
+    assert log.time[-1] > log.time[stop] + 0.25
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
+    assert np.max(np.abs(log.joints[-1] - log.target[servo[-1]])) < math.radians(0.01)
 
 
 @pytest.mark.ur_emulator

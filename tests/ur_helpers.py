@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S
 from hardware.types import JointTrajectory
 from hardware.ur5e.dh import fk_dh
 
@@ -98,7 +99,13 @@ class CycleLog:
 
     @classmethod
     def since(cls, emu, t0: float) -> "CycleLog":
-        return cls(emu.side.log(t0))
+        """The cycles after controller time t0 (the one before is read too, so that the first
+        one's count of packages taken is known)."""
+        log = cls(emu.side.log(t0 - 1.5 * CONTROL_PERIOD_S))
+        keep = log.time > t0
+        for name in ("time", "command", "target", "reference", "joints", "new_packages"):
+            setattr(log, name, getattr(log, name)[keep])
+        return log
 
     def first(self, command: int, after: float = -1.0) -> int:
         """Index of the first cycle after controller time ``after`` that took ``command``."""
@@ -153,3 +160,38 @@ def stream_indices(points: np.ndarray, expected: np.ndarray, tol: float = 1e-9) 
         j0 += int(hits[0])
         idx.append(j0)
     return np.asarray(idx)
+
+
+def stream_taken(log: CycleLog, points: np.ndarray, servo_code: int = 11, to_the_end: bool = True,
+                 tol: float = 1e-9) -> np.ndarray:
+    """The servo stream as the controller took it, checked: the targets of its servoj cycles
+    are ``points`` in their order, from the first, and a cycle moves on by no more points
+    than it took input packages (a point is skipped only where a later one overwrote it in
+    the same cycle: the host was late, not the sender); with ``to_the_end`` the last point
+    is reached. Returns, per servoj cycle, the index of its target in ``points`` (within a run
+    of equal points, the latest the packages allow)."""
+    servo = np.nonzero(log.command == servo_code)[0]
+    assert len(servo), "the controller took no servoj command"
+    idx, j, last = np.empty(len(servo), dtype=int), -1, len(points) - 1
+    for i, (target, m) in enumerate(zip(log.target[servo], log.new_packages[servo])):
+        lo, hi = max(j, 0), min(j + m if m > 0 else j, last)
+        d = np.max(np.abs(points[lo:hi + 1] - target), axis=1) if hi >= lo else np.empty(0)
+        hits = np.nonzero(d < tol)[0]
+        if not len(hits):
+            anywhere = np.nonzero(np.max(np.abs(points - target), axis=1) < tol)[0]
+            where = (f"point {anywhere[anywhere >= lo][0] if np.any(anywhere >= lo) else anywhere[0]} of the stream"
+                     if len(anywhere) else "no point of the stream")
+            raise AssertionError(f"servoj cycle {i} (t = {log.time[servo[i]]:.3f} s) took {where} after point {j}, "
+                                 f"with {m} input package(s): points were left out, reordered or changed")
+        j = lo + int(hits[-1])
+        idx[i] = j
+    if to_the_end:
+        assert np.max(np.abs(points[j] - points[-1])) < tol, f"the stream ended at point {j} of {len(points)}"
+    return idx
+
+
+def clock_slack(state: dict, period: float = 0.002) -> float:
+    """s: how much less controller time than wall time an interval can show on a loaded host
+    (the emulator's state after it: its loop's worst lateness, at either end, the lag it gave
+    up catching up on, and a cycle at either end). Controller time never runs ahead."""
+    return 2.0 * state["worst_lateness_s"] + state["dropped_s"] + 2.0 * period

@@ -181,6 +181,7 @@ class EmulatorServer:
         ]
         self.late_cycles = 0
         self.worst_lateness_s = 0.0
+        self.dropped_s = 0.0  # wall time the loop gave up catching up on (lag past _MAX_LAG_S)
 
     # ---- start / stop -------------------------------------------------------------------
     def bind(self) -> None:
@@ -274,6 +275,7 @@ class EmulatorServer:
                 self.late_cycles += 1
                 self.worst_lateness_s = max(self.worst_lateness_s, -delay)
                 if -delay > _MAX_LAG_S:
+                    self.dropped_s += -delay
                     next_t = time.perf_counter()
 
     # ---- per-port handlers ------------------------------------------------------------------
@@ -387,6 +389,7 @@ class EmulatorServer:
         if cmd == "state":
             st = ctl.state()
             st["late_cycles"], st["worst_lateness_s"] = self.late_cycles, self.worst_lateness_s
+            st["dropped_s"] = self.dropped_s
             return {"ok": True, **st}
         if cmd == "log":
             with ctl.lock:
@@ -420,7 +423,7 @@ class EmulatorServer:
                 ctl.safety.protective_stops = ctl.programs_started = 0
                 ctl.script.counts.clear()
                 ctl.script.messages.clear()
-                self.late_cycles, self.worst_lateness_s = 0, 0.0
+                self.late_cycles, self.worst_lateness_s, self.dropped_s = 0, 0.0, 0.0
             return {"ok": True}
         if cmd == "shutdown":
             return {"ok": True, "shutdown": True}

@@ -12,7 +12,8 @@ is false). Requests:
   ``safety_mode``, ``robot_mode``, ``remote_control``, ``faults`` (active fault names),
   ``reason``, ``protective_stops``, ``program_running``, ``programs_started``, ``commands``
   (count per control-script command), ``messages``, ``tcp_offset``, ``payload_mass``,
-  ``late_cycles`` / ``worst_lateness_s`` (real-time loop overruns).
+  ``late_cycles`` / ``worst_lateness_s`` (real-time loop overruns), ``dropped_s`` (wall time
+  the loop did not catch up on, lagging more than 0.5 s: controller time fell behind by it).
 - ``{"cmd": "log", "since": t}``: the control cycles after controller time t (the last 60 s
   at most), as columns: ``time`` (controller s at the end of each cycle), ``command`` (the
   control-script command code it took, 0 for none), ``target`` (the joint target of the running
