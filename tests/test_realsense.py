@@ -131,7 +131,7 @@ def test_no_camera_is_reported_at_once():
     t0 = time.monotonic()
     with pytest.raises(NoCamera, match="no RealSense camera found; check the USB cable"):
         RealSenseCamera(_settings()).start()
-    assert time.monotonic() - t0 < 1.0  # pipeline.start() would block ~15 s
+    assert time.monotonic() - t0 < 5.0  # a hang guard: pipeline.start() would block ~15 s
 
 
 def test_wrong_serial_and_several_cameras_are_refused_listing_them(stand_ins):
@@ -159,12 +159,13 @@ def test_live_capture_times_out_resets_and_streams_again(stand_ins, monkeypatch)
     cam.start()
     try:
         assert cam.device.serial == "111" and cam.device.usb_type == "3.2" and cam.device.firmware == "5.16.0.1"
-        got = 0
+        stamps = []
         with pytest.raises(CameraTimeout, match=r"camera 111: no frame within 2 x 0.3 s; it was reset") as e:
             for _ in range(20):
-                cam.capture(0.3)
-                got += 1
-        assert 3 <= got <= 10  # the stand-in streamed, at 30 fps, then stopped
+                stamps.append(cam.capture(0.3).timestamp)
+        # The stand-in streamed, then stopped: frames of its 10 after the warm-up, each a later
+        # one (how many a loaded host's capture loop caught of them is its pace, not the driver's).
+        assert 1 <= len(stamps) <= 10 and np.all(np.diff(stamps) > 0)
         assert not isinstance(e.value, RecordingEnded)
         frame = cam.capture(0.5)  # the stream was restarted after the reset
         assert frame.depth.shape == (H, W)
@@ -258,7 +259,7 @@ def test_playback_gives_every_frame_in_order_then_recording_ended(tmp_path):
         t0 = time.monotonic()
         with pytest.raises(RecordingEnded, match="rec.db3 ended after 6 frames") as e:
             cam.capture(5.0)
-        assert time.monotonic() - t0 < 1.0  # told at once, not after the timeout
+        assert time.monotonic() - t0 < 2.5  # told at once, not after the 5 s timeout (a hang guard)
         assert not isinstance(e.value, CameraTimeout)
     finally:
         cam.stop()

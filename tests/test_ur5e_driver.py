@@ -300,12 +300,12 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     packages = int(np.sum(log.new_packages[servo[0]:stop + 1]))
     assert rep.cycles <= packages <= rep.cycles + 2
     # In real time, not faster: the driver waits out each period, so it took at least the
-    # planned duration of wall time, and the controller (whose clock never runs ahead of the
-    # wall's and falls behind by its counted lateness at most) took the points over as long.
+    # planned duration of wall time, and the controller (whose clock keeps the wall's within
+    # its loop's counted lateness) took the points over as long, less that slack.
     last = servo[np.argmax(idx == len(points) - 1)]
     span = log.time[last] - log.time[servo[0]]
     assert rep.duration_s >= (rep.cycles - 1) * period
-    assert (len(points) - 1) * period - clock_slack(st) <= span <= rep.duration_s + period
+    assert (len(points) - 1) * period - clock_slack(st) <= span <= rep.duration_s + clock_slack(st)
     # Ends at the planned last point (back at the observation pose), at rest.
     assert np.max(np.abs(q_end - traj.positions[-1])) < math.radians(0.05)
     assert np.allclose(q_end, q_home, atol=math.radians(0.05))

@@ -245,41 +245,80 @@ def test_the_default_receive_recipe_streams_the_twin_in_real_time(receive, emu):
     tcp = np.array(receive.getActualTCPPose())
     assert np.allclose(tcp[:3], T_tcp[:3, 3] + 0.15 * T_tcp[:3, 2], atol=1e-6)  # the TCP is the rod's tip
     assert receive.getPayload() == pytest.approx(emu.settings.payload_mass)
-    t0, w0 = receive.getTimestamp(), time.monotonic()
+    # Controller time keeps wall time, within the loop's counted lateness (ur_helpers.clock_slack:
+    # it falls behind, then catches up); and the stream carries it to the client.
+    w0 = time.monotonic()
+    c0 = emu.side.state()["time"]
+    w1 = time.monotonic()
     time.sleep(0.5)
-    rate = (receive.getTimestamp() - t0) / (time.monotonic() - w0)
-    assert rate == pytest.approx(1.0, abs=0.1)  # controller time keeps wall time
+    w2 = time.monotonic()
+    c1 = emu.side.state()["time"]
+    w3 = time.monotonic()
+    st = emu.side.state()
+    assert (w2 - w1) - clock_slack(st) <= c1 - c0 <= (w3 - w0) + clock_slack(st)
+    wait_for(lambda: receive.getTimestamp() >= c1, timeout=5.0)
 
 
 @pytest.mark.ur_emulator
-def test_movej_blocking_and_async_with_stopj(control, receive):
+def test_movej_blocking_and_async_with_stopj(control, receive, emu):
+    from hardware.sim.ur_controller.script import MOVEJ, STOPJ
+
     q0 = np.array(receive.getActualQ())
     q1 = q0 + np.array([0.2, 0, 0, 0, 0, 0])
-    t0 = time.monotonic()
+    t0, w0 = emu.side.state()["time"], time.monotonic()
     assert control.moveJ(list(q1), 1.0, 2.0) is True
-    # 0.2 rad at 1 rad/s, 2 rad/s^2: 0.2 + 0.5 s along a trapezoid (a triangle: 2 sqrt(0.1)).
-    assert time.monotonic() - t0 == pytest.approx(2 * math.sqrt(0.2 / 2.0), abs=0.1)
-    assert np.allclose(receive.getActualQ(), q1, atol=2e-4)
-    assert control.moveJ(list(q0), 0.5, 1.0, True) is True  # async: returns at once
-    time.sleep(0.4)
+    wall = time.monotonic() - w0
+    assert np.allclose(receive.getActualQ(), q1, atol=2e-4)  # blocking: it returned there
+    # 0.2 rad at 1 rad/s, 2 rad/s^2: a triangle, 2 sqrt(0.2 / 2) s, counted in cycles from the
+    # one that took the movej to the one the reference arrived in.
+    log = CycleLog.since(emu, t0)
+    start = log.first(MOVEJ)
+    arrived = start + int(np.argmax(np.all(log.reference[start:] == q1, axis=1)))
+    assert np.all(log.reference[arrived] == q1)
+    expected = 2 * math.sqrt(0.2 / 2.0)
+    assert log.time[arrived] - log.time[start] == pytest.approx(expected, abs=0.0021)
+    assert wall >= expected - 0.002  # it waited for the motion (controller time never runs ahead)
+    # Async back to q0, slowly (0.2 rad at 0.1 rad/s: 2.1 s); stopped once it has moved
+    # 0.05 rad, whatever the host's pace: at rest on the way, after the stop's deceleration.
+    t1 = emu.side.state()["time"]
+    assert control.moveJ(list(q0), 0.1, 1.0, True) is True  # async: returns at once
+    wait_for(lambda: receive.getActualQ()[0] < q1[0] - 0.05, timeout=10.0)
     control.stopJ(4.0)
-    time.sleep(0.1)
-    q_stop = np.array(receive.getActualQ())
-    assert q0[0] + 0.02 < q_stop[0] < q1[0] - 0.02  # stopped on the way
-    time.sleep(0.2)
-    assert np.allclose(receive.getActualQ(), q_stop, atol=2e-4)
+    t_stop = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stop + 0.3)
+    log = CycleLog.since(emu, t1)
+    stop = log.first(STOPJ)
+    v = abs(log.reference[stop - 1, 0] - log.reference[stop - 2, 0]) / 0.002
+    assert v == pytest.approx(0.1, abs=1e-6)  # at cruise speed when the stop came
+    q_rest = log.joints[-1]
+    assert q0[0] + 0.02 < q_rest[0] < q1[0] - 0.05
+    # The reference decelerates at 4 rad/s^2 to rest: v^2 / 2a further, within a cycle's travel.
+    assert log.reference[stop - 1, 0] - log.reference[-1, 0] == pytest.approx(v * v / 8.0, abs=v * 0.002)
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
+    assert np.allclose(receive.getActualQ(), q_rest, atol=2e-4)
 
 
 @pytest.mark.ur_emulator
-def test_speedj_then_speed_stop(control, receive):
+def test_speedj_then_speed_stop(control, receive, emu):
+    from hardware.sim.ur_controller.script import SPEED_STOP, SPEEDJ
+
     q0 = np.array(receive.getActualQ())
+    t0 = emu.side.state()["time"]
     assert control.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.3], 3.0, 0.002) is True
-    time.sleep(0.5)
+    wait_for(lambda: receive.getActualQ()[5] - q0[5] > 0.1, timeout=10.0)
     assert control.speedStop(10.0) is True
-    time.sleep(0.05)
-    moved = receive.getActualQ()[5] - q0[5]
-    # 0.3 rad/s for ~0.5 s, less the ramp up (0.1 s at 3 rad/s^2): about 0.14 rad.
-    assert 0.11 < moved < 0.17
+    t_stop = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stop + 0.2)
+    log = CycleLog.since(emu, t0)
+    # In controller time: 0.3 rad/s from the cycle that took speedj to the one that took
+    # speed_stop, less the ramp up (0.3^2 / 2*3) and plus the ramp down (0.3^2 / 2*10).
+    t_on = log.time[log.first(SPEEDJ)]
+    t_off = log.time[log.first(SPEED_STOP)]
+    assert t_off - t_on > 0.1  # past the ramp up
+    expected = 0.3 * (t_off - t_on) - 0.3 ** 2 / 6.0 + 0.3 ** 2 / 20.0
+    moved = log.joints[-1, 5] - q0[5]
+    assert moved == pytest.approx(expected, abs=3 * 0.3 * 0.002)
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
 
 
 @pytest.mark.ur_emulator
@@ -309,7 +348,7 @@ def test_a_servoj_stream_through_ur_rtde_is_taken_point_by_point(control, receiv
     assert idx[-1] >= len(sent) - log.new_packages[stop]  # the servoStop overwrote those that came with it
     servo = np.nonzero(log.command == SERVOJ)[0]
     span = log.time[servo[-1]] - log.time[servo[0]]
-    assert (len(sent) - 1) * 0.002 - clock_slack(st) - 0.002 * log.new_packages[stop] <= span <= wall + 0.002
+    assert (len(sent) - 1) * 0.002 - clock_slack(st) - 0.002 * log.new_packages[stop] <= span <= wall + clock_slack(st)
     assert log.time[-1] > log.time[stop] + 0.25
     assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
     assert np.max(np.abs(log.joints[-1] - log.target[servo[-1]])) < math.radians(0.01)
@@ -388,13 +427,18 @@ def test_emergency_stop_and_reduced_mode_as_ur_rtde_reads_them(receive, emu):
 def test_drop_closes_the_ports_and_silent_accepts_without_answering(emu):
     from hardware.ur5e.probe import ProbeFailed, probe_controller
 
+    def refused() -> bool:
+        try:
+            socket.create_connection((HOST, 30004), timeout=0.5).close()
+        except OSError:
+            return True
+        return False
+
     emu.side.inject("drop")
-    time.sleep(0.3)
-    with pytest.raises(OSError):
-        socket.create_connection((HOST, 30004), timeout=0.5).close()
+    wait_for(refused, timeout=5.0)  # the accept loop closes the ports within its 0.1 s poll
     emu.side.ping()  # the side channel stays up
     emu.side.clear("drop")
-    time.sleep(0.3)
+    wait_for(lambda: not refused(), timeout=5.0)
     probe_controller(HOST, time.monotonic() + 1.0)
     emu.side.inject("silent")
     t0 = time.monotonic()

@@ -191,7 +191,8 @@ def stream_taken(log: CycleLog, points: np.ndarray, servo_code: int = 11, to_the
 
 
 def clock_slack(state: dict, period: float = 0.002) -> float:
-    """s: how much less controller time than wall time an interval can show on a loaded host
-    (the emulator's state after it: its loop's worst lateness, at either end, the lag it gave
-    up catching up on, and a cycle at either end). Controller time never runs ahead."""
+    """s: how far the controller time an interval shows can be from its wall time on a loaded
+    host (from the emulator's state after it): the loop's worst lateness at either end (it
+    falls behind, then runs cycles back to back to catch up), the lag it gave up catching up
+    on, and a cycle at either end."""
     return 2.0 * state["worst_lateness_s"] + state["dropped_s"] + 2.0 * period
