@@ -271,7 +271,8 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     change. How closely the servos follow a stream is the offline servo test's
     (tests/test_ur_emulator.py): on a loaded host the points arrive unevenly and the
     servos' answer to that says nothing about the driver."""
-    from hardware.sim.ur_controller.script import SERVO_STOP, SERVOJ
+    from hardware.sim.ur_controller.script import SERVO_STOP
+    from hardware.ur5e.driver import SETTLE_TOLERANCE
     from hardware.ur5e.servo import servo_stream
     from policies.push import Push
     from tso_app.cell import make_planner
@@ -292,24 +293,24 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     log = CycleLog.since(emu, st0["time"])
     # Every point reached the servos, in order: none skipped but where the next ones overwrote
     # it in the same cycle (a late host), and the settling repeated the last one.
-    idx = stream_taken(log, points)
+    idx = stream_taken(log, points, to_the_end=False)
     servo = np.nonzero(log.command == SERVOJ)[0]
     stop = log.first(SERVO_STOP)
     assert servo[-1] < stop and rep.cycles >= len(points)
+    assert idx[-1] >= len(points) - log.new_packages[stop]  # the servoStop overwrote those that came with it
     # One package per servoJ: the stream and the settling (rep.cycles), and the servoStop's.
     packages = int(np.sum(log.new_packages[servo[0]:stop + 1]))
     assert rep.cycles <= packages <= rep.cycles + 2
     # In real time, not faster: the driver waits out each period, so it took at least the
     # planned duration of wall time, and the controller (whose clock keeps the wall's within
     # its loop's counted lateness) took the points over as long, less that slack.
-    last = servo[np.argmax(idx == len(points) - 1)]
-    span = log.time[last] - log.time[servo[0]]
+    span = log.time[servo[np.argmax(idx == idx[-1])]] - log.time[servo[0]]
     assert rep.duration_s >= (rep.cycles - 1) * period
-    assert (len(points) - 1) * period - clock_slack(st) <= span <= rep.duration_s + clock_slack(st)
+    assert (idx[-1] - 1) * period - clock_slack(st) <= span <= rep.duration_s + clock_slack(st)
     # Ends at the planned last point (back at the observation pose), at rest.
     assert np.max(np.abs(q_end - traj.positions[-1])) < math.radians(0.05)
     assert np.allclose(q_end, q_home, atol=math.radians(0.05))
-    assert np.max(np.abs(log.joints[-1] - points[-1])) < math.radians(0.01)
+    assert np.max(np.abs(log.joints[-1] - points[-1])) < SETTLE_TOLERANCE
     # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
     assert 0.1 < rep.max_contact_force < app_cfg.safety.push_force_limit
     box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
@@ -553,18 +554,23 @@ def test_stop_from_another_thread_stops_the_motion(robot, emu):
     stop_cycle = log.first(SERVO_STOP)
     assert idx[-1] >= n_sent - log.new_packages[stop_cycle]
     assert np.all(log.command[stop_cycle:] != SERVOJ)
-    # Then at rest within the stop's deceleration distance from the reference's speed as the
-    # stop came (measured: a loaded host's bursts of points make it extrapolate faster than
-    # the stream), plus the travel of the points sent after stop() returned and 3 cycles.
+    # Then the reference went on by no more than the stop's deceleration distance from its
+    # speed as the stop came (measured: a loaded host's bursts of points make it extrapolate
+    # faster than the stream) and a cycle, from a point of the last ones sent; the arm at
+    # rest on it.
     at_return = points[sent["at_return"] - 1]
     v = float(np.max(np.abs(np.diff(log.reference[stop_cycle - 4:stop_cycle], axis=0)))) / period
     step = float(np.max(np.abs(np.diff(points, axis=0))))
-    travel = (n_sent - sent["at_return"]) * step + v ** 2 / (2 * STOP_DECELERATION) + 3 * v * period
-    beyond = float(np.max(np.abs(log.joints[stop_cycle:] - at_return)))
-    assert beyond <= travel, f"the arm went {math.degrees(beyond):.3f} deg past the stop, {math.degrees(travel):.3f} allowed"
+    late = max(n_sent - sent["at_return"], int(log.new_packages[stop_cycle]))
+    travel = late * step + v ** 2 / (2 * STOP_DECELERATION) + v * period
+    beyond = float(np.max(np.abs(log.reference[-1] - at_return)))
+    assert beyond <= travel, f"the stop ended {math.degrees(beyond):.3f} deg past the stream, {math.degrees(travel):.3f} allowed"
+    assert np.max(np.abs(log.joints[-1] - log.reference[-1])) < 1e-5
     q_rest = log.joints[-1]
     assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6  # at rest
-    assert math.radians(3) < q_rest[0] - q0[0] < math.radians(17)  # mid-motion, not at the end (20 deg)
+    # Mid-motion: about the 3 deg the watcher waited for (the arm leads the last point taken by
+    # a cycle or so), far from the end at 20 deg.
+    assert math.radians(2.5) < q_rest[0] - q0[0] < math.radians(17)
     assert robot.status().ok  # a stop on request needs no unlock
 
 

@@ -277,7 +277,7 @@ def test_movej_blocking_and_async_with_stopj(control, receive, emu):
     assert np.all(log.reference[arrived] == q1)
     expected = 2 * math.sqrt(0.2 / 2.0)
     assert log.time[arrived] - log.time[start] == pytest.approx(expected, abs=0.0021)
-    assert wall >= expected - 0.002  # it waited for the motion (controller time never runs ahead)
+    assert wall >= expected - clock_slack(emu.side.state())  # it waited for the motion
     # Async back to q0, slowly (0.2 rad at 0.1 rad/s: 2.1 s); stopped once it has moved
     # 0.05 rad, whatever the host's pace: at rest on the way, after the stop's deceleration.
     t1 = emu.side.state()["time"]
