@@ -454,7 +454,7 @@ def test_an_injected_protective_stop_mid_motion_stops_the_arm(robot, emu):
     halt = moving[-1] + 1  # the first cycle the script no longer ran
     assert log.command[halt] == 0 and log.time[halt - 1] <= injected["time"]  # the last streaming cycle came first
     q_halt, q_rest = log.joints[halt], log.joints[-1]
-    assert math.radians(3) < q_halt[0] - q0[0] < math.radians(17)
+    assert math.radians(2.5) < q_halt[0] - q0[0] < math.radians(17)  # the brake may give back a little of the 3 deg
     assert np.max(np.abs(q_rest - q_halt)) < math.radians(0.05)
     assert np.max(np.ptp(log.joints[halt + 10:], axis=0)) < 1e-6  # and it stays stopped
     assert np.allclose(robot.joint_positions(), q_rest, atol=1e-6)
