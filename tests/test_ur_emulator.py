@@ -17,7 +17,7 @@ from hardware.sim.ur_controller import rtde
 from hardware.sim.ur_controller.reference import JointReference
 from hardware.sim.ur_controller.script import DONE, READY, ControlScript
 from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED, fk_dh
-from ur_helpers import descent, wait_for
+from ur_helpers import CycleLog, clock_slack, descent, stream_taken, wait_for
 
 HOST = "127.0.0.1"
 
@@ -114,6 +114,68 @@ def test_emulator_settings_travel_as_json_and_are_checked(cfg):
         ur_emulator_settings(cfg, ports=(30004, 30004, 30003, 30100))
 
 
+# The servo, offline: the emulator's control cycle fed a fixed stream of servoj points, no
+# sockets, no threads, controller time only, so the figures are the same on any machine at
+# any load. A smooth 1 s move from home (sin^2, three joints and the wrist), one point per
+# 2 ms cycle; and the same points as a loaded network delivers them: none in some cycles,
+# several in others (the last one written wins), one per cycle on average.
+SERVO_AMPLITUDE = np.array([0.15, -0.1, 0.1, 0.0, 0.0, 0.2])  # rad
+SERVO_POINTS = 500
+BURSTS = (1, 1, 0, 2, 1, 1, 0, 0, 3, 1, 1, 1, 0, 1, 2, 1, 0, 0, 0, 4, 1, 1)  # packages per cycle, repeated
+# deg: the worst joint's distance from the latest point received, at the end of each cycle
+# (max, median), as measured; a change of the servo model (its feed-forward, the gains, how
+# the reference follows the points, the stream's rate estimate) moves them.
+SERVO_FIGURES = {"regular": (0.0720, 0.0420), "bursts": (0.1810, 0.0293)}
+SERVO_MARGIN = 0.05  # relative, either way
+
+
+def _servo_offline(packages_per_cycle) -> tuple[np.ndarray, dict]:
+    """Stream the points through a fresh controller's control script, as ur-rtde's servoJ
+    writes them (command 11, the joints in double registers 0-5, t in 8); 0.2 s more after
+    the last. Returns the points and the controller's cycle log."""
+    from hardware.sim.ur_controller.controller import Controller
+    from hardware.sim.ur_controller.script import CMD, SERVOJ
+    from tso_app.cell import ur_emulator_settings
+    from tso_app.config import load_config
+
+    ctl = Controller(ur_emulator_settings(load_config(None)))
+    assert ctl.start_program()
+    q0 = ctl.arm.q()
+    points = np.array([q0 + SERVO_AMPLITUDE * math.sin(math.pi * k / SERVO_POINTS) ** 2
+                       for k in range(SERVO_POINTS + 1)])
+    ctl.cycle()  # a first cycle without a point: the log counts each cycle's packages from it
+    cycle, sent = 0, 0
+    while sent < len(points):
+        for _ in range(packages_per_cycle(cycle)):
+            if sent < len(points):
+                q, sent = points[sent], sent + 1
+                ctl.write_inputs({CMD: SERVOJ, "input_double_register_8": 0.002,
+                                  **{f"input_double_register_{i}": float(v) for i, v in enumerate(q)}})
+        ctl.cycle()
+        cycle += 1
+    for _ in range(100):
+        ctl.cycle()
+    return points, ctl.log.since(-1.0)
+
+
+@pytest.mark.parametrize("stream", ["regular", "bursts"])
+def test_the_servo_follows_a_point_stream_by_the_pinned_figures(stream):
+    per_cycle = (lambda c: 1) if stream == "regular" else (lambda c: BURSTS[c % len(BURSTS)])
+    points, raw = _servo_offline(per_cycle)
+    log = CycleLog(raw)
+    err = np.degrees(np.max(np.abs(log.joints - log.target), axis=1))
+    measured = (float(err.max()), float(np.median(err)))
+    for name, got, pinned in zip(("max", "median"), measured, SERVO_FIGURES[stream]):
+        assert abs(got - pinned) <= SERVO_MARGIN * pinned, \
+            f"{stream} stream: {name} error {got:.4f} deg, pinned {pinned:.4f} deg (+-{SERVO_MARGIN:.0%})"
+    # The targets were the points, in order (a cycle's overwritten ones skipped), and the arm
+    # ends at rest on the last one.
+    stream_taken(log, points)
+    assert np.array_equal(log.reference[-1], points[-1])
+    assert np.max(np.abs(log.joints[-1] - log.target[-1])) < 1e-6
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6  # still
+
+
 # --------------------------------------------------------------------------- the process
 
 @pytest.fixture(scope="module")
@@ -183,58 +245,113 @@ def test_the_default_receive_recipe_streams_the_twin_in_real_time(receive, emu):
     tcp = np.array(receive.getActualTCPPose())
     assert np.allclose(tcp[:3], T_tcp[:3, 3] + 0.15 * T_tcp[:3, 2], atol=1e-6)  # the TCP is the rod's tip
     assert receive.getPayload() == pytest.approx(emu.settings.payload_mass)
-    t0, w0 = receive.getTimestamp(), time.monotonic()
+    # Controller time keeps wall time, within the loop's counted lateness (ur_helpers.clock_slack:
+    # it falls behind, then catches up); and the stream carries it to the client.
+    w0 = time.monotonic()
+    c0 = emu.side.state()["time"]
+    w1 = time.monotonic()
     time.sleep(0.5)
-    rate = (receive.getTimestamp() - t0) / (time.monotonic() - w0)
-    assert rate == pytest.approx(1.0, abs=0.1)  # controller time keeps wall time
+    w2 = time.monotonic()
+    c1 = emu.side.state()["time"]
+    w3 = time.monotonic()
+    st = emu.side.state()
+    assert (w2 - w1) - clock_slack(st) <= c1 - c0 <= (w3 - w0) + clock_slack(st)
+    wait_for(lambda: receive.getTimestamp() >= c1, timeout=5.0)
 
 
 @pytest.mark.ur_emulator
-def test_movej_blocking_and_async_with_stopj(control, receive):
+def test_movej_blocking_and_async_with_stopj(control, receive, emu):
+    from hardware.sim.ur_controller.script import MOVEJ, STOPJ
+
     q0 = np.array(receive.getActualQ())
     q1 = q0 + np.array([0.2, 0, 0, 0, 0, 0])
-    t0 = time.monotonic()
+    t0, w0 = emu.side.state()["time"], time.monotonic()
     assert control.moveJ(list(q1), 1.0, 2.0) is True
-    # 0.2 rad at 1 rad/s, 2 rad/s^2: 0.2 + 0.5 s along a trapezoid (a triangle: 2 sqrt(0.1)).
-    assert time.monotonic() - t0 == pytest.approx(2 * math.sqrt(0.2 / 2.0), abs=0.1)
-    assert np.allclose(receive.getActualQ(), q1, atol=2e-4)
-    assert control.moveJ(list(q0), 0.5, 1.0, True) is True  # async: returns at once
-    time.sleep(0.4)
+    wall = time.monotonic() - w0
+    assert np.allclose(receive.getActualQ(), q1, atol=2e-4)  # blocking: it returned there
+    # 0.2 rad at 1 rad/s, 2 rad/s^2: a triangle, 2 sqrt(0.2 / 2) s, counted in cycles from the
+    # one that took the movej to the one the reference arrived in.
+    log = CycleLog.since(emu, t0)
+    start = log.first(MOVEJ)
+    arrived = start + int(np.argmax(np.all(log.reference[start:] == q1, axis=1)))
+    assert np.all(log.reference[arrived] == q1)
+    expected = 2 * math.sqrt(0.2 / 2.0)
+    assert log.time[arrived] - log.time[start] == pytest.approx(expected, abs=0.0021)
+    assert wall >= expected - clock_slack(emu.side.state())  # it waited for the motion
+    # Async back to q0, slowly (0.2 rad at 0.1 rad/s: 2.1 s); stopped once it has moved
+    # 0.05 rad, whatever the host's pace: at rest on the way, after the stop's deceleration.
+    t1 = emu.side.state()["time"]
+    assert control.moveJ(list(q0), 0.1, 1.0, True) is True  # async: returns at once
+    wait_for(lambda: receive.getActualQ()[0] < q1[0] - 0.05, timeout=10.0)
     control.stopJ(4.0)
-    time.sleep(0.1)
-    q_stop = np.array(receive.getActualQ())
-    assert q0[0] + 0.02 < q_stop[0] < q1[0] - 0.02  # stopped on the way
-    time.sleep(0.2)
-    assert np.allclose(receive.getActualQ(), q_stop, atol=2e-4)
+    t_stop = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stop + 0.3)
+    log = CycleLog.since(emu, t1)
+    stop = log.first(STOPJ)
+    v = abs(log.reference[stop - 1, 0] - log.reference[stop - 2, 0]) / 0.002
+    assert v == pytest.approx(0.1, abs=1e-6)  # at cruise speed when the stop came
+    q_rest = log.joints[-1]
+    assert q0[0] + 0.02 < q_rest[0] < q1[0] - 0.05
+    # The reference decelerates at 4 rad/s^2 to rest: v^2 / 2a further, within a cycle's travel.
+    assert log.reference[stop - 1, 0] - log.reference[-1, 0] == pytest.approx(v * v / 8.0, abs=v * 0.002)
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
+    assert np.allclose(receive.getActualQ(), q_rest, atol=2e-4)
 
 
 @pytest.mark.ur_emulator
-def test_speedj_then_speed_stop(control, receive):
+def test_speedj_then_speed_stop(control, receive, emu):
+    from hardware.sim.ur_controller.script import SPEED_STOP, SPEEDJ
+
     q0 = np.array(receive.getActualQ())
+    t0 = emu.side.state()["time"]
     assert control.speedJ([0.0, 0.0, 0.0, 0.0, 0.0, 0.3], 3.0, 0.002) is True
-    time.sleep(0.5)
+    wait_for(lambda: receive.getActualQ()[5] - q0[5] > 0.1, timeout=10.0)
     assert control.speedStop(10.0) is True
-    time.sleep(0.05)
-    moved = receive.getActualQ()[5] - q0[5]
-    # 0.3 rad/s for ~0.5 s, less the ramp up (0.1 s at 3 rad/s^2): about 0.14 rad.
-    assert 0.11 < moved < 0.17
+    t_stop = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stop + 0.2)
+    log = CycleLog.since(emu, t0)
+    # In controller time: 0.3 rad/s from the cycle that took speedj to the one that took
+    # speed_stop, less the ramp up (0.3^2 / 2*3) and plus the ramp down (0.3^2 / 2*10).
+    t_on = log.time[log.first(SPEEDJ)]
+    t_off = log.time[log.first(SPEED_STOP)]
+    assert t_off - t_on > 0.1  # past the ramp up
+    expected = 0.3 * (t_off - t_on) - 0.3 ** 2 / 6.0 + 0.3 ** 2 / 20.0
+    moved = log.joints[-1, 5] - q0[5]
+    assert moved == pytest.approx(expected, abs=3 * 0.3 * 0.002)
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
 
 
 @pytest.mark.ur_emulator
-def test_servoj_stream_is_followed_closely(control, receive):
+def test_a_servoj_stream_through_ur_rtde_is_taken_point_by_point(control, receive, emu):
+    """Through the real client, judged in the cycle log: every point reaches the servos in
+    order (a point is skipped only where later ones overwrote it in the same cycle), the
+    stream spans its duration in controller time, and after servoStop the arm is at rest on
+    the last point. How closely the servos follow is the offline test's (above): on a loaded
+    host the points arrive unevenly and the servos' answer says nothing more."""
+    from hardware.sim.ur_controller.script import SERVO_STOP, SERVOJ
+
     q0 = np.array(receive.getActualQ())
-    errors = []
-    q_prev = q0
-    for k in range(500):
+    t0, w0 = emu.side.state()["time"], time.monotonic()
+    sent = np.array([q0 + SERVO_AMPLITUDE * math.sin(math.pi * k / SERVO_POINTS) ** 2 for k in range(SERVO_POINTS + 1)])
+    for q in sent:
         t = control.initPeriod()
-        q = q0 + np.array([0.15, -0.1, 0.1, 0.0, 0.0, 0.2]) * math.sin(math.pi * k / 500) ** 2
         assert control.servoJ(list(q), 0.0, 0.0, 0.002, 0.1, 300) is True
-        errors.append(np.max(np.abs(np.array(receive.getActualQ()) - q_prev)))
-        q_prev = q
         control.waitPeriod(t)
+    wall = time.monotonic() - w0
     assert control.servoStop(10.0) is True
-    # The measured joints trail the point sent one cycle earlier by a fraction of a degree.
-    assert math.degrees(max(errors)) < 0.3
+    t_stopped = emu.side.state()["time"]
+    wait_for(lambda: emu.side.state()["time"] > t_stopped + 0.3)
+    st = emu.side.state()
+    log = CycleLog.since(emu, t0)
+    idx = stream_taken(log, sent, to_the_end=False)
+    stop = log.first(SERVO_STOP)
+    assert idx[-1] >= len(sent) - log.new_packages[stop]  # the servoStop overwrote those that came with it
+    servo = np.nonzero(log.command == SERVOJ)[0]
+    span = log.time[servo[-1]] - log.time[servo[0]]
+    assert (len(sent) - 1) * 0.002 - clock_slack(st) - 0.002 * log.new_packages[stop] <= span <= wall + clock_slack(st)
+    assert log.time[-1] > log.time[stop] + 0.25
+    assert np.max(np.ptp(log.joints[-25:], axis=0)) < 1e-6
+    assert np.max(np.abs(log.joints[-1] - log.target[servo[-1]])) < math.radians(0.01)
 
 
 @pytest.mark.ur_emulator
@@ -310,13 +427,18 @@ def test_emergency_stop_and_reduced_mode_as_ur_rtde_reads_them(receive, emu):
 def test_drop_closes_the_ports_and_silent_accepts_without_answering(emu):
     from hardware.ur5e.probe import ProbeFailed, probe_controller
 
+    def refused() -> bool:
+        try:
+            socket.create_connection((HOST, 30004), timeout=0.5).close()
+        except OSError:
+            return True
+        return False
+
     emu.side.inject("drop")
-    time.sleep(0.3)
-    with pytest.raises(OSError):
-        socket.create_connection((HOST, 30004), timeout=0.5).close()
+    wait_for(refused, timeout=5.0)  # the accept loop closes the ports within its 0.1 s poll
     emu.side.ping()  # the side channel stays up
     emu.side.clear("drop")
-    time.sleep(0.3)
+    wait_for(lambda: not refused(), timeout=5.0)
     probe_controller(HOST, time.monotonic() + 1.0)
     emu.side.inject("silent")
     t0 = time.monotonic()

@@ -181,6 +181,7 @@ class EmulatorServer:
         ]
         self.late_cycles = 0
         self.worst_lateness_s = 0.0
+        self.dropped_s = 0.0  # wall time the loop gave up catching up on (lag past _MAX_LAG_S)
 
     # ---- start / stop -------------------------------------------------------------------
     def bind(self) -> None:
@@ -274,6 +275,7 @@ class EmulatorServer:
                 self.late_cycles += 1
                 self.worst_lateness_s = max(self.worst_lateness_s, -delay)
                 if -delay > _MAX_LAG_S:
+                    self.dropped_s += -delay
                     next_t = time.perf_counter()
 
     # ---- per-port handlers ------------------------------------------------------------------
@@ -387,7 +389,12 @@ class EmulatorServer:
         if cmd == "state":
             st = ctl.state()
             st["late_cycles"], st["worst_lateness_s"] = self.late_cycles, self.worst_lateness_s
+            st["dropped_s"] = self.dropped_s
             return {"ok": True, **st}
+        if cmd == "log":
+            with ctl.lock:
+                log = ctl.log.since(float(req.get("since", -1.0)))
+            return {"ok": True, **log}
         if cmd == "scene":
             return {"ok": True, "scene": json.loads(ctl.arm.scene.to_json())}
         if cmd in ("load_scene", "set_joints") and ctl.moving:
@@ -416,9 +423,9 @@ class EmulatorServer:
                 ctl.safety.protective_stops = ctl.programs_started = 0
                 ctl.script.counts.clear()
                 ctl.script.messages.clear()
-                self.late_cycles, self.worst_lateness_s = 0, 0.0
+                self.late_cycles, self.worst_lateness_s, self.dropped_s = 0, 0.0, 0.0
             return {"ok": True}
         if cmd == "shutdown":
             return {"ok": True, "shutdown": True}
-        return {"ok": False, "error": f"unknown command {cmd!r}; choose ping, state, scene, load_scene, set_joints, "
+        return {"ok": False, "error": f"unknown command {cmd!r}; choose ping, state, log, scene, load_scene, set_joints, "
                                       f"inject, clear, configure, reset_stats or shutdown"}
