@@ -16,6 +16,8 @@ import signal  # noqa: E402
 # terminal would. Python's own handler here means the children start with the default again.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+if signal.getsignal(signal.SIGHUP) is signal.SIG_IGN:  # nohup: the suite itself still outlives the terminal
+    signal.signal(signal.SIGHUP, lambda signum, frame: None)
 
 import json  # noqa: E402
 import shutil  # noqa: E402

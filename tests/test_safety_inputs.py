@@ -176,7 +176,8 @@ def test_bundle_shape_mismatch_says_which_tensor(bundle_copy, tmp_path, capsys):
     from policies.networks import Actor
 
     data = bundle_copy / "actor.pt"
-    torch.save(Actor(200, (400, 300), 2).state_dict(), data)  # 200 inputs where 260 are expected
+    wrong = {k: v.half() for k, v in Actor(200, (400, 300), 2).state_dict().items()}  # stored as the manifest says
+    torch.save(wrong, data)  # 200 inputs where 260 are expected
     digest = hashlib.sha256(data.read_bytes()).hexdigest()
     _edit_manifest(bundle_copy, lambda m: [f.update(sha256=digest) for f in m["files"] if f["path"] == "actor.pt"])
     rc, err = _run_with(bundle_copy, tmp_path, capsys)
