@@ -494,4 +494,5 @@ def test_target_color_writes_a_config_copy_whose_mask_finds_the_target(tmp_path,
     assert (mine & ref).sum() / (mine | ref).sum() > 0.8
     assert out.read_text().count("\n") == before.count("\n")  # comments and layout kept
     assert cli.main(["calibrate", "--fake", "--target-color", "--config", str(src), "--config-out", str(out)]) == 2
-    assert "never written over" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"{out}: --config-out: exists; it is never overwritten" in err and out.read_text().count("\n") == before.count("\n")
