@@ -16,6 +16,7 @@ import pytest
 
 from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.types import RobotMode
+from hardware.ur5e.codes import SafetyMode
 from hardware.ur5e.dh import fk_dh
 from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
 from hardware.sim.ur_controller.script import SERVOJ
@@ -321,10 +322,18 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
 def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(robot, emu, app_cfg):
     q_above, traj = descent(app_cfg, depth=0.03)
     teleport(emu, robot, q_above)
+    t0 = emu.side.state()["time"]
     with pytest.raises(ProtectiveStop, match="protective stop at t = .*descend"):
         robot.execute(traj)
     st = emu.side.state()
     assert st["protective_stops"] == 1 and "N contact between fingertip and table_top" in st["reason"]
+    # In controller time: the stop is the first cycle whose contact was above the limit.
+    limit = st["force_limit"]
+    wait_for(lambda: np.max(np.ptp(CycleLog.since(emu, emu.side.state()["time"] - 0.05).joints, axis=0)) < 1e-7,
+             timeout=5.0)  # the braked arm settles against the table
+    log = CycleLog.since(emu, t0)
+    stop = int(np.argmax(log.safety_mode == SafetyMode.PROTECTIVE_STOP))
+    assert stop == int(np.argmax(log.contact_force > limit)) and np.all(log.safety_mode[:stop] == SafetyMode.NORMAL)
     # Stopped near the surface (fingertip radius 5 mm), not at the end of the descent.
     z = (np.linalg.inv(app_cfg.table.T_base_table) @ np.append(fingertip(robot.joint_positions(), 0.15), 1.0))[2]
     assert -0.002 < z < 0.008
@@ -336,6 +345,15 @@ def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(ro
     with pytest.raises(MotionRefused, match="confirm=True"):
         robot.unlock_protective_stop(confirm=False)
     assert robot.status().protective_stop
+    if log.contact_force[-1] > limit:
+        # The arm came to rest still pressing on the table above the limit (a hard impact: a
+        # loaded host sends the stream in bursts, and the reference jumps): the controller stops
+        # again the cycle after the unlock, and the driver says so rather than report it ready.
+        with pytest.raises(ProtectiveStop, match="did not return to normal"):
+            robot.unlock_protective_stop(confirm=True)
+        assert emu.side.state()["protective_stops"] >= 2
+        # The person removes the cause: the arm back where the fingertip met the table.
+        emu.side.set_joints(log.joints[int(np.argmax(log.contact_force > 0.0)) - 1])
     robot.unlock_protective_stop(confirm=True)
     assert robot.status().ok
     # Usable again: lift back to where the descent began.
@@ -348,22 +366,36 @@ def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(ro
 def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
     from hardware.ur5e.driver import UR5eRobot
 
-    # A controller whose own collision detection is far less sensitive (500 N) than the
-    # driver's limit while pushing ([safety] push_force_limit, 50 N): the driver must stop the
-    # push into the table itself, with a protective stop.
-    emu.side.configure(force_limit=500.0)
+    # The controller's own collision detection switched off (a 1 MN limit): only the driver's
+    # limit while pushing ([safety] push_force_limit, 50 N) can stop the descent into the table,
+    # with a protective stop on the controller. (With a real controller's limit above the
+    # driver's, which fires first depends on how late the host is: the driver reads the force
+    # on the host, after the network and its own loop; the contact here rises to 150 N within
+    # a few cycles, so a loaded host can let a 500 N limit win. The controller's limit is the
+    # hard one; the driver's is checked on every reading it gets.)
+    emu.side.configure(force_limit=1e6)
     r = UR5eRobot(settings(app_cfg))
     r.connect()
     try:
         q_above, traj = descent(app_cfg, depth=0.03)
         teleport(emu, r, q_above)
-        limit = f"{app_cfg.safety.push_force_limit:.0f}"
+        t0 = emu.side.state()["time"]
+        limit = app_cfg.safety.push_force_limit
         with pytest.raises(ProtectiveStop, match=r"N at the TCP \(20 ms mean\) while pushing at t = .* \(descend\) "
-                                                 rf"\(limit {limit} N\): protective stop raised on the controller"):
+                                                 rf"\(limit {limit:.0f} N\): protective stop raised on the controller") as e:
             r.execute(traj)
         st = emu.side.state()
         assert st["protective_stops"] == 1 and "requested by the client" in st["reason"]
         assert r.status().protective_stop
+        # In controller time: the stop came after the TCP force the controller sent exceeded the
+        # limit (the driver's figure is a mean of what it was sent), not before, and the
+        # figure the driver reports is no more than the controller sent before the stop.
+        log = log_until(emu, t0, st["time"])
+        stop = int(np.argmax(log.safety_mode == SafetyMode.PROTECTIVE_STOP))
+        assert log.safety_mode[stop] == SafetyMode.PROTECTIVE_STOP and np.all(log.safety_mode[:stop] == SafetyMode.NORMAL)
+        reported = float(str(e.value).split(": ")[1].split(" N")[0])
+        assert limit < reported <= np.max(log.tcp_force[:stop]) + 0.05
+        assert np.max(log.tcp_force[:stop]) > limit and np.max(log.contact_force[:stop]) < 1e6
     finally:
         r.disconnect()
 

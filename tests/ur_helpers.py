@@ -96,6 +96,9 @@ class CycleLog:
         self.joints = np.asarray(raw["joints"], dtype=float).reshape(-1, 6)
         packages = np.asarray(raw["packages"], dtype=int)
         self.new_packages = np.diff(packages, prepend=packages[:1])  # taken in each cycle
+        self.tcp_force = np.asarray(raw["tcp_force"], dtype=float)  # N, as the cycle's data package says
+        self.contact_force = np.asarray(raw["contact_force"], dtype=float)  # N, the worst robot contact
+        self.safety_mode = np.asarray(raw["safety_mode"], dtype=int)
 
     @classmethod
     def since(cls, emu, t0: float) -> "CycleLog":
@@ -103,7 +106,8 @@ class CycleLog:
         one's count of packages taken is known)."""
         log = cls(emu.side.log(t0 - 1.5 * CONTROL_PERIOD_S))
         keep = log.time > t0
-        for name in ("time", "command", "target", "reference", "joints", "new_packages"):
+        for name in ("time", "command", "target", "reference", "joints", "new_packages", "tcp_force", "contact_force",
+                     "safety_mode"):
             setattr(log, name, getattr(log, name)[keep])
         return log
 

@@ -9,7 +9,8 @@ network threads take to write registers, answer the dashboard or serve the side 
 
 Every cycle is also written to a log (``CycleLog``, the last ``LOG_CYCLES`` of them): the
 controller time, the command the program took, the joint target it was given, the reference
-it commanded, the measured joints and how many input packages had arrived. Tests judge the
+it commanded, the measured joints, how many input packages had arrived, the TCP force the
+clients are sent, the worst robot contact force and the safety mode. Tests judge the
 real-time behaviour in controller time with it, whatever the host's load did to wall time.
 """
 
@@ -40,18 +41,21 @@ LOG_CYCLES = 30000
 class CycleLog:
     """The last ``LOG_CYCLES`` control cycles, one row each: (controller time at the end of
     the cycle, command code taken, joint target, reference, measured joints, input packages
-    received so far)."""
+    received so far, |TCP force| published (N), worst robot contact force (N), safety mode)."""
 
     def __init__(self):
         self._rows: deque = deque(maxlen=LOG_CYCLES)
 
-    def add(self, t: float, cmd: int, target, reference, q, packages: int) -> None:
-        self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages))
+    def add(self, t: float, cmd: int, target, reference, q, packages: int, tcp_force: float, contact_force: float,
+            safety_mode: int) -> None:
+        self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages, tcp_force, contact_force,
+                           safety_mode))
 
     def since(self, t0: float) -> dict:
         """Every row with a time after t0, as columns (plain lists, for JSON)."""
         rows = [r for r in self._rows if r[0] > t0]
-        names = ("time", "command", "target", "reference", "joints", "packages")
+        names = ("time", "command", "target", "reference", "joints", "packages", "tcp_force", "contact_force",
+                 "safety_mode")
         return {n: [r[i] for r in rows] for i, n in enumerate(names)}
 
 
@@ -102,11 +106,12 @@ class Controller:
             if force > self.force_limit:
                 self.safety_stop(f"{force:.1f} N contact between {what} (limit {self.force_limit:g} N)")
             self.cycles += 1
-            ref = self.reference
-            self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
-                         ref.target, ref.q, self.arm.q(), self.input_packages)
             tcp = self.arm.tcp_pose(self.tcp_offset)
             self._publish(tcp)
+            ref = self.reference
+            self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
+                         ref.target, ref.q, self.arm.q(), self.input_packages, self.values["tcp_force_scalar"], force,
+                         int(self.safety.mode))
             return self.values
 
     def _publish(self, tcp: np.ndarray) -> None:

@@ -19,7 +19,9 @@ is false). Requests:
   control-script command code it took, 0 for none), ``target`` (the joint target of the running
   command: the latest servoj point, a movej's end), ``reference`` (what the servos were
   commanded), ``joints`` (measured, after the cycle), ``packages`` (RTDE input packages
-  received so far, every client).
+  received so far, every client), ``tcp_force`` (N, the norm of the force the cycle's data
+  package reports), ``contact_force`` (N, the worst robot contact the safety system judged),
+  ``safety_mode`` (after the cycle).
 - ``{"cmd": "scene"}``: the loaded ``SceneSpec`` as a dict (``"scene"``).
 - ``{"cmd": "load_scene", "scene": {SceneSpec dict}, "joints": [6 rad] (optional)}``: a new
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.
