@@ -18,7 +18,7 @@ from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotD
 from hardware.types import RobotMode
 from hardware.ur5e.codes import SafetyMode
 from hardware.ur5e.dh import fk_dh
-from hardware.ur5e.settings import UR5eSettings, push_rod_tcp
+from hardware.ur5e.settings import MAX_CONTACT_FORCE_LIMIT, UR5eSettings, push_rod_tcp
 from hardware.sim.ur_controller.script import SERVOJ
 from ur_helpers import CycleLog, clock_slack, descent, fingertip, smooth_move, stream_taken, wait_for
 
@@ -53,6 +53,11 @@ def emu(emulator, app_cfg):
 
     for fault in ("protective_stop", "emergency_stop", "reduced_mode", "remote_off", "drop", "silent"):
         emulator.side.clear(fault)
+    if emulator.side.state()["reference_mode"] != "hold":
+        # A test that ended mid-motion (a dropped link: the controller holds its last servo
+        # target) left the reference running: a protective stop halts it for the next one.
+        emulator.side.inject("protective_stop")
+        emulator.side.clear("protective_stop")
     s = emulator.settings
     emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s, tcp_offset=list(s.tcp_offset),
                             payload_mass=s.payload_mass)
@@ -401,7 +406,9 @@ def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
 
 
 def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_cfg):
-    from hardware.ur5e.driver import UR5eRobot
+    from hardware.ur5e.driver import SERVO_LOOKAHEAD_S, SETTLE_TOLERANCE, UR5eRobot
+    from hardware.ur5e.servo import servo_stream
+    from hardware.types import FORCE_WINDOW_S
     from policies.push import Push
     from tso_app.cell import make_planner
 
@@ -410,11 +417,14 @@ def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_c
     # The push of the test above, through a 500 g box: it takes ~10 N (carried to the end, the
     # box moves ~7 cm); a guard of 1 N ([safety] push_guard_force is 35 N: pushes that jam)
     # ends it where the finger meets the box, with no fault: the stream stops, goes back a
-    # little along the path it came, and holds there.
+    # little along the path it came, and holds there. The limit is raised to the most the
+    # settings allow, so that it is the guard that is tested (the limit has its own test): how
+    # far the finger goes on before the driver reads the force is the host's lateness, and
+    # the meeting's first few cycles reach ~50 N.
     half = (0.015, 0.015, 0.01)
     box = ObjectSpec("target", half, (0.0, 0.0, half[2]), yaw_quat(0.0), True, (0.9, 0.1, 0.1, 1.0), mass=0.5)
     emu.side.load_scene(SceneSpec("emulator", 0, [box]), joints=app_cfg.robot.home_joints)
-    r = UR5eRobot(settings(app_cfg, push_guard_force=1.0))
+    r = UR5eRobot(settings(app_cfg, push_guard_force=1.0, push_force_limit=MAX_CONTACT_FORCE_LIMIT))
     r.connect()
     try:
         q_home = r.joint_positions()
@@ -423,22 +433,44 @@ def test_a_push_that_meets_the_guard_force_ends_there_without_a_fault(emu, app_c
         plan = planner.plan_push(push, q_home)
         assert plan.ok, plan.reason
         traj = plan.trajectory
+        period = r.settings.period_s
+        t0 = emu.side.state()["time"]
         q_end = r.execute(traj)
         g = r.last_guard_stop
-        assert g is not None and g.guard_n == 1.0 and 1.0 < g.force_n < app_cfg.safety.push_force_limit
+        assert g is not None and g.guard_n == 1.0 and 1.0 < g.force_n < r.settings.push_force_limit
         pushing = traj.times[np.array(traj.segments) == "push"]
         assert pushing[0] < g.time_s < pushing[-1]
         st = emu.side.state()
         assert st["protective_stops"] == 0 and r.status().ok
-        assert abs(st["objects"]["target"]["T_table_object"][0][3]) < 0.01  # barely moved
+        # In controller time: the controller took the planned stream up to the point where the
+        # guard tripped and no further, then the same points back, as far as the arm trails
+        # (the lookahead) plus one force window, and the arm came to rest on the last.
+        k = int(round(g.time_s / period)) - 1
+        points = servo_stream(traj, period).q
+        back = max(int(round(SERVO_LOOKAHEAD_S / period)), 1) + int(round(FORCE_WINDOW_S / period))
+        taken = np.concatenate([points[:k + 1], points[k - back:k][::-1]])
+        log = CycleLog.since(emu, t0)
+        idx = stream_taken(log, taken)
+        servo = np.nonzero(log.command == SERVOJ)[0]
+        assert np.max(np.abs(log.joints[-1] - taken[-1])) < SETTLE_TOLERANCE
+        # The guard tripped on a force the controller had sent: above 1 N before the way back.
+        turn = servo[int(np.argmax(idx > k))]
+        assert np.max(log.tcp_force[:turn]) > 1.0
+        # The box moved no further than the fingertip went on after first touching it.
+        T_tb = np.linalg.inv(app_cfg.table.T_base_table)
+
+        def tip(q):
+            return (T_tb @ np.append(fingertip(q, 0.15), 1.0))[:3]
+
+        touch = int(np.argmax(log.tcp_force > 0.0))
+        furthest = max(tip(q)[0] for q in log.joints[touch:])
+        box_dx = st["objects"]["target"]["T_table_object"][0][3]
+        assert 0.0 < box_dx < furthest - tip(log.joints[touch])[0] + 0.002
         # Held at push height on the line, short of where the guard tripped, not sent on to
         # lift and return: the caller lifts it off.
-        T_tb = np.linalg.inv(app_cfg.table.T_base_table)
-        tip = (T_tb @ np.append(fingertip(q_end, 0.15), 1.0))[:3]
-        tip_trip = (T_tb @ np.append(fingertip(traj.sample(g.time_s), 0.15), 1.0))[:3]
-        assert abs(tip[2] - 0.01) < 0.002 and abs(tip[1]) < 0.002
-        assert -0.07 < tip[0] < tip_trip[0]
-        assert r.last_execution.max_contact_force < app_cfg.safety.push_force_limit
+        tip_end, tip_trip = tip(q_end), tip(points[k])
+        assert abs(tip_end[2] - 0.01) < 0.002 and abs(tip_end[1]) < 0.002
+        assert -0.07 < tip_end[0] < tip_trip[0]
         time.sleep(0.1)
         assert np.allclose(r.joint_positions(), q_end, atol=math.radians(0.05))
         retreat = planner.plan_retreat(r.joint_positions(), q_home)
@@ -516,24 +548,52 @@ def test_an_emergency_stop_mid_motion(robot, emu):
 
 
 def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
+    from hardware.ur5e.driver import STALE_DATA_S
+    from hardware.ur5e.servo import servo_stream
+
     q0 = robot.joint_positions()
-    timer = inject_when_moved(emu, "drop", q0)
-    t0 = time.monotonic()
+    traj = smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0)
+    counting = robot._ctrl = _CountingControl(robot._ctrl)
+    dropped: dict = {}
+
+    def drop(side):
+        dropped["wall"], dropped["cycles"] = time.monotonic(), counting.cycles
+        side.inject("drop")
+
+    timer, moved = when_moved(emu, q0, drop)
     with pytest.raises(RobotDisconnected, match="127.0.0.1"):
-        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+        robot.execute(traj)
+    raised = time.monotonic()
     timer.join()
-    # The drop comes part way into the 2 s move and the driver raises soon after it, ur-rtde's
-    # own reconnect attempt included (under 3 s here when the VM is quiet; 3.5 s was seen once
-    # while its host was busy).
-    assert time.monotonic() - t0 < 5.0
+    assert "time" in moved, "the arm never moved 3 deg"
+    # Counted at the client: the driver stopped its cycles on the lost link, not at the end of
+    # the stream and its settling: within STALE_DATA_S of wall time at most (each cycle waits
+    # out its period, so a loaded host runs fewer cycles in it, never more), and a few for the
+    # packages already under way.
+    period = robot.settings.period_s
+    assert dropped["cycles"] < len(servo_stream(traj, period).q) / 2
+    assert counting.cycles - dropped["cycles"] <= STALE_DATA_S / period + 5
+    # The driver raises soon after the drop, ur-rtde's own reconnect attempt included (under
+    # 3 s from the drop, loaded host or not): a hang guard, far below the 15 s ur-rtde can
+    # block. Measured from the drop, not from the start: a loaded host takes longer to move 3 deg.
+    assert raised - dropped["wall"] < 5.0
     assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
     assert robot.status().mode == RobotMode.DISCONNECTED
     with pytest.raises(RobotDisconnected, match="not connected"):
         robot.joint_positions()
     emu.side.clear("drop")
-    time.sleep(0.3)  # the ports open again
+    wait_for(lambda: all(_listening(emu, p) for p in (emu.settings.ports.rtde, emu.settings.ports.dashboard,
+                                                      emu.settings.ports.script)), timeout=5.0)  # the ports open again
     robot.connect()
     assert robot.status().ok
+
+
+def _listening(emu, port: int) -> bool:
+    try:
+        socket.create_connection((emu.host, port), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
 
 
 class _CountingControl:
@@ -543,10 +603,15 @@ class _CountingControl:
     def __init__(self, inner):
         self._inner = inner
         self.servoj_calls = 0
+        self.cycles = 0  # servo cycles begun (initPeriod), sent or not
 
     def servoJ(self, *args):
         self.servoj_calls += 1
         return self._inner.servoJ(*args)
+
+    def initPeriod(self):
+        self.cycles += 1
+        return self._inner.initPeriod()
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
