@@ -399,7 +399,7 @@ def test_the_driver_stops_on_tcp_force_above_its_limit(emu, app_cfg):
         stop = int(np.argmax(log.safety_mode == SafetyMode.PROTECTIVE_STOP))
         assert log.safety_mode[stop] == SafetyMode.PROTECTIVE_STOP and np.all(log.safety_mode[:stop] == SafetyMode.NORMAL)
         reported = float(str(e.value).split(": ")[1].split(" N")[0])
-        assert limit < reported <= np.max(log.tcp_force[:stop]) + 0.05
+        assert limit - 0.05 <= reported <= np.max(log.tcp_force[:stop]) + 0.05  # the message rounds to 0.1 N
         assert np.max(log.tcp_force[:stop]) > limit and np.max(log.contact_force[:stop]) < 1e6
     finally:
         r.disconnect()
