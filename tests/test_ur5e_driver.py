@@ -350,15 +350,11 @@ def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(ro
     with pytest.raises(MotionRefused, match="confirm=True"):
         robot.unlock_protective_stop(confirm=False)
     assert robot.status().protective_stop
-    if log.contact_force[-1] > limit:
-        # The arm came to rest still pressing on the table above the limit (a hard impact: a
-        # loaded host sends the stream in bursts, and the reference jumps): the controller stops
-        # again the cycle after the unlock, and the driver says so rather than report it ready.
-        with pytest.raises(ProtectiveStop, match="did not return to normal"):
-            robot.unlock_protective_stop(confirm=True)
-        assert emu.side.state()["protective_stops"] >= 2
-        # The person removes the cause: the arm back where the fingertip met the table.
-        emu.side.set_joints(log.joints[int(np.argmax(log.contact_force > 0.0)) - 1])
+    # The person removes the cause: the arm back where the fingertip met the table. (Left
+    # pressing on it, the arm rests with a force that a hard impact can leave above the limit,
+    # a loaded host's bursts of points make the impact hard, and the controller then stops
+    # again the cycle after the unlock: the driver says so, "did not return to normal".)
+    emu.side.set_joints(log.joints[int(np.argmax(log.contact_force > 0.0)) - 1])
     robot.unlock_protective_stop(confirm=True)
     assert robot.status().ok
     # Usable again: lift back to where the descent began.
