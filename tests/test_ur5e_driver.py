@@ -350,11 +350,15 @@ def test_pushing_the_rod_into_the_table_is_a_protective_stop_from_the_contact(ro
     with pytest.raises(MotionRefused, match="confirm=True"):
         robot.unlock_protective_stop(confirm=False)
     assert robot.status().protective_stop
-    # The person removes the cause: the arm back where the fingertip met the table. (Left
-    # pressing on it, the arm rests with a force that a hard impact can leave above the limit,
-    # a loaded host's bursts of points make the impact hard, and the controller then stops
-    # again the cycle after the unlock: the driver says so, "did not return to normal".)
-    emu.side.set_joints(log.joints[int(np.argmax(log.contact_force > 0.0)) - 1])
+    # The person removes the cause: the arm back off the table, where it was 0.2 s before the
+    # fingertip met it (~1 cm above). (Left pressing on it, the arm rests with a force that a
+    # hard impact can leave above the limit, a loaded host's bursts of points make the impact
+    # hard, and the controller then stops again the cycle after the unlock: the driver says
+    # so, "did not return to normal". Just clear of the surface, the arm's sag under the
+    # servos presses it on again.)
+    touch = int(np.argmax(log.contact_force > 0.0))
+    assert touch > 100
+    emu.side.set_joints(log.joints[touch - 100])
     robot.unlock_protective_stop(confirm=True)
     assert robot.status().ok
     # Usable again: lift back to where the descent began.
