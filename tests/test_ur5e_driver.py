@@ -320,7 +320,10 @@ def test_a_planned_push_runs_to_its_last_point_and_moves_the_box(robot, emu, app
     # The push met the box (the fingertip on the box is intended contact: no stop) and moved it.
     assert 0.1 < rep.max_contact_force < app_cfg.safety.push_force_limit
     box_after = np.array(st["objects"]["target"]["T_table_object"])[:3, 3]
-    assert 0.05 < box_after[0] - box_before[0] < 0.08
+    # Pushed along +x by at least most of the push. No upper bound: how far the box slides after
+    # the finger leaves it is the twin's physics, and a loaded host's bursts of packages kick it
+    # (14 cm once, against 5-8 cm idle); the finger's own path is checked point by point above.
+    assert box_after[0] - box_before[0] > 0.05
     assert st["protective_stops"] == 0 and robot.status().ok
 
 
