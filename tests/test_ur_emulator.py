@@ -427,18 +427,19 @@ def test_emergency_stop_and_reduced_mode_as_ur_rtde_reads_them(receive, emu):
 def test_drop_closes_the_ports_and_silent_accepts_without_answering(emu):
     from hardware.ur5e.probe import ProbeFailed, probe_controller
 
-    def refused() -> bool:
+    def refused(port: int) -> bool:
         try:
-            socket.create_connection((HOST, 30004), timeout=0.5).close()
+            socket.create_connection((HOST, port), timeout=0.5).close()
         except OSError:
             return True
         return False
 
+    ports = (29999, 30004)  # the two the probe asks: each server reopens on its own loop
     emu.side.inject("drop")
-    wait_for(refused, timeout=5.0)  # the accept loop closes the ports within its 0.1 s poll
+    wait_for(lambda: all(refused(p) for p in ports), timeout=5.0)  # closed within the accept loops' 0.1 s poll
     emu.side.ping()  # the side channel stays up
     emu.side.clear("drop")
-    wait_for(lambda: not refused(), timeout=5.0)
+    wait_for(lambda: not any(refused(p) for p in ports), timeout=5.0)
     probe_controller(HOST, time.monotonic() + 1.0)
     emu.side.inject("silent")
     t0 = time.monotonic()
