@@ -113,10 +113,12 @@ def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsy
     assert "ur-rtde" in run["drivers"] and "camera twin" in run["drivers"]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     moved = [s for s in steps if s.get("executed")]
-    # The pushes met the objects through the emulator's wrist force reading (measured at seed 2:
-    # one push, 4.8 N), and stayed under the push force limit.
-    assert moved and all(1.0 < s["execution"]["tcp_force_max_n"] < 50.0 for s in moved), \
-        [s["execution"]["tcp_force_max_n"] for s in moved]
+    # The wrist force reading came through ur-rtde into the record, and every push stayed under the
+    # push force limit. How hard a push meets the objects depends on when the packages arrive, so
+    # the episode is not the same on every host (measured at seed 2: here one push at 4.8 N; on the
+    # CI host two pushes, 1.66 N and 0.73 N); a reading that did not come through is 0 N throughout.
+    forces = [s["execution"]["tcp_force_max_n"] for s in moved]
+    assert moved and all(0.0 <= f < 50.0 for f in forces) and max(forces) > 0.3, forces
     assert all(s["execution"]["tcp_force_max_pushing_n"] <= s["execution"]["tcp_force_max_n"] for s in moved)
     assert all(s["execution"]["final_joint_error_deg"] < 0.1 for s in moved)
     assert (out / "episode_000" / "step_00_rgb.png").exists()  # the twin camera saw the emulator's world
