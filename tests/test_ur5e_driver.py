@@ -20,7 +20,7 @@ from hardware.ur5e.codes import SafetyMode
 from hardware.ur5e.dh import fk_dh
 from hardware.ur5e.settings import MAX_CONTACT_FORCE_LIMIT, UR5eSettings, push_rod_tcp
 from hardware.sim.ur_controller.script import SERVOJ
-from ur_helpers import CycleLog, clock_slack, descent, fingertip, smooth_move, stream_taken, wait_for
+from ur_helpers import CycleLog, listening, clock_slack, descent, fingertip, smooth_move, stream_taken, wait_for
 
 pytestmark = pytest.mark.ur_emulator
 
@@ -554,7 +554,7 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
 
     q0 = robot.joint_positions()
     traj = smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0)
-    counting = robot._ctrl = _CountingControl(robot._ctrl)
+    counting = _CountingCycles(robot)
     dropped: dict = {}
 
     def drop(side):
@@ -583,39 +583,31 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     with pytest.raises(RobotDisconnected, match="not connected"):
         robot.joint_positions()
     emu.side.clear("drop")
-    wait_for(lambda: all(_listening(emu, p) for p in (emu.settings.ports.rtde, emu.settings.ports.dashboard,
+    wait_for(lambda: all(listening(emu.host, p) for p in (emu.settings.ports.rtde, emu.settings.ports.dashboard,
                                                       emu.settings.ports.script)), timeout=5.0)  # the ports open again
     robot.connect()
     assert robot.status().ok
 
 
-def _listening(emu, port: int) -> bool:
-    try:
-        socket.create_connection((emu.host, port), timeout=0.5).close()
-    except OSError:
-        return False
-    return True
+class _CountingCycles:
+    """Counts the driver's servo cycles begun (each sends one servoJ on a live link): what the
+    driver sent, whenever the controller gets it (a loaded host delivers packages late, in
+    bursts). The cycle runs in the ur-rtde process; it is counted as the driver sends it."""
 
+    def __init__(self, robot):
+        self.cycles = 0
+        call = robot._call
 
-class _CountingControl:
-    """ur-rtde's control interface, counting the servoJ calls begun: what the driver sent,
-    whenever the controller gets it (a loaded host delivers packages late, in bursts)."""
+        def counting(fn, *args, what: str = "", **kw):
+            if what == "servoJ cycle":
+                self.cycles += 1
+            return call(fn, *args, what=what, **kw)
 
-    def __init__(self, inner):
-        self._inner = inner
-        self.servoj_calls = 0
-        self.cycles = 0  # servo cycles begun (initPeriod), sent or not
+        robot._call = counting
 
-    def servoJ(self, *args):
-        self.servoj_calls += 1
-        return self._inner.servoJ(*args)
-
-    def initPeriod(self):
-        self.cycles += 1
-        return self._inner.initPeriod()
-
-    def __getattr__(self, name):
-        return getattr(self._inner, name)
+    @property
+    def servoj_calls(self) -> int:
+        return self.cycles
 
 
 def test_stop_from_another_thread_stops_the_motion(robot, emu):
@@ -628,7 +620,7 @@ def test_stop_from_another_thread_stops_the_motion(robot, emu):
     traj = smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0)
     period = robot.settings.period_s
     points = servo_stream(traj, period).q
-    counting = robot._ctrl = _CountingControl(robot._ctrl)
+    counting = _CountingCycles(robot)
     t0 = emu.side.state()["time"]
     sent = {}
 
@@ -819,11 +811,12 @@ def fake_robot(monkeypatch, app_cfg):
 
     import hardware.ur5e.driver as drv
     from hardware.ur5e.library import UrRtde
+    from hardware.ur5e.link import start_link_in_thread
 
     lib = UrRtde(types.SimpleNamespace(RTDEControlInterface=_FakeControl),
                  types.SimpleNamespace(RTDEReceiveInterface=_FakeReceive),
                  types.SimpleNamespace(DashboardClient=_FakeDashboard))
-    monkeypatch.setattr(drv, "load_ur_rtde", lambda: lib)
+    monkeypatch.setattr(drv, "start_link", lambda name: start_link_in_thread(lib))
     monkeypatch.setattr(drv, "probe_dashboard", lambda host, deadline: "Connected: Universal Robots Dashboard Server")
     monkeypatch.setattr(drv, "probe_rtde", lambda host, deadline: None)
     for cls, name in ((_FakeReceive, "joints_value"), (_FakeReceive, "frozen_clock"), (_FakeControl, "servo_result"),

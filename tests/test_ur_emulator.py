@@ -205,7 +205,7 @@ def emu(emulator):
 def receive(emu):
     import rtde_receive
 
-    from hardware.ur5e.deadline import keep_forever
+    from ur_helpers import keep_forever
 
     r = rtde_receive.RTDEReceiveInterface(HOST, 500.0)  # the default recipe: every variable it knows
     yield r
@@ -217,7 +217,7 @@ def receive(emu):
 def control(emu):
     import rtde_control
 
-    from hardware.ur5e.deadline import keep_forever
+    from ur_helpers import keep_forever
 
     c = rtde_control.RTDEControlInterface(HOST, 500.0)  # uploads ur-rtde's control script
     yield c

@@ -3,6 +3,8 @@ the nominal DH chain, and waiting for the emulator's state to reach the client."
 
 from __future__ import annotations
 
+import ctypes
+import socket
 import time
 
 import numpy as np
@@ -10,6 +12,21 @@ import numpy as np
 from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S
 from hardware.types import JointTrajectory
 from hardware.ur5e.dh import fk_dh
+
+
+def keep_forever(obj) -> None:
+    """Never free this ur-rtde object of the test's own process (one extra reference, never
+    released): its C++ destructor would disconnect again, sleeping 0.5 s with the GIL held."""
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+
+
+def listening(host: str, port: int) -> bool:
+    """Something accepts connections on host:port."""
+    try:
+        socket.create_connection((host, port), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
 
 
 def smooth_move(q0, q1, duration: float, label: str = "transfer", n: int = 101) -> JointTrajectory:

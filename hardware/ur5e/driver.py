@@ -21,8 +21,10 @@ control script and streams servoJ). Safety contract:
   them it stops the arm and raises ProtectiveStop / EmergencyStop / RobotDisconnected with
   one line saying what to do.
 - A protective stop is only released by ``unlock_protective_stop(confirm=True)``.
-- Every ur-rtde call has a deadline (``deadline.DeadlineCaller``) and every return value is
-  checked: the library prints its errors and returns False or stale values.
+- Every ur-rtde object lives in a process of its own (``link``: ur-rtde crashed this one in its
+  reconnect). Every call has a deadline; one that overruns, a child that dies and an exception
+  from the library are RobotDisconnected, and a lost link kills the child. Every return value
+  is checked: the library prints its errors and returns False or stale values.
 """
 
 from __future__ import annotations
@@ -46,9 +48,9 @@ from hardware.ur5e.codes import (
     robot_mode_name,
     safety_mode_name,
 )
-from hardware.ur5e.deadline import CallTimedOut, DeadlineCaller, keep_forever, track_stuck
+from hardware.ur5e.calls import ControllerState, vec as _vec
 from hardware.ur5e.dh import JOINT_NAMES, fk_dh
-from hardware.ur5e.library import UrRtde, load_ur_rtde
+from hardware.ur5e.link import CallTimedOut, Link, LinkLost, start_link
 from hardware.ur5e.pose import rotation_angle_between
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
 from hardware.ur5e.servo import ServoStream, servo_stream
@@ -66,7 +68,7 @@ CALL_TIMEOUT_S = 1.0
 CYCLE_TIMEOUT_S = 0.5
 COMMAND_TIMEOUT_S = 5.0
 PROGRAM_START_TIMEOUT_S = 8.0  # ur-rtde waits 5 s for its script to run, then throws
-DISCONNECT_TIMEOUT_S = 3.0  # all three disconnects, one after the other; each sleeps 0.5 s
+DISCONNECT_TIMEOUT_S = 3.0  # all three disconnects, one after the other; each sleeps 0.5 s; then the child exits
 # The controller's timestamp not advancing this long means the data stream stopped. Not
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
@@ -87,30 +89,6 @@ RECEIVE_VARIABLES = (
 )
 
 
-class ControllerState(NamedTuple):
-    """One reading of the controller (through the receive and control interfaces)."""
-
-    receive_connected: bool
-    control_connected: bool
-    timestamp: float
-    q: np.ndarray
-    qd: np.ndarray
-    tcp_force: np.ndarray  # [Fx, Fy, Fz, Tx, Ty, Tz], base frame
-    safety_mode: int
-    robot_mode: int
-    protective_stop: bool
-    emergency_stop: bool
-    runtime_state: int
-
-    @property
-    def force(self) -> float:
-        return float(np.linalg.norm(self.tcp_force[:3]))
-
-    @property
-    def program_running(self) -> bool:
-        return self.runtime_state == RuntimeState.PLAYING
-
-
 class ExecutionReport(NamedTuple):
     """How the last ``execute`` went (measured, for records and tests)."""
 
@@ -126,29 +104,11 @@ class ExecutionReport(NamedTuple):
     final_error: float  # rad, measured final joints vs the trajectory's last point
 
 
-def _vec(value: Any, n: int, what: str) -> np.ndarray:
-    """A library vector, checked: n finite numbers."""
-    try:
-        v = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise RobotDisconnected(f"UR5e: {what} returned {value!r}, not {n} numbers") from None
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise RobotDisconnected(f"UR5e: {what} returned {value!r}, not {n} finite numbers")
-    return v
-
-
 class CheckReport(NamedTuple):
     """What ``check_report`` found: lines for a person, and whether execute() would start."""
 
     lines: list[str]
     ready: bool
-
-
-def _disconnect_quietly(obj) -> None:
-    try:
-        obj.disconnect()
-    except Exception:  # noqa: BLE001 - closing a link that may already be gone
-        pass
 
 
 def _fmt(v) -> str:
@@ -160,9 +120,8 @@ class UR5eRobot:
         if not isinstance(settings, UR5eSettings):
             raise TypeError(f"UR5eRobot takes UR5eSettings, got {type(settings).__name__}")
         self.settings = settings
-        self._lib: UrRtde | None = None
-        self._calls: DeadlineCaller | None = None
-        self._dash = self._recv = self._ctrl = None
+        self._link: Link | None = None
+        self._fn = self._dash = self._recv = self._ctrl = None  # proxies of the child's objects
         self._connected = False
         self._moving = False
         self._tool_problem: str | None = None
@@ -180,17 +139,22 @@ class UR5eRobot:
 
     # ---- library calls -------------------------------------------------------------------
     def _call(self, fn, *args, timeout: float = CALL_TIMEOUT_S, what: str = "", raw: bool = False) -> Any:
-        """A ur-rtde call with its deadline. An overrun is a lost link (RobotDisconnected); so is
-        a library error, unless ``raw`` (then the library's exception comes through)."""
+        """A ur-rtde call in the child with its deadline. An overrun is a lost link
+        (RobotDisconnected), and so is a child that died; so is a library error, unless ``raw``
+        (then the library's exception comes through)."""
         what = what or getattr(fn, "__name__", "ur-rtde call")
-        if self._calls is None:
+        if self._link is None:
             raise RobotDisconnected(f"UR5e at {self.host}: not connected (call connect first)")
         try:
-            return self._calls.call(fn, *args, timeout=timeout, what=what)
+            return self._link.call(fn, *args, timeout=timeout, what=what)
         except CallTimedOut as e:
             self._lose_link(f"ur-rtde {e}")
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde {e}: the controller stopped answering; "
                                     f"check the network cable and the controller, then connect again") from None
+        except LinkLost as e:
+            self._lose_link(str(e))
+            raise RobotDisconnected(f"UR5e at {self.host}: {e}: the link to the controller is lost; check the "
+                                    f"network cable and the controller, then connect again") from None
         except HardwareFault:
             raise
         except Exception as e:  # noqa: BLE001 - ur-rtde raises RuntimeError and friends for everything
@@ -200,19 +164,18 @@ class UR5eRobot:
                                     f"controller and the network, then connect again") from None
 
     def _lose_link(self, why: str) -> None:
-        """The worker is stuck in the library: disconnect the objects in the background (so
-        their threads stop retrying), without waiting, and forget them (never freed)."""
-        objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
-        for o in objects:
-            t = threading.Thread(target=_disconnect_quietly, args=(o,), daemon=True, name="ur5e-disconnect")
-            t.start()
-            track_stuck(t)
-        keep_forever(*objects)
-        self._dash = self._recv = self._ctrl = None
-        self._calls = None
+        """The link is lost: kill the ur-rtde process (SIGKILL) and reap it, so none of its
+        objects reconnects later (one would send stopScript to the next session's script)."""
+        if self._link is not None:
+            self._link.kill(why)
+        self._forget()
+        self._message = why
+
+    def _forget(self) -> None:
+        self._link = None
+        self._fn = self._dash = self._recv = self._ctrl = None
         self._connected = False
         self._moving = False
-        self._message = why
 
     # ---- connect / disconnect --------------------------------------------------------------
     def connect(self) -> None:
@@ -222,14 +185,20 @@ class UR5eRobot:
         ``unlock_protective_stop``."""
         if self._connected:
             return
-        self._lib = load_ur_rtde()
         s = self.settings
         deadline = time.monotonic() + s.connect_timeout_s
         self._probe(deadline, "dashboard")
-        self._calls = DeadlineCaller(f"ur5e-{self.host}")
+        started = time.monotonic()
         try:
-            self._dash = self._call(self._open_dashboard, max(int(self._left(deadline) * 1000), 1),
-                                    timeout=self._left(deadline) + CALL_TIMEOUT_S, what="DashboardClient.connect")
+            self._link = start_link(f"ur5e-{self.host}")
+        except LinkLost as e:
+            raise RobotDisconnected(f"UR5e at {self.host}: {e}") from None
+        deadline += time.monotonic() - started  # the child's start is this computer's time, not the controller's
+        self._fn = self._link.remote("calls")
+        try:
+            self._call(self._fn.open_dashboard, self.host, max(int(self._left(deadline) * 1000), 1),
+                       timeout=self._left(deadline) + CALL_TIMEOUT_S, what="DashboardClient.connect")
+            self._dash = self._link.remote("dash")
             remote = self._call(self._dash.isInRemoteControl, what="DashboardClient.isInRemoteControl")
             if remote is not True:
                 raise RobotDisconnected(
@@ -237,9 +206,9 @@ class UR5eRobot:
                     f"(top right of the screen), then connect again")
             self.polyscope_version = str(self._call(self._dash.polyscopeVersion, what="DashboardClient.polyscopeVersion"))
             self._probe(deadline, "rtde")
-            self._recv = self._call(self._lib.rtde_receive.RTDEReceiveInterface, self.host, s.rtde_frequency_hz,
-                                    list(RECEIVE_VARIABLES), timeout=self._left(deadline) + CALL_TIMEOUT_S,
-                                    what="RTDEReceiveInterface")
+            self._call(self._fn.open_receive, self.host, s.rtde_frequency_hz, list(RECEIVE_VARIABLES),
+                       timeout=self._left(deadline) + CALL_TIMEOUT_S, what="RTDEReceiveInterface")
+            self._recv = self._link.remote("recv")
             self._connected = True
             self._message = ""
             st = self._state()
@@ -270,19 +239,13 @@ class UR5eRobot:
                 f"{e.service} (port {e.port}) {e.detail}: check that the robot is on and in Remote Control mode, "
                 f"the IP address ({self.host}) and the network cable") from None
 
-    def _open_dashboard(self, timeout_ms: int):
-        dash = self._lib.dashboard_client.DashboardClient(self.host)
-        dash.connect(timeout_ms)
-        if not dash.isConnected():
-            raise RuntimeError("the dashboard client did not connect")
-        return dash
-
     def _open_control(self, deadline: float) -> None:
         """Create the control interface (it uploads and starts ur-rtde's control script),
         then check the controller's tool settings against the push rod."""
         self._probe(time.monotonic() + self.settings.connect_timeout_s, "rtde")
-        self._ctrl = self._call(self._lib.rtde_control.RTDEControlInterface, self.host, self.settings.rtde_frequency_hz,
-                                timeout=self._left(deadline) + CALL_TIMEOUT_S, what="RTDEControlInterface")
+        self._call(self._fn.open_control, self.host, self.settings.rtde_frequency_hz,
+                   timeout=self._left(deadline) + CALL_TIMEOUT_S, what="RTDEControlInterface")
+        self._ctrl = self._link.remote("ctrl")
         if self._call(self._ctrl.isProgramRunning, what="RTDEControlInterface.isProgramRunning") is not True:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script did not start on the controller: "
                                     f"check Remote Control mode and that no other program is running")
@@ -311,10 +274,10 @@ class UR5eRobot:
 
     def disconnect(self) -> None:
         """Stop, end the control script, close every connection. Safe to call twice."""
-        if not self._connected and self._calls is None:
+        if not self._connected and self._link is None:
             return
         self.stop()
-        if self._ctrl is not None and self._calls is not None and self._calls.wedged is None:
+        if self._ctrl is not None and self._link is not None and self._link.alive:
             try:
                 self._call(self._ctrl.stopScript, timeout=COMMAND_TIMEOUT_S, what="stopScript")
             except HardwareFault:
@@ -323,53 +286,18 @@ class UR5eRobot:
         self._message = ""
 
     def _close_quietly(self) -> None:
-        """Disconnect every ur-rtde object, one after the other in one thread (disconnects
-        running side by side crashed the process in ur-rtde now and then: a segmentation
-        fault), the whole bounded. The objects are then never freed: their C++ destructors
-        disconnect again, sleeping 0.5 s with the GIL held (and one whose disconnect did not
-        return would hang the interpreter at exit)."""
-        objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
-
-        def disconnect_all():
-            for o in objects:
-                _disconnect_quietly(o)
-
-        t = threading.Thread(target=disconnect_all, daemon=True, name="ur5e-disconnect")
-        t.start()
-        t.join(DISCONNECT_TIMEOUT_S)
-        if t.is_alive():
-            track_stuck(t)
-        keep_forever(*objects)
-        if self._calls is not None:
-            self._calls.close()
-        self._dash = self._recv = self._ctrl = None
-        self._calls = None
-        self._connected = False
-        self._moving = False
+        """End the ur-rtde process: its objects disconnect one after the other and it exits,
+        within DISCONNECT_TIMEOUT_S; then it is killed."""
+        if self._link is not None:
+            self._link.close(DISCONNECT_TIMEOUT_S)
+        self._forget()
 
     # ---- reading the controller ------------------------------------------------------------
-    def _read(self) -> ControllerState:
-        """Runs on the worker: every value the driver watches, in one pass."""
-        r, c = self._recv, self._ctrl
-        return ControllerState(
-            receive_connected=bool(r.isConnected()),
-            control_connected=bool(c.isConnected()) if c is not None else False,
-            timestamp=float(r.getTimestamp()),
-            q=_vec(r.getActualQ(), 6, "getActualQ"),
-            qd=_vec(r.getActualQd(), 6, "getActualQd"),
-            tcp_force=_vec(r.getActualTCPForce(), 6, "getActualTCPForce"),
-            safety_mode=int(r.getSafetyMode()),
-            robot_mode=int(r.getRobotMode()),
-            protective_stop=bool(r.isProtectiveStopped()),
-            emergency_stop=bool(r.isEmergencyStopped()),
-            runtime_state=int(r.getRuntimeState()),
-        )
-
     def _state(self) -> ControllerState:
         self._require_connected()
-        st = self._call(self._read, what="reading the controller state")
+        st = self._call(self._fn.read, what="reading the controller state")
         if not st.receive_connected:
-            self._close_quietly()
+            self._lose_link("the RTDE connection closed")
             raise RobotDisconnected(f"UR5e at {self.host}: the RTDE connection closed: check the network cable "
                                     f"and the controller, then connect again")
         return st
@@ -471,9 +399,10 @@ class UR5eRobot:
             return self._stream(stream, trajectory.positions[-1])
         except RobotDisconnected as lost:
             # The link is gone: stop commands would only wait on stale state. The controller
-            # holds the arm at the last servo target (ur-rtde's script keeps servoing it).
-            self._close_quietly()
-            self._message = str(lost)
+            # holds the arm at the last servo target (ur-rtde's script keeps servoing it). The
+            # child is killed: its objects would reconnect, and one of them crashed the process
+            # that held it while reconnecting.
+            self._lose_link(str(lost))
             raise
         except HardwareFault as fault:
             self._safe_stop()
@@ -498,26 +427,10 @@ class UR5eRobot:
         if problem:
             raise MotionRefused(f"UR5e: refused to move: {problem}")
 
-    def _cycle(self, q: list[float], t_prev):
-        """Runs on the worker: wait out the last period, send one servo point, read the state."""
-        c = self._ctrl
-        if t_prev is not None:
-            c.waitPeriod(t_prev)
-        t0 = c.initPeriod()
-        # Never send on a link that is down: ur-rtde then reconnects inside servoJ while its
-        # receive thread is tearing the old connection down, a race that crashed the process
-        # now and then in the dropped-connection test (a segfault: no safe stop, no record).
-        # The reading below shows the lost link, and the cycle check raises for it.
-        if not (c.isConnected() and self._recv.isConnected()):
-            return t0, False, self._read()
-        ok = c.servoJ(q, 0.0, 0.0, self.settings.period_s, SERVO_LOOKAHEAD_S, SERVO_GAIN)
-        return t0, ok, self._read()
-
     def _stream(self, stream: ServoStream, q_final: np.ndarray) -> np.ndarray:
         s = self.settings
         period = s.period_s
         lag = max(int(round(SERVO_LOOKAHEAD_S / period)), 1)  # the arm trails the stream by ~lookahead
-        t_prev = None
         last_stamp, last_change = None, time.monotonic()
         n = len(stream.times)
         k = 0
@@ -532,8 +445,8 @@ class UR5eRobot:
             streaming = k < n
             q_cmd = stream.q[k] if streaming else q_final
             segment = stream.segments[min(k, n - 1)]
-            t_prev, ok, st = self._call(self._cycle, [float(x) for x in q_cmd], t_prev, timeout=CYCLE_TIMEOUT_S,
-                                        what="servoJ cycle")
+            ok, st = self._call(self._fn.cycle, [float(x) for x in q_cmd], k == 0, period, SERVO_LOOKAHEAD_S,
+                                SERVO_GAIN, timeout=CYCLE_TIMEOUT_S, what="servoJ cycle")
             now = time.monotonic()
             dt = now - t_cycle
             t_cycle = now
@@ -642,7 +555,7 @@ class UR5eRobot:
 
     def _why_refused(self) -> str:
         try:
-            st = self._call(self._read, what="reading the controller state")
+            st = self._call(self._fn.read, what="reading the controller state")
         except HardwareFault as e:
             return str(e)
         return (f"safety mode {safety_mode_name(st.safety_mode)}, arm {robot_mode_name(st.robot_mode)}, "
@@ -657,7 +570,7 @@ class UR5eRobot:
             self._call(self._ctrl.triggerProtectiveStop, timeout=COMMAND_TIMEOUT_S, what="triggerProtectiveStop")
             deadline = time.monotonic() + CALL_TIMEOUT_S
             while time.monotonic() < deadline and not triggered:
-                triggered = self._call(self._read, what="reading the controller state").protective_stop
+                triggered = self._call(self._fn.read, what="reading the controller state").protective_stop
                 time.sleep(0.01)
         except HardwareFault:
             pass
@@ -675,7 +588,7 @@ class UR5eRobot:
         self._safe_stop()
 
     def _safe_stop(self) -> None:
-        if self._ctrl is None or self._calls is None or self._calls.wedged is not None:
+        if self._ctrl is None or self._link is None or not self._link.alive:
             return
         for fn, what in ((self._ctrl.servoStop, "servoStop"), (self._ctrl.stopJ, "stopJ")):
             try:
