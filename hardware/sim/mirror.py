@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import time
 
+from hardware.errors import RobotDisconnected
 from hardware.sim.scene import SceneSpec
 from hardware.sim.twin import Twin, TwinSettings
-from hardware.sim.ur_controller.side_channel import SideChannel, mirror_world
+from hardware.sim.ur_controller.side_channel import SideChannel, SideChannelError, mirror_world
 
 # A read of the world within this long of the last sync uses that sync (one capture reads the
 # world many times; the arm does not move between them).
@@ -34,13 +35,22 @@ class MirroredTwin(Twin):
         world = super().world
         now = time.monotonic()
         if now - self._synced > _FRESH_S:
-            mirror_world(world, self.side.state())
+            mirror_world(world, self._side_call(self.side.state))
             self._synced = time.monotonic()
             self.syncs += 1
         return world
 
     def load(self, scene: SceneSpec):
         world = super().load(scene)
-        self.side.load_scene(scene)  # the arm stays where the emulator has it
+        self._side_call(self.side.load_scene, scene)  # the arm stays where the emulator has it
         self._synced = -1.0
         return world
+
+    @staticmethod
+    def _side_call(fn, *args):
+        """An emulator that does not answer (frozen, killed) is the emulated cell's hardware
+        fault, as its controller's lost link is: the run ends in the safe state (exit 3)."""
+        try:
+            return fn(*args)
+        except SideChannelError as e:
+            raise RobotDisconnected(f"the UR controller emulator's world cannot be read: {e}") from None
