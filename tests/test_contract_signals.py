@@ -123,7 +123,7 @@ def test_eio_at_the_table_reset_prompt_stops_the_run_cleanly(fingertip_session):
 def test_eio_at_the_first_motion_prompt_stops(monkeypatch):
     from tso_app.commands import run
 
-    monkeypatch.setattr("builtins.input", _eio)
+    monkeypatch.setattr("tso_app.prompt.stdin_input", _eio)  # the default reader
     with pytest.raises(OperatorStopped, match="the first motion .the terminal is gone"):
         run._confirm_first_motion("a move")
 
@@ -141,7 +141,7 @@ def test_eio_at_a_check_prompt_stops_the_check(monkeypatch):
 def test_eio_at_the_home_prompt_stops(monkeypatch):
     from tso_app.commands import home
 
-    monkeypatch.setattr("builtins.input", _eio)
+    monkeypatch.setattr("tso_app.prompt.stdin_input", _eio)  # the default reader
     with pytest.raises(OperatorStopped, match="the home prompt"):
         home._ask("go?", False)
     assert home._ask("go?", True) is True  # --yes asks nothing

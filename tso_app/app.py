@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.errors import DriverUnavailable, HardwareFault
+from hardware.liveness import check_in
 from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.prompt import ask
 from tso_app.stopping import hold_signals
@@ -152,7 +153,7 @@ def step_status(log: dict, dry_run: bool) -> str:
 
 
 class App:
-    def __init__(self, session, agent, options: RunOptions, record=None, out=None, confirm_input=input):
+    def __init__(self, session, agent, options: RunOptions, record=None, out=None, confirm_input=None):
         self.session = session
         self.agent = agent
         self.opt = options
@@ -176,6 +177,7 @@ class App:
     def run(self) -> RunResult:
         try:
             while self.state != TERMINAL:
+                check_in()  # the main loop is alive (hardware.liveness: a driver feeds its watchdog)
                 event = self._step()
                 self.trace.append((self.state.value, event.value))
                 if self.on_state is not None:

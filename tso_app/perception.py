@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hardware.errors import HardwareFault
+from hardware.liveness import check_in
 from hardware.types import RGBDFrame
 
 
@@ -55,6 +56,10 @@ class CameraPerception:
             T_base_camera = self.calibration.T_base_camera
         return self.T_table_base @ T_base_camera
 
+    def _capture(self):
+        check_in()  # a frame at a time: five of them can take a second on a loaded host
+        return self.camera.capture(self.timeout_s)
+
     def observe(self) -> Observed:
         from policies.features import observe_rgbd
         from policies.mask import TargetNotVisible
@@ -63,7 +68,7 @@ class CameraPerception:
 
         t0 = time.perf_counter()
         # [camera] depth_frames of the still scene, merged by the per-pixel median (noise, flying pixels).
-        frame = median_frame([self.camera.capture(self.timeout_s) for _ in range(self.depth_frames)])
+        frame = median_frame([self._capture() for _ in range(self.depth_frames)])
         t1 = time.perf_counter()
         holes = float((frame.depth <= 0).mean())
         if holes > self.max_hole_fraction:

@@ -6,35 +6,86 @@ OSError EIO: the terminal hung up, an ssh connection dropped, a pty's other end 
 last two also point a hung-up terminal's streams at /dev/null (tso_app.stopping), so the stop
 path can still print. Ctrl-C, SIGTERM and SIGHUP (KeyboardInterrupt, tso_app.errors.Interrupted)
 pass through unchanged: they end with their own exit codes (130 / 143 / 129).
+
+A prompt is part of the main loop: while it waits for the answer it checks in
+(hardware.liveness) every ``WAIT_S``, so a driver keeps its controller's watchdog fed while the
+person decides, and stops feeding it when the process freezes.
 """
 
 from __future__ import annotations
 
 import errno
+import os
+import select
 import sys
-from typing import Callable
+from typing import Callable, TextIO
 
+from hardware.liveness import check_in
 from tso_app.errors import OperatorStopped
 
 Reader = Callable[[str], str]  # prompt -> the line typed (input's signature)
 
+# How often a prompt waiting for its answer checks in: well inside hardware.liveness.FRESH_S.
+WAIT_S = 0.2
 
-def stderr_input(prompt: str) -> str:
-    """input(), with the prompt on stderr (where stdout is kept for --json)."""
-    print(prompt, end="", file=sys.stderr, flush=True)
-    line = sys.stdin.readline()
+
+def read_line(stream: TextIO) -> str:
+    """``stream.readline()``, checking in every WAIT_S while no input is there ("" at the end
+    of input). A stream with a file descriptor is read from the descriptor a byte at a time,
+    past Python's buffer, so that no typed-ahead line waits in a buffer that select() cannot
+    see; one without (a StringIO) is read at once."""
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):  # io.UnsupportedOperation is both
+        check_in()
+        return stream.readline()
+    got = bytearray()
+    while not got.endswith(b"\n"):
+        check_in()
+        if not select.select([fd], [], [], WAIT_S)[0]:
+            continue
+        byte = os.read(fd, 1)  # EIO here: the terminal is gone (ask says so)
+        if not byte:
+            break
+        got += byte
+    check_in()
+    return got.decode(getattr(stream, "encoding", None) or "utf-8", errors="replace")
+
+
+def _input(prompt: str, out: TextIO) -> str:
+    print(prompt, end="", file=out, flush=True)
+    line = read_line(sys.stdin)
     if not line:
         raise EOFError
     return line
 
 
+def _on_terminal(stream: TextIO) -> bool:
+    try:
+        return os.isatty(stream.fileno())
+    except (AttributeError, OSError, ValueError):
+        return False
+
+
+def stdin_input(prompt: str) -> str:
+    """input(), checking in while it waits (read_line): the default reader of every prompt. The
+    prompt goes where input() puts it: on stderr when stdin and stdout are a terminal, else on
+    stdout."""
+    return _input(prompt, sys.stderr if _on_terminal(sys.stdin) and _on_terminal(sys.stdout) else sys.stdout)
+
+
+def stderr_input(prompt: str) -> str:
+    """stdin_input, with the prompt on stderr (where stdout is kept for --json)."""
+    return _input(prompt, sys.stderr)
+
+
 def ask(question: str, where: str, read: Reader | None = None, *, stop: tuple[str, ...] = ("q",)) -> str:
     """The person's answer to ``question`` (stripped, lower case), read by ``read`` (default
-    input). Raises OperatorStopped naming ``where`` for an answer in ``stop``, the end of input
+    stdin_input). Raises OperatorStopped naming ``where`` for an answer in ``stop``, the end of input
     or a terminal gone."""
     from tso_app.stopping import detach_hung_up_terminal
 
-    read = input if read is None else read
+    read = stdin_input if read is None else read
     try:
         answer = read(question)
     except EOFError:

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from hardware.errors import HardwareFault
+from hardware.liveness import check_in
 from tso_app.errors import BadInput
 
 
@@ -164,6 +165,7 @@ def claim_out_dir(path: Path, field: str = "--out") -> Path:
 
 
 def _write_file(f, data: bytes) -> None:
+    check_in()  # a run writes a dozen files a step, each fsync'd: on a busy disk that adds up
     f.write(data)
     f.flush()
     os.fsync(f.fileno())

@@ -60,7 +60,7 @@ class OperatorScenarios:
     Enter. ``q``, Ctrl-D (end of input) or a terminal gone (tso_app.prompt) stops the run
     before the next episode."""
 
-    def __init__(self, ask: Callable[[str], str] = input, out=None) -> None:
+    def __init__(self, ask: Callable[[str], str] | None = None, out=None) -> None:
         self.ask = ask
         self.out = out or sys.stderr
 

@@ -115,7 +115,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
                   planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
                   calibration: str | None = None, rtde: bool = False, confirm_first_motion=None,
-                  record_camera: str | None = None, ask=input, randomize="none") -> CellSession:
+                  record_camera: str | None = None, ask=None, randomize="none") -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
     ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 

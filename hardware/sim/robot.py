@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.liveness import check_in
 from hardware.preconditions import trajectory_problems
 from hardware.sim.contact import robot_contacts
 from hardware.types import FORCE_WINDOW_S, GuardStop, JointLimits, JointTrajectory, RobotMode, RobotStatus
@@ -170,6 +171,7 @@ class TwinRobot:
         seg = np.minimum(np.searchsorted(trajectory.times, ts), last)
         nq = len(qadr)
         for k in range(1, n + 1):
+            check_in()  # the servo loop is the main loop's (hardware.liveness)
             t = k * dt
             d.ctrl[:nq] = ctrl[k - 1]
             mujoco.mj_step(m, d)

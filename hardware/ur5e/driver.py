@@ -36,6 +36,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.liveness import check_in
 from hardware.preconditions import trajectory_problems
 from hardware.types import FORCE_WINDOW_S, GuardStop, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
@@ -529,6 +530,7 @@ class UR5eRobot:
         st = None
         forces: collections.deque = collections.deque(maxlen=max(1, round(FORCE_WINDOW_S / period)))
         while True:
+            check_in()  # every servo cycle: the main loop is alive (hardware.liveness)
             streaming = k < n
             q_cmd = stream.q[k] if streaming else q_final
             segment = stream.segments[min(k, n - 1)]

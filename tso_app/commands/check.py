@@ -275,7 +275,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     try:
         agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
         session.begin_episode(cfg.episode.env, 0, 0, 1)  # the twin: a scene; the real cell: a person sets one
-        checklist = Checklist(session, cfg, agent, out, input, yes_static, yes_moving)
+        checklist = Checklist(session, cfg, agent, out, None, yes_static, yes_moving)
         shown = _ShownChecklist(checklist)
         with liveview.attached(args, cfg, shown, session, name=out.name):
             for i, step in enumerate(steps, 1):
