@@ -19,6 +19,7 @@ from calibration.board import BoardSpec
 from calibration.poses import T_V_board, calibration_views, eye_in_hand_targets, eye_to_hand_targets
 from calibration.solve import Capture
 from calibration.transforms import homogeneous, invert
+from hardware.liveness import check_in
 from tso_app.config import AppConfig
 
 # Where the twin's held board sits on the flange (its view frame V: centre of the board, z
@@ -221,6 +222,7 @@ def visit_generated(cell: CalibrationCell, planner, targets: list[np.ndarray], w
         captures.append(Capture(robot.flange_pose(), camera.capture(timeout_s), "observation"))
         log(f"  pose {len(captures) - 1:2d}: observation pose")
     for k, T_flange in enumerate(targets):
+        check_in()  # the main loop is alive (hardware.liveness): a view at a time
         if len(captures) >= want:
             break
         r = ik.solve(T_flange @ T_ff, q_home, q_posture=q_home, position_tolerance=motion.ik_position_tolerance,

@@ -71,10 +71,12 @@ class CellSession:
         self.closers = list(closers)  # what else close() ends (the UR controller emulator)
 
     def connect(self) -> None:
-        if self.robot is not None:
-            self.robot.connect()
+        # The camera first: its start (warm-up frames, a USB link coming up) can take seconds,
+        # and a connected arm's watchdog wants the main loop to check in (hardware.liveness).
         if self.camera is not None:
             self.camera.start()
+        if self.robot is not None:
+            self.robot.connect()
 
     def begin_episode(self, env: str, seed: int, index: int, total: int) -> dict:
         return self.scenarios.next_scene(env, seed, index, total)

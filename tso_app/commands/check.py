@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 
+from hardware.liveness import check_in
 from tso_app.commands import robot_choice
 from tso_app.errors import EXIT_ATTENTION, BadInput, Interrupted, OperatorStopped
 from tso_app.record import dumps
@@ -346,6 +347,7 @@ class _ShownChecklist:
 
 
 def _do(c: Checklist, i: int, n: int, step: Step) -> dict:
+    check_in()  # the main loop is alive (hardware.liveness): a step at a time
     out = sys.stdout
     print(f"[{i}/{n}] {step.name}{' (the arm moves)' if step.moves else ''}", file=out, flush=True)
     t0 = time.monotonic()

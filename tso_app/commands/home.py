@@ -42,6 +42,8 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     real = not fake
     if (real or not args.yes) and not sys.stdin.isatty():
         raise BadInput("moving the arm needs a person's confirmation, and stdin is not a terminal", field="home")
+    # The planner first (its kinematics compile): once connected, the main loop keeps checking in.
+    planner = cell.make_planner(cfg, speed_scale=FIRST_MOTION_SCALE)
     robot, closers, twin = _robot(cfg, fake, args.rtde)
     try:
         robot.connect()
@@ -50,7 +52,6 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                 raise BadInput("the twin has no protective stop to unlock here", field="--unlock")
             if _ask("unlock the protective stop (the cause is removed, the cell is clear)?", False):
                 robot.unlock_protective_stop(confirm=True)
-        planner = cell.make_planner(cfg, speed_scale=FIRST_MOTION_SCALE)
         q = robot.joint_positions()
         q_home = cfg.robot.home_joints
         if np.max(np.abs(q - q_home)) < np.radians(0.05):

@@ -50,6 +50,8 @@ class ArmModel:
         )
 
         self._chain = _hinge_chain(self.model)
+        if self._chain is not None:  # numba's import and compile (or cache load) now, while building,
+            self.batch_kinematics(np.zeros((1, self.nq)))  # not in the first plan's gate (1-2 s on a busy host)
 
     @property
     def nq(self) -> int:

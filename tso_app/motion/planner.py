@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hardware.liveness import check_in
 from hardware.types import JointTrajectory, Segment
 from policies.push import Push, push_problems
 from tso_app.motion.arm import ArmModel
@@ -96,6 +97,7 @@ class Planner:
         traj = concatenate(timed)
         extra = dict(waypoints=np.concatenate(sol.points, axis=0), waypoint_q=np.concatenate(sol.q, axis=0),
                      waypoint_segments=sol.labels)
+        check_in()  # the gate next: all of the trajectory at once
         gate = self.gate.check(traj)
         info = {"ik_max_position_error_m": sol.err_p, "ik_max_orientation_error_deg": sol.err_r,
                 "waypoints": len(sol.labels),
@@ -119,6 +121,7 @@ class Planner:
             q_prev2 = None  # the solution before q_prev on this part
             p_base = (T[:3, :3] @ part.points.T).T + T[:3, 3]
             for k, p in enumerate(part.points):
+                check_in()  # the main loop is alive (hardware.liveness): an IK solve per waypoint
                 if not first and k == 0:
                     qs.append(q_prev)  # shared with the previous part's last point (or the start)
                     continue
