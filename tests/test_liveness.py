@@ -24,6 +24,9 @@ import pytest
 
 from hardware import liveness
 
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_CODE = tuple(os.path.join(_REPO, p) + os.sep for p in ("tso_app", "hardware", "policies", "calibration"))
+
 
 class _Sampler:
     """since_check_in(), every 5 ms from a thread of its own, while the with-block runs; the
@@ -48,8 +51,8 @@ class _Sampler:
     def _main_frame(self) -> str:
         frame = sys._current_frames().get(self._main)
         for f in reversed(traceback.extract_stack(frame)):
-            if "/site-packages/" not in f.filename and "/tests/" not in f.filename:
-                return f"{os.path.relpath(f.filename)}:{f.lineno} ({f.name})"
+            if f.filename.startswith(_CODE):
+                return f"{os.path.relpath(f.filename, _REPO)}:{f.lineno} ({f.name})"
         return "?"
 
     def __enter__(self) -> _Sampler:
@@ -162,3 +165,34 @@ def test_a_run_on_the_twin_checks_in_well_within_fresh_s(cfg, tmp_path):
     assert any(state == "EXECUTE" for state, _ in app.trace)  # the arm moved
     gap = max(s.samples)
     assert gap < liveness.FRESH_S, f"the main loop went {gap:.2f} s without checking in, at {s.where}"
+
+
+@pytest.mark.ur_emulator
+def test_the_ur5e_driver_checks_in_every_servo_cycle(cfg):
+    """A 3 s motion through the real ur-rtde client against the UR controller emulator: the
+    servo loop is the main loop's, and a kicker of the RTDE watchdog reads it as alive
+    throughout (a stalled cycle is itself a fault, long before FRESH_S)."""
+    import dataclasses
+
+    import numpy as np
+
+    from hardware.sim.ur_controller import start_emulator
+    from hardware.ur5e.driver import UR5eRobot
+    from tso_app.cell import ur5e_settings, ur_emulator_settings
+    from ur_helpers import smooth_move
+
+    with start_emulator(ur_emulator_settings(cfg)):
+        robot = UR5eRobot(dataclasses.replace(ur5e_settings(cfg), host="127.0.0.1"))
+        robot.connect()
+        try:
+            q0 = robot.joint_positions()
+            q1 = q0 + np.radians([10, 0, 0, 0, 0, 0])
+            with _Sampler() as s:
+                robot.execute(smooth_move(q0, q1, 3.0))
+            q_end = robot.joint_positions()
+        finally:
+            robot.disconnect()
+    assert np.max(np.abs(q_end - q1)) < np.radians(0.5)  # it moved the 10 degrees planned
+    assert len(s.samples) > 100
+    gap = max(s.samples)
+    assert gap < liveness.FRESH_S, f"the servo loop went {gap:.2f} s without checking in, at {s.where}"
