@@ -71,10 +71,12 @@ class CellSession:
         self.closers = list(closers)  # what else close() ends (the UR controller emulator)
 
     def connect(self) -> None:
-        if self.robot is not None:
-            self.robot.connect()
+        # The camera first: its start (warm-up frames, a USB link coming up) can take seconds,
+        # and a connected arm's watchdog wants the main loop to check in (hardware.liveness).
         if self.camera is not None:
             self.camera.start()
+        if self.robot is not None:
+            self.robot.connect()
 
     def begin_episode(self, env: str, seed: int, index: int, total: int) -> dict:
         return self.scenarios.next_scene(env, seed, index, total)
@@ -115,7 +117,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                   camera_faults: dict | None = None, robot_faults: dict | None = None,
                   planner_offset: float = 0.0, robot: str | None = None, camera: str | None = None,
                   calibration: str | None = None, rtde: bool = False, confirm_first_motion=None,
-                  record_camera: str | None = None, ask=input, randomize="none") -> CellSession:
+                  record_camera: str | None = None, ask=None, randomize="none") -> CellSession:
     """--fake replaces both drivers by the twin's; otherwise the config's drivers are used
     ([robot] driver, [camera] driver), ``robot`` / ``camera`` naming others (--robot ur5e).
 
