@@ -6,7 +6,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from hardware.types import GuardStop, JointTrajectory, RGBDFrame, RobotStatus
+from hardware.types import DeviceIdentity, GuardStop, JointTrajectory, RGBDFrame, RobotStatus
 
 
 @runtime_checkable
@@ -36,6 +36,9 @@ class Robot(Protocol):
 
     last_guard_stop: GuardStop | None
     """Set by execute() when its push guard ended a push segment early (None otherwise)."""
+
+    identity: DeviceIdentity | None
+    """Which arm this is (model, serial, firmware), read from it at connect; None before."""
 
     def execute(self, trajectory: JointTrajectory) -> np.ndarray:
         """Follow the trajectory to its end and return the measured final joints; or, when a

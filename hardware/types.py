@@ -112,6 +112,22 @@ class GuardStop:
                 f"(guard {self.guard_n:.0f} N): the push ended there")
 
 
+@dataclass(frozen=True)
+class DeviceIdentity:
+    """Which device a driver talks to, read from the device at connect: one set of keys for
+    every device of the cell (the robot's controller, the camera), so a record says which arm
+    and which camera made it. ``firmware``: the device's own software version (PolyScope for
+    a UR controller). A twin reports its own (model "UR5e twin")."""
+
+    device: str  # "robot", "camera"
+    model: str
+    serial: str
+    firmware: str
+
+    def to_dict(self) -> dict:
+        return {"device": self.device, "model": self.model, "serial": self.serial, "firmware": self.firmware}
+
+
 @dataclass(frozen=True, kw_only=True)
 class JointLimits:
     """What a joint trajectory may ask of the arm; radians, seconds.

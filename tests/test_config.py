@@ -155,6 +155,24 @@ ERROR_CASES = {
         r": \[safety\] push_guard_force = 50.0: must be < push_force_limit = 50.0: the guard ends a push before the "
         r"protective stop",
     ),
+    "joint_range_reversed": (
+        "joint_max_deg = [160.0, 360.0, 360.0, 360.0, 360.0, 90.0]",
+        "joint_max_deg = [160.0, 360.0, 360.0, 360.0, 360.0, -280.0]",
+        r": \[robot\] joint_max_deg = \[160.0, .*, -280.0\]: wrist_3 must be above joint_min_deg = -270, got -280",
+    ),
+    "joint_range_without_home": (
+        "joint_min_deg = [-120.0,", "joint_min_deg = [10.0,",
+        r": \[robot\] joint_min_deg = \[10.0, .*\]: shoulder_pan 10 leaves the home pose outside "
+        r"\(home_joints_deg 7.3\)",
+    ),
+    "joint_range_beyond_the_ur5e": (
+        "joint_max_deg = [160.0,", "joint_max_deg = [400.0,",
+        r": \[robot\] joint_max_deg\[0\] = 400.0: must be <= 360",
+    ),
+    "payload_cog_length": (
+        "payload_cog_m = [0.0, -0.028, 0.045]", "payload_cog_m = [0.0, 0.045]",
+        r": \[robot\] payload_cog_m = \[0.0, 0.045\]: must have exactly 3 values \(got 2\)",
+    ),
     "missing_key": (
         "\ntimeout_s = 2.0\n", "\n",
         r": missing 1 key that this version needs \(the packaged config.toml has them\): \[camera\] timeout_s = 2.0",
@@ -256,3 +274,14 @@ def test_the_configs_agent_options_are_the_bundles():
     for name, (_, top) in AGENT_OPTIONS.items():
         le = [m.le for m in fields[name].metadata if getattr(m, "le", None) is not None]
         assert le == ([] if top is None else [top]), name
+
+
+def test_a_bad_joint_range_from_the_command_line_is_exit_2_naming_the_key(capsys, tmp_path):
+    from tso_app.cli import main
+
+    rc = main(["run", "--fake", "--episodes", "1", "--out", str(tmp_path / "r"),
+               "--set", "robot.joint_max_deg=[160, 360, 360, 360, 360, -280]"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and not (tmp_path / "r").exists()
+    assert err[0] == ("--set robot.joint_max_deg: [robot] joint_max_deg = [160, 360, 360, 360, 360, -280]: "
+                      "wrist_3 must be above joint_min_deg = -270, got -280")

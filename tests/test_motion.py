@@ -313,3 +313,34 @@ def test_batch_kinematics_of_a_model_that_is_no_hinge_chain_uses_mujoco() -> Non
         """<mujoco><worldbody><body><joint type="hinge"/><joint type="hinge" axis="1 0 0"/>
            <geom size="0.1"/></body></worldbody></mujoco>""")
     assert _hinge_chain(two) is None
+
+
+# ----------------------------------------------------------------------------- the cell's joint range
+
+def _slide(a, b, z: float = 0.01) -> Push:
+    return Push("slide", (), (np.array([[a[0], a[1], z], [b[0], b[1], z]]),))
+
+
+def test_the_planner_keeps_to_the_configured_joint_range():
+    """[robot] joint_min_deg / joint_max_deg bound the IK, not only the gate: with wrist 3 kept
+    within [-100, 90] deg, a push along the table's near edge (wrist 3 down to -113 deg on the
+    UR5e's full range) is refused by the IK, and a push elsewhere is planned within the range."""
+    from tso_app.config import apply_overrides
+
+    corner = _slide((-0.25, -0.25), (0.0, -0.25))
+    other = _slide((0.25, 0.25), (0.05, 0.25))
+    default = make_planner(APP_CFG)
+    wide = default.plan_push(corner, Q_HOME)
+    assert wide.ok and np.degrees(wide.trajectory.positions[:, 5].min()) < -110.0
+    assert np.degrees(wide.trajectory.positions[:, 5].min()) >= APP_CFG.robot.joint_min_deg[5]
+
+    narrow_cfg = apply_overrides(APP_CFG, "robot.joint_min_deg", [-120.0, -360.0, -360.0, -360.0, -360.0, -100.0])
+    narrow = make_planner(narrow_cfg)
+    refused = narrow.plan_push(corner, Q_HOME)
+    assert not refused.ok and refused.stage == "ik" and "not reachable" in refused.reason
+    ok = narrow.plan_push(other, Q_HOME)
+    assert ok.ok and np.degrees(ok.trajectory.positions[:, 5]).min() >= -100.0 - 1e-6
+    # The gate refuses any trajectory beyond the range, naming the joint and the range.
+    beyond = narrow.joint_trajectory(Q_HOME, Q_HOME + np.radians([0, 0, 0, 0, 0, -20.0]))
+    assert any(r.startswith("joint limit: wrist_3 at -100.") and "outside [-100, 90] deg" in r
+               for r in narrow.gate.check(beyond))

@@ -51,7 +51,7 @@ def emu(emulator, app_cfg):
     """The emulator reset: no faults, the default table, the arm at home."""
     from hardware.sim.ur_controller.arm import default_scene
 
-    for fault in ("protective_stop", "emergency_stop", "reduced_mode", "remote_off", "drop", "silent"):
+    for fault in ("protective_stop", "emergency_stop", "reduced_mode", "enabling_stop", "remote_off", "drop", "silent"):
         emulator.side.clear(fault)
     if emulator.side.state()["reference_mode"] != "hold":
         # A test that ended mid-motion (a dropped link: the controller holds its last servo
@@ -60,7 +60,8 @@ def emu(emulator, app_cfg):
         emulator.side.clear("protective_stop")
     s = emulator.settings
     emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s, tcp_offset=list(s.tcp_offset),
-                            payload_mass=s.payload_mass)
+                            payload_mass=s.payload_mass, payload_cog=list(s.payload_cog), robot_model=s.robot_model,
+                            controller_version=list(s.controller_version))
     emulator.side.load_scene(default_scene(), joints=app_cfg.robot.home_joints)
     emulator.side.reset_stats()
     return emulator
@@ -147,6 +148,8 @@ def test_settings_refuse_bad_values_naming_the_field(app_cfg):
         ("rtde_frequency_hz", 1000.0, "rtde_frequency_hz"), ("start_tolerance", math.nan, "start_tolerance"),
         ("contact_force_limit", -1.0, "contact_force_limit"), ("tcp_offset", (0.0, 0.0, 0.15), "tcp_offset"),
         ("tcp_tolerance", math.inf, "tcp_tolerance"), ("payload_mass", 9.0, "payload_mass"),
+        ("payload_cog", (0.0, 0.0), "payload_cog"), ("payload_cog", (0.0, 0.0, math.nan), "payload_cog"),
+        ("payload_cog_tolerance", -0.001, "payload_cog_tolerance"),
     ]:
         with pytest.raises(ValueError, match=pattern):
             dataclasses.replace(good, **{field: value})
@@ -162,6 +165,31 @@ def test_connect_reports_the_arm_at_home(robot, app_cfg):
     assert np.allclose(q, app_cfg.robot.home_joints, atol=1e-3)
     assert np.allclose(robot.flange_pose(), fk_dh(q), atol=1e-12)
     assert robot.polyscope_version.startswith("5.")
+
+
+def test_connect_reads_which_arm_it_is(robot, emu):
+    from hardware.types import DeviceIdentity
+
+    assert robot.identity == DeviceIdentity("robot", "UR5", emu.settings.serial_number, "PolyScope 5.15.0.0")
+    line = robot.check_report().lines[0]
+    assert "model UR5" in line and f"serial {emu.settings.serial_number}" in line and "PolyScope 5.15.0.0" in line
+
+
+@pytest.mark.parametrize("model, version, shown", [
+    ("UR10", [5, 15, 0, 0], "model 'UR10' with PolyScope 5.15.0.0"),  # an e-Series, not a UR5e
+    ("UR5", [3, 15, 8, 0], "model 'UR5' with PolyScope 3.15.8.0"),  # a CB3 UR5
+])
+def test_an_arm_that_is_not_a_ur5e_with_polyscope_5_is_refused_at_connect(emu, app_cfg, model, version, shown):
+    from hardware.ur5e.driver import UR5eRobot
+
+    emu.side.configure(robot_model=model, controller_version=version)
+    r = UR5eRobot(settings(app_cfg))
+    with pytest.raises(RobotDisconnected) as e:
+        r.connect()
+    line = str(e.value)
+    assert "\n" not in line and shown in line and HOST in line and "UR5e (model 'UR5') with PolyScope 5.x" in line
+    assert r.identity is None and r.status().mode == RobotMode.DISCONNECTED
+    assert emu.side.state()["programs_started"] == 0  # refused before ur-rtde's control script was uploaded
 
 
 def test_connect_to_a_host_that_accepts_and_never_answers_ends_within_the_timeout(app_cfg):
@@ -245,7 +273,65 @@ def test_tool_settings_that_are_not_the_push_rod_are_refused_before_moving(emu, 
         r.disconnect()
 
 
+def test_a_payload_centre_of_gravity_that_is_not_the_tools_is_refused_before_moving(emu, app_cfg):
+    from hardware.ur5e.driver import UR5eRobot
+
+    cog = app_cfg.robot.payload_cog_m
+    emu.side.configure(payload_cog=[cog[0], cog[1], cog[2] + 0.02])  # 20 mm off, the tolerance is 10 mm
+    r = UR5eRobot(settings(app_cfg))
+    r.connect()
+    try:
+        st = r.status()
+        assert st.mode == RobotMode.FAULT and not st.ok
+        assert "payload centre of gravity is [0.0000, -0.0280, 0.0650] m" in st.message and "20.0 mm off" in st.message
+        q0 = r.joint_positions()
+        with pytest.raises(MotionRefused, match="tool settings do not match the push rod"):
+            r.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+        assert commands(emu).get("servoj", 0) == 0
+    finally:
+        r.disconnect()
+
+
 # --------------------------------------------------------------------------- refusals before moving
+
+def test_a_trajectory_outside_the_configured_joint_range_is_refused(robot, emu, app_cfg):
+    lo, hi = app_cfg.robot.joint_range
+    q0 = app_cfg.robot.home_joints.copy()
+    q0[5] = hi[5] - math.radians(5.0)  # wrist 3, 5 deg inside its range (the UR5e itself turns to 360)
+    teleport(emu, robot, q0)
+    with pytest.raises(MotionRefused, match=r"joint limit: wrist_3 at 90.\d deg outside \[-270, 90\] deg"):
+        robot.execute(smooth_move(q0, q0 + np.radians([0, 0, 0, 0, 0, 10]), 1.0))
+    assert commands(emu).get("servoj", 0) == 0
+
+
+def test_a_three_position_enabling_stop_is_named_as_polyscope_names_it(robot, emu):
+    emu.side.inject("enabling_stop")
+    wait_for(lambda: robot.status().mode == RobotMode.FAULT)
+    shown = "safetystatus SYSTEM_THREE_POSITION_ENABLING_STOP (13): the three-position enabling device was released"
+    assert f"the safety mode is safeguard stop, not normal ({shown}): nothing moves" in robot.status().message
+    q0 = robot.joint_positions()
+    with pytest.raises(MotionRefused) as e:
+        robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+    assert shown in str(e.value)
+    assert commands(emu).get("servoj", 0) == 0
+    emu.side.clear("enabling_stop")
+    wait_for(lambda: robot.status().ok)
+
+
+def test_a_three_position_enabling_stop_mid_motion_is_named_in_the_fault_line(robot, emu):
+    q0 = robot.joint_positions()
+    thread = inject_when_moved(emu, "enabling_stop", q0)
+    with pytest.raises(ProtectiveStop) as e:
+        robot.execute(smooth_move(q0, q0 + np.radians([20, 0, 0, 0, 0, 0]), 2.0))
+    thread.join(10.0)
+    line = str(e.value)
+    assert "left normal mode (safeguard stop) at t = " in line
+    assert "(safetystatus SYSTEM_THREE_POSITION_ENABLING_STOP (13): the three-position enabling device was released); " \
+           "stopped" in line
+    assert "\n" not in line
+    emu.side.clear("enabling_stop")
+
+
 
 def test_a_trajectory_not_starting_at_the_measured_joints_is_refused(robot, emu):
     q0 = robot.joint_positions()
@@ -531,7 +617,8 @@ def test_an_emergency_stop_mid_motion(robot, emu):
     q0 = robot.joint_positions()
     q1 = q0 + np.radians([20, 0, 0, 0, 0, 0])
     timer = inject_when_moved(emu, "emergency_stop", q0)
-    with pytest.raises(EmergencyStop, match="emergency stop at t = .*release the button"):
+    with pytest.raises(EmergencyStop, match=r"emergency stop at t = .* \(safetystatus ROBOT_EMERGENCY_STOP \(7\): the "
+                                            r"pendant's emergency stop is pressed\): release the button"):
         robot.execute(smooth_move(q0, q1, 2.0))
     timer.join()
     st = robot.status()
@@ -718,6 +805,15 @@ class _FakeDashboard:
     def polyscopeVersion(self):
         return "5.15.0.0"
 
+    def getRobotModel(self):
+        return "UR5"
+
+    def getSerialNumber(self):
+        return "20235500001"
+
+    def safetystatus(self):
+        return "Safetystatus: NORMAL"
+
     def disconnect(self):
         pass
 
@@ -764,6 +860,9 @@ class _FakeReceive:
 
     def getPayload(self):
         return 0.15
+
+    def getPayloadCog(self):
+        return [0.0, -0.028, 0.045]
 
     def disconnect(self):
         pass

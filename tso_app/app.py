@@ -437,6 +437,7 @@ class App:
         out["exit_code"] = 1 if self.status == "error" else self.exit_code
         out["run_dir"] = str(self.record.path) if self.record else None
         out["fault"] = self.fault_message
+        out["devices"] = self.session.devices()  # which arm (and camera) made the record, read at connect
         out["trace"] = self.trace[-200:]
         return out
 

@@ -35,12 +35,12 @@ def cell_walls(cfg: AppConfig, env: str | None = None) -> bool:
 
 
 def joint_limits(cfg: AppConfig):
-    """What a trajectory may ask of the arm: the UR5e's joint range and [safety]'s speeds."""
+    """What a trajectory may ask of the arm: [robot]'s joint range and [safety]'s speeds."""
     from hardware.types import JointLimits
-    from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER
 
     s = cfg.safety
-    return JointLimits(lower=tuple(JOINT_LOWER), upper=tuple(JOINT_UPPER), max_speed=s.max_joint_speed,
+    lower, upper = cfg.robot.joint_range
+    return JointLimits(lower=tuple(lower), upper=tuple(upper), max_speed=s.max_joint_speed,
                        max_acc=s.max_joint_acc, max_step=s.max_joint_step)
 
 
@@ -145,7 +145,8 @@ def make_planner(cfg: AppConfig, T_base_table: np.ndarray | None = None, speed_s
                                        transfer_speed=m.transfer_speed * speed_scale),
             safety=dataclasses.replace(s, joints=dataclasses.replace(
                 s.joints, max_speed=s.joints.max_speed * speed_scale, max_acc=s.joints.max_acc * speed_scale)))
-    return Planner(ArmModel(arm_spec(cfg)), T, settings)
+    joints = settings.safety.joints
+    return Planner(ArmModel(arm_spec(cfg), (joints.lower, joints.upper)), T, settings)
 
 
 def arm_spec(cfg: AppConfig):
@@ -401,7 +402,8 @@ def ur5e_settings(cfg: AppConfig, host: str | None = None):
         contact_force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
         push_guard_force=cfg.safety.push_guard_force, tcp_offset=push_rod_tcp(r.tool_rod_length),
         tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
-        payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg,
+        payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg, payload_cog=tuple(r.payload_cog_m),
+        payload_cog_tolerance=r.payload_cog_tolerance_mm / 1000.0,
     )
 
 
@@ -413,5 +415,5 @@ def ur_emulator_settings(cfg: AppConfig, env: str | None = None, **extra):
     from hardware.ur5e.settings import push_rod_tcp
 
     values = {"force_limit": cfg.safety.contact_force_limit, "tcp_offset": push_rod_tcp(cfg.robot.tool_rod_length),
-              "payload_mass": cfg.robot.payload_kg, **extra}
+              "payload_mass": cfg.robot.payload_kg, "payload_cog": tuple(cfg.robot.payload_cog_m), **extra}
     return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm", env=env), **values)

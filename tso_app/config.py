@@ -130,6 +130,10 @@ class RobotConfig(_Section):
     connect_timeout_s: float = Field(ge=0.1, le=120)
     rtde_frequency_hz: float = Field(ge=10, le=500)  # UR e-Series RTDE runs at up to 500 Hz
     home_joints_deg: _vector(6, JointDeg)
+    # What every trajectory may ask of each joint (IK, the gate, the drivers): the cable on the
+    # wrist allows less than the UR5e's +-360 deg. The pendant's joint limits should be the same.
+    joint_min_deg: _vector(6, JointDeg)
+    joint_max_deg: _vector(6, JointDeg)
     tool_rod_length: float = Field(ge=0.02, le=0.5)  # the planning model's range
     fingertip_radius: float = Field(gt=0.004, le=0.03)  # thicker than the 4 mm rod
     start_tolerance_deg: float = Field(gt=0, le=5.0)
@@ -137,6 +141,27 @@ class RobotConfig(_Section):
     payload_tolerance_kg: float = Field(ge=0, le=5.0)
     tcp_tolerance_mm: float = Field(ge=0, le=50)
     tcp_rotation_tolerance_deg: float = Field(ge=0, le=10)
+    payload_cog_m: _vector(3, Annotated[float, Field(ge=-0.5, le=0.5)])  # flange frame
+    payload_cog_tolerance_mm: float = Field(ge=0, le=100)
+
+    @field_validator("joint_min_deg", "joint_max_deg")
+    @classmethod
+    def _joint_range(cls, v: tuple, info: ValidationInfo) -> tuple:
+        from hardware.ur5e.dh import JOINT_NAMES
+
+        home, lo = info.data.get("home_joints_deg"), info.data.get("joint_min_deg")
+        upper = info.field_name == "joint_max_deg"
+        for j, b in enumerate(v):
+            if upper and lo is not None and not lo[j] < b:
+                raise _custom(f"{JOINT_NAMES[j]} must be above joint_min_deg = {lo[j]:g}, got {b:g}")
+            if home is not None and (home[j] > b if upper else home[j] < b):
+                raise _custom(f"{JOINT_NAMES[j]} {b:g} leaves the home pose outside (home_joints_deg {home[j]:g})")
+        return v
+
+    @property
+    def joint_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper), (6,) radians each."""
+        return np.deg2rad(np.asarray(self.joint_min_deg, float)), np.deg2rad(np.asarray(self.joint_max_deg, float))
 
     @property
     def start_tolerance(self) -> float:

@@ -33,6 +33,7 @@ class ParkedRobot:
         return fk_dh(self.q)
 
     last_guard_stop = None  # it never pushes
+    identity = None  # no arm is asked
 
     def execute(self, trajectory) -> np.ndarray:
         raise MotionRefused("replay never moves the arm")

@@ -48,6 +48,8 @@ class Session(Protocol):
 
     def calibration_record(self) -> dict: ...
 
+    def devices(self) -> list[dict]: ...
+
     def close(self) -> None: ...
 
 
@@ -92,6 +94,12 @@ class CellSession:
     def stop_robot(self) -> None:
         if self.robot is not None:
             self.robot.stop()
+
+    def devices(self) -> list[dict]:
+        """The identity of each device (``hardware.types.DeviceIdentity``), as read at connect:
+        the robot's (its controller's model, serial, firmware; the twin's own)."""
+        identity = getattr(self.robot, "identity", None) if self.robot is not None else None
+        return [identity.to_dict()] if identity is not None else []
 
     def calibration_record(self) -> dict:
         if self.calibration is None:

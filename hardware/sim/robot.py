@@ -19,7 +19,15 @@ import numpy as np
 from hardware.errors import MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
 from hardware.sim.contact import robot_contacts
-from hardware.types import FORCE_WINDOW_S, GuardStop, JointLimits, JointTrajectory, RobotMode, RobotStatus
+from hardware.types import (
+    FORCE_WINDOW_S,
+    DeviceIdentity,
+    GuardStop,
+    JointLimits,
+    JointTrajectory,
+    RobotMode,
+    RobotStatus,
+)
 
 # Physics steps between two contact-force checks (and fingertip tracking samples).
 _CHECK_EVERY = 5
@@ -81,6 +89,11 @@ class TwinRobot:
     @property
     def world(self):
         return getattr(self._source, "world", self._source)
+
+    @property
+    def identity(self) -> DeviceIdentity:
+        """The twin's own: the same keys as a real arm's, so a record always has them."""
+        return DeviceIdentity("robot", "UR5e twin", "", f"MuJoCo {mujoco.__version__}")
 
     # ---- Robot interface ----------------------------------------------------------------
     def connect(self) -> None:

@@ -27,6 +27,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--frequency", type=float, default=500.0, help="RTDE rate, Hz (default 500)")
     p.add_argument("--rod-length", type=float, default=0.15, help="push rod: flange to fingertip centre, m (0.15)")
     p.add_argument("--payload", type=float, default=0.15, help="push rod + camera + bracket, kg (0.15)")
+    p.add_argument("--payload-cog", type=float, nargs=3, default=(0.0, -0.028, 0.045), metavar=("X", "Y", "Z"),
+                   help="its centre of gravity in the flange frame, m (0 -0.028 0.045)")
     return p
 
 
@@ -48,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
             start_tolerance=math.radians(1.0), contact_force_limit=12.0, push_force_limit=50.0, push_guard_force=None,
             tcp_offset=push_rod_tcp(args.rod_length),
             tcp_tolerance=0.001, tcp_rotation_tolerance=math.radians(1.0), payload_mass=args.payload,
-            payload_tolerance=0.05,
+            payload_tolerance=0.05, payload_cog=tuple(args.payload_cog), payload_cog_tolerance=0.01,
         )
     except ValueError as e:
         print(f"python -m hardware.ur5e: {e}", file=sys.stderr)

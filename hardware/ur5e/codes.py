@@ -26,6 +26,54 @@ class SafetyMode(enum.IntEnum):
     UNDEFINED_SAFETY_MODE = 11
 
 
+# ``safety_status`` (RTDE, PolyScope 5.5 on) / the dashboard's ``safetystatus``: the safety
+# mode, told more precisely. 12 and 13 exist only here: PolyScope 5 reports both as a safeguard
+# stop in ``safety_mode`` (UR's ur_dashboard_msgs/SafetyMode). Values above 13 belong to later
+# software (PolyScope X) and are not named here.
+SafetyStatus = enum.IntEnum("SafetyStatus", {
+    **{m.name: m.value for m in SafetyMode},
+    "AUTOMATIC_MODE_SAFEGUARD_STOP": 12,
+    "SYSTEM_THREE_POSITION_ENABLING_STOP": 13,
+})
+
+
+# What a person does about each status that is not normal (the fault lines end with it).
+SAFETY_STATUS_HINTS: dict[SafetyStatus, str] = {
+    SafetyStatus.REDUCED: "a safety plane or input switched the controller to reduced mode",
+    SafetyStatus.PROTECTIVE_STOP: "look at the cell, remove the cause, then unlock it",
+    SafetyStatus.RECOVERY: "a joint is outside its safety limit: move it back in on the pendant",
+    SafetyStatus.SAFEGUARD_STOP: "a safeguard input (light curtain, door) is open",
+    SafetyStatus.SYSTEM_EMERGENCY_STOP: "an external emergency stop is pressed",
+    SafetyStatus.ROBOT_EMERGENCY_STOP: "the pendant's emergency stop is pressed",
+    SafetyStatus.VIOLATION: "the safety system found a violation: see the pendant's log",
+    SafetyStatus.FAULT: "the safety system found a fault: see the pendant's log, restart the safety system",
+    SafetyStatus.AUTOMATIC_MODE_SAFEGUARD_STOP: "the automatic-mode safeguard input is open",
+    SafetyStatus.SYSTEM_THREE_POSITION_ENABLING_STOP: "the three-position enabling device was released",
+}
+
+
+def safety_status_from_dashboard(reply: str) -> SafetyStatus | None:
+    """The status in a ``safetystatus`` reply ("Safetystatus: PROTECTIVE_STOP"); None if it
+    names none UR defined for PolyScope 5."""
+    name = str(reply).split(":", 1)[-1].strip().upper()
+    try:
+        return SafetyStatus[name]
+    except KeyError:
+        return None
+
+
+def describe_safety_status(status: SafetyStatus) -> str:
+    """'SYSTEM_THREE_POSITION_ENABLING_STOP (13): the three-position enabling device was released'."""
+    hint = SAFETY_STATUS_HINTS.get(status, "")
+    return f"{status.name} ({int(status)})" + (f": {hint}" if hint else "")
+
+
+# A UR5e's dashboard answers "get robot model" with this (UR5, UR10 ...: the e-Series and the
+# CB3 answer alike; the software major version tells them apart).
+ROBOT_MODEL = "UR5"
+POLYSCOPE_MAJOR = 5
+
+
 EMERGENCY_STOP_MODES = frozenset({SafetyMode.SYSTEM_EMERGENCY_STOP, SafetyMode.ROBOT_EMERGENCY_STOP})
 
 

@@ -6,9 +6,13 @@ control script and streams servoJ). Safety contract:
 
 - ``connect`` never blocks past ``connect_timeout_s``: the controller is probed with plain
   sockets first (``probe``), because ur-rtde's constructors block forever on a host that
-  accepts and never answers. A controller in Local Control is refused.
-- At connect the controller's TCP offset and payload are compared with the push rod's; on a
-  mismatch ``execute`` refuses (MotionRefused) and ``status`` reports a fault.
+  accepts and never answers. A controller in Local Control is refused, and so is any arm
+  but a UR5e with PolyScope 5 (``getRobotModel`` "UR5", ``polyscopeVersion`` 5.x):
+  RobotDisconnected naming the model, the version and the address. ``identity`` then says
+  which arm it is (model, serial number, PolyScope version).
+- At connect the controller's TCP offset and payload (mass and centre of gravity) are compared
+  with the push rod's; on a mismatch ``execute`` refuses (MotionRefused) and ``status``
+  reports a fault.
 - ``execute`` refuses before moving (MotionRefused, nothing sent) a trajectory that
   ``hardware.preconditions.trajectory_problems`` rejects (limits, start = measured joints), and
   refuses to start unless the safety mode is normal, the arm is powered with brakes released,
@@ -37,14 +41,18 @@ import numpy as np
 
 from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
-from hardware.types import FORCE_WINDOW_S, GuardStop, JointTrajectory, RobotMode, RobotStatus
+from hardware.types import FORCE_WINDOW_S, DeviceIdentity, GuardStop, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
     EMERGENCY_STOP_MODES,
+    POLYSCOPE_MAJOR,
+    ROBOT_MODEL,
     ControllerRobotMode,
     RuntimeState,
     SafetyMode,
+    describe_safety_status,
     robot_mode_name,
     safety_mode_name,
+    safety_status_from_dashboard,
 )
 from hardware.ur5e.deadline import CallTimedOut, DeadlineCaller, keep_forever, track_stuck
 from hardware.ur5e.dh import JOINT_NAMES, fk_dh
@@ -84,6 +92,7 @@ UNLOCK_POLL_S = 0.25
 RECEIVE_VARIABLES = (
     "timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force", "robot_mode", "safety_mode",
     "safety_status_bits", "robot_status_bits", "runtime_state", "payload",
+    "payload_cog",
 )
 
 
@@ -171,6 +180,7 @@ class UR5eRobot:
         self._message = ""
         self.polyscope_version = ""
         self.serial_number = ""
+        self.robot_model = ""
         self.last_execution: ExecutionReport | None = None
         self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
 
@@ -230,12 +240,13 @@ class UR5eRobot:
         try:
             self._dash = self._call(self._open_dashboard, max(int(self._left(deadline) * 1000), 1),
                                     timeout=self._left(deadline) + CALL_TIMEOUT_S, what="DashboardClient.connect")
+            # Which arm first: ur-rtde answers isInRemoteControl False on PolyScope before 5.6.
+            self._check_identity()
             remote = self._call(self._dash.isInRemoteControl, what="DashboardClient.isInRemoteControl")
             if remote is not True:
                 raise RobotDisconnected(
                     f"UR5e at {self.host} is in Local Control: switch the teach pendant to Remote Control "
                     f"(top right of the screen), then connect again")
-            self.polyscope_version = str(self._call(self._dash.polyscopeVersion, what="DashboardClient.polyscopeVersion"))
             self._probe(deadline, "rtde")
             self._recv = self._call(self._lib.rtde_receive.RTDEReceiveInterface, self.host, s.rtde_frequency_hz,
                                     list(RECEIVE_VARIABLES), timeout=self._left(deadline) + CALL_TIMEOUT_S,
@@ -254,6 +265,39 @@ class UR5eRobot:
         except BaseException:
             self._close_quietly()
             raise
+
+    def _check_identity(self) -> None:
+        """Read which arm this is (model, serial number, PolyScope version); refuse anything
+        but a UR5e with PolyScope 5 (RobotDisconnected: the run ends as a hardware fault,
+        before anything moved)."""
+        self.robot_model = self.serial_number = ""
+        self.polyscope_version = str(self._call(self._dash.polyscopeVersion, what="DashboardClient.polyscopeVersion"))
+        model, serial = self._asked(self._dash.getRobotModel), self._asked(self._dash.getSerialNumber)
+        major = self.polyscope_version.strip().split(".", 1)[0]
+        if model != ROBOT_MODEL or major != str(POLYSCOPE_MAJOR):
+            raise RobotDisconnected(
+                f"refused the controller at {self.host}: it reports model {model!r} with PolyScope "
+                f"{self.polyscope_version or '(none)'}; this app drives a UR5e (model {ROBOT_MODEL!r}) with PolyScope "
+                f"{POLYSCOPE_MAJOR}.x only: check the address ([robot] host) and the arm")
+        self.robot_model, self.serial_number = model, serial
+
+    def _asked(self, fn) -> str:
+        """A dashboard query's answer, or what went wrong (ur-rtde refuses some queries itself
+        on PolyScope before 5.6: the refusal then names its reason)."""
+        what = f"DashboardClient.{fn.__name__}"
+        try:
+            return str(self._call(fn, what=what, raw=True)).strip()
+        except HardwareFault:
+            raise
+        except Exception as e:  # noqa: BLE001 - ur-rtde throws RuntimeError for a query it will not send
+            return f"unknown ({what} failed: {e})"
+
+    @property
+    def identity(self) -> DeviceIdentity | None:
+        """Which arm this is, read at connect (None before a connect that passed the check)."""
+        if not self.robot_model:
+            return None
+        return DeviceIdentity("robot", self.robot_model, self.serial_number, f"PolyScope {self.polyscope_version}")
 
     def _left(self, deadline: float) -> float:
         return max(deadline - time.monotonic(), 0.05)
@@ -294,6 +338,7 @@ class UR5eRobot:
         tcp = _vec(self._call(self._ctrl.getTCPOffset, timeout=COMMAND_TIMEOUT_S, what="getTCPOffset"), 6,
                    "getTCPOffset")
         payload = float(_vec([self._call(self._recv.getPayload, what="getPayload")], 1, "getPayload")[0])
+        cog = _vec(self._call(self._recv.getPayloadCog, what="getPayloadCog"), 3, "getPayloadCog")
         problems = []
         dpos = float(np.linalg.norm(tcp[:3] - np.asarray(s.tcp_offset[:3])))
         drot = rotation_angle_between(tcp, s.tcp_offset)
@@ -304,10 +349,16 @@ class UR5eRobot:
         if abs(payload - s.payload_mass) > s.payload_tolerance:
             problems.append(f"payload is {payload:.3f} kg, the push rod and camera need {s.payload_mass:.3f} kg "
                             f"(tolerance {s.payload_tolerance:.3f} kg)")
+        dcog = float(np.linalg.norm(cog - np.asarray(s.payload_cog)))
+        if dcog > s.payload_cog_tolerance:
+            problems.append(f"payload centre of gravity is {_fmt(cog)} m, the push rod and camera need "
+                            f"{_fmt(s.payload_cog)} m ({dcog * 1000:.1f} mm off; tolerance "
+                            f"{s.payload_cog_tolerance * 1000:.1f} mm)")
         self._tool_problem = None
         if problems:
             self._tool_problem = ("the controller's tool settings do not match the push rod: " + "; ".join(problems) +
-                                  ": set TCP and payload on the teach pendant (Installation > General), then connect again")
+                                  ": set TCP and payload (mass and centre of gravity) on the teach pendant (Installation > General), "
+                                  "then connect again")
 
     def disconnect(self) -> None:
         """Stop, end the control script, close every connection. Safe to call twice."""
@@ -400,8 +451,8 @@ class UR5eRobot:
     def _not_ready(self, st: ControllerState) -> str:
         """Why the arm may not start a motion now ("" if it may)."""
         if st.safety_mode != SafetyMode.NORMAL:
-            return (f"the safety mode is {safety_mode_name(st.safety_mode)}, not normal: nothing moves until the "
-                    f"teach pendant shows normal mode")
+            return (f"the safety mode is {safety_mode_name(st.safety_mode)}, not normal{self._safety_status()}: "
+                    f"nothing moves until the teach pendant shows normal mode")
         if st.robot_mode != ControllerRobotMode.RUNNING:
             return (f"the arm is {robot_mode_name(st.robot_mode)}: power it on and release the brakes on the teach "
                     f"pendant")
@@ -425,11 +476,8 @@ class UR5eRobot:
         """The controller as a person checks it before a run (reads only; moves nothing)."""
         st = self._state()
         s = self.settings
-        lines = [f"controller:      {self.host}, PolyScope {self.polyscope_version}"]
-        try:
-            lines[0] += f", serial {self._call(self._dash.getSerialNumber, what='getSerialNumber')}"
-        except RobotDisconnected:
-            pass
+        lines = [f"controller:      {self.host}, model {self.robot_model}, serial {self.serial_number}, PolyScope "
+                 f"{self.polyscope_version}"]
         lines.append(f"modes:           robot {robot_mode_name(st.robot_mode)}, safety {safety_mode_name(st.safety_mode)}, "
                      f"control script {'running' if st.program_running else 'not running'}")
         if self._ctrl is not None:
@@ -437,7 +485,9 @@ class UR5eRobot:
                        "getTCPOffset")
             lines.append(f"TCP offset:      {_fmt(tcp)} (push rod {_fmt(s.tcp_offset)})")
         payload = float(self._call(self._recv.getPayload, what="getPayload"))
-        lines.append(f"payload:         {payload:.3f} kg (push rod and camera {s.payload_mass:.3f} kg)")
+        cog = _vec(self._call(self._recv.getPayloadCog, what="getPayloadCog"), 3, "getPayloadCog")
+        lines.append(f"payload:         {payload:.3f} kg at {_fmt(cog)} m (push rod and camera {s.payload_mass:.3f} kg at "
+                     f"{_fmt(s.payload_cog)} m)")
         pose = _vec(self._call(self._recv.getActualTCPPose, what="getActualTCPPose"), 6, "getActualTCPPose")
         lines.append(f"TCP pose:        {_fmt(pose)} (the controller's, with its TCP setting)")
         lines.append(f"TCP force:       {_fmt(st.tcp_force)} ({st.force:.1f} N)")
@@ -625,20 +675,34 @@ class UR5eRobot:
 
     def _raise_for_state(self, st: ControllerState, where: str) -> None:
         if st.emergency_stop or st.safety_mode in EMERGENCY_STOP_MODES:
-            raise EmergencyStop(f"UR5e: emergency stop {where}: release the button, power on and release the brakes "
-                                f"on the teach pendant, then connect again")
+            raise EmergencyStop(f"UR5e: emergency stop {where}{self._safety_status()}: release the button, power on and "
+                                f"release the brakes on the teach pendant, then connect again")
         if st.protective_stop or st.safety_mode == SafetyMode.PROTECTIVE_STOP:
             raise ProtectiveStop(f"UR5e: the controller raised a protective stop {where}: look at the cell, remove the "
                                  f"cause, then unlock_protective_stop(confirm=True)")
         if st.safety_mode != SafetyMode.NORMAL:
             raise ProtectiveStop(f"UR5e: the safety system left normal mode ({safety_mode_name(st.safety_mode)}) "
-                                 f"{where}; stopped: see the teach pendant")
+                                 f"{where}{self._safety_status()}; stopped: see the teach pendant")
         if st.robot_mode != ControllerRobotMode.RUNNING:
             raise ProtectiveStop(f"UR5e: the arm went to {robot_mode_name(st.robot_mode)} {where}; stopped: power on "
                                  f"and release the brakes on the teach pendant")
         if not st.program_running:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script stopped on the controller {where} "
                                     f"(Stop pressed on the pendant, or another program started); connect again")
+
+    def _safety_status(self) -> str:
+        """The dashboard's ``safetystatus``, named and explained (PolyScope 5's 12 and 13 are
+        only told there: the RTDE safety mode calls both a safeguard stop), for a fault line:
+        ' (safetystatus SYSTEM_THREE_POSITION_ENABLING_STOP (13): ...)'; "" when the dashboard
+        does not answer (the line goes out anyway)."""
+        if self._dash is None:
+            return ""
+        try:
+            reply = self._call(self._dash.safetystatus, what="DashboardClient.safetystatus")
+        except HardwareFault:
+            return ""
+        status = safety_status_from_dashboard(reply)
+        return f" (safetystatus {describe_safety_status(status) if status is not None else repr(str(reply))})"
 
     def _why_refused(self) -> str:
         try:

@@ -20,12 +20,12 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     ),
     "rtde_receive.RTDEReceiveInterface": (
         "getActualQ", "getActualQd", "getActualTCPForce", "getTimestamp", "getSafetyMode", "getRobotMode",
-        "isProtectiveStopped", "isEmergencyStopped", "getRuntimeState", "getPayload", "getActualTCPPose",
+        "isProtectiveStopped", "isEmergencyStopped", "getRuntimeState", "getPayload", "getPayloadCog", "getActualTCPPose",
         "isConnected", "disconnect",
     ),
     "dashboard_client.DashboardClient": (
-        "connect", "isConnected", "isInRemoteControl", "polyscopeVersion", "getSerialNumber",
-        "unlockProtectiveStop", "closeSafetyPopup", "disconnect",
+        "connect", "isConnected", "isInRemoteControl", "polyscopeVersion", "getSerialNumber", "getRobotModel",
+        "safetystatus", "unlockProtectiveStop", "closeSafetyPopup", "disconnect",
     ),
 }
 

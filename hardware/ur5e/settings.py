@@ -19,6 +19,8 @@ MAX_CONTACT_FORCE_LIMIT = 250.0  # N; the UR5e's own protective-stop force limit
 MAX_PAYLOAD = 5.0  # kg, the UR5e's rated payload
 MAX_TCP_TOLERANCE = 0.05  # m
 MAX_TCP_ROTATION_TOLERANCE = math.radians(10.0)
+MAX_PAYLOAD_COG = 0.5  # m from the flange: further is a typo, not a tool
+MAX_PAYLOAD_COG_TOLERANCE = 0.1  # m
 
 
 def push_rod_tcp(rod_length: float) -> tuple[float, float, float, float, float, float]:
@@ -46,6 +48,8 @@ class UR5eSettings:
     tcp_rotation_tolerance: float  # rad: how far its TCP rotation may be
     payload_mass: float  # kg: the payload the controller must be set to (rod + camera + bracket)
     payload_tolerance: float  # kg
+    payload_cog: tuple[float, float, float]  # m, flange frame: the payload's centre of gravity the controller must have
+    payload_cog_tolerance: float  # m: how far the controller's may be from it
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip() or any(c.isspace() for c in self.host.strip()):
@@ -75,6 +79,13 @@ class UR5eSettings:
         _ranged("tcp_rotation_tolerance", self.tcp_rotation_tolerance, 0.0, MAX_TCP_ROTATION_TOLERANCE)
         _ranged("payload_mass", self.payload_mass, 0.0, MAX_PAYLOAD)
         _ranged("payload_tolerance", self.payload_tolerance, 0.0, MAX_PAYLOAD)
+        cog = tuple(self.payload_cog)
+        if len(cog) != 3 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in cog) or \
+                math.hypot(*cog) > MAX_PAYLOAD_COG:
+            raise ValueError(f"UR5eSettings.payload_cog must be 3 finite numbers [x, y, z] within {MAX_PAYLOAD_COG:g} m "
+                             f"of the flange, got {cog!r}")
+        object.__setattr__(self, "payload_cog", tuple(float(v) for v in cog))
+        _ranged("payload_cog_tolerance", self.payload_cog_tolerance, 0.0, MAX_PAYLOAD_COG_TOLERANCE)
 
     @property
     def period_s(self) -> float:

@@ -381,7 +381,8 @@ def _write_report(out: Path, results: list[dict], session, agent: str, status: s
     SIGHUP) or error; ``passed`` is true only when every step ran and passed."""
     from tso_app.record import atomic_write
 
-    doc = {"drivers": session.description, "agent": agent, "calibration": session.calibration_record(),
+    doc = {"drivers": session.description, "devices": session.devices(), "agent": agent,
+           "calibration": session.calibration_record(),
            "steps": results, "status": status, "passed": status == "passed"}
     if note:
         doc["note"] = note

@@ -26,12 +26,20 @@ from hardware.ur5e.model import (
 class ArmModel:
     """A compiled UR5e + tool for FK, IK and safety checks (never stepped; no world in it).
 
-    Its base frame is the UR base frame, so every pose here is ``T_base_*``.
+    Its base frame is the UR base frame, so every pose here is ``T_base_*``. ``joint_range``
+    ((lower, upper), radians): the range the IK keeps to (the cell's [robot] joint range); the
+    UR5e's own +-360 deg without it.
     """
 
-    def __init__(self, spec: ArmSpec) -> None:
+    def __init__(self, spec: ArmSpec, joint_range: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         self.spec = spec
         self.model = mujoco.MjModel.from_xml_string(standalone_arm_xml(self.spec))
+        if joint_range is not None:
+            lower, upper = (np.asarray(v, dtype=float).reshape(-1) for v in joint_range)
+            if lower.shape != (self.model.njnt,) or upper.shape != lower.shape or np.any(upper <= lower):
+                raise ValueError(f"ArmModel: joint_range must be (lower, upper), {self.model.njnt} values each, upper "
+                                 f"above lower")
+            self.model.jnt_range[:] = np.stack([lower, upper], axis=1)
         self.data = mujoco.MjData(self.model)
         self.fingertip_site = self.model.site(FINGERTIP_SITE).id
         self.flange_site = self.model.site(FLANGE_SITE).id

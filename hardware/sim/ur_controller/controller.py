@@ -82,10 +82,17 @@ class Controller:
         self.input_packages = 0  # input data packages written, all clients
         self.log = CycleLog()
         self.values: dict = {}
-        v = settings.controller_version
-        self.version_text = f"URSoftware {v[0]}.{v[1]}.{v[2]}.{v[3]} (Jan 01 2024)"
+        self.set_version(settings.controller_version)
         self.serial_number = settings.serial_number
+        self.robot_model = settings.robot_model
         self._publish(np.zeros(6))
+
+    def set_version(self, v) -> None:
+        """The software version the dashboard claims (PolyScope 5.15.0.0 by default)."""
+        v = tuple(int(x) for x in v)
+        if len(v) != 4:
+            raise ValueError(f"a controller version has 4 numbers, got {v}")
+        self.version_text = f"URSoftware {v[0]}.{v[1]}.{v[2]}.{v[3]} (Jan 01 2024)"
 
     # ---- time ------------------------------------------------------------------------------
     @property
@@ -130,7 +137,7 @@ class Controller:
             "actual_TCP_force": tuple(wrench), "ft_raw_wrench": tuple(raw),
             "tcp_force_scalar": float(np.linalg.norm(wrench[:3])),
             "robot_mode": int(s.robot_mode), "joint_mode": (joint_mode,) * 6,
-            "safety_mode": int(s.mode), "safety_status": int(s.mode),
+            "safety_mode": int(s.mode), "safety_status": int(s.status),
             "runtime_state": int(RuntimeState.PLAYING if self.script.running else RuntimeState.STOPPED),
             "robot_status_bits": status, "safety_status_bits": s.status_bits,
             "speed_scaling": 1.0, "target_speed_fraction": 1.0,

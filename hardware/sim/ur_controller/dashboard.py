@@ -24,6 +24,7 @@ class DashboardHost(Protocol):
     safety: SafetyState
     version_text: str
     serial_number: str
+    robot_model: str
 
     @property
     def program_running(self) -> bool: ...
@@ -49,7 +50,7 @@ def answer(line: str, host: DashboardHost) -> tuple[str, bool]:
     if low == "get serial number":
         return host.serial_number, False
     if low == "get robot model":
-        return "UR5", False
+        return host.robot_model, False
     if low == "is in remote control":
         return "true" if s.remote_control else "false", False
     if low == "robotmode":
@@ -57,7 +58,7 @@ def answer(line: str, host: DashboardHost) -> tuple[str, bool]:
     if low == "safetymode":
         return f"Safetymode: {s.mode.name}", False
     if low == "safetystatus":
-        return f"Safetystatus: {s.mode.name}", False
+        return f"Safetystatus: {s.status.name}", False
     if low == "running":
         return f"Program running: {'true' if host.program_running else 'false'}", False
     if low == "programstate":

@@ -10,6 +10,9 @@ Safety faults (what the controller's safety system reports):
     powering on) ends it.
   - ``reduced_mode``: the safety system switched to reduced mode (``safety_mode`` 2; a safety
     input or plane would do this). The emulated arm is not slowed; a driver must not start.
+  - ``enabling_stop``: the three-position enabling device was released (PolyScope 5.5 on):
+    ``safety_mode`` 5 (safeguard stop), ``safety_status`` 13 (system three-position enabling
+    stop), the arm stops. Only clearing the fault (the device pressed again) ends it.
   - ``remote_off``: the pendant is in local control: the dashboard says so and the script port
     ignores programs.
 Connection faults (what the network does):
@@ -24,13 +27,14 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from hardware.ur5e.codes import ControllerRobotMode, SafetyMode, safety_status_bits
+from hardware.ur5e.codes import ControllerRobotMode, SafetyMode, SafetyStatus, safety_status_bits
 
 
 class Fault(str, enum.Enum):
     PROTECTIVE_STOP = "protective_stop"
     EMERGENCY_STOP = "emergency_stop"
     REDUCED_MODE = "reduced_mode"
+    ENABLING_STOP = "enabling_stop"
     REMOTE_OFF = "remote_off"
     DROP = "drop"
     SILENT = "silent"
@@ -59,6 +63,14 @@ class SafetyState:
     silent: bool = False
     dropped: bool = False
     protective_stops: int = 0
+    enabling_stop: bool = False  # the safeguard stop is the three-position enabling device's
+
+    @property
+    def status(self) -> SafetyStatus:
+        """``safety_status``: the safety mode, told more precisely."""
+        if self.enabling_stop and self.mode == SafetyMode.SAFEGUARD_STOP:
+            return SafetyStatus.SYSTEM_THREE_POSITION_ENABLING_STOP
+        return SafetyStatus(int(self.mode))
 
     @property
     def normal(self) -> bool:
@@ -107,6 +119,9 @@ class SafetyState:
         elif fault is Fault.REDUCED_MODE:
             if self.mode == SafetyMode.NORMAL:
                 self.mode, self.reason = SafetyMode.REDUCED, reason
+        elif fault is Fault.ENABLING_STOP:
+            if self.mode in (SafetyMode.NORMAL, SafetyMode.REDUCED):
+                self.mode, self.enabling_stop, self.reason = SafetyMode.SAFEGUARD_STOP, True, reason
         elif fault is Fault.REMOTE_OFF:
             self.remote_control = False
         elif fault is Fault.DROP:
@@ -123,6 +138,10 @@ class SafetyState:
             self.mode, self.robot_mode, self.reason = SafetyMode.NORMAL, ControllerRobotMode.RUNNING, ""
         elif fault is Fault.REDUCED_MODE and self.mode == SafetyMode.REDUCED:
             self.mode, self.reason = SafetyMode.NORMAL, ""
+        elif fault is Fault.ENABLING_STOP and self.enabling_stop:
+            self.enabling_stop = False
+            if self.mode == SafetyMode.SAFEGUARD_STOP:
+                self.mode, self.reason = SafetyMode.NORMAL, ""
         elif fault is Fault.REMOTE_OFF:
             self.remote_control = True
         elif fault is Fault.DROP:
@@ -138,6 +157,8 @@ class SafetyState:
             out.append(Fault.EMERGENCY_STOP.value)
         if self.mode == SafetyMode.REDUCED:
             out.append(Fault.REDUCED_MODE.value)
+        if self.enabling_stop:
+            out.append(Fault.ENABLING_STOP.value)
         if not self.remote_control:
             out.append(Fault.REMOTE_OFF.value)
         if self.dropped:

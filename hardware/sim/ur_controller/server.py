@@ -361,7 +361,8 @@ class EmulatorServer:
 
     def _configure(self, req: dict) -> dict:
         """The controller's settings a test may change: force_limit (N), unlock_delay_s, and the
-        TCP offset / payload it is configured with (as if set on the teach pendant)."""
+        TCP offset / payload (mass, centre of gravity) it is configured with, and the robot model
+        and software version its dashboard claims (as if set on the teach pendant)."""
         ctl = self.ctl
         with ctl.lock:
             if "force_limit" in req:
@@ -378,8 +379,18 @@ class EmulatorServer:
                 ctl.tcp_offset = tcp
             if "payload_mass" in req:
                 ctl.payload_mass = float(req["payload_mass"])
+            if "robot_model" in req:
+                ctl.robot_model = str(req["robot_model"])
+            if "controller_version" in req:
+                ctl.set_version(req["controller_version"])
+            if "payload_cog" in req:
+                cog = np.asarray(req["payload_cog"], dtype=float)
+                if cog.shape != (3,) or not np.all(np.isfinite(cog)):
+                    return {"ok": False, "error": "configure: payload_cog must be 3 finite numbers"}
+                ctl.payload_cog = cog
             return {"ok": True, "force_limit": ctl.force_limit, "unlock_delay_s": ctl.unlock_delay_s,
-                    "tcp_offset": [float(x) for x in ctl.tcp_offset], "payload_mass": ctl.payload_mass}
+                    "tcp_offset": [float(x) for x in ctl.tcp_offset], "payload_mass": ctl.payload_mass,
+                    "payload_cog": [float(x) for x in ctl.payload_cog]}
 
     def _side_request(self, req: dict) -> dict:
         cmd = req.get("cmd")

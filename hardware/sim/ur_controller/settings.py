@@ -47,6 +47,7 @@ class EmulatorSettings:
     payload_cog: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ports: Ports = field(default_factory=Ports)
     controller_version: tuple[int, int, int, int] = (5, 15, 0, 0)
+    robot_model: str = "UR5"  # what the dashboard's "get robot model" answers (a UR5e: "UR5")
     serial_number: str = "20235500001"
     unlock_delay_s: float = 5.0
     scene: dict | None = None  # a SceneSpec as a dict; None: one target box at the table centre
@@ -71,6 +72,8 @@ class EmulatorSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"EmulatorSettings.{name} must be finite and >= 0, got {v!r}")
+        if not isinstance(self.robot_model, str) or not self.robot_model.strip():
+            raise ValueError(f"EmulatorSettings.robot_model must name a model (\"UR5\"), got {self.robot_model!r}")
         if len(set(self.ports)) != len(self.ports) or not all(0 < p < 65536 for p in self.ports):
             raise ValueError(f"EmulatorSettings.ports must be distinct TCP ports, got {tuple(self.ports)}")
         object.__setattr__(self, "ports", Ports(*self.ports))

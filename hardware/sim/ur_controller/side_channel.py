@@ -27,10 +27,11 @@ is false). Requests:
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.
 - ``{"cmd": "set_joints", "q": [6 rad]}``: put the arm there, at rest. Refused while it moves.
 - ``{"cmd": "inject", "fault": NAME, "reason": "..."}`` / ``{"cmd": "clear", "fault": NAME}``
-  with NAME one of protective_stop, emergency_stop, remote_off, drop, silent
+  with NAME one of protective_stop, emergency_stop, reduced_mode, enabling_stop, remote_off, drop, silent
   (``hardware.sim.ur_controller.faults``).
 - ``{"cmd": "configure", "force_limit": N, "unlock_delay_s": s, "tcp_offset": [6],
-  "payload_mass": kg}`` (any of them): change the controller's settings, as on its pendant.
+  "payload_mass": kg, "payload_cog": [3 m], "robot_model": "UR5", "controller_version": [4 ints]}``
+  (any of them): change the controller's settings, as on its pendant.
 - ``{"cmd": "reset_stats"}``: zero the maxima, counters (protective_stops, programs_started,
   commands), messages and the loop's overrun count. ``{"cmd": "shutdown"}``.
 
