@@ -102,6 +102,10 @@ def test_home_on_the_real_arm_needs_a_terminal(tmp_path, capsys, monkeypatch):
     assert "at the observation pose" in capsys.readouterr().out
 
 
+# What the emulator's dashboard says it is (hardware.sim.ur_controller.settings.EmulatorSettings).
+EMULATED_ARM = {"device": "robot", "model": "UR5", "serial": "20235500001", "firmware": "PolyScope 5.15.0.0"}
+
+
 # ---- the whole state machine on the real UR5e driver, over ur-rtde, to the emulator -------------
 @pytest.mark.ur_emulator
 def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsys):
@@ -111,6 +115,8 @@ def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsy
     assert rc in (0, 4), captured.err
     run = json.loads((out / "run.json").read_text())
     assert "ur-rtde" in run["drivers"] and "camera twin" in run["drivers"]
+    # Which arm made the record, as its controller (the emulator) reported it at connect.
+    assert json.loads((out / "summary.json").read_text())["devices"] == [EMULATED_ARM]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     moved = [s for s in steps if s.get("executed")]
     # The wrist force reading came through ur-rtde into the record, and every push stayed under the
@@ -132,6 +138,7 @@ def test_a_protective_stop_over_rtde_ends_in_exit_3(tmp_path, capsys):
     assert rc == 3 and len(err) == 1 and "protective stop" in err[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "fault" and ["FAULT", "ok"] in summary["trace"]
+    assert summary["devices"] == [EMULATED_ARM]
 
 
 @pytest.mark.ur_emulator
@@ -212,6 +219,10 @@ def test_check_on_the_twin_runs_every_step_and_writes_a_report(tmp_path, capsys)
         assert (out / name).stat().st_size > 0
     assert "look at" not in report["steps"][0] and report["steps"][0]["look"]
     assert "the table's depth noise 0.0 mm, 0.0% of its cells" in report["steps"][5]["detail"]
+    import mujoco
+
+    assert report["devices"] == [{"device": "robot", "model": "UR5e twin", "serial": "",
+                                  "firmware": f"MuJoCo {mujoco.__version__}"}]
 
 
 def test_check_refuses_a_camera_too_noisy_for_the_features_before_any_push(tmp_path, capsys, monkeypatch):
@@ -254,4 +265,6 @@ def test_check_through_the_ur_controller_emulator(tmp_path, capsys):
     assert rc == 0, captured.err
     res = json.loads(captured.out.strip().splitlines()[-1])
     assert res["passed"] == res["steps"] == 7  # without --push
-    assert "ur-rtde" in json.loads((out / "report.json").read_text())["drivers"]
+    report = json.loads((out / "report.json").read_text())
+    assert "ur-rtde" in report["drivers"] and report["devices"] == [EMULATED_ARM]
+    assert "UR5, serial 20235500001, PolyScope 5.15.0.0; joints" in report["steps"][1]["detail"]

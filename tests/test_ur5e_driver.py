@@ -14,7 +14,7 @@ from importlib import metadata
 import numpy as np
 import pytest
 
-from hardware.errors import EmergencyStop, MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.types import RobotMode
 from hardware.ur5e.codes import SafetyMode
 from hardware.ur5e.dh import fk_dh
@@ -983,3 +983,35 @@ def test_servoj_refused_stops_the_motion(fake_robot):
     q0 = fake_robot.joint_positions()
     with pytest.raises(RobotDisconnected, match="servoJ was refused at t = 0.00 s"):
         fake_robot.execute(smooth_move(q0, q0 + np.radians([5, 0, 0, 0, 0, 0]), 1.0))
+
+
+# --------------------------------------------------------------------------- calibrate --target-color
+def test_calibrate_target_color_checks_the_arm_is_at_the_observation_pose(emu, app_cfg, tmp_path, capsys, monkeypatch):
+    """The real cell's --target-color connects to the arm (here the emulator) before the camera:
+    away from the observation pose it refuses with one line (exit 4) and never opens the camera;
+    at the pose it goes on to the camera."""
+    import hardware.factory
+    from tso_app.cli import main
+
+    asked = []
+
+    def camera_asked(*args, **kwargs):
+        asked.append(args[0])
+        raise HardwareFault("the camera was asked for")
+
+    monkeypatch.setattr(hardware.factory, "make_camera", camera_asked)
+    argv = ["calibrate", "--target-color", "--yes", "--config-out", str(tmp_path / "target.toml"),
+            "--set", "robot.driver=ur5e", "--set", f"robot.host={HOST}"]
+    q = app_cfg.robot.home_joints + np.radians([3.0, 0, 0, 0, 0, 0])
+    emu.side.set_joints(q)
+    wait_for(lambda: np.allclose(emu.side.state()["joints"], q, atol=1e-5))
+    assert main(argv) == 4
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["tso-app calibrate: the arm is not at the observation pose: shoulder_pan is 3.0 deg from [robot] "
+                   "home_joints_deg (tolerance 1 deg), so the camera does not look where the view is taken from: move "
+                   "it there (tso-app home), then try again"]
+    assert asked == [] and not (tmp_path / "target.toml").exists()
+    emu.side.set_joints(app_cfg.robot.home_joints)
+    wait_for(lambda: np.allclose(emu.side.state()["joints"], app_cfg.robot.home_joints, atol=1e-5))
+    assert main(argv) == 3  # past the arm's check, to the camera (a hardware fault here)
+    assert "the camera was asked for" in capsys.readouterr().err and asked == ["realsense"]

@@ -12,7 +12,9 @@ Modes (one per call):
   values only, and says how far the result is from the twin's truth.
 - ``--print-board FILE.png``: a printable board at true scale (never overwrites).
 - ``--target-color``: the target's HSV ranges from a frame with it on the table, written into
-  a copy of the config (never the config itself), with a mask picture to check.
+  a copy of the config (never the config itself), with a mask picture to check. On the real
+  cell it first connects to the arm and refuses (exit 4, one line) unless the arm is at the
+  observation pose: the view is only trusted from there.
 """
 
 from __future__ import annotations
@@ -356,19 +358,52 @@ def _click(color_rgb) -> tuple[int, int] | None:
     return picked[0] if picked else None
 
 
+class NotAtObservationPose(Exception):
+    """The arm is elsewhere than the observation pose: the view cannot be trusted (exit 4)."""
+
+
+def arm_at_observation_pose(cfg) -> np.ndarray:
+    """Connect to the arm ([robot] driver), read its joints, disconnect; NotAtObservationPose
+    (one line) unless every joint is within [robot] start_tolerance_deg of home_joints_deg.
+    Hardware faults (no controller, the wrong arm) come through as they are (exit 3)."""
+    import numpy as np
+
+    from hardware.factory import make_robot
+    from hardware.ur5e.dh import JOINT_NAMES
+    from tso_app import cell
+
+    robot = make_robot(cfg.robot.driver, cell.robot_settings(cfg, cfg.robot.driver))
+    try:
+        robot.connect()
+        q = np.asarray(robot.joint_positions(), dtype=float)
+    finally:
+        robot.disconnect()
+    off = np.abs(q - cfg.robot.home_joints)
+    j = int(np.argmax(off))
+    if off[j] > cfg.robot.start_tolerance:
+        raise NotAtObservationPose(
+            f"the arm is not at the observation pose: {JOINT_NAMES[j]} is {math.degrees(off[j]):.1f} deg from [robot] "
+            f"home_joints_deg (tolerance {cfg.robot.start_tolerance_deg:g} deg), so the camera does not look where the "
+            f"view is taken from: move it there (tso-app home), then try again")
+    return q
+
+
 def _real_target_frame(cfg):
-    """A frame of the real camera, and its pose in the table frame with the arm at the home
-    pose (the colour is all this needs; the pose only keeps the search on the table)."""
+    """A frame of the real camera, and its pose in the table frame with the arm at the
+    observation pose, checked on the arm (the colour is all this needs; the pose only keeps
+    the search on the table)."""
+    import numpy as np
+
     from hardware.factory import make_camera
     from hardware.ur5e.dh import fk_dh
     from hardware.ur5e.model import T_flange_camera
     from tso_app import cell
 
     calibration = cell.calibration_from_file(cfg) if cfg.calibration.path else cell.twin_calibration(cfg)
+    q = arm_at_observation_pose(cfg)
     if cfg.camera.mount == "wrist":
-        T_base_camera = fk_dh(cfg.robot.home_joints) @ (calibration.T_flange_camera if calibration.T_flange_camera
-                                                         is not None else T_flange_camera(cell.arm_spec(cfg)))
-        print("tso-app calibrate: the arm is taken to be at the home pose ([robot] home_joints_deg)", file=sys.stderr)
+        T_base_camera = fk_dh(q) @ (calibration.T_flange_camera if calibration.T_flange_camera
+                                    is not None else T_flange_camera(cell.arm_spec(cfg)))
     else:
         T_base_camera = calibration.T_base_camera
     camera = make_camera(cfg.camera.driver, cell.camera_settings(cfg, cfg.camera.driver))
@@ -428,7 +463,11 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
         finally:
             session.close()
     else:
-        frame, T_table_camera = _real_target_frame(cfg)
+        try:
+            frame, T_table_camera = _real_target_frame(cfg)
+        except NotAtObservationPose as e:
+            print(f"tso-app calibrate: {e}", file=sys.stderr)
+            return EXIT_STOPPED
         twin_click = None
     # The table's outline in the image: the target is looked for there only.
     from calibration.plane import depth_points

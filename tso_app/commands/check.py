@@ -133,7 +133,9 @@ def _robot(c: Checklist) -> str:
     if not st.connected:
         raise StepFailed(f"not connected: {st.message}")
     q = robot.joint_positions()
-    return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; joints " + \
+    who = getattr(robot, "identity", None)
+    who = f"{who.model}, serial {who.serial or '-'}, {who.firmware}; " if who is not None else ""
+    return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; {who}joints " + \
         " ".join(f"{np.degrees(v):.1f}" for v in q) + " deg"
 
 
@@ -238,7 +240,8 @@ def _real_push(c: Checklist) -> str:
 STEPS = (
     Step("camera", "the RGB image shows the table; the depth image is smooth where the table is, with no large holes",
          False, _camera),
-    Step("robot", "the controller is in Remote Control and the joints printed match the pendant", False, _robot),
+    Step("robot", "the controller is in Remote Control; the model, serial number and PolyScope version printed are "
+         "the pendant's (About), and so are the joints", False, _robot),
     Step("calibration", "the table axes sit on the table centre (x red, y green), the yellow box around the "
          "workspace, the board's crosses on its corners if it lies there", False, _calibration),
     Step("limits", "the limits printed are the ones you expect for this cell", False, _limits),
