@@ -219,6 +219,8 @@ def test_check_on_the_twin_runs_every_step_and_writes_a_report(tmp_path, capsys)
         assert (out / name).stat().st_size > 0
     assert "look at" not in report["steps"][0] and report["steps"][0]["look"]
     assert "the table's depth noise 0.0 mm, 0.0% of its cells" in report["steps"][5]["detail"]
+    assert ("joint ranges [-120, 160], [-360, 360], [-360, 360], [-360, 360], [-360, 360], [-270, 90] deg"
+            in report["steps"][3]["detail"])
     import mujoco
 
     assert report["devices"] == [{"device": "robot", "model": "UR5e twin", "serial": "",

@@ -232,6 +232,8 @@ class App:
     # ---- states ---------------------------------------------------------------------------
     def connect(self) -> Event:
         self.session.connect()
+        for d in self.session.devices():  # which arm (checked by its driver at connect)
+            self.say(f"  {d['device']}: {d['model']}, serial {d['serial'] or '-'}, {d['firmware']}")
         return Event.OK
 
     def home(self) -> Event:

@@ -152,13 +152,19 @@ def _limits(c: Checklist) -> str:
     joints = getattr(settings, "limits", None)
     if joints is not None and (abs(joints.max_speed - s.max_joint_speed) > 1e-9 or abs(joints.max_acc - s.max_joint_acc) > 1e-9):
         raise StepFailed("the driver's joint limits differ from the config")
+    lower, upper = c.cfg.robot.joint_range
+    for who, lim in (("the gate's", gate.joints), ("the driver's", joints)):
+        if lim is not None and not (np.allclose(lim.lower, lower, atol=1e-9) and np.allclose(lim.upper, upper, atol=1e-9)):
+            raise StepFailed(f"{who} joint range differs from [robot] joint_min_deg / joint_max_deg")
+    r = c.cfg.robot
+    ranges = ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(r.joint_min_deg, r.joint_max_deg))
     if settings is not None and getattr(settings, "push_guard_force", s.push_guard_force) != s.push_guard_force:
         raise StepFailed("the driver's push guard differs from the config")
     return (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
             f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
             f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
-            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N); the driver's own checks "
-            f"use the same")
+            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N), joint ranges {ranges} deg "
+            f"(the pendant's Joint Limits must be the same); the driver's own checks use the same")
 
 
 def _home(c: Checklist) -> str:
