@@ -234,6 +234,8 @@ class App:
     # ---- states ---------------------------------------------------------------------------
     def connect(self) -> Event:
         self.session.connect()
+        for d in self.session.devices():  # which arm (checked by its driver at connect)
+            self.say(f"  {d['device']}: {d['model']}, serial {d['serial'] or '-'}, {d['firmware']}")
         return Event.OK
 
     def home(self) -> Event:
@@ -439,6 +441,7 @@ class App:
         out["exit_code"] = 1 if self.status == "error" else self.exit_code
         out["run_dir"] = str(self.record.path) if self.record else None
         out["fault"] = self.fault_message
+        out["devices"] = self.session.devices()  # which arm (and camera) made the record, read at connect
         out["trace"] = self.trace[-200:]
         return out
 

@@ -134,7 +134,9 @@ def _robot(c: Checklist) -> str:
     if not st.connected:
         raise StepFailed(f"not connected: {st.message}")
     q = robot.joint_positions()
-    return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; joints " + \
+    who = getattr(robot, "identity", None)
+    who = f"{who.model}, serial {who.serial or '-'}, {who.firmware}; " if who is not None else ""
+    return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; {who}joints " + \
         " ".join(f"{np.degrees(v):.1f}" for v in q) + " deg"
 
 
@@ -151,13 +153,19 @@ def _limits(c: Checklist) -> str:
     joints = getattr(settings, "limits", None)
     if joints is not None and (abs(joints.max_speed - s.max_joint_speed) > 1e-9 or abs(joints.max_acc - s.max_joint_acc) > 1e-9):
         raise StepFailed("the driver's joint limits differ from the config")
+    lower, upper = c.cfg.robot.joint_range
+    for who, lim in (("the gate's", gate.joints), ("the driver's", joints)):
+        if lim is not None and not (np.allclose(lim.lower, lower, atol=1e-9) and np.allclose(lim.upper, upper, atol=1e-9)):
+            raise StepFailed(f"{who} joint range differs from [robot] joint_min_deg / joint_max_deg")
+    r = c.cfg.robot
+    ranges = ", ".join(f"[{a:g}, {b:g}]" for a, b in zip(r.joint_min_deg, r.joint_max_deg))
     if settings is not None and getattr(settings, "push_guard_force", s.push_guard_force) != s.push_guard_force:
         raise StepFailed("the driver's push guard differs from the config")
     return (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
             f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
             f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
-            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N); the driver's own checks "
-            f"use the same")
+            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N), joint ranges {ranges} deg "
+            f"(the pendant's Joint Limits must be the same); the driver's own checks use the same")
 
 
 def _home(c: Checklist) -> str:
@@ -239,7 +247,8 @@ def _real_push(c: Checklist) -> str:
 STEPS = (
     Step("camera", "the RGB image shows the table; the depth image is smooth where the table is, with no large holes",
          False, _camera),
-    Step("robot", "the controller is in Remote Control and the joints printed match the pendant", False, _robot),
+    Step("robot", "the controller is in Remote Control; the model, serial number and PolyScope version printed are "
+         "the pendant's (About), and so are the joints", False, _robot),
     Step("calibration", "the table axes sit on the table centre (x red, y green), the yellow box around the "
          "workspace, the board's crosses on its corners if it lies there", False, _calibration),
     Step("limits", "the limits printed are the ones you expect for this cell", False, _limits),
@@ -383,7 +392,8 @@ def _write_report(out: Path, results: list[dict], session, agent: str, status: s
     SIGHUP) or error; ``passed`` is true only when every step ran and passed."""
     from tso_app.record import atomic_write
 
-    doc = {"drivers": session.description, "agent": agent, "calibration": session.calibration_record(),
+    doc = {"drivers": session.description, "devices": session.devices(), "agent": agent,
+           "calibration": session.calibration_record(),
            "steps": results, "status": status, "passed": status == "passed"}
     if note:
         doc["note"] = note
