@@ -26,5 +26,11 @@ class MotionRefused(HardwareFault):
     The robot has not moved; the message says which check and where."""
 
 
+class OutsideSafetyLimits(MotionRefused):
+    """The robot controller's own safety limits (its joint limits, safety planes) refuse the
+    trajectory, asked before moving: nothing moved. The app treats it as a refused plan (exit 4,
+    for a person to look), not as a fault; the message names the waypoint and the limit."""
+
+
 class DriverUnavailable(ValueError):
     """The configured driver does not exist or cannot be used here (bad input, exit code 2)."""

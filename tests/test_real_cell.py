@@ -255,3 +255,14 @@ def test_check_through_the_ur_controller_emulator(tmp_path, capsys):
     res = json.loads(captured.out.strip().splitlines()[-1])
     assert res["passed"] == res["steps"] == 7  # without --push
     assert "ur-rtde" in json.loads((out / "report.json").read_text())["drivers"]
+    # Step 4 probed the controller's own safety limits and printed what it accepts: every joint
+    # end (the emulator's +-360 deg) and every corner of the workspace box (its plane is 5 cm
+    # below the table top).
+    limits = res["results"][3]
+    assert limits["name"] == "limits"
+    detail = limits["detail"]
+    assert "isJointsWithinSafetyLimits" in detail and "isPoseWithinSafetyLimits" in detail
+    assert detail.count("-360.0 deg accepted") + detail.count("360.0 deg accepted") >= 6
+    corners = [line for line in detail.splitlines() if line.strip().startswith("(")]
+    assert len(corners) == 8 and all(line.endswith("accepted") for line in corners), corners
+    assert "REFUSED" not in detail and "-360.0 deg accepted" in captured.out

@@ -60,7 +60,9 @@ def emu(emulator, app_cfg):
         emulator.side.clear("protective_stop")
     s = emulator.settings
     emulator.side.configure(force_limit=s.force_limit, unlock_delay_s=s.unlock_delay_s, tcp_offset=list(s.tcp_offset),
-                            payload_mass=s.payload_mass)
+                            payload_mass=s.payload_mass, speed_slider=s.speed_slider,
+                            safety_joint_min=list(s.safety_joint_min), safety_joint_max=list(s.safety_joint_max),
+                            safety_plane=None if s.safety_plane is None else list(s.safety_plane))
     emulator.side.load_scene(default_scene(), joints=app_cfg.robot.home_joints)
     emulator.side.reset_stats()
     return emulator
@@ -765,6 +767,9 @@ class _FakeReceive:
     def getPayload(self):
         return 0.15
 
+    def getSpeedScalingCombined(self):
+        return 1.0
+
     def disconnect(self):
         pass
 
@@ -787,6 +792,12 @@ class _FakeControl:
         return [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 
     def zeroFtSensor(self):
+        return True
+
+    def isJointsWithinSafetyLimits(self, q):
+        return True
+
+    def isPoseWithinSafetyLimits(self, pose):
         return True
 
     def initPeriod(self):

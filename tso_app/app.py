@@ -6,7 +6,8 @@ the record's summary once, whatever led there:
 
 - a hardware fault raised inside a state becomes the FAULT event (exit 3);
 - an outcome a person must look at (the target lost, a plan refused: ``attention_outcomes``)
-  ends the run after its episode (exit 4);
+  ends the run after its episode (exit 4); a plan the robot controller's own safety limits
+  refuse before it moves (``hardware.errors.OutsideSafetyLimits``) is a refused plan too;
 - Ctrl-C, SIGTERM and SIGHUP (``Interrupted``; the CLI turns the two signals into it,
   tso_app.stopping) end the run after the safe stop (exit 130 / 143 / 129); a signal during the
   safe stop does not cut it short (the first one, after a run that ended well or by the
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hardware.errors import DriverUnavailable, HardwareFault
+from hardware.errors import DriverUnavailable, HardwareFault, OutsideSafetyLimits
 from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.prompt import ask
 from tso_app.stopping import hold_signals
@@ -358,7 +359,13 @@ class App:
             ep.step_log["executed"] = False
             return Event.OK
         t0 = time.perf_counter()
-        result = self.session.execution.execute(ep.plan)
+        try:
+            result = self.session.execution.execute(ep.plan)
+        except OutsideSafetyLimits as e:  # the controller's own limits: refused as a plan is, nothing moved
+            ep.step_log["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
+            ep.step_log["executed"] = False
+            ep.step_log["refused"] = ep.last_refused = str(e)
+            return Event.REFUSED
         ep.step_log["timings_ms"]["execute"] = (time.perf_counter() - t0) * 1e3
         ep.step_log["executed"] = True
         ep.step_log["execution"] = result

@@ -408,10 +408,18 @@ def ur5e_settings(cfg: AppConfig, host: str | None = None):
 def ur_emulator_settings(cfg: AppConfig, env: str | None = None, **extra):
     """The UR controller emulator for this config: the arm-mode twin (walled for ``env`` if it
     needs walls), configured with the push rod's TCP and payload (so the driver's tool check
-    passes) and [safety]'s force limit; ``extra`` overrides any EmulatorSettings field."""
+    passes), [safety]'s force limit and [sim]'s emulator_* pendant settings (speed slider, joint
+    limits, the safety plane parallel to the table); ``extra`` overrides any EmulatorSettings field."""
     from hardware.sim.ur_controller.settings import EmulatorSettings
     from hardware.ur5e.settings import push_rod_tcp
 
+    sim = cfg.sim
+    T = np.asarray(cfg.table.T_base_table, dtype=float)
+    normal = T[:3, 2]  # the table's up, in the base frame
+    plane = (*(float(x) for x in normal), float(normal @ (T[:3, 3] + normal * sim.emulator_safety_plane_z_m)))
     values = {"force_limit": cfg.safety.contact_force_limit, "tcp_offset": push_rod_tcp(cfg.robot.tool_rod_length),
-              "payload_mass": cfg.robot.payload_kg, **extra}
+              "payload_mass": cfg.robot.payload_kg, "speed_slider": sim.emulator_speed_slider,
+              "safety_joint_min": tuple(float(v) for v in np.radians(sim.emulator_joint_min_deg)),
+              "safety_joint_max": tuple(float(v) for v in np.radians(sim.emulator_joint_max_deg)),
+              "safety_plane": plane, **extra}
     return EmulatorSettings.for_twin(twin_settings(cfg, mode="arm", env=env), **values)

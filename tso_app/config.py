@@ -487,6 +487,19 @@ class SimConfig(_Section):
     mount_offset_rpy_deg: _vector(3, Annotated[float, Field(ge=-10.0, le=10.0)])
     table_offset_xyz_m: _vector(3, Annotated[float, Field(ge=-0.05, le=0.05)])
     table_yaw_deg: float = Field(ge=-5.0, le=5.0)
+    # --- the UR controller emulator's pendant (run / check --fake --rtde) ---
+    emulator_speed_slider: float = Field(ge=0.0, le=1.0)
+    emulator_joint_min_deg: _vector(6, JointDeg)
+    emulator_joint_max_deg: _vector(6, JointDeg)
+    emulator_safety_plane_z_m: float = Field(ge=-0.5, le=0.5)  # table frame: the TCP stays above
+
+    @field_validator("emulator_joint_max_deg")
+    @classmethod
+    def _emulator_joint_range(cls, v, info: ValidationInfo):
+        low = info.data.get("emulator_joint_min_deg")
+        if low is not None and any(h <= lo for h, lo in zip(v, low)):
+            raise _custom("must be above emulator_joint_min_deg, joint by joint")
+        return v
 
 
 # [randomize_*] key -> (hardware.sim.randomize.RandomizationRanges field, factor from the key's

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from hardware.errors import HardwareFault
+from hardware.errors import HardwareFault, OutsideSafetyLimits
 from policies.push import push_problems
 from tso_app.motion.plan import PlanResult
 
@@ -112,7 +112,10 @@ class ArmExecution:
         retreat = self._planner().plan_retreat(q_now, q_home)
         if not retreat.ok:
             raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {retreat.reason}")
-        q = self.robot.execute(retreat.trajectory)
+        try:
+            q = self.robot.execute(retreat.trajectory)
+        except OutsideSafetyLimits as e:  # held among the objects: a fault, not a refused plan
+            raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {e}") from None
         again = getattr(self.robot, "last_guard_stop", None)
         if again is not None:  # a lift has no push segment: a driver that guards it is wrong
             raise HardwareFault(f"{guard.describe()}; the lift off was stopped too: {again.describe()}")

@@ -67,6 +67,7 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.CONFIRM, E.SKIP): S.CHECK,
     (S.CONFIRM, E.QUIT): S.SAFE_STOP,
     (S.EXECUTE, E.OK): S.CHECK,
+    (S.EXECUTE, E.REFUSED): S.CHECK,  # the controller's own safety limits refused the plan before it moved
     (S.CHECK, E.OK): S.OBSERVE,
     (S.CHECK, E.REFUSED): S.DONE,  # --dry-run: one plan per episode, never moved
     (S.DONE, E.NEXT_EPISODE): S.HOME,

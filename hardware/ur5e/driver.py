@@ -35,7 +35,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
+from hardware.errors import (
+    EmergencyStop,
+    HardwareFault,
+    MotionRefused,
+    OutsideSafetyLimits,
+    ProtectiveStop,
+    RobotDisconnected,
+)
 from hardware.preconditions import trajectory_problems
 from hardware.types import FORCE_WINDOW_S, GuardStop, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
@@ -49,7 +56,7 @@ from hardware.ur5e.codes import (
 from hardware.ur5e.deadline import CallTimedOut, DeadlineCaller, keep_forever, track_stuck
 from hardware.ur5e.dh import JOINT_NAMES, fk_dh
 from hardware.ur5e.library import UrRtde, load_ur_rtde
-from hardware.ur5e.pose import rotation_angle_between
+from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix, rotation_angle_between
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
 from hardware.ur5e.servo import ServoStream, servo_stream
 from hardware.ur5e.settings import UR5eSettings
@@ -71,19 +78,32 @@ DISCONNECT_TIMEOUT_S = 3.0  # all three disconnects, one after the other; each s
 # shorter: a busy host PC (or this test machine) can stall a process for ~0.1 s.
 STALE_DATA_S = 0.25
 REFUSAL_EXPLAIN_S = 0.25  # s: how long a refused servoJ waits for the controller data to say why
-# After the last point: keep streaming it until the arm is there and still, at most this long.
-SETTLE_TIMEOUT_S = 1.5
+# After the last point: keep streaming it until the arm is there (within SETTLE_TOLERANCE) and
+# still. Not there by the servo's lookahead plus this margin after the last point, in the
+# controller's time, is a fault (held back: blocked, or slowed by the speed slider), never a
+# success. The twin's arm settles within ~0.1 s of the lookahead.
+ARRIVAL_MARGIN_S = 0.5
 SETTLE_TOLERANCE = math.radians(0.05)
 SETTLE_SPEED = math.radians(0.5)  # rad/s
 # The arm trailing its servo target by more than this is blocked or slowed (speed slider).
 FOLLOWING_ERROR_LIMIT = math.radians(15.0)
+# ur-rtde's getSpeedScalingCombined (the pendant's speed slider times the controller's own
+# slowing) below this is a slider below 100 % (the pendant moves it in 1 % steps): no motion
+# starts, and a motion stops as a fault the cycle it drops.
+FULL_SPEED_SCALING = 0.999
 # The controller refuses an unlock for 5 s after a protective stop; keep asking this long.
 UNLOCK_RETRY_S = 7.0
 UNLOCK_POLL_S = 0.25
+# The controller's safety limits are asked of the trajectory's waypoints before it moves, one
+# control-script round trip per question (16-24 ms each on the loaded test host against the
+# emulator): not every waypoint (the planner's are 20 ms apart), but one every this many
+# seconds, every segment's end, each joint's extremes (so the joint limits are judged exactly)
+# and the lowest TCP point (so a horizontal plane under the table is).
+SAFETY_CHECK_SPACING_S = 0.5
 # What the receive interface subscribes to (all the driver reads, nothing more).
 RECEIVE_VARIABLES = (
     "timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force", "robot_mode", "safety_mode",
-    "safety_status_bits", "robot_status_bits", "runtime_state", "payload",
+    "safety_status_bits", "robot_status_bits", "runtime_state", "payload", "speed_scaling", "target_speed_fraction",
 )
 
 
@@ -101,6 +121,7 @@ class ControllerState(NamedTuple):
     protective_stop: bool
     emergency_stop: bool
     runtime_state: int
+    speed_scaling: float  # getSpeedScalingCombined: the speed slider times the controller's own slowing
 
     @property
     def force(self) -> float:
@@ -135,6 +156,25 @@ def _vec(value: Any, n: int, what: str) -> np.ndarray:
     if v.shape != (n,) or not np.all(np.isfinite(v)):
         raise RobotDisconnected(f"UR5e: {what} returned {value!r}, not {n} finite numbers")
     return v
+
+
+def safety_check_indices(trajectory: JointTrajectory, spacing_s: float, T_flange_tcp: np.ndarray) -> list[int]:
+    """The waypoints whose safety limits the controller is asked, in order: one every
+    ``spacing_s`` from the first, the last of every segment (and of the trajectory), the
+    lowest and highest position of each joint, and the waypoint whose TCP is lowest in the
+    base frame."""
+    n = len(trajectory.times)
+    if not n:
+        return []
+    P, t = trajectory.positions, trajectory.times
+    chosen = {n - 1}
+    chosen.update(int(i) for i in np.searchsorted(t, np.arange(t[0], t[-1], spacing_s)))
+    seg = trajectory.segments
+    chosen.update(i for i in range(n - 1) if seg and seg[i] != seg[i + 1])
+    chosen.update(int(i) for i in np.argmin(P, axis=0))
+    chosen.update(int(i) for i in np.argmax(P, axis=0))
+    chosen.add(int(np.argmin([(fk_dh(q) @ T_flange_tcp)[2, 3] for q in P])))
+    return sorted(i for i in chosen if i < n)
 
 
 class CheckReport(NamedTuple):
@@ -363,6 +403,7 @@ class UR5eRobot:
             protective_stop=bool(r.isProtectiveStopped()),
             emergency_stop=bool(r.isEmergencyStopped()),
             runtime_state=int(r.getRuntimeState()),
+            speed_scaling=float(r.getSpeedScalingCombined()),
         )
 
     def _state(self) -> ControllerState:
@@ -405,6 +446,9 @@ class UR5eRobot:
         if st.robot_mode != ControllerRobotMode.RUNNING:
             return (f"the arm is {robot_mode_name(st.robot_mode)}: power it on and release the brakes on the teach "
                     f"pendant")
+        if not st.speed_scaling >= FULL_SPEED_SCALING:
+            return (f"the speed slider is at {st.speed_scaling * 100:.0f} %: set the speed slider on the teach pendant to "
+                    f"100 %")
         if self._tool_problem:
             return self._tool_problem
         if self._ctrl is None or not st.program_running or not st.control_connected:
@@ -459,6 +503,7 @@ class UR5eRobot:
         problems = trajectory_problems(trajectory, self.settings.limits, st.q, self.settings.start_tolerance)
         if problems:
             raise MotionRefused(f"UR5e: refused the trajectory before moving: {'; '.join(problems)}")
+        self._check_safety_limits(trajectory)
         self.last_guard_stop = None
         stream = servo_stream(trajectory, self.settings.period_s)
         if not len(stream.times):
@@ -485,6 +530,52 @@ class UR5eRobot:
             raise
         finally:
             self._moving = False
+
+    def _check_safety_limits(self, trajectory: JointTrajectory) -> None:
+        """Ask the controller whether its safety limits allow the trajectory's waypoints
+        (``safety_check_indices``): isJointsWithinSafetyLimits of the joints and
+        isPoseWithinSafetyLimits of the TCP there (nominal DH, the push rod's TCP offset).
+        OutsideSafetyLimits naming the first waypoint refused and which check refused it."""
+        T_tcp = pose_to_matrix(self.settings.tcp_offset)
+        for i in safety_check_indices(trajectory, SAFETY_CHECK_SPACING_S, T_tcp):
+            q = trajectory.positions[i]
+            pose = matrix_to_pose(fk_dh(q) @ T_tcp)
+            joints_ok, pose_ok = self.joints_within_safety_limits(q), self.pose_within_safety_limits(pose)
+            if joints_ok and pose_ok:
+                continue
+            which = [name for name, ok in ((f"its joint limits (isJointsWithinSafetyLimits, joints "
+                                            f"{' '.join(f'{math.degrees(v):.1f}' for v in q)} deg)", joints_ok),
+                                           (f"its safety planes for the TCP (isPoseWithinSafetyLimits, TCP "
+                                            f"{_fmt(pose)})", pose_ok)) if not ok]
+            segment = f" ({trajectory.segments[i]})" if trajectory.segments else ""
+            raise OutsideSafetyLimits(
+                f"UR5e: refused the trajectory before moving: waypoint {i} at t = {trajectory.times[i]:.2f} s{segment} "
+                f"is outside the controller's safety limits: {' and '.join(which)}; nothing moved")
+
+    def joints_within_safety_limits(self, q) -> bool:
+        """The controller's isJointsWithinSafetyLimits(q) (its joint limits, and its planes for
+        the TCP there); needs ur-rtde's control script running."""
+        return self._ask_safety(self._ctrl.isJointsWithinSafetyLimits if self._ctrl else None, q,
+                                "isJointsWithinSafetyLimits")
+
+    def pose_within_safety_limits(self, pose) -> bool:
+        """The controller's isPoseWithinSafetyLimits(pose): a TCP pose [x, y, z, rx, ry, rz] in the
+        base frame against its safety planes (and its reach)."""
+        return self._ask_safety(self._ctrl.isPoseWithinSafetyLimits if self._ctrl else None, pose,
+                                "isPoseWithinSafetyLimits")
+
+    def _ask_safety(self, fn, values, what: str) -> bool:
+        self._require_connected()
+        if fn is None:
+            raise RobotDisconnected(f"UR5e at {self.host}: cannot ask {what}: ur-rtde's control script is not running; "
+                                    f"connect again")
+        ok = self._call(fn, [float(x) for x in values], timeout=COMMAND_TIMEOUT_S, what=what)
+        # ur-rtde answers False as well when its script did not take the command.
+        if ok is not True and self._call(self._ctrl.isProgramRunning, what="isProgramRunning") is not True:
+            self._raise_for_state(self._state(), f"while asking {what}")
+            raise RobotDisconnected(f"UR5e at {self.host}: {what} was not answered (the control script stopped); "
+                                    f"connect again")
+        return ok is True
 
     def _refuse_unless_ready(self, st: ControllerState) -> None:
         if st.emergency_stop or st.safety_mode in EMERGENCY_STOP_MODES:
@@ -523,7 +614,7 @@ class UR5eRobot:
         k = 0
         late = 0
         max_cycle = max_follow = max_track = max_force = max_contact = 0.0
-        settle_start = None
+        settle_start = arrive_by = None
         t_start = time.monotonic()
         t_cycle = t_start
         st = None
@@ -584,11 +675,18 @@ class UR5eRobot:
             k += 1
             if k <= n:
                 continue
-            settle_start = settle_start or now
+            if settle_start is None:  # the first cycle after the last point
+                settle_start, arrive_by = now, st.timestamp + SERVO_LOOKAHEAD_S + ARRIVAL_MARGIN_S
             err = float(np.max(np.abs(st.q - q_final)))
-            if (err < SETTLE_TOLERANCE and float(np.max(np.abs(st.qd))) < SETTLE_SPEED) or \
-                    now - settle_start > SETTLE_TIMEOUT_S:
+            if err < SETTLE_TOLERANCE and (float(np.max(np.abs(st.qd))) < SETTLE_SPEED or st.timestamp > arrive_by):
                 break
+            if st.timestamp > arrive_by:
+                j = int(np.argmax(np.abs(st.q - q_final)))
+                raise ProtectiveStop(
+                    f"UR5e: the arm did not reach the end of the motion: {math.degrees(err):.2f} deg from it on "
+                    f"{JOINT_NAMES[j]} {SERVO_LOOKAHEAD_S + ARRIVAL_MARGIN_S:.2f} s (controller time) after the last "
+                    f"point (tolerance {math.degrees(SETTLE_TOLERANCE):.2f} deg): it is held back (blocked, or the "
+                    f"speed slider on the teach pendant is below 100 %); stopped")
         if self._call(self._ctrl.servoStop, STOP_DECELERATION, timeout=COMMAND_TIMEOUT_S, what="servoStop") is not True:
             self._raise_for_state(self._state(), f"servoStop at the end of the motion was refused ({self._why_refused()})")
         final = self._state()
@@ -610,6 +708,9 @@ class UR5eRobot:
                                     f"without a new state) at {where}: check the network and the controller, then "
                                     f"connect again")
         self._raise_for_state(st, f"at {where}")
+        if not st.speed_scaling >= FULL_SPEED_SCALING:
+            raise ProtectiveStop(f"UR5e: the speed slider dropped to {st.speed_scaling * 100:.0f} % at {where}; stopped: set the "
+                                 f"speed slider on the teach pendant to 100 %, then unlock_protective_stop(confirm=True)")
         if servo_ok is not True:
             # The controller refuses servoJ the moment it stops itself, a cycle or more (on a
             # busy host) before its data shows why: read again for a moment, so a protective

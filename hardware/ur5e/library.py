@@ -17,11 +17,12 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "rtde_control.RTDEControlInterface": (
         "servoJ", "servoStop", "speedStop", "stopJ", "initPeriod", "waitPeriod", "getTCPOffset", "zeroFtSensor",
         "triggerProtectiveStop", "isProgramRunning", "isConnected", "reuploadScript", "stopScript", "disconnect",
+        "isJointsWithinSafetyLimits", "isPoseWithinSafetyLimits",
     ),
     "rtde_receive.RTDEReceiveInterface": (
         "getActualQ", "getActualQd", "getActualTCPForce", "getTimestamp", "getSafetyMode", "getRobotMode",
         "isProtectiveStopped", "isEmergencyStopped", "getRuntimeState", "getPayload", "getActualTCPPose",
-        "isConnected", "disconnect",
+        "isConnected", "disconnect", "getSpeedScalingCombined",
     ),
     "dashboard_client.DashboardClient": (
         "connect", "isConnected", "isInRemoteControl", "polyscopeVersion", "getSerialNumber",

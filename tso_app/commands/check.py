@@ -8,7 +8,11 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 2. the robot is connected, in remote control (before the calibration: the wrist camera's pose
    comes from the arm's joints);
 3. the calibration is loaded and its overlay is drawn on a camera image;
-4. the safety limits in force equal the config (and the controller's tool settings the rod);
+4. the safety limits in force equal the config (and the controller's tool settings the rod); on
+   the UR5e, the controller's own safety limits probed: isJointsWithinSafetyLimits at each end
+   of every joint's range (the others at the observation pose) and isPoseWithinSafetyLimits at
+   the workspace box's eight corners; what it accepts is printed, for the person to compare with
+   the pendant's Installation > Safety (no call returns the limits themselves);
 5. a slow move to the observation pose (moves);
 6. a dry-run push, planned and drawn on the image (does not move); a camera whose depth is too
    noisy for the features (policies.table_level.TableLevel.noise_problem) fails it;
@@ -152,11 +156,45 @@ def _limits(c: Checklist) -> str:
         raise StepFailed("the driver's joint limits differ from the config")
     if settings is not None and getattr(settings, "push_guard_force", s.push_guard_force) != s.push_guard_force:
         raise StepFailed("the driver's push guard differs from the config")
-    return (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
-            f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
-            f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
-            f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N); the driver's own checks "
-            f"use the same")
+    found = (f"workspace {s.workspace_min}..{s.workspace_max} m (table frame), table clearance "
+             f"{s.table_clearance * 1000:.0f} mm, joints <= {s.max_joint_speed_deg_s:.0f} deg/s and "
+             f"{s.max_joint_acc_deg_s2:.0f} deg/s^2, contact force {s.contact_force_limit:.0f} N "
+             f"(pushing {s.push_force_limit:.0f} N, a push ends at {s.push_guard_force:.0f} N); the driver's own checks "
+             f"use the same")
+    if hasattr(c.s.robot, "joints_within_safety_limits") and joints is not None:
+        found += "\n      " + "\n      ".join(_probe_controller_limits(c, joints, c.s.execution.planner.T_base_table, config_box))
+    return found
+
+
+def _probe_controller_limits(c: Checklist, joints, T_base_table: np.ndarray, box) -> list[str]:
+    """What the controller's own safety limits accept: each joint at each end of its range
+    (the others at the observation pose), then the workspace box's corners (the TCP pointing as
+    at the observation pose). Lines to print; nothing moves."""
+    from itertools import product
+
+    from hardware.ur5e.dh import JOINT_NAMES, fk_dh
+    from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix
+
+    robot = c.s.robot
+    home = np.asarray(c.s.execution.home_joints, dtype=float)
+    lines = ["the controller's own safety limits (isJointsWithinSafetyLimits: its joint limits, and its planes for "
+             "the TCP there), each joint at an end of its range, the others at the observation pose:"]
+    for j, name in enumerate(JOINT_NAMES):
+        answers = []
+        for end in (joints.lower[j], joints.upper[j]):
+            q = home.copy()
+            q[j] = end
+            answers.append(f"{np.degrees(end):.1f} deg {'accepted' if robot.joints_within_safety_limits(q) else 'REFUSED'}")
+        lines.append(f"  {name}: " + ", ".join(answers))
+    T_tcp = fk_dh(home) @ pose_to_matrix(robot.settings.tcp_offset)
+    lines.append("the workspace box's corners (isPoseWithinSafetyLimits, table frame m, the TCP pointing as at the "
+                 "observation pose):")
+    for corner in product(*zip(box[0], box[1])):
+        T = T_tcp.copy()
+        T[:3, 3] = (T_base_table @ np.append(corner, 1.0))[:3]
+        ok = robot.pose_within_safety_limits(matrix_to_pose(T))
+        lines.append(f"  ({corner[0]:+.3f}, {corner[1]:+.3f}, {corner[2]:+.3f}) {'accepted' if ok else 'REFUSED'}")
+    return lines
 
 
 def _home(c: Checklist) -> str:
@@ -241,7 +279,9 @@ STEPS = (
     Step("robot", "the controller is in Remote Control and the joints printed match the pendant", False, _robot),
     Step("calibration", "the table axes sit on the table centre (x red, y green), the yellow box around the "
          "workspace, the board's crosses on its corners if it lies there", False, _calibration),
-    Step("limits", "the limits printed are the ones you expect for this cell", False, _limits),
+    Step("limits", "the limits printed are the ones you expect for this cell; on the UR5e, what its controller "
+         "accepts matches the pendant's Installation > Safety (joint limits, planes): every joint end and box corner "
+         "the cell needs accepted", False, _limits),
     Step("home", "the arm moved slowly to the observation pose, camera looking straight down at the table", True, _home),
     Step("dry_run_push", "the planned push (blue arrow) starts behind the target and goes where a push should",
          False, _dry_push),

@@ -10,7 +10,7 @@ network threads take to write registers, answer the dashboard or serve the side 
 Every cycle is also written to a log (``CycleLog``, the last ``LOG_CYCLES`` of them): the
 controller time, the command the program took, the joint target it was given, the reference
 it commanded, the measured joints, how many input packages had arrived, the TCP force the
-clients are sent, the worst robot contact force and the safety mode. Tests judge the
+clients are sent, the worst robot contact force, the safety mode and the speed slider. Tests judge the
 real-time behaviour in controller time with it, whatever the host's load did to wall time.
 """
 
@@ -29,7 +29,8 @@ from hardware.sim.ur_controller.reference import JointReference
 from hardware.sim.ur_controller.script import CMD, STATE, ControlScript
 from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S, EmulatorSettings
 from hardware.ur5e.codes import ControllerRobotMode, RobotStatusBit, RuntimeState
-from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED
+from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, MAX_JOINT_SPEED, fk_dh
+from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix
 
 # joint_mode values (RTDE guide): running / powered off.
 _JOINT_RUNNING, _JOINT_POWER_OFF = 253, 239
@@ -41,21 +42,22 @@ LOG_CYCLES = 30000
 class CycleLog:
     """The last ``LOG_CYCLES`` control cycles, one row each: (controller time at the end of
     the cycle, command code taken, joint target, reference, measured joints, input packages
-    received so far, |TCP force| published (N), worst robot contact force (N), safety mode)."""
+    received so far, |TCP force| published (N), worst robot contact force (N), safety mode, speed
+    slider)."""
 
     def __init__(self):
         self._rows: deque = deque(maxlen=LOG_CYCLES)
 
     def add(self, t: float, cmd: int, target, reference, q, packages: int, tcp_force: float, contact_force: float,
-            safety_mode: int) -> None:
+            safety_mode: int, speed_slider: float) -> None:
         self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages, tcp_force, contact_force,
-                           safety_mode))
+                           safety_mode, speed_slider))
 
     def since(self, t0: float) -> dict:
         """Every row with a time after t0, as columns (plain lists, for JSON)."""
         rows = [r for r in self._rows if r[0] > t0]
         names = ("time", "command", "target", "reference", "joints", "packages", "tcp_force", "contact_force",
-                 "safety_mode")
+                 "safety_mode", "speed_slider")
         return {n: [r[i] for r in rows] for i, n in enumerate(names)}
 
 
@@ -74,6 +76,10 @@ class Controller:
         self.tcp_offset = np.asarray(settings.tcp_offset, dtype=float)
         self.payload_mass = float(settings.payload_mass)
         self.payload_cog = np.asarray(settings.payload_cog, dtype=float)
+        self.speed_slider = float(settings.speed_slider)  # the side channel may move it
+        self.safety_joint_min = np.asarray(settings.safety_joint_min, dtype=float)
+        self.safety_joint_max = np.asarray(settings.safety_joint_max, dtype=float)
+        self.safety_plane = None if settings.safety_plane is None else np.asarray(settings.safety_plane, dtype=float)
         self._ft_offset = np.zeros(6)
         self.cycles = 0
         self.max_contact_force = 0.0
@@ -99,7 +105,7 @@ class Controller:
         with self.lock:
             self.script.tick(self.inputs, self.outputs)
             if self.safety.may_move:
-                self.reference.advance(CONTROL_PERIOD_S)
+                self.reference.advance(CONTROL_PERIOD_S, self.speed_slider)
             self.arm.step(self.reference.q, self.reference.qd, self.settings.steps_per_cycle)
             force, what = self.arm.worst_contact()
             self.max_contact_force = max(self.max_contact_force, force)
@@ -111,7 +117,7 @@ class Controller:
             ref = self.reference
             self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
                          ref.target, ref.q, self.arm.q(), self.input_packages, self.values["tcp_force_scalar"], force,
-                         int(self.safety.mode))
+                         int(self.safety.mode), self.speed_slider)
             return self.values
 
     def _publish(self, tcp: np.ndarray) -> None:
@@ -133,7 +139,7 @@ class Controller:
             "safety_mode": int(s.mode), "safety_status": int(s.mode),
             "runtime_state": int(RuntimeState.PLAYING if self.script.running else RuntimeState.STOPPED),
             "robot_status_bits": status, "safety_status_bits": s.status_bits,
-            "speed_scaling": 1.0, "target_speed_fraction": 1.0,
+            "speed_scaling": 1.0, "target_speed_fraction": self.speed_slider,
             "payload": self.payload_mass, "payload_cog": tuple(self.payload_cog), "payload_inertia": _ZEROS6,
             "actual_main_voltage": 48.0, "actual_robot_voltage": 48.0 if powered else 0.0,
             "joint_temperatures": (30.0,) * 6, "actual_execution_time": 0.2,
@@ -171,6 +177,24 @@ class Controller:
 
     def set_payload(self, mass: float, cog: np.ndarray) -> None:
         self.payload_mass, self.payload_cog = float(mass), np.asarray(cog, dtype=float)
+
+    def pose_within_safety_limits(self, pose: np.ndarray) -> bool:
+        """is_within_safety_limits(pose): the TCP pose [x, y, z, rx, ry, rz] on the safety plane's
+        allowed side (the plane is all this controller judges of a pose)."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (6,) or not np.all(np.isfinite(pose)):
+            return False
+        return self.safety_plane is None or float(self.safety_plane[:3] @ pose[:3]) >= float(self.safety_plane[3])
+
+    def joints_within_safety_limits(self, q: np.ndarray) -> bool:
+        """is_within_safety_limits(q): every joint within its safety range, and the TCP there
+        (nominal DH forward kinematics, the controller's TCP setting) within the plane."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            return False
+        if np.any(q < self.safety_joint_min) or np.any(q > self.safety_joint_max):
+            return False
+        return self.pose_within_safety_limits(matrix_to_pose(fk_dh(q) @ pose_to_matrix(self.tcp_offset)))
 
     def trigger_protective_stop(self, reason: str) -> None:
         self.safety_stop(reason)
@@ -259,4 +283,5 @@ class Controller:
                 "commands": dict(self.script.counts), "messages": list(self.script.messages),
                 "tcp_offset": [float(x) for x in self.tcp_offset], "payload_mass": self.payload_mass,
                 "force_limit": self.force_limit, "unlock_delay_s": self.unlock_delay_s,
+                "speed_slider": self.speed_slider,
             }

@@ -7,11 +7,19 @@ acceleration), speedj ramps the joint speeds at the given acceleration, a stop d
 every joint to rest together, and servoj goes to the latest target at once, no faster than
 the arm's joint speed limit (the real servoj also smooths with its lookahead time and gain;
 this one does not, so the twin follows a servo stream a little more tightly than a real arm).
+
+The speed slider (``advance``'s ``scale`` below 1) slows the progress as a controller's does:
+a movej's clock runs at that fraction, and the servo targets are kept in order and played
+back at that fraction of the rate they came in (each one for the servo time it came with, times
+the points that came with it in one cycle), so
+the reference falls behind the stream, and still reaches the last target once the stream has
+stopped. At 1 the reference goes to the latest target at once, as before.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -34,6 +42,10 @@ class JointReference:
         self._t = 0.0
         self._speed_target = np.zeros_like(self.q)
         self._acc = 0.0
+        # Slowed by the slider: the servo targets not yet played back, [target, time left,
+        # servo time], and where the reference stood when the first of them began.
+        self._backlog: deque = deque()
+        self._from = self.q.copy()
 
     # ---- commands --------------------------------------------------------------------
     def reset(self, q: np.ndarray) -> None:
@@ -42,15 +54,25 @@ class JointReference:
         self.qd[:] = 0.0
         self._target = self.q.copy()
         self._target_rate[:] = 0.0
+        self._backlog.clear()
+        self._from = self.q.copy()
         self.mode = "hold"
 
-    def servo(self, target: np.ndarray, servo_time: float) -> None:
+    def servo(self, target: np.ndarray, servo_time: float, points: int = 1) -> None:
+        """The latest servoj target; ``points``: how many servoj points came since the last
+        cycle (a late host's burst: the controller takes only the latest, but the stream's own
+        time moved on by all of them)."""
         target = np.asarray(target, dtype=float)
         if self.mode != "servo":
             self._target = self.q.copy()
             self._target_rate[:] = 0.0
             self._same_target = 0
+            self._backlog.clear()
+            self._from = self.q.copy()
+            points = 1  # the packages before the stream began were other commands
         if np.any(target != self._target):
+            span = servo_time * max(int(points), 1)
+            self._backlog.append([target.copy(), span, span])
             # Rate of the target stream: the step over the time since the last new target.
             dt = max(servo_time, 1e-4) * (self._same_target + 1)
             self._target_rate = (target - self._target) / dt
@@ -112,8 +134,13 @@ class JointReference:
         return self.mode == "hold"
 
     # ---- one control cycle ---------------------------------------------------------------
-    def advance(self, dt: float) -> None:
-        if self.mode == "servo":
+    def advance(self, dt: float, scale: float = 1.0) -> None:
+        """One cycle of dt; ``scale`` is the speed slider (0..1)."""
+        if self.mode == "servo" and scale < 1.0:
+            self._play_backlog(dt * max(scale, 0.0), dt)
+        elif self.mode == "servo":
+            self._backlog.clear()
+            self._from = self.q.copy()
             step = self._target - self.q
             limit = self._max_speed * dt
             scale = float(np.max(np.abs(step) / limit)) if np.any(limit > 0) else 0.0
@@ -123,7 +150,7 @@ class JointReference:
             self.qd = np.clip(self._target_rate, -self._max_speed, self._max_speed)
         elif self.mode == "move" and self._move is not None:
             q0, q1, v, a, total = self._move
-            self._t = min(self._t + dt, total)
+            self._t = min(self._t + dt * max(min(scale, 1.0), 0.0), total)
             dist = float(np.max(np.abs(q1 - q0)))
             s, sd = _trapezoid(self._t, dist, v, a, total)
             self.q = q0 + (q1 - q0) * (s / dist)
@@ -146,6 +173,31 @@ class JointReference:
             self.qd[:] = 0.0
             if self.mode != "servo":
                 self.mode = "hold"
+
+    def _play_backlog(self, budget: float, dt: float) -> None:
+        """Slowed servoing: ``budget`` s of the stream's own time, played back in order."""
+        if not self._backlog:
+            self._from = self.q.copy()
+        while self._backlog and budget > 0.0:
+            entry = self._backlog[0]
+            if budget < entry[1]:
+                entry[1] -= budget
+                break
+            budget -= entry[1]
+            self._from = entry[0]
+            self._backlog.popleft()
+        if self._backlog:
+            target, left, full = self._backlog[0]
+            goal = self._from + (target - self._from) * (1.0 - left / full)
+        else:
+            goal = self._from
+        step = goal - self.q
+        limit = self._max_speed * dt
+        worst = float(np.max(np.abs(step) / limit))
+        if worst > 1.0:
+            step = step / worst
+        self.qd = step / dt
+        self.q = self.q + step
 
     def _ramp_speed(self, dt: float) -> None:
         diff = self._speed_target - self.qd

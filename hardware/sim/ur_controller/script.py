@@ -11,7 +11,10 @@ embedded in ur-rtde 1.6.5 (``strings librtde.so``: ``process_cmd``, ``signal_rea
 
 Implemented commands: movej (1, blocking or async), zero_ftsensor (8), speedj (9),
 servoj (11), speed_stop (15), servo_stop (16), set_payload (17), set_tcp (29),
-protective_stop (31), stopj (34, blocking or async), get_tcp_offset (40), stop script (255).
+protective_stop (31), stopj (34, blocking or async), is_pose_within_safety_limits (36),
+is_joints_within_safety_limits (37), get_tcp_offset (40), stop script (255). The two safety
+checks take the pose or joints in input double registers 0-5 and answer 1 (within) or 0 on
+``output_int_register_1``, which ur-rtde reads.
 Any other command stops the program with a message, as a script error would on a real
 controller, so a client never gets "done" for something that did not happen.
 """
@@ -28,6 +31,7 @@ from hardware.sim.ur_controller.reference import JointReference
 MOVEJ, ZERO_FT_SENSOR, SPEEDJ, SERVOJ = 1, 8, 9, 11
 SPEED_STOP, SERVO_STOP, SET_PAYLOAD, SET_TCP = 15, 16, 17, 29
 PROTECTIVE_STOP, STOPJ, GET_TCP_OFFSET, STOP_SCRIPT = 31, 34, 40, 255
+IS_POSE_WITHIN_SAFETY_LIMITS, IS_JOINTS_WITHIN_SAFETY_LIMITS = 36, 37
 
 # Commands the script takes every cycle without the ready/done handshake (from its main loop).
 REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
@@ -35,11 +39,14 @@ REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68,
 COMMAND_NAMES = {MOVEJ: "movej", ZERO_FT_SENSOR: "zero_ftsensor", SPEEDJ: "speedj", SERVOJ: "servoj",
                  SPEED_STOP: "speed_stop", SERVO_STOP: "servo_stop", SET_PAYLOAD: "set_payload",
                  SET_TCP: "set_tcp", PROTECTIVE_STOP: "protective_stop", STOPJ: "stopj",
-                 GET_TCP_OFFSET: "get_tcp_offset", STOP_SCRIPT: "stop_script"}
+                 GET_TCP_OFFSET: "get_tcp_offset", STOP_SCRIPT: "stop_script",
+                 IS_POSE_WITHIN_SAFETY_LIMITS: "is_pose_within_safety_limits",
+                 IS_JOINTS_WITHIN_SAFETY_LIMITS: "is_joints_within_safety_limits"}
 
 READY, DONE = 1, 2
 CMD, ARG = "input_int_register_0", "input_int_register_1"
 STATE = "output_int_register_0"
+ANSWER = "output_int_register_1"
 
 # The marker of ur-rtde's control program (``def rtde_control():`` ... ``end``).
 CONTROL_PROGRAM = "def rtde_control():"
@@ -58,12 +65,17 @@ class ScriptHost(Protocol):
 
     reference: JointReference
     tcp_offset: np.ndarray
+    input_packages: int  # RTDE input packages received, every client
 
     def zero_ft_sensor(self) -> None: ...
 
     def set_payload(self, mass: float, cog: np.ndarray) -> None: ...
 
     def trigger_protective_stop(self, reason: str) -> None: ...
+
+    def pose_within_safety_limits(self, pose: np.ndarray) -> bool: ...
+
+    def joints_within_safety_limits(self, q: np.ndarray) -> bool: ...
 
 
 class ControlScript:
@@ -74,6 +86,7 @@ class ControlScript:
         self._busy: Callable[[], bool] | None = None
         self.counts: Counter[str] = Counter()
         self.messages: list[str] = []  # why the program last stopped, unsupported commands
+        self._packages = 0  # the host's input packages at the last servoj taken
 
     def start(self, outputs: dict) -> None:
         self.running = True
@@ -112,7 +125,9 @@ class ControlScript:
     def _realtime(self, cmd: int, inputs: dict) -> None:
         ref = self.host.reference
         if cmd == SERVOJ:
-            ref.servo(_vec(inputs, 0), max(_dbl(inputs, 8), 1e-4))
+            packages = self.host.input_packages
+            ref.servo(_vec(inputs, 0), max(_dbl(inputs, 8), 1e-4), packages - self._packages)
+            self._packages = packages
         elif cmd == SPEEDJ:
             ref.speed(_vec(inputs, 0), _dbl(inputs, 6))
         else:
@@ -146,6 +161,10 @@ class ControlScript:
         elif cmd == GET_TCP_OFFSET:
             for i, v in enumerate(self.host.tcp_offset):
                 outputs[f"output_double_register_{i}"] = float(v)
+        elif cmd == IS_POSE_WITHIN_SAFETY_LIMITS:
+            outputs[ANSWER] = int(self.host.pose_within_safety_limits(_vec(inputs, 0)))
+        elif cmd == IS_JOINTS_WITHIN_SAFETY_LIMITS:
+            outputs[ANSWER] = int(self.host.joints_within_safety_limits(_vec(inputs, 0)))
         elif cmd == PROTECTIVE_STOP:
             self.host.trigger_protective_stop("protective stop requested by the client (protective_stop())")
             return

@@ -360,8 +360,10 @@ class EmulatorServer:
                 return
 
     def _configure(self, req: dict) -> dict:
-        """The controller's settings a test may change: force_limit (N), unlock_delay_s, and the
-        TCP offset / payload it is configured with (as if set on the teach pendant)."""
+        """The controller's settings a test may change: force_limit (N), unlock_delay_s, the
+        TCP offset / payload it is configured with and the speed slider (0..1), as if set on the
+        teach pendant; and its safety configuration: safety_joint_min / safety_joint_max (6 rad
+        each), safety_plane ((nx, ny, nz, d) or null; ``EmulatorSettings``)."""
         ctl = self.ctl
         with ctl.lock:
             if "force_limit" in req:
@@ -378,8 +380,26 @@ class EmulatorServer:
                 ctl.tcp_offset = tcp
             if "payload_mass" in req:
                 ctl.payload_mass = float(req["payload_mass"])
+            if "speed_slider" in req:
+                v = float(req["speed_slider"])
+                if not 0.0 <= v <= 1.0:
+                    return {"ok": False, "error": "configure: speed_slider must be in [0, 1]"}
+                ctl.speed_slider = v
+            for key in ("safety_joint_min", "safety_joint_max"):
+                if key in req:
+                    v = np.asarray(req[key], dtype=float)
+                    if v.shape != (6,) or not np.all(np.isfinite(v)):
+                        return {"ok": False, "error": f"configure: {key} must be 6 finite angles (rad)"}
+                    setattr(ctl, key, v)
+            if "safety_plane" in req:
+                plane = None if req["safety_plane"] is None else np.asarray(req["safety_plane"], dtype=float)
+                if plane is not None and (plane.shape != (4,) or not np.all(np.isfinite(plane))
+                                          or abs(np.linalg.norm(plane[:3]) - 1.0) > 1e-6):
+                    return {"ok": False, "error": "configure: safety_plane must be (nx, ny, nz, d), a unit normal, or null"}
+                ctl.safety_plane = plane
             return {"ok": True, "force_limit": ctl.force_limit, "unlock_delay_s": ctl.unlock_delay_s,
-                    "tcp_offset": [float(x) for x in ctl.tcp_offset], "payload_mass": ctl.payload_mass}
+                    "tcp_offset": [float(x) for x in ctl.tcp_offset], "payload_mass": ctl.payload_mass,
+                    "speed_slider": ctl.speed_slider}
 
     def _side_request(self, req: dict) -> dict:
         cmd = req.get("cmd")

@@ -5,6 +5,26 @@ joints, physics step); the rest describes the emulated controller: its protectiv
 force limit, the TCP offset and payload it is configured with (what a driver reads back and
 checks against its own push rod), the ports it serves, the software version it claims, and
 how long after a protective stop it refuses an unlock (5 s on a real e-Series).
+
+Its pendant's speed slider (``speed_slider``, 0..1, 1 = 100 %) scales the progress of every
+motion as a controller's does: a servoj stream is followed at that fraction of its speed (the
+arm falls behind, and arrives late), a movej takes 1/slider as long. The controller publishes
+it as ``target_speed_fraction``; ``speed_scaling`` (its trajectory limiter's own slowing) stays
+1.0, so ur-rtde's ``getSpeedScalingCombined`` (their product) reads the slider.
+
+Its safety configuration, what ``is_joints_within_safety_limits`` and
+``is_pose_within_safety_limits`` judge (no call returns the limits themselves):
+
+- ``safety_joint_min`` / ``safety_joint_max``: each joint's position range, rad (a real
+  controller's Installation > Safety > Joints). Default: the UR5e's whole range, +-2 pi.
+- ``safety_plane``: one plane ``(nx, ny, nz, d)`` in the base frame, ``n`` a unit normal: the
+  TCP (the controller's TCP setting on the flange) must stay where ``n . p >= d`` (the side the
+  normal points to). None: no plane. ``tso_app.cell.ur_emulator_settings`` puts it below the
+  table top, the plane a cell's integrator sets so that the tool never digs into the table.
+
+A pose is judged by the plane only (no reachability or orientation limits); joints by their
+ranges and by the plane for the TCP there (forward kinematics with the nominal DH model,
+``hardware.ur5e.dh.fk_dh``), as a controller checks the pose the joints give.
 """
 
 from __future__ import annotations
@@ -15,6 +35,8 @@ from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+
+from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER
 
 # The control cycle of an e-Series controller: RTDE and the servo loop run at 500 Hz.
 CONTROL_PERIOD_S = 0.002
@@ -49,6 +71,10 @@ class EmulatorSettings:
     controller_version: tuple[int, int, int, int] = (5, 15, 0, 0)
     serial_number: str = "20235500001"
     unlock_delay_s: float = 5.0
+    speed_slider: float = 1.0  # the pendant's speed slider, 0..1
+    safety_joint_min: tuple[float, ...] = tuple(float(v) for v in JOINT_LOWER)  # rad
+    safety_joint_max: tuple[float, ...] = tuple(float(v) for v in JOINT_UPPER)  # rad
+    safety_plane: tuple[float, float, float, float] | None = None  # (nx, ny, nz, d), base frame, m
     scene: dict | None = None  # a SceneSpec as a dict; None: one target box at the table centre
 
     def __post_init__(self) -> None:
@@ -71,6 +97,17 @@ class EmulatorSettings:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"EmulatorSettings.{name} must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.speed_slider) and 0.0 <= self.speed_slider <= 1.0):
+            raise ValueError(f"EmulatorSettings.speed_slider must be in [0, 1], got {self.speed_slider!r}")
+        lo, hi = np.asarray(self.safety_joint_min, dtype=float), np.asarray(self.safety_joint_max, dtype=float)
+        if lo.shape != (6,) or hi.shape != (6,) or not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)) \
+                or np.any(lo >= hi):
+            raise ValueError("EmulatorSettings.safety_joint_min / safety_joint_max must be 6 finite angles each "
+                             "(rad), min below max")
+        if self.safety_plane is not None:
+            plane = np.asarray(self.safety_plane, dtype=float)
+            if plane.shape != (4,) or not np.all(np.isfinite(plane)) or abs(np.linalg.norm(plane[:3]) - 1.0) > 1e-6:
+                raise ValueError("EmulatorSettings.safety_plane must be (nx, ny, nz, d) with a unit normal, or None")
         if len(set(self.ports)) != len(self.ports) or not all(0 < p < 65536 for p in self.ports):
             raise ValueError(f"EmulatorSettings.ports must be distinct TCP ports, got {tuple(self.ports)}")
         object.__setattr__(self, "ports", Ports(*self.ports))
@@ -90,9 +127,12 @@ class EmulatorSettings:
         d["ports"] = Ports(**d.get("ports", {}))
         for k in ("T_base_table",):
             d[k] = tuple(tuple(float(x) for x in row) for row in d[k])
-        for k in ("table_size", "camera_offset", "home_joints", "tcp_offset", "payload_cog", "controller_version"):
+        for k in ("table_size", "camera_offset", "home_joints", "tcp_offset", "payload_cog", "controller_version",
+                  "safety_joint_min", "safety_joint_max"):
             if k in d:
                 d[k] = tuple(d[k])
+        if d.get("safety_plane") is not None:
+            d["safety_plane"] = tuple(d["safety_plane"])
         return cls(**d)
 
     @classmethod

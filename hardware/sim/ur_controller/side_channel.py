@@ -21,7 +21,7 @@ is false). Requests:
   commanded), ``joints`` (measured, after the cycle), ``packages`` (RTDE input packages
   received so far, every client), ``tcp_force`` (N, the norm of the force the cycle's data
   package reports), ``contact_force`` (N, the worst robot contact the safety system judged),
-  ``safety_mode`` (after the cycle).
+  ``safety_mode`` (after the cycle), ``speed_slider`` (the slider the cycle ran at).
 - ``{"cmd": "scene"}``: the loaded ``SceneSpec`` as a dict (``"scene"``).
 - ``{"cmd": "load_scene", "scene": {SceneSpec dict}, "joints": [6 rad] (optional)}``: a new
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.
@@ -30,7 +30,10 @@ is false). Requests:
   with NAME one of protective_stop, emergency_stop, remote_off, drop, silent
   (``hardware.sim.ur_controller.faults``).
 - ``{"cmd": "configure", "force_limit": N, "unlock_delay_s": s, "tcp_offset": [6],
-  "payload_mass": kg}`` (any of them): change the controller's settings, as on its pendant.
+  "payload_mass": kg, "speed_slider": 0..1}`` (any of them): change the controller's settings,
+  as on its pendant (the slider at once, mid-motion too; ``state`` has ``speed_slider``); also
+  its safety configuration, ``safety_joint_min`` / ``safety_joint_max`` ([6] rad) and
+  ``safety_plane`` ([nx, ny, nz, d] or null), as ``EmulatorSettings`` describes them.
 - ``{"cmd": "reset_stats"}``: zero the maxima, counters (protective_stops, programs_started,
   commands), messages and the loop's overrun count. ``{"cmd": "shutdown"}``.
 
