@@ -121,7 +121,33 @@ def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsy
     assert moved and all(0.0 <= f < 50.0 for f in forces) and max(forces) > 0.3, forces
     assert all(s["execution"]["tcp_force_max_pushing_n"] <= s["execution"]["tcp_force_max_n"] for s in moved)
     assert all(s["execution"]["final_joint_error_deg"] < 0.1 for s in moved)
+    # Before each push the driver asked the controller's safety limits of some of its waypoints.
+    assert all(0 < s["execution"]["controller_limits_checked"]["waypoints"] < s["execution"]["controller_limits_checked"]["of"]
+               for s in moved)
     assert (out / "episode_000" / "step_00_rgb.png").exists()  # the twin camera saw the emulator's world
+
+
+@pytest.mark.ur_emulator
+@pytest.mark.parametrize("pendant, refused_by", [
+    (["sim.emulator_safety_plane_z_m=0.04"], "isPoseWithinSafetyLimits"),  # a plane 4 cm above the table top
+    (["sim.emulator_joint_min_deg=[6.0, -360, -360, -360, -360, -360]",  # the shoulder pan within 6..8.5 deg
+      "sim.emulator_joint_max_deg=[8.5, 360, 360, 360, 360, 360]"], "its joint limits (isJointsWithinSafetyLimits"),
+])
+def test_run_fake_rtde_outside_the_controllers_safety_limits_is_a_refused_plan_exit_4(pendant, refused_by, tmp_path,
+                                                                                       capsys):
+    """The emulator's pendant set so that the first push leaves its safety limits: the driver
+    asks before moving, and the app refuses the plan (exit 4), nothing moved."""
+    out = tmp_path / "r"
+    rc = main(["run", "--fake", "--rtde", "--baseline", "heuristic", "--seed", "2", "--out", str(out),
+               *[a for p in pendant for a in ("--set", p)]])
+    err = capsys.readouterr().err
+    assert rc == 4, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "attention" and summary["outcomes"]["refused"] == 1
+    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
+    refused = steps[-1]["refused"]
+    assert "outside the controller's safety limits" in refused and refused_by in refused
+    assert steps[-1]["executed"] is False and not any(s.get("executed") for s in steps)
 
 
 @pytest.mark.ur_emulator

@@ -4,7 +4,6 @@ the controller's time (its cycle log), whatever the host's load does to wall tim
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -145,6 +144,7 @@ def test_a_waypoint_beyond_the_controllers_joint_limits_is_refused_before_moving
     upper[0] = q0[0] + math.radians(10)
     emu.side.configure(safety_joint_max=list(upper))
     traj = smooth_move(q0, q0 + TWENTY_DEG, 2.0)
+    assert robot.last_safety_check is None or robot.last_safety_check.waypoints > 0
     with pytest.raises(OutsideSafetyLimits, match=r"waypoint (\d+) at t = .* s \(transfer\) is outside the "
                                                   r"controller's safety limits: its joint limits \(isJoints") as e:
         robot.execute(traj)
@@ -163,6 +163,7 @@ def test_a_waypoint_beyond_the_controllers_joint_limits_is_refused_before_moving
     points = drv.safety_check_indices(traj, drv.SAFETY_CHECK_SPACING_S, pose_to_matrix(robot.settings.tcp_offset))
     assert 5 <= len(points) < len(traj.times) / 4
     assert commands(emu)["is_joints_within_safety_limits"] == commands(emu)["is_pose_within_safety_limits"] == len(points)
+    assert robot.last_safety_check.waypoints == len(points) and robot.last_safety_check.of == len(traj.times)
 
 
 def test_a_waypoint_through_the_safety_plane_is_refused_naming_the_tcp_pose(robot, emu, app_cfg):
@@ -190,24 +191,6 @@ def test_the_safety_check_points_cover_each_joints_extremes_and_segment_ends():
     assert len(idx) < 20  # not all 151
 
 
-# --------------------------------------------------------------------------- the app
-@pytest.mark.slow
-def test_run_fake_rtde_with_a_plane_above_the_push_is_refused_with_exit_4(tmp_path, capsys):
-    from tso_app.cli import main
-
-    out = tmp_path / "r"
-    rc = main(["run", "--fake", "--rtde", "--baseline", "heuristic", "--seed", "2", "--out", str(out),
-               "--set", "sim.emulator_safety_plane_z_m=0.04"])
-    err = capsys.readouterr().err
-    assert rc == 4, err
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "attention" and summary["outcomes"]["refused"] == 1
-    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
-    refused = steps[-1]["refused"]
-    assert "outside the controller's safety limits" in refused and "isPoseWithinSafetyLimits" in refused
-    assert steps[-1]["executed"] is False and not any(s.get("executed") for s in steps)
-
-
 def test_the_driver_names_the_tcp_it_asks_about(robot, emu, app_cfg):
     """The pose asked is the flange's (nominal DH) with the push rod's TCP offset."""
     q = robot.joint_positions()
@@ -220,3 +203,25 @@ def test_the_driver_names_the_tcp_it_asks_about(robot, emu, app_cfg):
     assert robot.joints_within_safety_limits(q) is True
     emu.side.configure(safety_plane=[0.0, 0.0, 1.0, float(tip[2]) + 0.001])
     assert robot.joints_within_safety_limits(q) is False  # the joints' TCP is judged against the plane too
+
+
+def test_the_emulators_pendant_settings_refuse_bad_values_naming_the_field(app_cfg):  # noqa: F811
+    import dataclasses
+
+    from hardware.sim.ur_controller.settings import EmulatorSettings
+    from tso_app.cell import ur_emulator_settings
+    from tso_app.config import apply_overrides
+    from tso_app.errors import BadInput
+
+    s = ur_emulator_settings(app_cfg)
+    # The config's plane: the table's up as its normal, 5 cm below the table top.
+    T = np.asarray(app_cfg.table.T_base_table)
+    assert np.allclose(s.safety_plane[:3], T[:3, 2])
+    assert math.isclose(s.safety_plane[3], T[:3, 2] @ T[:3, 3] - 0.05, abs_tol=1e-12)
+    assert EmulatorSettings.from_json(s.to_json()) == s
+    for field, value in (("speed_slider", 1.5), ("safety_plane", (0.0, 0.0, 2.0, 0.0)),
+                         ("safety_joint_min", (7.0,) * 6)):
+        with pytest.raises(ValueError, match=f"EmulatorSettings.{field}"):
+            dataclasses.replace(s, **{field: value})
+    with pytest.raises(BadInput, match="emulator_joint_max_deg"):
+        apply_overrides(app_cfg, "sim.emulator_joint_max_deg", [-360.0] * 6)

@@ -93,6 +93,10 @@ class ArmExecution:
             out["tcp_force_max_n"] = report.max_force
             out["tcp_force_max_pushing_n"] = report.max_contact_force
             out["servo_late_cycles"] = report.late_cycles
+        asked = getattr(robot, "last_safety_check", None)  # the controller's own safety limits, before it moved
+        if asked is not None:
+            out["controller_limits_checked"] = {"waypoints": asked.waypoints, "of": asked.of,
+                                                "seconds": round(asked.seconds, 3)}
         guard = getattr(robot, "last_guard_stop", None)
         if guard is not None:
             # The driver ended a jammed push and holds the arm among the objects: lift it

@@ -147,6 +147,15 @@ class ExecutionReport(NamedTuple):
     final_error: float  # rad, measured final joints vs the trajectory's last point
 
 
+class SafetyCheck(NamedTuple):
+    """What execute() asked the controller's safety limits before the motion (both checks
+    at each waypoint asked)."""
+
+    waypoints: int  # asked
+    of: int  # the trajectory's waypoints
+    seconds: float  # wall time of all the round trips
+
+
 def _vec(value: Any, n: int, what: str) -> np.ndarray:
     """A library vector, checked: n finite numbers."""
     try:
@@ -213,6 +222,7 @@ class UR5eRobot:
         self.serial_number = ""
         self.last_execution: ExecutionReport | None = None
         self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
+        self.last_safety_check: SafetyCheck | None = None  # what the last execute() asked the controller
 
     @property
     def host(self) -> str:
@@ -476,6 +486,7 @@ class UR5eRobot:
             pass
         lines.append(f"modes:           robot {robot_mode_name(st.robot_mode)}, safety {safety_mode_name(st.safety_mode)}, "
                      f"control script {'running' if st.program_running else 'not running'}")
+        lines.append(f"speed slider:    {st.speed_scaling * 100:.0f} % (getSpeedScalingCombined; a motion needs 100 %)")
         if self._ctrl is not None:
             tcp = _vec(self._call(self._ctrl.getTCPOffset, timeout=COMMAND_TIMEOUT_S, what="getTCPOffset"), 6,
                        "getTCPOffset")
@@ -537,7 +548,10 @@ class UR5eRobot:
         isPoseWithinSafetyLimits of the TCP there (nominal DH, the push rod's TCP offset).
         OutsideSafetyLimits naming the first waypoint refused and which check refused it."""
         T_tcp = pose_to_matrix(self.settings.tcp_offset)
-        for i in safety_check_indices(trajectory, SAFETY_CHECK_SPACING_S, T_tcp):
+        t0 = time.monotonic()
+        points = safety_check_indices(trajectory, SAFETY_CHECK_SPACING_S, T_tcp)
+        self.last_safety_check = None
+        for i in points:
             q = trajectory.positions[i]
             pose = matrix_to_pose(fk_dh(q) @ T_tcp)
             joints_ok, pose_ok = self.joints_within_safety_limits(q), self.pose_within_safety_limits(pose)
@@ -551,6 +565,7 @@ class UR5eRobot:
             raise OutsideSafetyLimits(
                 f"UR5e: refused the trajectory before moving: waypoint {i} at t = {trajectory.times[i]:.2f} s{segment} "
                 f"is outside the controller's safety limits: {' and '.join(which)}; nothing moved")
+        self.last_safety_check = SafetyCheck(len(points), len(trajectory.times), time.monotonic() - t0)
 
     def joints_within_safety_limits(self, q) -> bool:
         """The controller's isJointsWithinSafetyLimits(q) (its joint limits, and its planes for
