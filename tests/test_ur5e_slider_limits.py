@@ -129,8 +129,10 @@ def test_a_motion_held_back_past_its_end_is_a_fault(robot, emu, monkeypatch):
     # In controller time: stopped no sooner than lookahead + margin after the last point, long
     # before the slowed arm could arrive (at least 0.8 s of the 2 s stream left at 30 %, on a
     # host that streams at half speed), and then still short of the end.
+    # (Less 10 ms: the driver counts from the controller time of the data it last read, which
+    # trails the cycle that took the last point by a package or two.)
     held = log.time[stop] - log.time[last]
-    assert drv.SERVO_LOOKAHEAD_S + drv.ARRIVAL_MARGIN_S <= held < 1.5, held
+    assert drv.SERVO_LOOKAHEAD_S + drv.ARRIVAL_MARGIN_S - 0.01 <= held < 1.5, held
     assert q1[0] - log.joints[stop][0] > math.radians(1.0), math.degrees(q1[0] - log.joints[stop][0])
     emu.side.configure(speed_slider=1.0)
     robot.unlock_protective_stop(confirm=True)
