@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from hardware.errors import HardwareFault
+from hardware.errors import HardwareFault, OutsideSafetyLimits
 from policies.push import push_problems
 from tso_app.motion.plan import PlanResult
 
@@ -93,6 +93,10 @@ class ArmExecution:
             out["tcp_force_max_n"] = report.max_force
             out["tcp_force_max_pushing_n"] = report.max_contact_force
             out["servo_late_cycles"] = report.late_cycles
+        asked = getattr(robot, "last_safety_check", None)  # the controller's own safety limits, before it moved
+        if asked is not None:
+            out["controller_limits_checked"] = {"waypoints": asked.waypoints, "of": asked.of,
+                                                "seconds": round(asked.seconds, 3)}
         guard = getattr(robot, "last_guard_stop", None)
         if guard is not None:
             # The driver ended a jammed push and holds the arm among the objects: lift it
@@ -112,7 +116,10 @@ class ArmExecution:
         retreat = self._planner().plan_retreat(q_now, q_home)
         if not retreat.ok:
             raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {retreat.reason}")
-        q = self.robot.execute(retreat.trajectory)
+        try:
+            q = self.robot.execute(retreat.trajectory)
+        except OutsideSafetyLimits as e:  # held among the objects: a fault, not a refused plan
+            raise HardwareFault(f"{guard.describe()}; cannot lift off from there: {e}") from None
         again = getattr(self.robot, "last_guard_stop", None)
         if again is not None:  # a lift has no push segment: a driver that guards it is wrong
             raise HardwareFault(f"{guard.describe()}; the lift off was stopped too: {again.describe()}")

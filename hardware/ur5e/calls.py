@@ -31,6 +31,7 @@ class ControllerState(NamedTuple):
     protective_stop: bool
     emergency_stop: bool
     runtime_state: int
+    speed_scaling: float  # getSpeedScalingCombined: the speed slider times the controller's own slowing
 
     @property
     def force(self) -> float:
@@ -102,6 +103,7 @@ def read(objs: Objects) -> ControllerState:
         protective_stop=bool(r.isProtectiveStopped()),
         emergency_stop=bool(r.isEmergencyStopped()),
         runtime_state=int(r.getRuntimeState()),
+        speed_scaling=float(r.getSpeedScalingCombined()),
     )
 
 

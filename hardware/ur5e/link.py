@@ -26,7 +26,7 @@ import threading
 import time
 from multiprocessing.connection import Connection
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 # A fresh interpreter importing numpy and ur-rtde; a loaded host takes seconds.
 CHILD_START_TIMEOUT_S = 20.0
@@ -43,14 +43,14 @@ class CallTimedOut(LinkLost):
     """A call did not return within its deadline (the child is killed for it)."""
 
 
-class RemoteMethod(NamedTuple):
-    link: "Link"
-    target: str
-    name: str
+class RemoteMethod:
+    """``target.name`` in the child, as ``Link.call`` takes it; ``__name__`` is the method's name
+    (what a call names when it is given no ``what``)."""
 
-    @property
-    def __name__(self) -> str:  # what a call names when it is given no ``what``
-        return self.name
+    __slots__ = ("link", "target", "name", "__name__")
+
+    def __init__(self, link: "Link", target: str, name: str):
+        self.link, self.target, self.name, self.__name__ = link, target, name, name
 
 
 class RemoteObject:
