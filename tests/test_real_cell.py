@@ -26,12 +26,35 @@ def calibration_file(tmp_path_factory) -> Path:
     return out
 
 
+class _CameraThatStarts:
+    """A D415 stand-in for the tests of the arm's address: the session starts the camera before
+    it connects the arm, and this machine has no camera."""
+
+    def start(self):
+        pass
+
+    def capture(self, timeout_s: float = 2.0):
+        raise AssertionError("the arm tests never get to a capture")
+
+    def stop(self):
+        pass
+
+
+@pytest.fixture
+def camera_present(monkeypatch):
+    import hardware.factory
+
+    make_camera = hardware.factory.make_camera
+    monkeypatch.setattr(hardware.factory, "make_camera",
+                        lambda driver, *a, **k: _CameraThatStarts() if driver == "realsense" else make_camera(driver, *a, **k))
+
+
 def _real(host: str, calibration: Path, out: Path, *extra) -> list[str]:
     return ["run", "--robot", "ur5e", "--host", host, "--calibration", str(calibration), "--baseline", "heuristic",
             "--out", str(out), "--set", "robot.connect_timeout_s=1.0", *extra]
 
 
-def test_nothing_at_the_address_is_exit_3_naming_it(calibration_file, tmp_path, capsys):
+def test_nothing_at_the_address_is_exit_3_naming_it(calibration_file, camera_present, tmp_path, capsys):
     t0 = time.monotonic()
     rc = main(_real("127.0.0.2", calibration_file, tmp_path / "r", "--dry-run"))
     took = time.monotonic() - t0
@@ -74,7 +97,8 @@ class SilentHost:
             c.close()
 
 
-def test_a_host_that_accepts_and_never_answers_ends_within_the_timeout(calibration_file, tmp_path, capsys):
+def test_a_host_that_accepts_and_never_answers_ends_within_the_timeout(calibration_file, camera_present, tmp_path,
+                                                                     capsys):
     silent = SilentHost("127.0.0.3")
     try:
         t0 = time.monotonic()
