@@ -578,7 +578,12 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     # 3 s from the drop, loaded host or not): a hang guard, far below the 15 s ur-rtde can
     # block. Measured from the drop, not from the start: a loaded host takes longer to move 3 deg.
     assert raised - dropped["wall"] < 5.0
-    assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
+    # Nothing came from the host since the drop: the RTDE watchdog stopped the program, and
+    # the arm came to rest (without the watchdog the controller held the last servo target).
+    wait_for(lambda: emu.side.state()["reference_mode"] == "hold", timeout=2.0)
+    state = emu.side.state()
+    assert state["watchdog"]["stops"] == 1 and not state["program_running"]
+    assert max(map(abs, state["joint_velocities"])) < 1e-3
     assert robot.status().mode == RobotMode.DISCONNECTED
     with pytest.raises(RobotDisconnected, match="not connected"):
         robot.joint_positions()
@@ -787,6 +792,12 @@ class _FakeControl:
         return [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 
     def zeroFtSensor(self):
+        return True
+
+    def setWatchdog(self, min_frequency=10.0):
+        return True
+
+    def kickWatchdog(self):
         return True
 
     def initPeriod(self):

@@ -401,7 +401,7 @@ def ur5e_settings(cfg: AppConfig, host: str | None = None):
         contact_force_limit=cfg.safety.contact_force_limit, push_force_limit=cfg.safety.push_force_limit,
         push_guard_force=cfg.safety.push_guard_force, tcp_offset=push_rod_tcp(r.tool_rod_length),
         tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
-        payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg,
+        payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg, watchdog_hz=r.watchdog_hz,
     )
 
 

@@ -137,6 +137,7 @@ class RobotConfig(_Section):
     payload_tolerance_kg: float = Field(ge=0, le=5.0)
     tcp_tolerance_mm: float = Field(ge=0, le=50)
     tcp_rotation_tolerance_deg: float = Field(ge=0, le=10)
+    watchdog_hz: float = Field(ge=10, le=500)  # the RTDE watchdog: at least 10 Hz, at most the RTDE rate
 
     @property
     def start_tolerance(self) -> float:

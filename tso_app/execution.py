@@ -93,6 +93,10 @@ class ArmExecution:
             out["tcp_force_max_n"] = report.max_force
             out["tcp_force_max_pushing_n"] = report.max_contact_force
             out["servo_late_cycles"] = report.late_cycles
+        watchdog = getattr(robot, "last_watchdog_stop", None)  # the UR5e's RTDE watchdog stopped its script before
+        if watchdog is not None:
+            out["watchdog_stop"] = {"feed_gap_s": round(watchdog.feed_gap_s, 3), "period_s": watchdog.period_s,
+                                    "reason": watchdog.message}
         guard = getattr(robot, "last_guard_stop", None)
         if guard is not None:
             # The driver ended a jammed push and holds the arm among the objects: lift it

@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
             start_tolerance=math.radians(1.0), contact_force_limit=12.0, push_force_limit=50.0, push_guard_force=None,
             tcp_offset=push_rod_tcp(args.rod_length),
             tcp_tolerance=0.001, tcp_rotation_tolerance=math.radians(1.0), payload_mass=args.payload,
-            payload_tolerance=0.05,
+            payload_tolerance=0.05, watchdog_hz=10.0,
         )
     except ValueError as e:
         print(f"python -m hardware.ur5e: {e}", file=sys.stderr)

@@ -21,6 +21,11 @@ control script and streams servoJ). Safety contract:
   them it stops the arm and raises ProtectiveStop / EmergencyStop / RobotDisconnected with
   one line saying what to do.
 - A protective stop is only released by ``unlock_protective_stop(confirm=True)``.
+- The RTDE watchdog is armed whenever the control script starts (``setWatchdog`` at
+  ``watchdog_hz``) and fed by the servo stream and, between motions, by a kicker that runs
+  only while the app's main loop checks in (``hardware.ur5e.watchdog``). A script the watchdog
+  stopped between motions is restarted by the next motion (``last_watchdog_stop`` says so); a
+  watchdog stop during a motion is a fault.
 - Every ur-rtde call has a deadline (``deadline.DeadlineCaller``) and every return value is
   checked: the library prints its errors and returns False or stale values.
 """
@@ -35,6 +40,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from hardware import liveness
 from hardware.errors import EmergencyStop, HardwareFault, MotionRefused, ProtectiveStop, RobotDisconnected
 from hardware.preconditions import trajectory_problems
 from hardware.types import FORCE_WINDOW_S, GuardStop, JointTrajectory, RobotMode, RobotStatus
@@ -53,6 +59,7 @@ from hardware.ur5e.pose import rotation_angle_between
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
 from hardware.ur5e.servo import ServoStream, servo_stream
 from hardware.ur5e.settings import UR5eSettings
+from hardware.ur5e.watchdog import WatchdogFeeder, WatchdogStop
 
 # servoJ: how far ahead the controller smooths (s) and its position gain; the common choice
 # for 500 Hz streaming (ur-rtde allows 0.03-0.2 s and 100-2000). speed/acceleration are unused.
@@ -173,6 +180,10 @@ class UR5eRobot:
         self.serial_number = ""
         self.last_execution: ExecutionReport | None = None
         self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
+        # the RTDE watchdog had stopped the control script before the last execute(), which restarted it
+        self.last_watchdog_stop: WatchdogStop | None = None
+        self._watchdog = WatchdogFeeder(settings.watchdog_hz, self._kick_watchdog, self._program_running,
+                                        lambda: not self._moving and self._ctrl is not None, f"ur5e-{settings.host}")
 
     @property
     def host(self) -> str:
@@ -212,6 +223,8 @@ class UR5eRobot:
         self._calls = None
         self._connected = False
         self._moving = False
+        self._watchdog.stop()
+        self._watchdog.disarmed()
         self._message = why
 
     # ---- connect / disconnect --------------------------------------------------------------
@@ -286,7 +299,27 @@ class UR5eRobot:
         if self._call(self._ctrl.isProgramRunning, what="RTDEControlInterface.isProgramRunning") is not True:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script did not start on the controller: "
                                     f"check Remote Control mode and that no other program is running")
+        self._arm_watchdog()
         self._check_tool()
+
+    def _arm_watchdog(self) -> None:
+        """The RTDE watchdog on the script just started: the controller stops it when this
+        process sends nothing for 1 / watchdog_hz (its default action, "stop")."""
+        hz = self.settings.watchdog_hz
+        if self._call(self._ctrl.setWatchdog, hz, timeout=COMMAND_TIMEOUT_S, what="setWatchdog") is not True:
+            raise RobotDisconnected(f"UR5e at {self.host}: the controller refused to arm the RTDE watchdog "
+                                    f"(setWatchdog {hz:g} Hz; {self._why_refused()}); connect again")
+        self._watchdog.armed()
+        self._watchdog.start()
+
+    def _kick_watchdog(self) -> bool:
+        """Runs on the kicker's thread, between motions while the main loop checks in. The
+        deadline is a command's: the kick waits its turn behind the main thread's calls (and,
+        on a loaded host, for the GIL), and an overrun would end the link."""
+        return self._call(self._ctrl.kickWatchdog, timeout=COMMAND_TIMEOUT_S, what="kickWatchdog")
+
+    def _program_running(self) -> bool:
+        return self._call(self._ctrl.isProgramRunning, timeout=COMMAND_TIMEOUT_S, what="isProgramRunning")
 
     def _check_tool(self) -> None:
         """The controller's TCP and payload must be the push rod's (within the tolerances)."""
@@ -346,12 +379,14 @@ class UR5eRobot:
         self._calls = None
         self._connected = False
         self._moving = False
+        self._watchdog.stop()
+        self._watchdog.disarmed()
 
     # ---- reading the controller ------------------------------------------------------------
     def _read(self) -> ControllerState:
         """Runs on the worker: every value the driver watches, in one pass."""
         r, c = self._recv, self._ctrl
-        return ControllerState(
+        st = ControllerState(
             receive_connected=bool(r.isConnected()),
             control_connected=bool(c.isConnected()) if c is not None else False,
             timestamp=float(r.getTimestamp()),
@@ -364,6 +399,8 @@ class UR5eRobot:
             emergency_stop=bool(r.isEmergencyStopped()),
             runtime_state=int(r.getRuntimeState()),
         )
+        self._watchdog.seen(st.program_running)
+        return st
 
     def _state(self) -> ControllerState:
         self._require_connected()
@@ -392,10 +429,36 @@ class UR5eRobot:
         if st.protective_stop or latched_ps:
             msg = str(self._latched) if self._latched else "protective stop: look at the cell, then unlock it"
             return RobotStatus(True, RobotMode.PROTECTIVE_STOP, protective_stop=True, message=msg)
+        if self._watchdog_stopped(st):
+            return RobotStatus(True, RobotMode.IDLE, message=f"{self._watchdog_stop_line()}: the next motion restarts it")
         problem = self._not_ready(st)
         if problem:
             return RobotStatus(True, RobotMode.FAULT, message=problem)
         return RobotStatus(True, RobotMode.RUNNING if self._moving else RobotMode.IDLE, message=self._message)
+
+    def _watchdog_stopped(self, st: ControllerState) -> bool:
+        """The control script is not running, the arm is otherwise ready, and this driver's
+        feeding of the RTDE watchdog lapsed since it was armed: the watchdog stopped it."""
+        return (not st.program_running and self._ctrl is not None and self._latched is None
+                and not self._tool_problem and st.safety_mode == SafetyMode.NORMAL and not st.protective_stop
+                and not st.emergency_stop and st.robot_mode == ControllerRobotMode.RUNNING and self._watchdog.fired)
+
+    def _watchdog_stop_line(self) -> str:
+        return (f"the RTDE watchdog stopped the control script (this process sent the controller nothing for "
+                f"{self._watchdog.fired_gap_s or 0.0:.2f} s; the watchdog allows {self._watchdog.period_s:.2f} s)")
+
+    def _restart_after_watchdog(self, st: ControllerState) -> ControllerState:
+        """Before a motion: a script the watchdog stopped is uploaded again (and the watchdog
+        re-armed); ``last_watchdog_stop`` records it."""
+        self.last_watchdog_stop = None
+        if not self._watchdog_stopped(st):
+            return st
+        stop = WatchdogStop(self._watchdog.fired_gap_s or 0.0, self._watchdog.period_s,
+                            f"{self._watchdog_stop_line()}; restarted it before this motion")
+        self._restart_program()
+        self.last_watchdog_stop = stop
+        self._message = stop.message
+        return self._state()
 
     def _not_ready(self, st: ControllerState) -> str:
         """Why the arm may not start a motion now ("" if it may)."""
@@ -454,7 +517,12 @@ class UR5eRobot:
         Refuses before moving (MotionRefused; ProtectiveStop / EmergencyStop while one is
         active) anything the preconditions or the controller's state forbid. Stops the arm and
         raises ProtectiveStop / EmergencyStop / RobotDisconnected on any fault during it."""
-        st = self._state()
+        # The main loop is here, and the watchdog is fed now, not at the kicker's next turn:
+        # the checks below and the first commands go out well within one watchdog period.
+        liveness.check_in()
+        if self._ctrl is not None and self._calls is not None and self._kick_watchdog() is True:
+            self._watchdog.fed()
+        st = self._restart_after_watchdog(self._state())
         self._refuse_unless_ready(st)
         problems = trajectory_problems(trajectory, self.settings.limits, st.q, self.settings.start_tolerance)
         if problems:
@@ -534,6 +602,9 @@ class UR5eRobot:
             segment = stream.segments[min(k, n - 1)]
             t_prev, ok, st = self._call(self._cycle, [float(x) for x in q_cmd], t_prev, timeout=CYCLE_TIMEOUT_S,
                                         what="servoJ cycle")
+            liveness.check_in()
+            if ok is True:
+                self._watchdog.fed()
             now = time.monotonic()
             dt = now - t_cycle
             t_cycle = now
@@ -636,6 +707,9 @@ class UR5eRobot:
         if st.robot_mode != ControllerRobotMode.RUNNING:
             raise ProtectiveStop(f"UR5e: the arm went to {robot_mode_name(st.robot_mode)} {where}; stopped: power on "
                                  f"and release the brakes on the teach pendant")
+        if not st.program_running and self._watchdog.fired:
+            raise HardwareFault(f"UR5e at {self.host}: {self._watchdog_stop_line()} {where}; the controller stopped the "
+                                f"arm: this process was frozen or stalled; look at the cell, then run again")
         if not st.program_running:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script stopped on the controller {where} "
                                     f"(Stop pressed on the pendant, or another program started); connect again")
@@ -732,6 +806,7 @@ class UR5eRobot:
                 deadline = time.monotonic() + PROGRAM_START_TIMEOUT_S
                 while time.monotonic() < deadline:
                     if self._call(self._ctrl.isProgramRunning, what="isProgramRunning") is True:
+                        self._arm_watchdog()
                         self._check_tool()
                         return
                     time.sleep(0.02)

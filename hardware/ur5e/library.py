@@ -17,6 +17,7 @@ REQUIRED: dict[str, tuple[str, ...]] = {
     "rtde_control.RTDEControlInterface": (
         "servoJ", "servoStop", "speedStop", "stopJ", "initPeriod", "waitPeriod", "getTCPOffset", "zeroFtSensor",
         "triggerProtectiveStop", "isProgramRunning", "isConnected", "reuploadScript", "stopScript", "disconnect",
+        "setWatchdog", "kickWatchdog",
     ),
     "rtde_receive.RTDEReceiveInterface": (
         "getActualQ", "getActualQd", "getActualTCPForce", "getTimestamp", "getSafetyMode", "getRobotMode",

@@ -19,6 +19,10 @@ MAX_CONTACT_FORCE_LIMIT = 250.0  # N; the UR5e's own protective-stop force limit
 MAX_PAYLOAD = 5.0  # kg, the UR5e's rated payload
 MAX_TCP_TOLERANCE = 0.05  # m
 MAX_TCP_ROTATION_TOLERANCE = math.radians(10.0)
+# The RTDE watchdog: the controller stops the control script when the host has sent nothing
+# for 1 / watchdog_hz. At least 10 Hz (a host gone for more than 0.1 s is stopped); at most the
+# RTDE rate.
+MIN_WATCHDOG_HZ = 10.0
 
 
 def push_rod_tcp(rod_length: float) -> tuple[float, float, float, float, float, float]:
@@ -46,6 +50,7 @@ class UR5eSettings:
     tcp_rotation_tolerance: float  # rad: how far its TCP rotation may be
     payload_mass: float  # kg: the payload the controller must be set to (rod + camera + bracket)
     payload_tolerance: float  # kg
+    watchdog_hz: float  # the RTDE watchdog's minimum update frequency ([robot] watchdog_hz)
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip() or any(c.isspace() for c in self.host.strip()):
@@ -75,6 +80,7 @@ class UR5eSettings:
         _ranged("tcp_rotation_tolerance", self.tcp_rotation_tolerance, 0.0, MAX_TCP_ROTATION_TOLERANCE)
         _ranged("payload_mass", self.payload_mass, 0.0, MAX_PAYLOAD)
         _ranged("payload_tolerance", self.payload_tolerance, 0.0, MAX_PAYLOAD)
+        _ranged("watchdog_hz", self.watchdog_hz, MIN_WATCHDOG_HZ, MAX_RTDE_FREQUENCY_HZ)
 
     @property
     def period_s(self) -> float:

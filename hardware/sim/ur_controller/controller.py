@@ -10,12 +10,14 @@ network threads take to write registers, answer the dashboard or serve the side 
 Every cycle is also written to a log (``CycleLog``, the last ``LOG_CYCLES`` of them): the
 controller time, the command the program took, the joint target it was given, the reference
 it commanded, the measured joints, how many input packages had arrived, the TCP force the
-clients are sent, the worst robot contact force and the safety mode. Tests judge the
+clients are sent, the worst robot contact force, the safety mode, whether the program ran
+after the cycle and whether the loop ran the cycle on time. Tests judge the
 real-time behaviour in controller time with it, whatever the host's load did to wall time.
 """
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from collections import deque
@@ -41,21 +43,22 @@ LOG_CYCLES = 30000
 class CycleLog:
     """The last ``LOG_CYCLES`` control cycles, one row each: (controller time at the end of
     the cycle, command code taken, joint target, reference, measured joints, input packages
-    received so far, |TCP force| published (N), worst robot contact force (N), safety mode)."""
+    received so far, |TCP force| published (N), worst robot contact force (N), safety mode,
+    program running after the cycle, the loop on time for it)."""
 
     def __init__(self):
         self._rows: deque = deque(maxlen=LOG_CYCLES)
 
     def add(self, t: float, cmd: int, target, reference, q, packages: int, tcp_force: float, contact_force: float,
-            safety_mode: int) -> None:
+            safety_mode: int, running: bool = False, on_time: bool = True) -> None:
         self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages, tcp_force, contact_force,
-                           safety_mode))
+                           safety_mode, running, on_time))
 
     def since(self, t0: float) -> dict:
         """Every row with a time after t0, as columns (plain lists, for JSON)."""
         rows = [r for r in self._rows if r[0] > t0]
         names = ("time", "command", "target", "reference", "joints", "packages", "tcp_force", "contact_force",
-                 "safety_mode")
+                 "safety_mode", "running", "on_time")
         return {n: [r[i] for r in rows] for i, n in enumerate(names)}
 
 
@@ -94,10 +97,15 @@ class Controller:
         return self.cycles * CONTROL_PERIOD_S
 
     # ---- the cycle --------------------------------------------------------------------------
-    def cycle(self) -> dict:
-        """One control cycle; returns the output values the RTDE clients get for it."""
+    def cycle(self, on_time: bool = True) -> dict:
+        """One control cycle; returns the output values the RTDE clients get for it.
+        ``on_time``: the loop runs it on schedule, not catching up (the RTDE watchdogs count
+        only such cycles)."""
         with self.lock:
-            self.script.tick(self.inputs, self.outputs)
+            stops = self.script.watchdogs.stops
+            self.script.tick(self.inputs, self.outputs, on_time)
+            if self.script.watchdogs.stops != stops:
+                print(f"ur-emulator: t = {self.now:.3f} s: {self.script.messages[-1]}", file=sys.stderr, flush=True)
             if self.safety.may_move:
                 self.reference.advance(CONTROL_PERIOD_S)
             self.arm.step(self.reference.q, self.reference.qd, self.settings.steps_per_cycle)
@@ -111,7 +119,7 @@ class Controller:
             ref = self.reference
             self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
                          ref.target, ref.q, self.arm.q(), self.input_packages, self.values["tcp_force_scalar"], force,
-                         int(self.safety.mode))
+                         int(self.safety.mode), self.script.running, on_time)
             return self.values
 
     def _publish(self, tcp: np.ndarray) -> None:
@@ -216,6 +224,7 @@ class Controller:
         with self.lock:
             self.inputs.update(values)
             self.input_packages += 1
+            self.script.watchdogs.updated(values)
 
     # ---- the side channel ----------------------------------------------------------------
     @property
@@ -259,4 +268,5 @@ class Controller:
                 "commands": dict(self.script.counts), "messages": list(self.script.messages),
                 "tcp_offset": [float(x) for x in self.tcp_offset], "payload_mass": self.payload_mass,
                 "force_limit": self.force_limit, "unlock_delay_s": self.unlock_delay_s,
+                "watchdog": self.script.watchdogs.state(),
             }

@@ -11,7 +11,8 @@ embedded in ur-rtde 1.6.5 (``strings librtde.so``: ``process_cmd``, ``signal_rea
 
 Implemented commands: movej (1, blocking or async), zero_ftsensor (8), speedj (9),
 servoj (11), speed_stop (15), servo_stop (16), set_payload (17), set_tcp (29),
-protective_stop (31), stopj (34, blocking or async), get_tcp_offset (40), stop script (255).
+protective_stop (31), stopj (34, blocking or async), set_watchdog (35, ``watchdog.RtdeWatchdogs``),
+get_tcp_offset (40), stop script (255).
 Any other command stops the program with a message, as a script error would on a real
 controller, so a client never gets "done" for something that did not happen.
 """
@@ -24,22 +25,28 @@ from typing import Callable, Protocol
 import numpy as np
 
 from hardware.sim.ur_controller.reference import JointReference
+from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S
+from hardware.sim.ur_controller.watchdog import RtdeWatchdogs
 
 MOVEJ, ZERO_FT_SENSOR, SPEEDJ, SERVOJ = 1, 8, 9, 11
 SPEED_STOP, SERVO_STOP, SET_PAYLOAD, SET_TCP = 15, 16, 17, 29
-PROTECTIVE_STOP, STOPJ, GET_TCP_OFFSET, STOP_SCRIPT = 31, 34, 40, 255
+PROTECTIVE_STOP, STOPJ, SET_WATCHDOG, GET_TCP_OFFSET, STOP_SCRIPT = 31, 34, 35, 40, 255
 
 # Commands the script takes every cycle without the ready/done handshake (from its main loop).
 REALTIME_COMMANDS = frozenset({24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
 
 COMMAND_NAMES = {MOVEJ: "movej", ZERO_FT_SENSOR: "zero_ftsensor", SPEEDJ: "speedj", SERVOJ: "servoj",
                  SPEED_STOP: "speed_stop", SERVO_STOP: "servo_stop", SET_PAYLOAD: "set_payload",
-                 SET_TCP: "set_tcp", PROTECTIVE_STOP: "protective_stop", STOPJ: "stopj",
+                 SET_TCP: "set_tcp", PROTECTIVE_STOP: "protective_stop", STOPJ: "stopj", SET_WATCHDOG: "set_watchdog",
                  GET_TCP_OFFSET: "get_tcp_offset", STOP_SCRIPT: "stop_script"}
 
 READY, DONE = 1, 2
 CMD, ARG = "input_int_register_0", "input_int_register_1"
 STATE = "output_int_register_0"
+# What the script's set_watchdog watches (reg_offset_int is 0 in its header) and does.
+WATCHDOG_VARIABLE, WATCHDOG_ACTION = CMD, "stop"
+# rad/s^2: how a stopped program brings the arm to rest (as stop_program does).
+PROGRAM_STOP_DECELERATION = 10.0
 
 # The marker of ur-rtde's control program (``def rtde_control():`` ... ``end``).
 CONTROL_PROGRAM = "def rtde_control():"
@@ -74,6 +81,7 @@ class ControlScript:
         self._busy: Callable[[], bool] | None = None
         self.counts: Counter[str] = Counter()
         self.messages: list[str] = []  # why the program last stopped, unsupported commands
+        self.watchdogs = RtdeWatchdogs(CONTROL_PERIOD_S)
 
     def start(self, outputs: dict) -> None:
         self.running = True
@@ -87,10 +95,17 @@ class ControlScript:
             del self.messages[:-20]
         self.running = False
         self._busy = None
+        self.watchdogs.clear()
 
-    def tick(self, inputs: dict, outputs: dict) -> None:
-        """One pass of the program's main loop (one control cycle)."""
+    def tick(self, inputs: dict, outputs: dict, on_time: bool = True) -> None:
+        """One pass of the program's main loop (one control cycle); ``on_time``: the
+        emulator's loop ran this cycle on schedule (the watchdogs count only such cycles)."""
         if not self.running:
+            return
+        tripped = self.watchdogs.tick(on_time)
+        if tripped is not None:
+            self.host.reference.stop(PROGRAM_STOP_DECELERATION)
+            self.stop(tripped)
             return
         if self._busy is not None:
             if self._busy():
@@ -143,6 +158,8 @@ class ControlScript:
             self.host.set_payload(_dbl(inputs, 0), _vec(inputs, 1, 3))
         elif cmd == SET_TCP:
             self.host.tcp_offset = _vec(inputs, 0)
+        elif cmd == SET_WATCHDOG:
+            self.watchdogs.arm(WATCHDOG_VARIABLE, _dbl(inputs, 0), WATCHDOG_ACTION)
         elif cmd == GET_TCP_OFFSET:
             for i, v in enumerate(self.host.tcp_offset):
                 outputs[f"output_double_register_{i}"] = float(v)

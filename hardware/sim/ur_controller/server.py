@@ -30,6 +30,9 @@ from hardware.sim.ur_controller.script import CONTROL_PROGRAM
 # back to catch up, so controller time keeps wall time; past this much it starts over from
 # now instead.
 _MAX_LAG_S = 0.5
+# A cycle started more than this behind its schedule is one of those catch-up cycles: no
+# RTDE package could have come in since the one before, so the watchdogs do not count it.
+_ON_TIME_S = 0.01
 _ACCEPT_POLL_S = 0.1
 _SEND_TIMEOUT_S = 0.5
 
@@ -253,7 +256,7 @@ class EmulatorServer:
         next_t = time.perf_counter()
         dropped = silent = False
         while not self.stopping.is_set():
-            values = self.ctl.cycle()
+            values = self.ctl.cycle(on_time=time.perf_counter() - next_t < _ON_TIME_S)
             cycle = self.ctl.cycles
             safety = self.ctl.safety
             if safety.dropped and not dropped:
@@ -423,6 +426,7 @@ class EmulatorServer:
                 ctl.safety.protective_stops = ctl.programs_started = 0
                 ctl.script.counts.clear()
                 ctl.script.messages.clear()
+                ctl.script.watchdogs.reset_stats()
                 self.late_cycles, self.worst_lateness_s, self.dropped_s = 0, 0.0, 0.0
             return {"ok": True}
         if cmd == "shutdown":

@@ -13,7 +13,10 @@ is false). Requests:
   ``reason``, ``protective_stops``, ``program_running``, ``programs_started``, ``commands``
   (count per control-script command), ``messages``, ``tcp_offset``, ``payload_mass``,
   ``late_cycles`` / ``worst_lateness_s`` (real-time loop overruns), ``dropped_s`` (wall time
-  the loop did not catch up on, lagging more than 0.5 s: controller time fell behind by it).
+  the loop did not catch up on, lagging more than 0.5 s: controller time fell behind by it),
+  ``watchdog`` (the program's RTDE watchdogs: ``armed`` variable -> ``min_frequency``,
+  ``action``, ``silent_s`` counted; ``stops`` by a watchdog so far, ``last_stop``,
+  ``late_cycles_skipped``: cycles not counted because the loop was catching up).
 - ``{"cmd": "log", "since": t}``: the control cycles after controller time t (the last 60 s
   at most), as columns: ``time`` (controller s at the end of each cycle), ``command`` (the
   control-script command code it took, 0 for none), ``target`` (the joint target of the running
@@ -21,7 +24,8 @@ is false). Requests:
   commanded), ``joints`` (measured, after the cycle), ``packages`` (RTDE input packages
   received so far, every client), ``tcp_force`` (N, the norm of the force the cycle's data
   package reports), ``contact_force`` (N, the worst robot contact the safety system judged),
-  ``safety_mode`` (after the cycle).
+  ``safety_mode`` (after the cycle), ``running`` (the program runs after the cycle),
+  ``on_time`` (the loop ran the cycle on schedule, not catching up: what the watchdogs count).
 - ``{"cmd": "scene"}``: the loaded ``SceneSpec`` as a dict (``"scene"``).
 - ``{"cmd": "load_scene", "scene": {SceneSpec dict}, "joints": [6 rad] (optional)}``: a new
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.
@@ -31,7 +35,7 @@ is false). Requests:
   (``hardware.sim.ur_controller.faults``).
 - ``{"cmd": "configure", "force_limit": N, "unlock_delay_s": s, "tcp_offset": [6],
   "payload_mass": kg}`` (any of them): change the controller's settings, as on its pendant.
-- ``{"cmd": "reset_stats"}``: zero the maxima, counters (protective_stops, programs_started,
+- ``{"cmd": "reset_stats"}``: zero the maxima, counters (protective_stops, programs_started, watchdog stops,
   commands), messages and the loop's overrun count. ``{"cmd": "shutdown"}``.
 
 ``mirror_world`` applies a ``state`` reply to a local ``TwinWorld`` built from the same scene,

@@ -1,0 +1,85 @@
+"""URScript's ``rtde_set_watchdog(variable, min_frequency, action)``, as the controller carries
+it out: once armed, every RTDE input package that sets ``variable`` is an update; no update
+within ``1 / min_frequency`` and the action is taken ("stop": the program stops, the arm
+decelerates to rest; "ignore": nothing; "pause" is not emulated: arming it is a script error). A ``min_frequency`` of 0 removes that variable's
+watchdog; arming one again replaces it. Every watchdog ends with the program.
+
+ur-rtde's control script arms one at command 35 (``setWatchdog``): on
+``input_int_register_0``, its command register, with the action "stop"; every package the
+client sends writes that register (servoJ's every cycle, ``kickWatchdog``'s a 0).
+
+Time is counted in control cycles, and only in cycles the emulator's loop ran on time: a loop
+that fell behind (a loaded host, a stalled process) runs its late cycles back to back to catch
+up, and no package could have arrived between those, so a busy machine never trips it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+ACTIONS = ("ignore", "stop")
+
+
+@dataclass
+class _Armed:
+    min_frequency: float
+    action: str
+    limit_cycles: int  # more silent cycles than this: the action
+    silent_cycles: int = 0
+
+
+class RtdeWatchdogs:
+    """The watchdogs of the running program, by variable name."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self._armed: dict[str, _Armed] = {}
+        self.stops = 0  # programs stopped by a watchdog, since the emulator started
+        self.last_stop: dict | None = None  # the last one: variable, min_frequency, silent_s
+        self.late_cycles_skipped = 0  # cycles not counted (the loop was late)
+
+    def arm(self, variable: str, min_frequency: float, action: str) -> None:
+        if action not in ACTIONS:
+            raise ValueError(f"rtde_set_watchdog: action {action!r}, not one of {', '.join(ACTIONS)}")
+        if not (math.isfinite(min_frequency) and min_frequency > 0):
+            self._armed.pop(variable, None)
+            return
+        limit = int(math.ceil(1.0 / (min_frequency * self.period_s) - 1e-9))
+        self._armed[variable] = _Armed(float(min_frequency), action, limit)
+
+    def clear(self) -> None:
+        self._armed.clear()
+
+    def reset_stats(self) -> None:
+        self.stops, self.last_stop, self.late_cycles_skipped = 0, None, 0
+
+    def updated(self, names) -> None:
+        """An input package set these variables."""
+        for name in names:
+            w = self._armed.get(name)
+            if w is not None:
+                w.silent_cycles = 0
+
+    def tick(self, on_time: bool) -> str | None:
+        """One control cycle: the reason to stop the program now, or None."""
+        if not self._armed:
+            return None
+        if not on_time:
+            self.late_cycles_skipped += 1
+            return None
+        for name, w in self._armed.items():
+            w.silent_cycles += 1
+            if w.silent_cycles > w.limit_cycles and w.action != "ignore":
+                silent_s = w.silent_cycles * self.period_s
+                self.stops += 1
+                self.last_stop = {"variable": name, "min_frequency": w.min_frequency, "silent_s": silent_s,
+                                  "action": w.action}
+                return (f"RTDE watchdog: no update of {name} for {silent_s * 1000:.0f} ms (min frequency "
+                        f"{w.min_frequency:g} Hz): the program stopped")
+        return None
+
+    def state(self) -> dict:
+        return {"armed": {n: {"min_frequency": w.min_frequency, "action": w.action,
+                              "silent_s": w.silent_cycles * self.period_s} for n, w in self._armed.items()},
+                "stops": self.stops, "last_stop": self.last_stop, "late_cycles_skipped": self.late_cycles_skipped}
