@@ -492,3 +492,101 @@ def test_side_channel_loads_a_scene_and_its_state_mirrors_the_world(emu):
         assert np.allclose(world.object_pose(o.name), st["objects"][o.name]["T_table_object"], atol=1e-9)
     assert np.allclose(fk_dh(np.array(st["joints"])), st["T_base_flange"], atol=1e-9)
     json.dumps(st)  # plain JSON all the way
+
+
+# --------------------------------------------------------------------------- the RTDE watchdog
+
+def _kicking(control, every_s: float):
+    """A thread kicking the watchdog every ``every_s`` until the returned event is set."""
+    import threading
+
+    stop = threading.Event()
+
+    def run():
+        while not stop.wait(every_s):
+            control.kickWatchdog()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return stop, t
+
+
+@pytest.mark.ur_emulator
+def test_the_rtde_watchdog_stops_the_program_one_period_after_the_last_update(control, receive, emu):
+    """ur-rtde's setWatchdog (command 35: rtde_set_watchdog("input_int_register_0", f, "stop")).
+    Kicked, the program plays on; then a speedj and nothing more: the program stops one
+    watchdog period (counted in on-time cycles) after the last input package, the arm comes to
+    rest, the watchdog is gone with the program, and a second RTDE client reads it all."""
+    import rtde_receive
+
+    from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S as P
+    from hardware.ur5e.codes import RuntimeState
+    from hardware.ur5e.deadline import keep_forever
+
+    f = 10.0
+    other = rtde_receive.RTDEReceiveInterface(HOST, 100.0, ["timestamp", "actual_qd", "runtime_state"])
+    try:
+        t0 = emu.side.state()["time"]
+        assert control.setWatchdog(f) is True
+        assert emu.side.state()["watchdog"]["armed"] == {
+            "input_int_register_0": {"min_frequency": f, "action": "stop", "silent_s": pytest.approx(0.0, abs=0.05)}}
+        stop, kicker = _kicking(control, 0.01)  # ten times the watchdog's rate
+        t_kicked = emu.side.state()["time"] + 1.0
+        wait_for(lambda: emu.side.state()["time"] > t_kicked, timeout=10.0)
+        stop.set()
+        kicker.join()
+        st = emu.side.state()
+        assert st["program_running"] and st["watchdog"]["stops"] == 0  # kicked: it plays on
+        assert control.speedJ([0.3, 0.0, 0.0, 0.0, 0.0, 0.0], 3.0, 0.002) is True  # and then nothing
+        wait_for(lambda: not emu.side.state()["program_running"], timeout=5.0)
+        wait_for(lambda: emu.side.state()["reference_mode"] == "hold", timeout=2.0)
+        st = emu.side.state()
+        log = CycleLog.since(emu, t0)
+        i_stop = int(np.nonzero(~log.running)[0][0])
+        i_last = int(np.nonzero(log.new_packages[:i_stop + 1])[0][-1])  # the last input package before it
+        assert log.command[i_last] == 9  # the speedj's
+        # One watchdog period after the last update, in the cycles the loop ran on time (a
+        # loaded host's catch-up cycles are not counted, by design: see the next test), plus
+        # at most one cycle; in controller time that plus the late cycles between.
+        on_time = int(np.sum(log.on_time[i_last + 1:i_stop + 1]))
+        late = (i_stop - i_last) - on_time
+        assert 1.0 / f <= on_time * P <= 1.0 / f + P + 1e-9, (on_time, late)
+        assert log.time[i_stop] - log.time[i_last] == pytest.approx((on_time + late) * P)
+        assert st["watchdog"]["stops"] == 1 and st["watchdog"]["armed"] == {}  # removed with the program
+        assert "RTDE watchdog" in st["messages"][-1] and "input_int_register_0" in st["messages"][-1]
+        # The arm was moving at the stop and came to rest (stopped at 10 rad/s^2: 0.03 s).
+        v = np.diff(log.joints[:, 0]) / P
+        assert v[i_stop - 2] > 0.25 and np.all(np.abs(v[i_stop + int(0.05 / P):]) < 1e-6)
+        # The second client saw it: not playing, at rest (the twin's joints settle to well
+        # under 0.5 deg/s), in controller time after the stop.
+        assert other.getRuntimeState() == RuntimeState.STOPPED and other.getTimestamp() >= log.time[i_stop]
+        wait_for(lambda: np.max(np.abs(other.getActualQd())) < math.radians(0.5), timeout=2.0)
+        assert receive.getRuntimeState() == RuntimeState.STOPPED  # the first one still reads too
+    finally:
+        other.disconnect()
+        keep_forever(other)
+
+
+@pytest.mark.ur_emulator
+def test_a_late_emulator_loop_does_not_trip_the_watchdog(control, emu):
+    """The emulator frozen (SIGSTOP) for 0.4 s, three times, while the client kicks at twice
+    the watchdog's rate: its loop then runs the missed cycles back to back, with no chance
+    for a package to come in between; those are not counted, so the program plays on."""
+    import os
+    import signal
+
+    assert control.setWatchdog(10.0) is True
+    stop, kicker = _kicking(control, 0.05)
+    try:
+        for _ in range(3):
+            time.sleep(0.3)
+            os.kill(emu.process.pid, signal.SIGSTOP)
+            time.sleep(0.4)
+            os.kill(emu.process.pid, signal.SIGCONT)
+        time.sleep(0.5)
+        st = emu.side.state()
+    finally:
+        stop.set()
+        kicker.join()
+    assert st["watchdog"]["stops"] == 0 and st["program_running"], st["messages"]
+    assert st["watchdog"]["late_cycles_skipped"] >= 3 * int(0.1 / 0.002)  # it was late: the cycles were skipped

@@ -99,6 +99,8 @@ class CycleLog:
         self.tcp_force = np.asarray(raw["tcp_force"], dtype=float)  # N, as the cycle's data package says
         self.contact_force = np.asarray(raw["contact_force"], dtype=float)  # N, the worst robot contact
         self.safety_mode = np.asarray(raw["safety_mode"], dtype=int)
+        self.running = np.asarray(raw["running"], dtype=bool)  # the program runs after the cycle
+        self.on_time = np.asarray(raw["on_time"], dtype=bool)  # the loop was not catching up
 
     @classmethod
     def since(cls, emu, t0: float) -> "CycleLog":
@@ -107,7 +109,7 @@ class CycleLog:
         log = cls(emu.side.log(t0 - 1.5 * CONTROL_PERIOD_S))
         keep = log.time > t0
         for name in ("time", "command", "target", "reference", "joints", "new_packages", "tcp_force", "contact_force",
-                     "safety_mode"):
+                     "safety_mode", "running", "on_time"):
             setattr(log, name, getattr(log, name)[keep])
         return log
 
