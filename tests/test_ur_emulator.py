@@ -545,13 +545,15 @@ def test_the_rtde_watchdog_stops_the_program_one_period_after_the_last_update(co
         i_stop = int(np.nonzero(~log.running)[0][0])
         i_last = int(np.nonzero(log.new_packages[:i_stop + 1])[0][-1])  # the last input package before it
         assert log.command[i_last] == 9  # the speedj's
-        # One watchdog period after the last update, in the cycles the loop ran on time (a
-        # loaded host's catch-up cycles are not counted, by design: see the next test), plus
-        # at most one cycle; in controller time that plus the late cycles between.
-        on_time = int(np.sum(log.on_time[i_last + 1:i_stop + 1]))
-        late = (i_stop - i_last) - on_time
-        assert 1.0 / f <= on_time * P <= 1.0 / f + P + 1e-9, (on_time, late)
-        assert log.time[i_stop] - log.time[i_last] == pytest.approx((on_time + late) * P)
+        # One watchdog period after the last update, plus at most one cycle, in the time the
+        # watchdog counts: a period per cycle, less where the loop ran cycles back to back to
+        # catch up after a stall (by design: see the next test). In controller time at least
+        # the period; exactly it and a cycle on a quiet host.
+        counted = np.minimum(log.wall_s[i_last:i_stop + 1], P)
+        assert 1.0 / f < np.sum(counted) <= 1.0 / f + P + 1e-9, np.sum(counted)
+        assert log.time[i_stop] - log.time[i_last] >= 1.0 / f - 1e-9
+        catching_up = P * len(counted) - np.sum(counted)
+        assert log.time[i_stop] - log.time[i_last] <= 1.0 / f + P + catching_up + 1e-9
         assert st["watchdog"]["stops"] == 1 and st["watchdog"]["armed"] == {}  # removed with the program
         assert "RTDE watchdog" in st["messages"][-1] and "input_int_register_0" in st["messages"][-1]
         # The arm was moving at the stop and came to rest (stopped at 10 rad/s^2: 0.03 s).
@@ -589,4 +591,4 @@ def test_a_late_emulator_loop_does_not_trip_the_watchdog(control, emu):
         stop.set()
         kicker.join()
     assert st["watchdog"]["stops"] == 0 and st["program_running"], st["messages"]
-    assert st["watchdog"]["late_cycles_skipped"] >= 3 * int(0.1 / 0.002)  # it was late: the cycles were skipped
+    assert st["watchdog"]["uncounted_s"] >= 3 * 0.1  # it stalled, and the stalls were not counted

@@ -100,7 +100,7 @@ class CycleLog:
         self.contact_force = np.asarray(raw["contact_force"], dtype=float)  # N, the worst robot contact
         self.safety_mode = np.asarray(raw["safety_mode"], dtype=int)
         self.running = np.asarray(raw["running"], dtype=bool)  # the program runs after the cycle
-        self.on_time = np.asarray(raw["on_time"], dtype=bool)  # the loop was not catching up
+        self.wall_s = np.asarray(raw["wall_s"], dtype=float)  # wall time since the cycle before
 
     @classmethod
     def since(cls, emu, t0: float) -> "CycleLog":
@@ -109,7 +109,7 @@ class CycleLog:
         log = cls(emu.side.log(t0 - 1.5 * CONTROL_PERIOD_S))
         keep = log.time > t0
         for name in ("time", "command", "target", "reference", "joints", "new_packages", "tcp_force", "contact_force",
-                     "safety_mode", "running", "on_time"):
+                     "safety_mode", "running", "wall_s"):
             setattr(log, name, getattr(log, name)[keep])
         return log
 

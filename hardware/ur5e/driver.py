@@ -539,10 +539,16 @@ class UR5eRobot:
             return self._stream(stream, trajectory.positions[-1])
         except RobotDisconnected as lost:
             # The link is gone: stop commands would only wait on stale state. The controller
-            # holds the arm at the last servo target (ur-rtde's script keeps servoing it).
+            # holds the arm at the last servo target (ur-rtde's script keeps servoing it) until
+            # nothing has come from here for a watchdog period: then its RTDE watchdog stops it.
+            gap = self._watchdog.gap_s()
             self._close_quietly()
+            if gap > self._watchdog.period_s:
+                lost = RobotDisconnected(f"{lost} (nothing went to the controller for {gap:.2f} s, longer than the RTDE "
+                                         f"watchdog's {self._watchdog.period_s:.2f} s: the watchdog stopped the control "
+                                         f"script)")
             self._message = str(lost)
-            raise
+            raise lost from None
         except HardwareFault as fault:
             self._safe_stop()
             if isinstance(fault, ProtectiveStop):

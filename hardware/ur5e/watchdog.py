@@ -86,6 +86,11 @@ class WatchdogFeeder:
                     self.fired_gap_s = gap
             self._run_seen = running
 
+    def gap_s(self) -> float:
+        """The longest the driver sent nothing since it last read the script running (up to now)."""
+        with self._lock:
+            return max(self._gap, time.monotonic() - self._fed_at) if self._armed else 0.0
+
     @property
     def fired(self) -> bool:
         """The watchdog stopped the script since it was armed."""

@@ -11,7 +11,7 @@ Every cycle is also written to a log (``CycleLog``, the last ``LOG_CYCLES`` of t
 controller time, the command the program took, the joint target it was given, the reference
 it commanded, the measured joints, how many input packages had arrived, the TCP force the
 clients are sent, the worst robot contact force, the safety mode, whether the program ran
-after the cycle and whether the loop ran the cycle on time. Tests judge the
+after the cycle and the wall time since the cycle before. Tests judge the
 real-time behaviour in controller time with it, whatever the host's load did to wall time.
 """
 
@@ -44,21 +44,21 @@ class CycleLog:
     """The last ``LOG_CYCLES`` control cycles, one row each: (controller time at the end of
     the cycle, command code taken, joint target, reference, measured joints, input packages
     received so far, |TCP force| published (N), worst robot contact force (N), safety mode,
-    program running after the cycle, the loop on time for it)."""
+    program running after the cycle, wall time since the cycle before (s))."""
 
     def __init__(self):
         self._rows: deque = deque(maxlen=LOG_CYCLES)
 
     def add(self, t: float, cmd: int, target, reference, q, packages: int, tcp_force: float, contact_force: float,
-            safety_mode: int, running: bool = False, on_time: bool = True) -> None:
+            safety_mode: int, running: bool = False, wall_s: float = CONTROL_PERIOD_S) -> None:
         self._rows.append((t, cmd, tuple(target), tuple(reference), tuple(q), packages, tcp_force, contact_force,
-                           safety_mode, running, on_time))
+                           safety_mode, running, wall_s))
 
     def since(self, t0: float) -> dict:
         """Every row with a time after t0, as columns (plain lists, for JSON)."""
         rows = [r for r in self._rows if r[0] > t0]
         names = ("time", "command", "target", "reference", "joints", "packages", "tcp_force", "contact_force",
-                 "safety_mode", "running", "on_time")
+                 "safety_mode", "running", "wall_s")
         return {n: [r[i] for r in rows] for i, n in enumerate(names)}
 
 
@@ -97,13 +97,14 @@ class Controller:
         return self.cycles * CONTROL_PERIOD_S
 
     # ---- the cycle --------------------------------------------------------------------------
-    def cycle(self, on_time: bool = True) -> dict:
-        """One control cycle; returns the output values the RTDE clients get for it.
-        ``on_time``: the loop runs it on schedule, not catching up (the RTDE watchdogs count
-        only such cycles)."""
+    def cycle(self, wall_s: float = CONTROL_PERIOD_S) -> dict:
+        """One control cycle, ``wall_s`` of wall time after the one before; returns the output
+        values the RTDE clients get for it. (The RTDE watchdogs count that time, at most one
+        period: a loop catching up runs cycles back to back, and no package could come in
+        between.)"""
         with self.lock:
             stops = self.script.watchdogs.stops
-            self.script.tick(self.inputs, self.outputs, on_time)
+            self.script.tick(self.inputs, self.outputs, wall_s)
             if self.script.watchdogs.stops != stops:
                 print(f"ur-emulator: t = {self.now:.3f} s: {self.script.messages[-1]}", file=sys.stderr, flush=True)
             if self.safety.may_move:
@@ -119,7 +120,7 @@ class Controller:
             ref = self.reference
             self.log.add(self.now, int(self.inputs.get(CMD, 0)) if self.script.running else 0,
                          ref.target, ref.q, self.arm.q(), self.input_packages, self.values["tcp_force_scalar"], force,
-                         int(self.safety.mode), self.script.running, on_time)
+                         int(self.safety.mode), self.script.running, wall_s)
             return self.values
 
     def _publish(self, tcp: np.ndarray) -> None:

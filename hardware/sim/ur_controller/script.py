@@ -97,12 +97,12 @@ class ControlScript:
         self._busy = None
         self.watchdogs.clear()
 
-    def tick(self, inputs: dict, outputs: dict, on_time: bool = True) -> None:
-        """One pass of the program's main loop (one control cycle); ``on_time``: the
-        emulator's loop ran this cycle on schedule (the watchdogs count only such cycles)."""
+    def tick(self, inputs: dict, outputs: dict, wall_s: float = CONTROL_PERIOD_S) -> None:
+        """One pass of the program's main loop (one control cycle), ``wall_s`` of wall time
+        after the one before (what the watchdogs count, at most a period)."""
         if not self.running:
             return
-        tripped = self.watchdogs.tick(on_time)
+        tripped = self.watchdogs.tick(wall_s)
         if tripped is not None:
             self.host.reference.stop(PROGRAM_STOP_DECELERATION)
             self.stop(tripped)

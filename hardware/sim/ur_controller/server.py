@@ -30,9 +30,6 @@ from hardware.sim.ur_controller.script import CONTROL_PROGRAM
 # back to catch up, so controller time keeps wall time; past this much it starts over from
 # now instead.
 _MAX_LAG_S = 0.5
-# A cycle started more than this behind its schedule is one of those catch-up cycles: no
-# RTDE package could have come in since the one before, so the watchdogs do not count it.
-_ON_TIME_S = 0.01
 _ACCEPT_POLL_S = 0.1
 _SEND_TIMEOUT_S = 0.5
 
@@ -254,9 +251,12 @@ class EmulatorServer:
     # ---- the real-time loop -----------------------------------------------------------------
     def _realtime_loop(self) -> None:
         next_t = time.perf_counter()
+        last_start = next_t - CONTROL_PERIOD_S
         dropped = silent = False
         while not self.stopping.is_set():
-            values = self.ctl.cycle(on_time=time.perf_counter() - next_t < _ON_TIME_S)
+            start = time.perf_counter()
+            values = self.ctl.cycle(start - last_start)  # the RTDE watchdogs count the wall time, at most a period
+            last_start = start
             cycle = self.ctl.cycles
             safety = self.ctl.safety
             if safety.dropped and not dropped:

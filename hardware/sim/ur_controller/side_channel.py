@@ -16,7 +16,7 @@ is false). Requests:
   the loop did not catch up on, lagging more than 0.5 s: controller time fell behind by it),
   ``watchdog`` (the program's RTDE watchdogs: ``armed`` variable -> ``min_frequency``,
   ``action``, ``silent_s`` counted; ``stops`` by a watchdog so far, ``last_stop``,
-  ``late_cycles_skipped``: cycles not counted because the loop was catching up).
+  ``uncounted_s``: controller time not counted, the loop catching up after a stall).
 - ``{"cmd": "log", "since": t}``: the control cycles after controller time t (the last 60 s
   at most), as columns: ``time`` (controller s at the end of each cycle), ``command`` (the
   control-script command code it took, 0 for none), ``target`` (the joint target of the running
@@ -25,7 +25,7 @@ is false). Requests:
   received so far, every client), ``tcp_force`` (N, the norm of the force the cycle's data
   package reports), ``contact_force`` (N, the worst robot contact the safety system judged),
   ``safety_mode`` (after the cycle), ``running`` (the program runs after the cycle),
-  ``on_time`` (the loop ran the cycle on schedule, not catching up: what the watchdogs count).
+  ``wall_s`` (wall time since the cycle before; the watchdogs count it, at most a period).
 - ``{"cmd": "scene"}``: the loaded ``SceneSpec`` as a dict (``"scene"``).
 - ``{"cmd": "load_scene", "scene": {SceneSpec dict}, "joints": [6 rad] (optional)}``: a new
   table; the arm stays where it is unless ``joints`` is given. Refused while the arm moves.

@@ -8,9 +8,11 @@ ur-rtde's control script arms one at command 35 (``setWatchdog``): on
 ``input_int_register_0``, its command register, with the action "stop"; every package the
 client sends writes that register (servoJ's every cycle, ``kickWatchdog``'s a 0).
 
-Time is counted in control cycles, and only in cycles the emulator's loop ran on time: a loop
-that fell behind (a loaded host, a stalled process) runs its late cycles back to back to catch
-up, and no package could have arrived between those, so a busy machine never trips it.
+Each control cycle counts the wall time since the cycle before, but never more than one
+control period: the time in which a package could have come in. A loop that stalled (a loaded
+host, a stopped process) and then runs its missed cycles back to back to catch up counts those
+cycles for the little wall time they take, so a busy machine does not trip it; a loop that keeps
+time counts exactly one period per cycle (controller time).
 """
 
 from __future__ import annotations
@@ -25,8 +27,7 @@ ACTIONS = ("ignore", "stop")
 class _Armed:
     min_frequency: float
     action: str
-    limit_cycles: int  # more silent cycles than this: the action
-    silent_cycles: int = 0
+    silent_s: float = 0.0  # counted since the last update
 
 
 class RtdeWatchdogs:
@@ -37,7 +38,7 @@ class RtdeWatchdogs:
         self._armed: dict[str, _Armed] = {}
         self.stops = 0  # programs stopped by a watchdog, since the emulator started
         self.last_stop: dict | None = None  # the last one: variable, min_frequency, silent_s
-        self.late_cycles_skipped = 0  # cycles not counted (the loop was late)
+        self.uncounted_s = 0.0  # controller time not counted (the loop was catching up)
 
     def arm(self, variable: str, min_frequency: float, action: str) -> None:
         if action not in ACTIONS:
@@ -45,33 +46,32 @@ class RtdeWatchdogs:
         if not (math.isfinite(min_frequency) and min_frequency > 0):
             self._armed.pop(variable, None)
             return
-        limit = int(math.ceil(1.0 / (min_frequency * self.period_s) - 1e-9))
-        self._armed[variable] = _Armed(float(min_frequency), action, limit)
+        self._armed[variable] = _Armed(float(min_frequency), action)
 
     def clear(self) -> None:
         self._armed.clear()
 
     def reset_stats(self) -> None:
-        self.stops, self.last_stop, self.late_cycles_skipped = 0, None, 0
+        self.stops, self.last_stop, self.uncounted_s = 0, None, 0.0
 
     def updated(self, names) -> None:
         """An input package set these variables."""
         for name in names:
             w = self._armed.get(name)
             if w is not None:
-                w.silent_cycles = 0
+                w.silent_s = 0.0
 
-    def tick(self, on_time: bool) -> str | None:
-        """One control cycle: the reason to stop the program now, or None."""
+    def tick(self, wall_s: float) -> str | None:
+        """One control cycle, ``wall_s`` after the one before: the reason to stop the program
+        now, or None."""
         if not self._armed:
             return None
-        if not on_time:
-            self.late_cycles_skipped += 1
-            return None
+        counted = min(max(wall_s, 0.0), self.period_s)
+        self.uncounted_s += self.period_s - counted
         for name, w in self._armed.items():
-            w.silent_cycles += 1
-            if w.silent_cycles > w.limit_cycles and w.action != "ignore":
-                silent_s = w.silent_cycles * self.period_s
+            w.silent_s += counted
+            if w.silent_s > 1.0 / w.min_frequency + 1e-9 and w.action != "ignore":
+                silent_s = w.silent_s
                 self.stops += 1
                 self.last_stop = {"variable": name, "min_frequency": w.min_frequency, "silent_s": silent_s,
                                   "action": w.action}
@@ -81,5 +81,5 @@ class RtdeWatchdogs:
 
     def state(self) -> dict:
         return {"armed": {n: {"min_frequency": w.min_frequency, "action": w.action,
-                              "silent_s": w.silent_cycles * self.period_s} for n, w in self._armed.items()},
-                "stops": self.stops, "last_stop": self.last_stop, "late_cycles_skipped": self.late_cycles_skipped}
+                              "silent_s": w.silent_s} for n, w in self._armed.items()},
+                "stops": self.stops, "last_stop": self.last_stop, "uncounted_s": self.uncounted_s}
