@@ -133,6 +133,14 @@ ERROR_CASES = {
         "table_clearance = 0.02", "table_clearance = -1",
         r": \[safety\] table_clearance = -1: must be >= 0",
     ),
+    "watchdog_below_10_hz": (
+        "watchdog_hz = 10.0", "watchdog_hz = 5.0",
+        r": \[robot\] watchdog_hz = 5.0: must be >= 10",
+    ),
+    "watchdog_not_finite": (
+        "watchdog_hz = 10.0", "watchdog_hz = nan",
+        r": \[robot\] watchdog_hz = nan: .*finite.*",
+    ),
     "bad_choice": (
         'env = "env1"', 'env = "env4"',
         r': \[episode\] env = "env4": must be one of "env1", "env2", "env3"',

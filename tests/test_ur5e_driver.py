@@ -147,10 +147,14 @@ def test_settings_refuse_bad_values_naming_the_field(app_cfg):
         ("rtde_frequency_hz", 1000.0, "rtde_frequency_hz"), ("start_tolerance", math.nan, "start_tolerance"),
         ("contact_force_limit", -1.0, "contact_force_limit"), ("tcp_offset", (0.0, 0.0, 0.15), "tcp_offset"),
         ("tcp_tolerance", math.inf, "tcp_tolerance"), ("payload_mass", 9.0, "payload_mass"),
+        ("watchdog_hz", 9.9, r"watchdog_hz must be a finite number in \[10, 500\]"), ("watchdog_hz", math.nan, "watchdog_hz"),
+        ("watchdog_hz", math.inf, "watchdog_hz"),
     ]:
         with pytest.raises(ValueError, match=pattern):
             dataclasses.replace(good, **{field: value})
     assert good.tcp_offset == push_rod_tcp(app_cfg.robot.tool_rod_length) == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+    assert good.watchdog_hz == app_cfg.robot.watchdog_hz == 10.0  # from [robot], the packaged default
+    assert dataclasses.replace(good, watchdog_hz=10.0).watchdog_hz == 10.0  # 10 Hz itself is allowed
 
 
 # --------------------------------------------------------------------------- connect
