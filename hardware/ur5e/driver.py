@@ -504,7 +504,10 @@ class UR5eRobot:
         pose = _vec(self._call(self._recv.getActualTCPPose, what="getActualTCPPose"), 6, "getActualTCPPose")
         lines.append(f"TCP pose:        {_fmt(pose)} (the controller's, with its TCP setting)")
         lines.append(f"TCP force:       {_fmt(st.tcp_force)} ({st.force:.1f} N)")
-        problem = self._not_ready(st) or ("protective stop" if st.protective_stop else "") or \
+        stopped = self._watchdog_stopped(st)
+        lines.append(f"RTDE watchdog:   {s.watchdog_hz:g} Hz, armed when the control script starts" +
+                     (f"; {self._watchdog_stop_line()}: the next motion restarts it" if stopped else ""))
+        problem = ("" if stopped else self._not_ready(st)) or ("protective stop" if st.protective_stop else "") or \
             ("emergency stop" if st.emergency_stop else "")
         if problem:
             lines.append(f"problem:         {problem}")
