@@ -213,6 +213,7 @@ class UR5eRobot:
     def _lose_link(self, why: str) -> None:
         """The worker is stuck in the library: disconnect the objects in the background (so
         their threads stop retrying), without waiting, and forget them (never freed)."""
+        self._watchdog.stop(wait_s=0.0)  # the worker is stuck: a kick could not end anyway
         objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
         for o in objects:
             t = threading.Thread(target=_disconnect_quietly, args=(o,), daemon=True, name="ur5e-disconnect")
@@ -223,7 +224,6 @@ class UR5eRobot:
         self._calls = None
         self._connected = False
         self._moving = False
-        self._watchdog.stop()
         self._watchdog.disarmed()
         self._message = why
 
@@ -361,6 +361,8 @@ class UR5eRobot:
         fault), the whole bounded. The objects are then never freed: their C++ destructors
         disconnect again, sleeping 0.5 s with the GIL held (and one whose disconnect did not
         return would hang the interpreter at exit)."""
+        # No kick may run beside the disconnects (ur-rtde used from two threads at once crashes).
+        self._watchdog.stop(wait_s=COMMAND_TIMEOUT_S)
         objects = [o for o in (self._ctrl, self._recv, self._dash) if o is not None]
 
         def disconnect_all():
@@ -379,7 +381,6 @@ class UR5eRobot:
         self._calls = None
         self._connected = False
         self._moving = False
-        self._watchdog.stop()
         self._watchdog.disarmed()
 
     # ---- reading the controller ------------------------------------------------------------

@@ -46,6 +46,7 @@ class WatchdogFeeder:
         self.fired_gap_s: float | None = None  # the gap after which the script was read stopped
         self.kicks = 0
         self._stop: threading.Event | None = None
+        self._thread: threading.Thread | None = None
 
     # ---- the book ----------------------------------------------------------------------------
     # The watchdog stopped the script when the driver reads it stopped after it last read it
@@ -87,9 +88,10 @@ class WatchdogFeeder:
             self._run_seen = running
 
     def gap_s(self) -> float:
-        """The longest the driver sent nothing since it last read the script running (up to now)."""
+        """The longest the driver sent nothing since it last read the script running (up to now;
+        kept after the link is lost, for the fault's account)."""
         with self._lock:
-            return max(self._gap, time.monotonic() - self._fed_at) if self._armed else 0.0
+            return max(self._gap, time.monotonic() - self._fed_at)
 
     @property
     def fired(self) -> bool:
@@ -101,12 +103,17 @@ class WatchdogFeeder:
         if self._stop is not None:
             return
         self._stop = threading.Event()
-        threading.Thread(target=self._run, args=(self._stop,), daemon=True, name=f"{self._name}-watchdog-kicker").start()
+        self._thread = threading.Thread(target=self._run, args=(self._stop,), daemon=True,
+                                        name=f"{self._name}-watchdog-kicker")
+        self._thread.start()
 
-    def stop(self) -> None:
+    def stop(self, wait_s: float = 0.0) -> None:
+        """No more kicks; wait up to ``wait_s`` for one under way to end."""
         if self._stop is not None:
             self._stop.set()
             self._stop = None
+            if wait_s > 0 and self._thread is not threading.current_thread():
+                self._thread.join(wait_s)
 
     def _run(self, stop: threading.Event) -> None:
         interval = self.period_s / 2.0
