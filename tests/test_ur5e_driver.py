@@ -152,10 +152,14 @@ def test_settings_refuse_bad_values_naming_the_field(app_cfg):
         ("tcp_tolerance", math.inf, "tcp_tolerance"), ("payload_mass", 9.0, "payload_mass"),
         ("payload_cog", (0.0, 0.0), "payload_cog"), ("payload_cog", (0.0, 0.0, math.nan), "payload_cog"),
         ("payload_cog_tolerance", -0.001, "payload_cog_tolerance"),
+        ("watchdog_hz", 9.9, r"watchdog_hz must be a finite number in \[10, 500\]"), ("watchdog_hz", math.nan, "watchdog_hz"),
+        ("watchdog_hz", math.inf, "watchdog_hz"),
     ]:
         with pytest.raises(ValueError, match=pattern):
             dataclasses.replace(good, **{field: value})
     assert good.tcp_offset == push_rod_tcp(app_cfg.robot.tool_rod_length) == (0.0, 0.0, 0.15, 0.0, 0.0, 0.0)
+    assert good.watchdog_hz == app_cfg.robot.watchdog_hz == 10.0  # from [robot], the packaged default
+    assert dataclasses.replace(good, watchdog_hz=10.0).watchdog_hz == 10.0  # 10 Hz itself is allowed
 
 
 # --------------------------------------------------------------------------- connect
@@ -667,7 +671,12 @@ def test_a_dropped_connection_mid_motion(robot, emu, app_cfg):
     # 3 s from the drop, loaded host or not): a hang guard, far below the 15 s ur-rtde can
     # block. Measured from the drop, not from the start: a loaded host takes longer to move 3 deg.
     assert raised - dropped["wall"] < 5.0
-    assert emu.side.state()["reference_mode"] == "servo"  # the controller holds the last servo target
+    # Nothing came from the host since the drop: the RTDE watchdog stopped the program, and
+    # the arm came to rest (without the watchdog the controller held the last servo target).
+    wait_for(lambda: emu.side.state()["reference_mode"] == "hold", timeout=2.0)
+    state = emu.side.state()
+    assert state["watchdog"]["stops"] == 1 and not state["program_running"]
+    assert max(map(abs, state["joint_velocities"])) < 1e-3
     assert robot.status().mode == RobotMode.DISCONNECTED
     with pytest.raises(RobotDisconnected, match="not connected"):
         robot.joint_positions()
@@ -883,6 +892,12 @@ class _FakeControl:
         return [0.0, 0.0, 0.15, 0.0, 0.0, 0.0]
 
     def zeroFtSensor(self):
+        return True
+
+    def setWatchdog(self, min_frequency=10.0):
+        return True
+
+    def kickWatchdog(self):
         return True
 
     def isJointsWithinSafetyLimits(self, q):

@@ -117,6 +117,8 @@ class CycleLog:
         self.contact_force = np.asarray(raw["contact_force"], dtype=float)  # N, the worst robot contact
         self.safety_mode = np.asarray(raw["safety_mode"], dtype=int)
         self.speed_slider = np.asarray(raw["speed_slider"], dtype=float)
+        self.running = np.asarray(raw["running"], dtype=bool)  # the program runs after the cycle
+        self.wall_s = np.asarray(raw["wall_s"], dtype=float)  # wall time since the cycle before
 
     @classmethod
     def since(cls, emu, t0: float) -> "CycleLog":
@@ -125,7 +127,7 @@ class CycleLog:
         log = cls(emu.side.log(t0 - 1.5 * CONTROL_PERIOD_S))
         keep = log.time > t0
         for name in ("time", "command", "target", "reference", "joints", "new_packages", "tcp_force", "contact_force",
-                     "safety_mode", "speed_slider"):
+                     "safety_mode", "speed_slider", "running", "wall_s"):
             setattr(log, name, getattr(log, name)[keep])
         return log
 

@@ -97,6 +97,10 @@ class ArmExecution:
         if asked is not None:
             out["controller_limits_checked"] = {"waypoints": asked.waypoints, "of": asked.of,
                                                 "seconds": round(asked.seconds, 3)}
+        watchdog = getattr(robot, "last_watchdog_stop", None)  # the UR5e's RTDE watchdog stopped its script before
+        if watchdog is not None:
+            out["watchdog_stop"] = {"feed_gap_s": round(watchdog.feed_gap_s, 3), "period_s": watchdog.period_s,
+                                    "reason": watchdog.message}
         guard = getattr(robot, "last_guard_stop", None)
         if guard is not None:
             # The driver ended a jammed push and holds the arm among the objects: lift it

@@ -25,6 +25,11 @@ control script and streams servoJ). Safety contract:
   them it stops the arm and raises ProtectiveStop / EmergencyStop / RobotDisconnected with
   one line saying what to do.
 - A protective stop is only released by ``unlock_protective_stop(confirm=True)``.
+- The RTDE watchdog is armed whenever the control script starts (``setWatchdog`` at
+  ``watchdog_hz``) and fed by the servo stream and, between motions, by a kicker that runs
+  only while the app's main loop checks in (``hardware.ur5e.watchdog``). A script the watchdog
+  stopped between motions is restarted by the next motion (``last_watchdog_stop`` says so); a
+  watchdog stop during a motion is a fault.
 - Every ur-rtde object lives in a process of its own (``link``: ur-rtde crashed this one in its
   reconnect). Every call has a deadline; one that overruns, a child that dies and an exception
   from the library are RobotDisconnected, and a lost link kills the child. Every return value
@@ -41,6 +46,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from hardware import liveness
 from hardware.errors import (
     EmergencyStop,
     HardwareFault,
@@ -49,7 +55,6 @@ from hardware.errors import (
     ProtectiveStop,
     RobotDisconnected,
 )
-from hardware.liveness import check_in
 from hardware.preconditions import trajectory_problems
 from hardware.types import FORCE_WINDOW_S, DeviceIdentity, GuardStop, JointTrajectory, RobotMode, RobotStatus
 from hardware.ur5e.codes import (
@@ -71,6 +76,7 @@ from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix, rotation_angle_be
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
 from hardware.ur5e.servo import ServoStream, servo_stream
 from hardware.ur5e.settings import UR5eSettings
+from hardware.ur5e.watchdog import WatchdogFeeder, WatchdogStop
 
 # servoJ: how far ahead the controller smooths (s) and its position gain; the common choice
 # for 500 Hz streaming (ur-rtde allows 0.03-0.2 s and 100-2000). speed/acceleration are unused.
@@ -192,6 +198,10 @@ class UR5eRobot:
         self.last_execution: ExecutionReport | None = None
         self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
         self.last_safety_check: SafetyCheck | None = None  # what the last execute() asked the controller
+        # the RTDE watchdog had stopped the control script before the last execute(), which restarted it
+        self.last_watchdog_stop: WatchdogStop | None = None
+        self._watchdog = WatchdogFeeder(settings.watchdog_hz, self._kick_watchdog, self._program_running,
+                                        lambda: not self._moving and self._ctrl is not None, f"ur5e-{settings.host}")
 
     @property
     def host(self) -> str:
@@ -226,6 +236,7 @@ class UR5eRobot:
     def _lose_link(self, why: str) -> None:
         """The link is lost: kill the ur-rtde process (SIGKILL) and reap it, so none of its
         objects reconnects later (one would send stopScript to the next session's script)."""
+        self._watchdog.stop(wait_s=0.0)  # a kick waiting for the link ends with it
         if self._link is not None:
             self._link.kill(why)
         self._forget()
@@ -236,6 +247,7 @@ class UR5eRobot:
         self._fn = self._dash = self._recv = self._ctrl = None
         self._connected = False
         self._moving = False
+        self._watchdog.disarmed()
 
     # ---- connect / disconnect --------------------------------------------------------------
     def connect(self) -> None:
@@ -343,7 +355,27 @@ class UR5eRobot:
         if self._call(self._ctrl.isProgramRunning, what="RTDEControlInterface.isProgramRunning") is not True:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script did not start on the controller: "
                                     f"check Remote Control mode and that no other program is running")
+        self._arm_watchdog()
         self._check_tool()
+
+    def _arm_watchdog(self) -> None:
+        """The RTDE watchdog on the script just started: the controller stops it when this
+        process sends nothing for 1 / watchdog_hz (its default action, "stop")."""
+        hz = self.settings.watchdog_hz
+        if self._call(self._ctrl.setWatchdog, hz, timeout=COMMAND_TIMEOUT_S, what="setWatchdog") is not True:
+            raise RobotDisconnected(f"UR5e at {self.host}: the controller refused to arm the RTDE watchdog "
+                                    f"(setWatchdog {hz:g} Hz; {self._why_refused()}); connect again")
+        self._watchdog.armed()
+        self._watchdog.start()
+
+    def _kick_watchdog(self) -> bool:
+        """Runs on the kicker's thread, between motions while the main loop checks in. The
+        deadline is a command's: the kick waits its turn behind the main thread's calls (and,
+        on a loaded host, for the GIL), and an overrun would end the link."""
+        return self._call(self._ctrl.kickWatchdog, timeout=COMMAND_TIMEOUT_S, what="kickWatchdog")
+
+    def _program_running(self) -> bool:
+        return self._call(self._ctrl.isProgramRunning, timeout=COMMAND_TIMEOUT_S, what="isProgramRunning")
 
     def _check_tool(self) -> None:
         """The controller's TCP and payload must be the push rod's (within the tolerances)."""
@@ -388,15 +420,24 @@ class UR5eRobot:
 
     def _close_quietly(self) -> None:
         """End the ur-rtde process: its objects disconnect one after the other and it exits,
-        within DISCONNECT_TIMEOUT_S; then it is killed."""
+        within DISCONNECT_TIMEOUT_S; then it is killed. The kicker ends first (no kick goes out
+        beside the disconnects)."""
+        self._watchdog.stop(wait_s=COMMAND_TIMEOUT_S)
         if self._link is not None:
             self._link.close(DISCONNECT_TIMEOUT_S)
         self._forget()
 
     # ---- reading the controller ------------------------------------------------------------
+    def _read(self) -> ControllerState:
+        """Every value the driver watches, in one pass (``calls.read``, in the ur-rtde process);
+        the watchdog's book sees whether the script runs."""
+        st = self._call(self._fn.read, what="reading the controller state")
+        self._watchdog.seen(st.program_running)
+        return st
+
     def _state(self) -> ControllerState:
         self._require_connected()
-        st = self._call(self._fn.read, what="reading the controller state")
+        st = self._read()
         if not st.receive_connected:
             self._lose_link("the RTDE connection closed")
             raise RobotDisconnected(f"UR5e at {self.host}: the RTDE connection closed: check the network cable "
@@ -421,10 +462,36 @@ class UR5eRobot:
         if st.protective_stop or latched_ps:
             msg = str(self._latched) if self._latched else "protective stop: look at the cell, then unlock it"
             return RobotStatus(True, RobotMode.PROTECTIVE_STOP, protective_stop=True, message=msg)
+        if self._watchdog_stopped(st):
+            return RobotStatus(True, RobotMode.IDLE, message=f"{self._watchdog_stop_line()}: the next motion restarts it")
         problem = self._not_ready(st)
         if problem:
             return RobotStatus(True, RobotMode.FAULT, message=problem)
         return RobotStatus(True, RobotMode.RUNNING if self._moving else RobotMode.IDLE, message=self._message)
+
+    def _watchdog_stopped(self, st: ControllerState) -> bool:
+        """The control script is not running, the arm is otherwise ready, and this driver's
+        feeding of the RTDE watchdog lapsed since it was armed: the watchdog stopped it."""
+        return (not st.program_running and self._ctrl is not None and self._latched is None
+                and not self._tool_problem and st.safety_mode == SafetyMode.NORMAL and not st.protective_stop
+                and not st.emergency_stop and st.robot_mode == ControllerRobotMode.RUNNING and self._watchdog.fired)
+
+    def _watchdog_stop_line(self) -> str:
+        return (f"the RTDE watchdog stopped the control script (this process sent the controller nothing for "
+                f"{self._watchdog.fired_gap_s or 0.0:.2f} s; the watchdog allows {self._watchdog.period_s:.2f} s)")
+
+    def _restart_after_watchdog(self, st: ControllerState) -> ControllerState:
+        """Before a motion: a script the watchdog stopped is uploaded again (and the watchdog
+        re-armed); ``last_watchdog_stop`` records it."""
+        self.last_watchdog_stop = None
+        if not self._watchdog_stopped(st):
+            return st
+        stop = WatchdogStop(self._watchdog.fired_gap_s or 0.0, self._watchdog.period_s,
+                            f"{self._watchdog_stop_line()}; restarted it before this motion")
+        self._restart_program()
+        self.last_watchdog_stop = stop
+        self._message = stop.message
+        return self._state()
 
     def _not_ready(self, st: ControllerState) -> str:
         """Why the arm may not start a motion now ("" if it may)."""
@@ -473,7 +540,10 @@ class UR5eRobot:
         pose = _vec(self._call(self._recv.getActualTCPPose, what="getActualTCPPose"), 6, "getActualTCPPose")
         lines.append(f"TCP pose:        {_fmt(pose)} (the controller's, with its TCP setting)")
         lines.append(f"TCP force:       {_fmt(st.tcp_force)} ({st.force:.1f} N)")
-        problem = self._not_ready(st) or ("protective stop" if st.protective_stop else "") or \
+        stopped = self._watchdog_stopped(st)
+        lines.append(f"RTDE watchdog:   {s.watchdog_hz:g} Hz, armed when the control script starts" +
+                     (f"; {self._watchdog_stop_line()}: the next motion restarts it" if stopped else ""))
+        problem = ("" if stopped else self._not_ready(st)) or ("protective stop" if st.protective_stop else "") or \
             ("emergency stop" if st.emergency_stop else "")
         if problem:
             lines.append(f"problem:         {problem}")
@@ -486,7 +556,12 @@ class UR5eRobot:
         Refuses before moving (MotionRefused; ProtectiveStop / EmergencyStop while one is
         active) anything the preconditions or the controller's state forbid. Stops the arm and
         raises ProtectiveStop / EmergencyStop / RobotDisconnected on any fault during it."""
-        st = self._state()
+        # The main loop is here, and the watchdog is fed now, not at the kicker's next turn:
+        # the checks below and the first commands go out well within one watchdog period.
+        liveness.check_in()
+        if self._ctrl is not None and self._link is not None and self._kick_watchdog() is True:
+            self._watchdog.fed()
+        st = self._restart_after_watchdog(self._state())
         self._refuse_unless_ready(st)
         problems = trajectory_problems(trajectory, self.settings.limits, st.q, self.settings.start_tolerance)
         if problems:
@@ -504,11 +579,17 @@ class UR5eRobot:
             return self._stream(stream, trajectory.positions[-1])
         except RobotDisconnected as lost:
             # The link is gone: stop commands would only wait on stale state. The controller
-            # holds the arm at the last servo target (ur-rtde's script keeps servoing it). The
-            # child is killed: its objects would reconnect, and one of them crashed the process
-            # that held it while reconnecting.
+            # holds the arm at the last servo target (ur-rtde's script keeps servoing it) until
+            # nothing has come from here for a watchdog period: then its RTDE watchdog stops it.
+            # The child is killed: its objects would reconnect, and one of them crashed the
+            # process that held it while reconnecting.
+            gap = self._watchdog.gap_s()
+            if gap > self._watchdog.period_s:
+                lost = RobotDisconnected(f"{lost} (nothing went to the controller for {gap:.2f} s, longer than the RTDE "
+                                         f"watchdog's {self._watchdog.period_s:.2f} s: the watchdog stopped the control "
+                                         f"script)")
             self._lose_link(str(lost))
-            raise
+            raise lost from None
         except HardwareFault as fault:
             self._safe_stop()
             if isinstance(fault, ProtectiveStop):
@@ -597,12 +678,15 @@ class UR5eRobot:
         st = None
         forces: collections.deque = collections.deque(maxlen=max(1, round(FORCE_WINDOW_S / period)))
         while True:
-            check_in()  # every servo cycle: the main loop is alive (hardware.liveness)
+            liveness.check_in()  # every servo cycle: the main loop is alive (hardware.liveness)
             streaming = k < n
             q_cmd = stream.q[k] if streaming else q_final
             segment = stream.segments[min(k, n - 1)]
             ok, st = self._call(self._fn.cycle, [float(x) for x in q_cmd], k == 0, period, SERVO_LOOKAHEAD_S,
                                 SERVO_GAIN, timeout=CYCLE_TIMEOUT_S, what="servoJ cycle")
+            self._watchdog.seen(st.program_running)
+            if ok is True:
+                self._watchdog.fed()
             now = time.monotonic()
             dt = now - t_cycle
             t_cycle = now
@@ -715,6 +799,9 @@ class UR5eRobot:
         if st.robot_mode != ControllerRobotMode.RUNNING:
             raise ProtectiveStop(f"UR5e: the arm went to {robot_mode_name(st.robot_mode)} {where}; stopped: power on "
                                  f"and release the brakes on the teach pendant")
+        if not st.program_running and self._watchdog.fired:
+            raise HardwareFault(f"UR5e at {self.host}: {self._watchdog_stop_line()} {where}; the controller stopped the "
+                                f"arm: this process was frozen or stalled; look at the cell, then run again")
         if not st.program_running:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script stopped on the controller {where} "
                                     f"(Stop pressed on the pendant, or another program started); connect again")
@@ -735,7 +822,7 @@ class UR5eRobot:
 
     def _why_refused(self) -> str:
         try:
-            st = self._call(self._fn.read, what="reading the controller state")
+            st = self._read()
         except HardwareFault as e:
             return str(e)
         return (f"safety mode {safety_mode_name(st.safety_mode)}, arm {robot_mode_name(st.robot_mode)}, "
@@ -750,7 +837,7 @@ class UR5eRobot:
             self._call(self._ctrl.triggerProtectiveStop, timeout=COMMAND_TIMEOUT_S, what="triggerProtectiveStop")
             deadline = time.monotonic() + CALL_TIMEOUT_S
             while time.monotonic() < deadline and not triggered:
-                triggered = self._call(self._fn.read, what="reading the controller state").protective_stop
+                triggered = self._read().protective_stop
                 time.sleep(0.01)
         except HardwareFault:
             pass
@@ -825,6 +912,7 @@ class UR5eRobot:
                 deadline = time.monotonic() + PROGRAM_START_TIMEOUT_S
                 while time.monotonic() < deadline:
                     if self._call(self._ctrl.isProgramRunning, what="isProgramRunning") is True:
+                        self._arm_watchdog()
                         self._check_tool()
                         return
                     time.sleep(0.02)

@@ -21,6 +21,10 @@ MAX_TCP_TOLERANCE = 0.05  # m
 MAX_TCP_ROTATION_TOLERANCE = math.radians(10.0)
 MAX_PAYLOAD_COG = 0.5  # m from the flange: further is a typo, not a tool
 MAX_PAYLOAD_COG_TOLERANCE = 0.1  # m
+# The RTDE watchdog: the controller stops the control script when the host has sent nothing
+# for 1 / watchdog_hz. At least 10 Hz (a host gone for more than 0.1 s is stopped); at most the
+# RTDE rate.
+MIN_WATCHDOG_HZ = 10.0
 
 
 def push_rod_tcp(rod_length: float) -> tuple[float, float, float, float, float, float]:
@@ -50,6 +54,7 @@ class UR5eSettings:
     payload_tolerance: float  # kg
     payload_cog: tuple[float, float, float]  # m, flange frame: the payload's centre of gravity the controller must have
     payload_cog_tolerance: float  # m: how far the controller's may be from it
+    watchdog_hz: float  # the RTDE watchdog's minimum update frequency ([robot] watchdog_hz)
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip() or any(c.isspace() for c in self.host.strip()):
@@ -86,6 +91,7 @@ class UR5eSettings:
                              f"of the flange, got {cog!r}")
         object.__setattr__(self, "payload_cog", tuple(float(v) for v in cog))
         _ranged("payload_cog_tolerance", self.payload_cog_tolerance, 0.0, MAX_PAYLOAD_COG_TOLERANCE)
+        _ranged("watchdog_hz", self.watchdog_hz, MIN_WATCHDOG_HZ, MAX_RTDE_FREQUENCY_HZ)
 
     @property
     def period_s(self) -> float:

@@ -251,9 +251,12 @@ class EmulatorServer:
     # ---- the real-time loop -----------------------------------------------------------------
     def _realtime_loop(self) -> None:
         next_t = time.perf_counter()
+        last_start = next_t - CONTROL_PERIOD_S
         dropped = silent = False
         while not self.stopping.is_set():
-            values = self.ctl.cycle()
+            start = time.perf_counter()
+            values = self.ctl.cycle(start - last_start)  # the RTDE watchdogs count the wall time, at most a period
+            last_start = start
             cycle = self.ctl.cycles
             safety = self.ctl.safety
             if safety.dropped and not dropped:
@@ -453,6 +456,7 @@ class EmulatorServer:
                 ctl.safety.protective_stops = ctl.programs_started = 0
                 ctl.script.counts.clear()
                 ctl.script.messages.clear()
+                ctl.script.watchdogs.reset_stats()
                 self.late_cycles, self.worst_lateness_s, self.dropped_s = 0, 0.0, 0.0
             return {"ok": True}
         if cmd == "shutdown":
