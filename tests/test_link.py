@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hardware import liveness
 from hardware.errors import RobotDisconnected
 from hardware.types import RobotMode
 from ur_helpers import listening, smooth_move, wait_for
@@ -233,8 +234,10 @@ def test_a_lost_link_kills_the_ur_rtde_process_so_it_cannot_stop_the_next_sessio
     stops = emu.side.state()["commands"].get("stop_script", 0)
     # ur-rtde's objects retry a lost connection for seconds (and then send stopScript): in
     # controller time, the new session's script keeps running through 3 s of that.
+    # The test is the main loop here: it checks in while it waits, so the kicker keeps the new
+    # script's RTDE watchdog fed.
     t = emu.side.state()["time"]
-    wait_for(lambda: emu.side.state()["time"] > t + 3.0, timeout=30.0)
+    wait_for(lambda: liveness.check_in() or emu.side.state()["time"] > t + 3.0, timeout=30.0)
     st = emu.side.state()
     assert st["program_running"] and st["commands"].get("stop_script", 0) == stops, st["commands"]
     assert robot.status().ok

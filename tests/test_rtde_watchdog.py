@@ -49,7 +49,7 @@ def test_the_app_frozen_mid_push_is_stopped_by_the_rtde_watchdog_and_ends_safely
 
     from hardware.sim.ur_controller.settings import CONTROL_PERIOD_S as P
     from hardware.ur5e.codes import RuntimeState
-    from hardware.ur5e.deadline import keep_forever
+    from ur_helpers import keep_forever
     from tso_app.config import load_config
 
     watchdog_hz = load_config(None).robot.watchdog_hz

@@ -141,9 +141,9 @@ class RobotConfig(_Section):
     payload_tolerance_kg: float = Field(ge=0, le=5.0)
     tcp_tolerance_mm: float = Field(ge=0, le=50)
     tcp_rotation_tolerance_deg: float = Field(ge=0, le=10)
-    watchdog_hz: float = Field(ge=10, le=500)  # the RTDE watchdog: at least 10 Hz, at most the RTDE rate
     payload_cog_m: _vector(3, Annotated[float, Field(ge=-0.5, le=0.5)])  # flange frame
     payload_cog_tolerance_mm: float = Field(ge=0, le=100)
+    watchdog_hz: float = Field(ge=10, le=500)  # the RTDE watchdog: at least 10 Hz, at most the RTDE rate
 
     @field_validator("joint_min_deg", "joint_max_deg")
     @classmethod
