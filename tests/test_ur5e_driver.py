@@ -179,6 +179,9 @@ def test_connect_reads_which_arm_it_is(robot, emu):
     assert robot.identity == DeviceIdentity("robot", "UR5", emu.settings.serial_number, "PolyScope 5.15.0.0")
     line = robot.check_report().lines[0]
     assert "model UR5" in line and f"serial {emu.settings.serial_number}" in line and "PolyScope 5.15.0.0" in line
+    # What connect checked, the line the app prints after the identity.
+    assert robot.connect_checks == ("checked at connect: Remote Control; TCP, payload and its centre of gravity as "
+                                    "the push rod's; speed slider 100 %; RTDE watchdog 10 Hz armed")
 
 
 @pytest.mark.parametrize("model, version, shown", [

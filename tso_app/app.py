@@ -237,6 +237,9 @@ class App:
         self.session.connect()
         for d in self.session.devices():  # which arm (checked by its driver at connect)
             self.say(f"  {d['device']}: {d['model']}, serial {d['serial'] or '-'}, {d['firmware']}")
+        checks = getattr(getattr(self.session, "robot", None), "connect_checks", "")
+        if checks:
+            self.say(f"  robot {checks}")
         return Event.OK
 
     def home(self) -> Event:

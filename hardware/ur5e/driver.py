@@ -195,6 +195,7 @@ class UR5eRobot:
         self.polyscope_version = ""
         self.serial_number = ""
         self.robot_model = ""
+        self.connect_checks = ""  # what the last connect checked, one line (``_connect_checks``)
         self.last_execution: ExecutionReport | None = None
         self.last_guard_stop: GuardStop | None = None  # how the last execute() ended a push early
         self.last_safety_check: SafetyCheck | None = None  # what the last execute() asked the controller
@@ -293,9 +294,21 @@ class UR5eRobot:
                                  f"the brakes on the teach pendant, then connect again")
             else:
                 self._open_control(max(deadline, time.monotonic() + PROGRAM_START_TIMEOUT_S))
+                st = self._state()
+            self.connect_checks = self._connect_checks(st)
         except BaseException:
             self._close_quietly()
             raise
+
+    def _connect_checks(self, st: ControllerState) -> str:
+        """What connect checked, in one line for the person (the app prints it)."""
+        if self._ctrl is None:
+            return f"checked at connect: Remote Control; the control script is not started ({self._message})"
+        tool = "as the push rod's" if self._tool_problem is None else "NOT the push rod's: it will not move"
+        slider = f"{st.speed_scaling * 100:.0f} %" + ("" if st.speed_scaling >= FULL_SPEED_SCALING else
+                                                     ": it will not move below 100 %")
+        return (f"checked at connect: Remote Control; TCP, payload and its centre of gravity {tool}; speed slider "
+                f"{slider}; RTDE watchdog {self.settings.watchdog_hz:g} Hz armed")
 
     def _check_identity(self) -> None:
         """Read which arm this is (model, serial number, PolyScope version); refuse anything
