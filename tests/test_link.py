@@ -103,6 +103,10 @@ def run_with_emulator_fault(out: Path, fault: str, seconds: float = 0.0) -> dict
         side = _side_channel(60.0)
         try:
             _wait_mid_push(side, 180.0)
+        except Exception as e:  # noqa: BLE001 - the app ended (or never pushed): say how
+            app.wait(30.0)
+            raise AssertionError(f"no push to fault ({type(e).__name__}: {e}); the app: exit {app.poll()}, stderr "
+                                 f"{app.stderr.read().decode(errors='replace')[-2000:]}") from None
         finally:
             side.close()
         at = time.monotonic()
