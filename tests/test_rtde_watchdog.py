@@ -203,3 +203,64 @@ def test_the_kicker_feeds_the_watchdog_only_while_the_main_loop_checks_in(emulat
         assert robot.last_watchdog_stop is None  # fed all along this time
     finally:
         robot.disconnect()
+
+
+# ---- the driver's book: was it the watchdog? ---------------------------------------------------
+class _Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture
+def book(monkeypatch):
+    from hardware.ur5e import watchdog
+
+    clock = _Clock()
+    monkeypatch.setattr(watchdog.time, "monotonic", clock)
+    feeder = watchdog.WatchdogFeeder(10.0, kick=lambda: True, running=lambda: True, may_kick=lambda: False)
+    feeder.armed()
+    return feeder, clock
+
+
+def test_a_lapse_is_the_watchdogs_even_when_a_stale_reading_still_said_running(book):
+    # Found under load: the kicker, starved for 0.3 s, kicked again and then read "running" from
+    # ur-rtde's last data, although the controller had already stopped the script; that reading
+    # cleared the lapse, the next reading ("stopped") found no gap, and the next motion was
+    # refused instead of restarting the script.
+    feeder, clock = book
+    for _ in range(4):  # fed every 50 ms, read running
+        clock.t += 0.05
+        feeder.fed()
+        feeder.seen(True)
+    clock.t += 0.3  # the lapse: nothing sent for 0.3 s (the watchdog allows 0.1 s)
+    feeder.fed()
+    clock.t += 0.01
+    feeder.seen(True)  # a stale reading, from before the stop
+    for _ in range(3):
+        clock.t += 0.05
+        feeder.fed()
+        feeder.seen(False)
+    assert feeder.fired and feeder.fired_gap_s == pytest.approx(0.3)
+
+
+def test_a_script_stopped_without_a_lapse_is_not_the_watchdogs(book):
+    # Stop on the pendant (or anything but the watchdog): fed every 50 ms throughout, so the
+    # driver must not restart the script by itself.
+    feeder, clock = book
+    for running in [True] * 30 + [False] * 5:
+        clock.t += 0.05
+        feeder.fed()
+        feeder.seen(running)
+    assert not feeder.fired
+    # A lapse the watchdog forgave (the script read running for 1.5 s after it) is forgotten.
+    feeder.armed()
+    clock.t += 0.3
+    feeder.fed()
+    for running in [True] * 30 + [False] * 3:
+        clock.t += 0.05
+        feeder.fed()
+        feeder.seen(running)
+    assert not feeder.fired
