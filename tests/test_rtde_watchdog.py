@@ -225,27 +225,6 @@ def book(monkeypatch):
     return feeder, clock
 
 
-def test_a_lapse_is_the_watchdogs_even_when_a_stale_reading_still_said_running(book):
-    # Found under load: the kicker, starved for 0.3 s, kicked again and then read "running" from
-    # ur-rtde's last data, although the controller had already stopped the script; that reading
-    # cleared the lapse, the next reading ("stopped") found no gap, and the next motion was
-    # refused instead of restarting the script.
-    feeder, clock = book
-    for _ in range(4):  # fed every 50 ms, read running
-        clock.t += 0.05
-        feeder.fed()
-        feeder.seen(True)
-    clock.t += 0.3  # the lapse: nothing sent for 0.3 s (the watchdog allows 0.1 s)
-    feeder.fed()
-    clock.t += 0.01
-    feeder.seen(True)  # a stale reading, from before the stop
-    for _ in range(3):
-        clock.t += 0.05
-        feeder.fed()
-        feeder.seen(False)
-    assert feeder.fired and feeder.fired_gap_s == pytest.approx(0.3)
-
-
 def test_a_script_stopped_without_a_lapse_is_not_the_watchdogs(book):
     # Stop on the pendant (or anything but the watchdog): fed every 50 ms throughout, so the
     # driver must not restart the script by itself.

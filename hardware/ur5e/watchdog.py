@@ -14,17 +14,11 @@ after each kick, the driver after each servo cycle and whenever it reads the con
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from typing import Callable, NamedTuple
 
 from hardware import liveness
-
-# How stale a reading of the script's state may be: ur-rtde answers isProgramRunning from the
-# last data its receive thread got, so a reading just after a lapse may still say "running"
-# although the watchdog has already stopped the script. Such a reading does not clear the lapse.
-STALE_READING_S = 1.0
 
 
 class WatchdogStop(NamedTuple):
@@ -48,7 +42,6 @@ class WatchdogFeeder:
         self._armed = False
         self._fed_at = time.monotonic()
         self._gap = 0.0  # the longest the driver sent nothing since it last read the script running
-        self._lapse_end = -math.inf  # when the last gap longer than a period ended
         self._run_seen = False
         self.fired_gap_s: float | None = None  # the gap after which the script was read stopped
         self.kicks = 0
@@ -59,15 +52,13 @@ class WatchdogFeeder:
     # The watchdog stopped the script when the driver reads it stopped after it last read it
     # running, and between the two it sent nothing for longer than one period. A script read
     # stopped with no such gap stopped for another reason (a protective or emergency stop, Stop
-    # on the pendant), and stays so until the watchdog is armed again. A "running" reading within
-    # STALE_READING_S of a lapse does not clear it (ur-rtde's data may predate the stop).
+    # on the pendant), and stays so until the watchdog is armed again.
     def armed(self) -> None:
         """The watchdog was (re)armed on a script just started (and read running)."""
         with self._lock:
             self._armed = True
             self._fed_at = time.monotonic()
             self._gap = 0.0
-            self._lapse_end = -math.inf
             self._run_seen = True
             self.fired_gap_s: float | None = None
 
@@ -79,10 +70,7 @@ class WatchdogFeeder:
         """Something went to the controller now (a servo package, a kick)."""
         now = time.monotonic()
         with self._lock:
-            gap = now - self._fed_at
-            if gap > self.period_s:
-                self._lapse_end = now
-            self._gap = max(self._gap, gap)
+            self._gap = max(self._gap, now - self._fed_at)
             self._fed_at = now
 
     def seen(self, running: bool) -> None:
@@ -92,8 +80,7 @@ class WatchdogFeeder:
             if not self._armed:
                 return
             if running:
-                if now - self._lapse_end > STALE_READING_S:  # (a reading soon after a lapse may be stale)
-                    self._gap = 0.0
+                self._gap = 0.0
             elif self._run_seen and self.fired_gap_s is None:
                 gap = max(self._gap, now - self._fed_at)
                 if gap > self.period_s:
