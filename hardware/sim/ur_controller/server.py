@@ -377,33 +377,24 @@ class EmulatorServer:
                 ctl.force_limit = v
             if "unlock_delay_s" in req:
                 ctl.unlock_delay_s = max(float(req["unlock_delay_s"]), 0.0)
-            if "tcp_offset" in req:
-                tcp = np.asarray(req["tcp_offset"], dtype=float)
-                if tcp.shape != (6,) or not np.all(np.isfinite(tcp)):
-                    return {"ok": False, "error": "configure: tcp_offset must be 6 finite numbers"}
-                ctl.tcp_offset = tcp
+            for key, n, what in (("tcp_offset", 6, "numbers"), ("payload_cog", 3, "numbers"),
+                                 ("safety_joint_min", 6, "angles (rad)"), ("safety_joint_max", 6, "angles (rad)")):
+                if key in req:
+                    v = np.asarray(req[key], dtype=float)
+                    if v.shape != (n,) or not np.all(np.isfinite(v)):
+                        return {"ok": False, "error": f"configure: {key} must be {n} finite {what}"}
+                    setattr(ctl, key, v)
             if "payload_mass" in req:
                 ctl.payload_mass = float(req["payload_mass"])
             if "robot_model" in req:
                 ctl.robot_model = str(req["robot_model"])
             if "controller_version" in req:
                 ctl.set_version(req["controller_version"])
-            if "payload_cog" in req:
-                cog = np.asarray(req["payload_cog"], dtype=float)
-                if cog.shape != (3,) or not np.all(np.isfinite(cog)):
-                    return {"ok": False, "error": "configure: payload_cog must be 3 finite numbers"}
-                ctl.payload_cog = cog
             if "speed_slider" in req:
                 v = float(req["speed_slider"])
                 if not 0.0 <= v <= 1.0:
                     return {"ok": False, "error": "configure: speed_slider must be in [0, 1]"}
                 ctl.speed_slider = v
-            for key in ("safety_joint_min", "safety_joint_max"):
-                if key in req:
-                    v = np.asarray(req[key], dtype=float)
-                    if v.shape != (6,) or not np.all(np.isfinite(v)):
-                        return {"ok": False, "error": f"configure: {key} must be 6 finite angles (rad)"}
-                    setattr(ctl, key, v)
             if "safety_plane" in req:
                 plane = None if req["safety_plane"] is None else np.asarray(req["safety_plane"], dtype=float)
                 if plane is not None and (plane.shape != (4,) or not np.all(np.isfinite(plane))
