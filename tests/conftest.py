@@ -9,6 +9,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
     os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
 
+import tempfile  # noqa: E402
+
+# The app stores what it fits of a robot's kinematics in the user's data folder; the suite's
+# emulated arms (one serial, many calibrations) get a folder of their own, never the user's.
+os.environ["XDG_DATA_HOME"] = tempfile.mkdtemp(prefix="tso-tests-data-")
+
 import signal  # noqa: E402
 
 # A suite started in the background (`make test &`, nohup) inherits Ctrl-C ignored, and so would

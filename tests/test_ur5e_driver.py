@@ -180,8 +180,10 @@ def test_connect_reads_which_arm_it_is(robot, emu):
     line = robot.check_report().lines[0]
     assert "model UR5" in line and f"serial {emu.settings.serial_number}" in line and "PolyScope 5.15.0.0" in line
     # What connect checked, the line the app prints after the identity.
-    assert robot.connect_checks == ("checked at connect: Remote Control; TCP, payload and its centre of gravity as "
-                                    "the push rod's; speed slider 100 %; RTDE watchdog 10 Hz armed")
+    assert robot.connect_checks.startswith("checked at connect: Remote Control; TCP, payload and its centre of gravity "
+                                           "as the push rod's; speed slider 100 %; RTDE watchdog 10 Hz armed; "
+                                           "kinematics 0.00 mm / 0.000 deg off the controller's TCP pose with the "
+                                           "nominal model, 0.00 mm / 0.000 deg with the fitted one")
 
 
 @pytest.mark.parametrize("model, version, shown", [
@@ -873,6 +875,12 @@ class _FakeReceive:
     def getSpeedScalingCombined(self):
         return 1.0
 
+    def getActualTCPPose(self):
+        from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix
+
+        return list(matrix_to_pose(fk_dh(np.asarray(self.getActualQ(), dtype=float))
+                                   @ pose_to_matrix([0.0, 0.0, 0.15, 0.0, 0.0, 0.0])))
+
     def disconnect(self):
         pass
 
@@ -902,6 +910,12 @@ class _FakeControl:
 
     def kickWatchdog(self):
         return True
+
+    def getForwardKinematics(self, q, tcp_offset):
+        """A controller with the nominal kinematics (no calibration)."""
+        from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix
+
+        return list(matrix_to_pose(fk_dh(np.asarray(q, dtype=float)) @ pose_to_matrix(tcp_offset)))
 
     def isJointsWithinSafetyLimits(self, q):
         return True

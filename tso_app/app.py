@@ -452,6 +452,10 @@ class App:
         out["run_dir"] = str(self.record.path) if self.record else None
         out["fault"] = self.fault_message
         out["devices"] = self.session.devices()  # which arm (and camera) made the record, read at connect
+        # how far the nominal and the fitted kinematics were from the arm's controller at connect
+        kinematics = getattr(getattr(self.session, "robot", None), "kinematics_report", None)
+        if kinematics:
+            out["robot_kinematics"] = kinematics
         out["trace"] = self.trace[-200:]
         return out
 

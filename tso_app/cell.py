@@ -207,11 +207,15 @@ def twin_offsets(cfg: AppConfig, *, mount_xyz=None, mount_rpy_deg=None, table_xy
 
 
 def true_arm_spec(cfg: AppConfig, offsets: TwinOffsets | None = None):
-    """The twin's arm: the nominal one with its wrist camera moved by the mount offset."""
+    """The twin's arm: the nominal one with its wrist camera moved by the mount offset, and
+    its kinematics the nominal DH table plus [sim] dh_delta_* (the emulated arm's calibration)."""
     import dataclasses
 
+    from hardware.ur5e.dh import calibrated_table
+
     o = offsets or twin_offsets(cfg)
-    return dataclasses.replace(arm_spec(cfg), mount_offset_xyz=o.mount_xyz, mount_offset_rpy=o.mount_rpy)
+    return dataclasses.replace(arm_spec(cfg), mount_offset_xyz=o.mount_xyz, mount_offset_rpy=o.mount_rpy,
+                               dh=calibrated_table(cfg.sim.dh_deltas))
 
 
 def true_T_base_table(cfg: AppConfig, offsets: TwinOffsets | None = None) -> np.ndarray:
@@ -347,9 +351,16 @@ def episode_settings(cfg: AppConfig, env: str | None = None, randomize="none"):
 
 
 def make_twin(cfg: AppConfig, mode: str | None = None, env: str | None = None, randomize="none"):
-    """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``, plain or randomised."""
+    """The twin cell for ``env``'s scenes (walled for Env-3) in ``mode``, plain or randomised.
+    Its arm is moved by the twin driver, which has no controller whose kinematics the app
+    could fit: [sim] dh_delta_* (an arm calibration) need the UR controller emulator (--rtde)."""
     from hardware.sim.twin import Twin
+    from tso_app.errors import BadInput
 
+    if (mode or cfg.sim.mode) == "arm" and not cfg.sim.dh_deltas.is_zero:
+        raise BadInput("the twin driver moves the nominal arm only: an arm calibration ([sim] dh_delta_*) needs the "
+                       "UR controller emulator (run --fake --rtde), whose forward kinematics the app fits at connect; "
+                       "set them to zeros here", file=cfg.origin("sim", "dh_delta_a_m"), field="[sim] dh_delta_*")
     return Twin(twin_settings(cfg, mode, env, randomize))
 
 
@@ -404,6 +415,7 @@ def ur5e_settings(cfg: AppConfig, host: str | None = None):
         tcp_tolerance=r.tcp_tolerance_mm / 1000.0, tcp_rotation_tolerance=math.radians(r.tcp_rotation_tolerance_deg),
         payload_mass=r.payload_kg, payload_tolerance=r.payload_tolerance_kg, payload_cog=tuple(r.payload_cog_m),
         payload_cog_tolerance=r.payload_cog_tolerance_mm / 1000.0, watchdog_hz=r.watchdog_hz,
+        kinematics_tolerance=r.kinematics_tolerance_mm / 1000.0, kinematics_dir=cfg.resolve_path(r.kinematics_folder),
     )
 
 

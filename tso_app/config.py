@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import stat
 from pathlib import Path
@@ -144,6 +145,17 @@ class RobotConfig(_Section):
     payload_cog_m: _vector(3, Annotated[float, Field(ge=-0.5, le=0.5)])  # flange frame
     payload_cog_tolerance_mm: float = Field(ge=0, le=100)
     watchdog_hz: float = Field(ge=10, le=500)  # the RTDE watchdog: at least 10 Hz, at most the RTDE rate
+    kinematics_tolerance_mm: float = Field(gt=0, le=5.0)  # fitted model vs the controller's forward kinematics
+    kinematics_dir: str  # where kinematics fits are stored; "": the user's data folder
+
+    @property
+    def kinematics_folder(self) -> Path:
+        """``kinematics_dir`` as given (relative to the config, resolved by AppConfig), or the
+        user's data folder: $XDG_DATA_HOME/tso-app/kinematics, else ~/.local/share/tso-app/kinematics."""
+        if self.kinematics_dir.strip():
+            return Path(self.kinematics_dir.strip())
+        base = os.environ.get("XDG_DATA_HOME", "").strip() or str(Path("~/.local/share").expanduser())
+        return Path(base) / "tso-app" / "kinematics"
 
     @field_validator("joint_min_deg", "joint_max_deg")
     @classmethod
@@ -518,6 +530,20 @@ class SimConfig(_Section):
     emulator_joint_min_deg: _vector(6, JointDeg)
     emulator_joint_max_deg: _vector(6, JointDeg)
     emulator_safety_plane_z_m: float = Field(ge=-0.5, le=0.5)  # table frame: the TCP stays above
+    # --- the emulated arm's factory calibration (UR's four DH terms per joint) ---
+    dh_delta_a_m: _vector(6, Annotated[float, Field(ge=-0.02, le=0.02)])
+    dh_delta_d_m: _vector(6, Annotated[float, Field(ge=-0.02, le=0.02)])
+    dh_delta_alpha_deg: _vector(6, Annotated[float, Field(ge=-3.0, le=3.0)])
+    dh_delta_theta_deg: _vector(6, Annotated[float, Field(ge=-3.0, le=3.0)])
+
+    @property
+    def dh_deltas(self):
+        """[sim] dh_delta_* as ``hardware.ur5e.dh.DHDeltas`` (m, rad)."""
+        from hardware.ur5e.dh import DHDeltas
+
+        return DHDeltas(tuple(self.dh_delta_a_m), tuple(self.dh_delta_d_m),
+                        tuple(math.radians(v) for v in self.dh_delta_alpha_deg),
+                        tuple(math.radians(v) for v in self.dh_delta_theta_deg))
 
     @field_validator("emulator_joint_max_deg")
     @classmethod

@@ -66,6 +66,16 @@ class ArmExecution:
         self.moved = False
         self.last_retreat = None  # the lift-off trajectory run after the last push's guard stop
 
+    def use_kinematics(self, table) -> None:
+        """Plan with the arm's DH table ``table`` from now on (the robot driver's fit of its
+        controller, read after connect): the planner, its gate and IK, and the first motion's."""
+        import dataclasses
+
+        self.planner = self.planner.with_kinematics(table)
+        if self.first_motion is not None:
+            self.first_motion = dataclasses.replace(self.first_motion,
+                                                    planner=self.first_motion.planner.with_kinematics(table))
+
     def _planner(self):
         return self.first_motion.planner if self.first_motion is not None and not self.moved else self.planner
 

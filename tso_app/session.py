@@ -79,6 +79,11 @@ class CellSession:
             self.camera.start()
         if self.robot is not None:
             self.robot.connect()
+            # The arm's own kinematics, as its driver fitted them to the controller: planning,
+            # the gate and IK use the same model as the driver's flange pose (perception).
+            table = getattr(self.robot, "kinematics", None)
+            if table is not None and hasattr(self.execution, "use_kinematics"):
+                self.execution.use_kinematics(table)
 
     def begin_episode(self, env: str, seed: int, index: int, total: int) -> dict:
         return self.scenarios.next_scene(env, seed, index, total)

@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
             tcp_offset=push_rod_tcp(args.rod_length),
             tcp_tolerance=0.001, tcp_rotation_tolerance=math.radians(1.0), payload_mass=args.payload,
             payload_tolerance=0.05, payload_cog=tuple(args.payload_cog), payload_cog_tolerance=0.01, watchdog_hz=10.0,
+            kinematics_tolerance=0.0005, kinematics_dir=None,  # fitted and reported, not stored
         )
     except ValueError as e:
         print(f"python -m hardware.ur5e: {e}", file=sys.stderr)

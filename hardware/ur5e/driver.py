@@ -70,7 +70,8 @@ from hardware.ur5e.codes import (
     safety_status_from_dashboard,
 )
 from hardware.ur5e.calls import ControllerState, vec as _vec
-from hardware.ur5e.dh import JOINT_NAMES, fk_dh
+from hardware.ur5e.dh import JOINT_NAMES, UR5E_DH, DHLink, fk_dh
+from hardware.ur5e import kinematics as kin
 from hardware.ur5e.link import CallTimedOut, Link, LinkLost, start_link
 from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix, rotation_angle_between
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
@@ -149,7 +150,8 @@ class SafetyCheck(NamedTuple):
     seconds: float  # wall time of all the round trips
 
 
-def safety_check_indices(trajectory: JointTrajectory, spacing_s: float, T_flange_tcp: np.ndarray) -> list[int]:
+def safety_check_indices(trajectory: JointTrajectory, spacing_s: float, T_flange_tcp: np.ndarray,
+                         table: tuple[DHLink, ...] = UR5E_DH) -> list[int]:
     """The waypoints whose safety limits the controller is asked, in order: one every
     ``spacing_s`` from the first, the last of every segment (and of the trajectory), the
     lowest and highest position of each joint, and the waypoint whose TCP is lowest in the
@@ -164,7 +166,7 @@ def safety_check_indices(trajectory: JointTrajectory, spacing_s: float, T_flange
     chosen.update(i for i in range(n - 1) if seg and seg[i] != seg[i + 1])
     chosen.update(int(i) for i in np.argmin(P, axis=0))
     chosen.update(int(i) for i in np.argmax(P, axis=0))
-    chosen.add(int(np.argmin([(fk_dh(q) @ T_flange_tcp)[2, 3] for q in P])))
+    chosen.add(int(np.argmin([(fk_dh(q, table) @ T_flange_tcp)[2, 3] for q in P])))
     return sorted(i for i in chosen if i < n)
 
 
@@ -189,6 +191,9 @@ class UR5eRobot:
         self._connected = False
         self._moving = False
         self._tool_problem: str | None = None
+        self._kinematics: kin.KinematicsFit | None = None  # fitted at connect (``_check_kinematics``)
+        self._kinematics_problem: str | None = None
+        self.kinematics_report: dict | None = None  # what the last connect found of the arm's kinematics
         self._latched: HardwareFault | None = None  # a stop the driver raised, until unlocked
         self._stop_requested = threading.Event()  # stop() from another thread during execute()
         self._message = ""
@@ -248,6 +253,8 @@ class UR5eRobot:
         self._fn = self._dash = self._recv = self._ctrl = None
         self._connected = False
         self._moving = False
+        self._kinematics = None
+        self._kinematics_problem = None
         self._watchdog.disarmed()
 
     # ---- connect / disconnect --------------------------------------------------------------
@@ -308,7 +315,7 @@ class UR5eRobot:
         slider = f"{st.speed_scaling * 100:.0f} %" + ("" if st.speed_scaling >= FULL_SPEED_SCALING else
                                                      ": it will not move below 100 %")
         return (f"checked at connect: Remote Control; TCP, payload and its centre of gravity {tool}; speed slider "
-                f"{slider}; RTDE watchdog {self.settings.watchdog_hz:g} Hz armed")
+                f"{slider}; RTDE watchdog {self.settings.watchdog_hz:g} Hz armed; {self._kinematics_line()}")
 
     def _check_identity(self) -> None:
         """Read which arm this is (model, serial number, PolyScope version); refuse anything
@@ -359,8 +366,9 @@ class UR5eRobot:
                 f"the IP address ({self.host}) and the network cable") from None
 
     def _open_control(self, deadline: float) -> None:
-        """Create the control interface (it uploads and starts ur-rtde's control script),
-        then check the controller's tool settings against the push rod."""
+        """Create the control interface (it uploads and starts ur-rtde's control script), check
+        the controller's tool settings against the push rod and (once per connection) the
+        app's kinematics against the controller's, then arm the RTDE watchdog."""
         self._probe(time.monotonic() + self.settings.connect_timeout_s, "rtde")
         self._call(self._fn.open_control, self.host, self.settings.rtde_frequency_hz,
                    timeout=self._left(deadline) + CALL_TIMEOUT_S, what="RTDEControlInterface")
@@ -368,8 +376,12 @@ class UR5eRobot:
         if self._call(self._ctrl.isProgramRunning, what="RTDEControlInterface.isProgramRunning") is not True:
             raise RobotDisconnected(f"UR5e at {self.host}: ur-rtde's control script did not start on the controller: "
                                     f"check Remote Control mode and that no other program is running")
-        self._arm_watchdog()
         self._check_tool()
+        if self._kinematics is None:
+            # Before the watchdog is armed: the fit computes for a while between its questions
+            # (longer on a loaded host), and nothing moves during a connect.
+            self._check_kinematics()
+        self._arm_watchdog()
 
     def _arm_watchdog(self) -> None:
         """The RTDE watchdog on the script just started: the controller stops it when this
@@ -417,6 +429,75 @@ class UR5eRobot:
             self._tool_problem = ("the controller's tool settings do not match the push rod: " + "; ".join(problems) +
                                   ": set TCP and payload (mass and centre of gravity) on the teach pendant (Installation > General), "
                                   "then connect again")
+
+    # ---- the arm's own kinematics ------------------------------------------------------------
+    @property
+    def kinematics(self) -> tuple[DHLink, ...]:
+        """The DH table this driver's poses use: the one fitted to this controller's forward
+        kinematics at connect (``hardware.ur5e.kinematics``), the nominal one before."""
+        return self._kinematics.table if self._kinematics is not None else UR5E_DH
+
+    def _controller_fk(self, q: np.ndarray, tcp: np.ndarray) -> np.ndarray:
+        return _vec(self._call(self._ctrl.getForwardKinematics, [float(x) for x in q], [float(x) for x in tcp],
+                               timeout=COMMAND_TIMEOUT_S, what="getForwardKinematics"), 6, "getForwardKinematics")
+
+    def _check_kinematics(self) -> None:
+        """Fit (or reuse the stored fit of this serial) the arm's kinematics to the
+        controller's own forward kinematics, with no motion; the app's model must then agree
+        with it within ``kinematics_tolerance`` at every check configuration, or nothing moves.
+        Also the error of the nominal and of the fitted model against the controller's TCP pose
+        where the arm stands (getActualTCPPose, its TCP setting)."""
+        s = self.settings
+        tcp = np.asarray(s.tcp_offset, dtype=float)
+        serial = self.serial_number if self.serial_number and not self.serial_number.startswith("unknown") else ""
+        folder = s.kinematics_dir
+        fit, source, saved, backup = None, "", None, None
+        stored = kin.load_fit(folder, serial) if folder is not None and serial else None
+        if stored is not None and np.allclose(stored.tcp_offset, tcp, atol=1e-9):
+            checked = kin.recheck(stored, self._controller_fk, tcp)
+            if checked.check_error_mm <= s.kinematics_tolerance * 1000.0:
+                fit, source = checked, f"the stored fit of serial {serial} reused"
+        if fit is None:
+            fit = kin.fit_kinematics(self._controller_fk, serial or "unknown", tcp)
+            source = "fitted now"
+            if folder is not None and serial and fit.check_error_mm <= s.kinematics_tolerance * 1000.0:
+                saved, backup = kin.save_fit(folder, fit)
+                source += f", saved to {saved}" + (f" (the previous one kept as {backup.name})" if backup else "")
+        self._kinematics = fit
+        q = self._state().q
+        actual = pose_to_matrix(_vec(self._call(self._recv.getActualTCPPose, what="getActualTCPPose"), 6,
+                                     "getActualTCPPose"))
+        T_tcp_ctrl = pose_to_matrix(_vec(self._call(self._ctrl.getTCPOffset, timeout=COMMAND_TIMEOUT_S,
+                                                    what="getTCPOffset"), 6, "getTCPOffset"))
+        before = kin.pose_error(fk_dh(q, UR5E_DH) @ T_tcp_ctrl, actual)
+        after = kin.pose_error(fk_dh(q, fit.table) @ T_tcp_ctrl, actual)
+        tol_mm = s.kinematics_tolerance * 1000.0
+        self._kinematics_problem = None
+        if fit.check_error_mm > tol_mm:
+            self._kinematics_problem = (
+                f"the arm's kinematics model disagrees with the controller's forward kinematics by "
+                f"{fit.check_error_mm:.2f} mm at its check configurations (tolerance {tol_mm:.2f} mm, [robot] "
+                f"kinematics_tolerance_mm): the fit to this arm's calibration failed; check the controller's "
+                f"calibration (Installation > General > Robot calibration), then connect again")
+        self.kinematics_report = {
+            "source": source, "serial": serial, "tolerance_mm": tol_mm,
+            "nominal_at_connect_mm": before[0], "nominal_at_connect_deg": before[1],
+            "fitted_at_connect_mm": after[0], "fitted_at_connect_deg": after[1],
+            "nominal_check_mm": fit.nominal_error_mm, "fitted_check_mm": fit.check_error_mm,
+            "fitted_check_deg": fit.check_error_deg, "check_configurations": kin.CHECK_CONFIGURATIONS,
+            "fit_configurations": kin.FIT_CONFIGURATIONS, "deltas": fit.to_dict()["deltas"],
+            "saved_to": str(saved) if saved else None, "refused": self._kinematics_problem is not None}
+
+    def _kinematics_line(self) -> str:
+        k = self.kinematics_report
+        if not k:
+            return ""
+        verdict = "it will not move" if k["refused"] else f"within {k['tolerance_mm']:.2f} mm"
+        return (f"kinematics {k['nominal_at_connect_mm']:.2f} mm / {k['nominal_at_connect_deg']:.3f} deg off the "
+                f"controller's TCP pose with the nominal model, {k['fitted_at_connect_mm']:.2f} mm / "
+                f"{k['fitted_at_connect_deg']:.3f} deg with the fitted one ({k['fitted_check_mm']:.3f} mm at worst over "
+                f"{k['check_configurations']} check configurations, nominal {k['nominal_check_mm']:.2f} mm: {verdict}; "
+                f"{k['source']})")
 
     def disconnect(self) -> None:
         """Stop, end the control script, close every connection. Safe to call twice."""
@@ -519,6 +600,8 @@ class UR5eRobot:
                     f"100 %")
         if self._tool_problem:
             return self._tool_problem
+        if self._kinematics_problem:
+            return self._kinematics_problem
         if self._ctrl is None or not st.program_running or not st.control_connected:
             return ("ur-rtde's control script is not running on the controller (stopped from the pendant, or after a "
                     "stop): unlock_protective_stop or connect again to start it")
@@ -528,10 +611,10 @@ class UR5eRobot:
         return self._state().q.copy()
 
     def flange_pose(self) -> np.ndarray:
-        """T_base_flange: the nominal DH forward kinematics (``hardware.ur5e.dh.fk_dh``) of the
-        measured joints, the same model the twin and the planner use. Not the controller's TCP
-        pose: that depends on its TCP setting and its factory calibration."""
-        return fk_dh(self.joint_positions())
+        """T_base_flange: the forward kinematics of the measured joints by the model fitted to
+        this arm's controller at connect (``kinematics``), the one the planner is given too.
+        Not the controller's TCP pose: that depends on its TCP setting."""
+        return fk_dh(self.joint_positions(), self.kinematics)
 
     def check_report(self) -> CheckReport:
         """The controller as a person checks it before a run (reads only; moves nothing)."""
@@ -617,15 +700,16 @@ class UR5eRobot:
     def _check_safety_limits(self, trajectory: JointTrajectory) -> None:
         """Ask the controller whether its safety limits allow the trajectory's waypoints
         (``safety_check_indices``): isJointsWithinSafetyLimits of the joints and
-        isPoseWithinSafetyLimits of the TCP there (nominal DH, the push rod's TCP offset).
+        isPoseWithinSafetyLimits of the TCP there (the fitted kinematics, the push rod's TCP offset).
         OutsideSafetyLimits naming the first waypoint refused and which check refused it."""
         T_tcp = pose_to_matrix(self.settings.tcp_offset)
         t0 = time.monotonic()
-        points = safety_check_indices(trajectory, SAFETY_CHECK_SPACING_S, T_tcp)
+        table = self.kinematics
+        points = safety_check_indices(trajectory, SAFETY_CHECK_SPACING_S, T_tcp, table)
         self.last_safety_check = None
         for i in points:
             q = trajectory.positions[i]
-            pose = matrix_to_pose(fk_dh(q) @ T_tcp)
+            pose = matrix_to_pose(fk_dh(q, table) @ T_tcp)
             joints_ok, pose_ok = self.joints_within_safety_limits(q), self.pose_within_safety_limits(pose)
             if joints_ok and pose_ok:
                 continue

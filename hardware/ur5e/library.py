@@ -18,7 +18,7 @@ REQUIRED: dict[str, tuple[str, ...]] = {
         "servoJ", "servoStop", "speedStop", "stopJ", "initPeriod", "waitPeriod", "getTCPOffset", "zeroFtSensor",
         "triggerProtectiveStop", "isProgramRunning", "isConnected", "reuploadScript", "stopScript", "disconnect",
         "isJointsWithinSafetyLimits", "isPoseWithinSafetyLimits",
-        "setWatchdog", "kickWatchdog",
+        "setWatchdog", "kickWatchdog", "getForwardKinematics",
     ),
     "rtde_receive.RTDEReceiveInterface": (
         "getActualQ", "getActualQd", "getActualTCPForce", "getTimestamp", "getSafetyMode", "getRobotMode",

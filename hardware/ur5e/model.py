@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hardware.ur5e.dh import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, UR5E_DH, fixed_transform
+from hardware.ur5e.dh import JOINT_LOWER, JOINT_NAMES, JOINT_UPPER, UR5E_DH, DHLink, check_table, fixed_transform, rz
 
 ARM_GEOM_PREFIX = "ur5e_"
 
@@ -135,6 +135,10 @@ class ArmSpec:
     mount_offset_xyz (m) / mount_offset_rpy (rad, R = Rz(yaw) Ry(pitch) Rx(roll)): how far the
     real mount is from that nominal one, in the nominal camera frame (twin only: the true
     camera is nominal @ offset, see ``T_flange_camera``). Zero by default.
+
+    dh: the arm's kinematics, a DH table (``hardware.ur5e.dh``): the nominal one by default;
+    the twin's true arm carries [sim]'s calibration deltas, and the app's model the table it
+    fitted to the controller's forward kinematics.
     """
 
     rod_length: float = 0.15
@@ -143,8 +147,10 @@ class ArmSpec:
     camera_offset: tuple[float, float, float] = (0.0, -0.07, 0.03)
     mount_offset_xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mount_offset_rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    dh: tuple[DHLink, ...] = UR5E_DH
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dh", check_table(self.dh))
         if not 0.02 <= self.rod_length <= 0.5:
             raise ValueError(f"ArmSpec.rod_length must be in [0.02, 0.5] m, got {self.rod_length}")
         if not _ROD_RADIUS < self.fingertip_radius <= 0.03:
@@ -279,15 +285,17 @@ def arm_body_xml(
     joint_rgba = "0.25 0.45 0.75 1"
 
     # The flange is rigid with wrist 3, at the last DH fixed part.
-    A6 = fixed_transform(UR5E_DH[5])
+    table = spec.dh
+    A6 = fixed_transform(table[5])
     inner = (
         f'<body name="{FLANGE_BODY}" pos="{_vec(A6[:3, 3])}" quat="{_vec(_quat_from_matrix(A6[:3, :3]))}" '
         f'gravcomp="1">\n{_tool_xml(spec)}{flange_attachments}\n</body>'
     )
     # Build from the wrist outwards: body i wraps body i+1. Body i sits at the parent's DH
-    # fixed part (frame i-1), turns about its own z, and holds link i's geometry.
+    # fixed part (frame i-1) turned by the joint's zero offset, turns about its own z, and holds
+    # link i's geometry.
     for i in reversed(range(6)):
-        link = UR5E_DH[i]
+        link = table[i]
         A = fixed_transform(link)  # frame i in body i coordinates
         R, t = A[:3, :3], A[:3, 3]
         geoms = []
@@ -297,11 +305,8 @@ def arm_body_xml(
         axis, length, radius = _LINK_INERTIA_SHAPE[i]
         inertia = _cylinder_inertia(link.mass, axis, length, radius)
         com = R @ np.array(link.com) + t
-        if i == 0:
-            pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
-        else:
-            P = fixed_transform(UR5E_DH[i - 1])
-            pos, quat = P[:3, 3], _quat_from_matrix(P[:3, :3])
+        P = (np.eye(4) if i == 0 else fixed_transform(table[i - 1])) @ rz(link.theta)
+        pos, quat = P[:3, 3], _quat_from_matrix(P[:3, :3])
         lo, hi = to_unit(float(JOINT_LOWER[i])), to_unit(float(JOINT_UPPER[i]))
         inner = "\n".join(
             [

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from hardware.types import JointLimits
 
@@ -25,6 +26,8 @@ MAX_PAYLOAD_COG_TOLERANCE = 0.1  # m
 # for 1 / watchdog_hz. At least 10 Hz (a host gone for more than 0.1 s is stopped); at most the
 # RTDE rate.
 MIN_WATCHDOG_HZ = 10.0
+# m: a kinematics model further off the controller than this cannot plan a push near the table
+MAX_KINEMATICS_TOLERANCE = 0.005
 
 
 def push_rod_tcp(rod_length: float) -> tuple[float, float, float, float, float, float]:
@@ -55,6 +58,11 @@ class UR5eSettings:
     payload_cog: tuple[float, float, float]  # m, flange frame: the payload's centre of gravity the controller must have
     payload_cog_tolerance: float  # m: how far the controller's may be from it
     watchdog_hz: float  # the RTDE watchdog's minimum update frequency ([robot] watchdog_hz)
+    # m: the most the app's fitted kinematics may disagree with the controller's forward
+    # kinematics at the fit's check configurations; beyond it nothing moves ([robot] kinematics_tolerance_mm)
+    kinematics_tolerance: float
+    # where fits are stored, one file per robot serial (None: fitted at every connect, not stored)
+    kinematics_dir: Path | None
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host.strip() or any(c.isspace() for c in self.host.strip()):
@@ -92,6 +100,9 @@ class UR5eSettings:
         object.__setattr__(self, "payload_cog", tuple(float(v) for v in cog))
         _ranged("payload_cog_tolerance", self.payload_cog_tolerance, 0.0, MAX_PAYLOAD_COG_TOLERANCE)
         _ranged("watchdog_hz", self.watchdog_hz, MIN_WATCHDOG_HZ, MAX_RTDE_FREQUENCY_HZ)
+        _ranged("kinematics_tolerance", self.kinematics_tolerance, 0.0, MAX_KINEMATICS_TOLERANCE, low_open=True)
+        if self.kinematics_dir is not None:
+            object.__setattr__(self, "kinematics_dir", Path(self.kinematics_dir))
 
     @property
     def period_s(self) -> float:

@@ -181,7 +181,7 @@ def _probe_controller_limits(c: Checklist, joints, T_base_table: np.ndarray, box
     at the observation pose). Lines to print; nothing moves."""
     from itertools import product
 
-    from hardware.ur5e.dh import JOINT_NAMES, fk_dh
+    from hardware.ur5e.dh import JOINT_NAMES, UR5E_DH, fk_dh
     from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix
 
     robot = c.s.robot
@@ -195,7 +195,7 @@ def _probe_controller_limits(c: Checklist, joints, T_base_table: np.ndarray, box
             q[j] = end
             answers.append(f"{np.degrees(end):.1f} deg {'accepted' if robot.joints_within_safety_limits(q) else 'REFUSED'}")
         lines.append(f"  {name}: " + ", ".join(answers))
-    T_tcp = fk_dh(home) @ pose_to_matrix(robot.settings.tcp_offset)
+    T_tcp = fk_dh(home, getattr(robot, "kinematics", UR5E_DH)) @ pose_to_matrix(robot.settings.tcp_offset)
     lines.append("the workspace box's corners (isPoseWithinSafetyLimits, table frame m, the TCP pointing as at the "
                  "observation pose):")
     for corner in product(*zip(box[0], box[1])):

@@ -63,6 +63,16 @@ class Planner:
         self.T_base_table = self.gate.T_base_table
         self.ik = IkSolver(arm)
 
+    def with_kinematics(self, table) -> "Planner":
+        """The same planner for an arm with the DH table ``table`` (``hardware.ur5e.dh``): the
+        one fitted to the controller at connect. Itself when it already plans with that table."""
+        import dataclasses
+
+        if tuple(table) == tuple(self.arm.spec.dh):
+            return self
+        arm = ArmModel(dataclasses.replace(self.arm.spec, dh=tuple(table)), (self.arm.q_lower, self.arm.q_upper))
+        return Planner(arm, self.T_base_table, self.settings)
+
     # ---- pushes ---------------------------------------------------------------------------
     def plan_push(self, push: Push, q_start: np.ndarray) -> PlanResult:
         """Plan ``push`` from (and back to) the observation pose ``q_start``; gate the result."""

@@ -33,7 +33,8 @@ class TwinArm:
         self.cell = CellSpec(T_base_table=np.asarray(settings.T_base_table, dtype=float), size_x=settings.table_size[0],
                              size_y=settings.table_size[1], walls=settings.walls)
         self.spec = ArmSpec(rod_length=settings.rod_length, fingertip_radius=settings.fingertip_radius,
-                            camera_fovy_deg=settings.camera_fovy_deg, camera_offset=tuple(settings.camera_offset))
+                            camera_fovy_deg=settings.camera_fovy_deg, camera_offset=tuple(settings.camera_offset),
+                            dh=settings.dh_table)
         self.world: TwinWorld
         scene = SceneSpec.from_dict(settings.scene) if settings.scene else default_scene()
         self.load_scene(scene, np.asarray(settings.home_joints, dtype=float))

@@ -82,6 +82,7 @@ class Controller:
         self.safety_joint_min = np.asarray(settings.safety_joint_min, dtype=float)
         self.safety_joint_max = np.asarray(settings.safety_joint_max, dtype=float)
         self.safety_plane = None if settings.safety_plane is None else np.asarray(settings.safety_plane, dtype=float)
+        self.dh_table = settings.dh_table  # the arm's own kinematics (nominal + its calibration)
         self._ft_offset = np.zeros(6)
         self.cycles = 0
         self.max_contact_force = 0.0
@@ -203,13 +204,21 @@ class Controller:
 
     def joints_within_safety_limits(self, q: np.ndarray) -> bool:
         """is_within_safety_limits(q): every joint within its safety range, and the TCP there
-        (nominal DH forward kinematics, the controller's TCP setting) within the plane."""
+        (the controller's forward kinematics, its TCP setting) within the plane."""
         q = np.asarray(q, dtype=float)
         if q.shape != (6,) or not np.all(np.isfinite(q)):
             return False
         if np.any(q < self.safety_joint_min) or np.any(q > self.safety_joint_max):
             return False
-        return self.pose_within_safety_limits(matrix_to_pose(fk_dh(q) @ pose_to_matrix(self.tcp_offset)))
+        return self.pose_within_safety_limits(self.forward_kinematics(q, self.tcp_offset))
+
+    def forward_kinematics(self, q: np.ndarray | None = None, tcp_offset: np.ndarray | None = None) -> np.ndarray:
+        """get_forward_kin(q, tcp): the TCP pose [x, y, z, rx, ry, rz] at joints q (the actual
+        ones by default) with the TCP offset ``tcp_offset`` (the active one by default), by the
+        arm's own calibrated kinematics."""
+        q = self.arm.q() if q is None else np.asarray(q, dtype=float)
+        tcp = self.tcp_offset if tcp_offset is None else np.asarray(tcp_offset, dtype=float)
+        return matrix_to_pose(fk_dh(q, self.dh_table) @ pose_to_matrix(tcp))
 
     def trigger_protective_stop(self, reason: str) -> None:
         self.safety_stop(reason)

@@ -13,7 +13,8 @@ Implemented commands: movej (1, blocking or async), zero_ftsensor (8), speedj (9
 servoj (11), speed_stop (15), servo_stop (16), set_payload (17), set_tcp (29),
 protective_stop (31), stopj (34, blocking or async), set_watchdog (35, ``watchdog.RtdeWatchdogs``),
 is_pose_within_safety_limits (36), is_joints_within_safety_limits (37), get_tcp_offset (40),
-stop script (255). The two safety checks take the pose or joints in input double registers 0-5
+get_forward_kin at the actual joints and TCP (43) or at given joints (input double registers
+0-5) and TCP (6-11) (44), the pose answered in output double registers 0-5, stop script (255). The two safety checks take the pose or joints in input double registers 0-5
 and answer 1 (within) or 0 on ``output_int_register_1``, which ur-rtde reads.
 Any other command stops the program with a message, as a script error would on a real
 controller, so a client never gets "done" for something that did not happen.
@@ -33,6 +34,7 @@ from hardware.sim.ur_controller.watchdog import RtdeWatchdogs
 MOVEJ, ZERO_FT_SENSOR, SPEEDJ, SERVOJ = 1, 8, 9, 11
 SPEED_STOP, SERVO_STOP, SET_PAYLOAD, SET_TCP = 15, 16, 17, 29
 PROTECTIVE_STOP, STOPJ, SET_WATCHDOG, GET_TCP_OFFSET, STOP_SCRIPT = 31, 34, 35, 40, 255
+GET_FORWARD_KIN_DEFAULT, GET_FORWARD_KIN_ARGS = 43, 44
 IS_POSE_WITHIN_SAFETY_LIMITS, IS_JOINTS_WITHIN_SAFETY_LIMITS = 36, 37
 
 # Commands the script takes every cycle without the ready/done handshake (from its main loop).
@@ -43,7 +45,8 @@ COMMAND_NAMES = {MOVEJ: "movej", ZERO_FT_SENSOR: "zero_ftsensor", SPEEDJ: "speed
                  SET_TCP: "set_tcp", PROTECTIVE_STOP: "protective_stop", STOPJ: "stopj", SET_WATCHDOG: "set_watchdog",
                  GET_TCP_OFFSET: "get_tcp_offset", STOP_SCRIPT: "stop_script",
                  IS_POSE_WITHIN_SAFETY_LIMITS: "is_pose_within_safety_limits",
-                 IS_JOINTS_WITHIN_SAFETY_LIMITS: "is_joints_within_safety_limits"}
+                 IS_JOINTS_WITHIN_SAFETY_LIMITS: "is_joints_within_safety_limits",
+                 GET_FORWARD_KIN_DEFAULT: "get_forward_kin", GET_FORWARD_KIN_ARGS: "get_forward_kin_args"}
 
 READY, DONE = 1, 2
 CMD, ARG = "input_int_register_0", "input_int_register_1"
@@ -82,6 +85,8 @@ class ScriptHost(Protocol):
     def pose_within_safety_limits(self, pose: np.ndarray) -> bool: ...
 
     def joints_within_safety_limits(self, q: np.ndarray) -> bool: ...
+
+    def forward_kinematics(self, q: np.ndarray | None = None, tcp_offset: np.ndarray | None = None) -> np.ndarray: ...
 
 
 class ControlScript:
@@ -176,6 +181,11 @@ class ControlScript:
             self.watchdogs.arm(WATCHDOG_VARIABLE, _dbl(inputs, 0), WATCHDOG_ACTION)
         elif cmd == GET_TCP_OFFSET:
             for i, v in enumerate(self.host.tcp_offset):
+                outputs[f"output_double_register_{i}"] = float(v)
+        elif cmd in (GET_FORWARD_KIN_DEFAULT, GET_FORWARD_KIN_ARGS):
+            pose = (self.host.forward_kinematics() if cmd == GET_FORWARD_KIN_DEFAULT
+                    else self.host.forward_kinematics(_vec(inputs, 0), _vec(inputs, 6)))
+            for i, v in enumerate(pose):
                 outputs[f"output_double_register_{i}"] = float(v)
         elif cmd == IS_POSE_WITHIN_SAFETY_LIMITS:
             outputs[ANSWER] = int(self.host.pose_within_safety_limits(_vec(inputs, 0)))

@@ -23,8 +23,14 @@ Its safety configuration, what ``is_joints_within_safety_limits`` and
   table top, the plane a cell's integrator sets so that the tool never digs into the table.
 
 A pose is judged by the plane only (no reachability or orientation limits); joints by their
-ranges and by the plane for the TCP there (forward kinematics with the nominal DH model,
-``hardware.ur5e.dh.fk_dh``), as a controller checks the pose the joints give.
+ranges and by the plane for the TCP there (the controller's own forward kinematics), as a
+controller checks the pose the joints give.
+
+Its arm's kinematic calibration, ``dh_delta_a`` / ``dh_delta_d`` (m), ``dh_delta_alpha`` /
+``dh_delta_theta`` (rad), six values each (UR's four calibration terms, zero by default):
+the arm the twin moves is the nominal DH table plus them, and the controller's forward
+kinematics (``get_forward_kin``, the TCP pose it publishes, its safety checks) is that arm's.
+A client is never told them, as a real controller's calibration file is not on RTDE.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER
+from hardware.ur5e.dh import JOINT_LOWER, JOINT_UPPER, UR5E_DH, DHDeltas, DHLink, calibrated_table
 
 # The control cycle of an e-Series controller: RTDE and the servo loop run at 500 Hz.
 CONTROL_PERIOD_S = 0.002
@@ -77,6 +83,10 @@ class EmulatorSettings:
     safety_joint_max: tuple[float, ...] = tuple(float(v) for v in JOINT_UPPER)  # rad
     safety_plane: tuple[float, float, float, float] | None = None  # (nx, ny, nz, d), base frame, m
     scene: dict | None = None  # a SceneSpec as a dict; None: one target box at the table centre
+    dh_delta_a: tuple[float, ...] = (0.0,) * 6  # m
+    dh_delta_d: tuple[float, ...] = (0.0,) * 6  # m
+    dh_delta_alpha: tuple[float, ...] = (0.0,) * 6  # rad
+    dh_delta_theta: tuple[float, ...] = (0.0,) * 6  # rad
 
     def __post_init__(self) -> None:
         T = np.asarray(self.T_base_table, dtype=float)
@@ -111,9 +121,23 @@ class EmulatorSettings:
             plane = np.asarray(self.safety_plane, dtype=float)
             if plane.shape != (4,) or not np.all(np.isfinite(plane)) or abs(np.linalg.norm(plane[:3]) - 1.0) > 1e-6:
                 raise ValueError("EmulatorSettings.safety_plane must be (nx, ny, nz, d) with a unit normal, or None")
+        for name in ("dh_delta_a", "dh_delta_d", "dh_delta_alpha", "dh_delta_theta"):
+            v = tuple(getattr(self, name))
+            if len(v) != 6 or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in v):
+                raise ValueError(f"EmulatorSettings.{name} must be 6 finite numbers, got {v!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
         if len(set(self.ports)) != len(self.ports) or not all(0 < p < 65536 for p in self.ports):
             raise ValueError(f"EmulatorSettings.ports must be distinct TCP ports, got {tuple(self.ports)}")
         object.__setattr__(self, "ports", Ports(*self.ports))
+
+    @property
+    def dh_deltas(self) -> DHDeltas:
+        return DHDeltas(self.dh_delta_a, self.dh_delta_d, self.dh_delta_alpha, self.dh_delta_theta)
+
+    @property
+    def dh_table(self) -> tuple[DHLink, ...]:
+        """The arm's true DH table: the nominal one plus the calibration deltas."""
+        return calibrated_table(self.dh_deltas, UR5E_DH)
 
     @property
     def steps_per_cycle(self) -> int:
@@ -131,7 +155,8 @@ class EmulatorSettings:
         for k in ("T_base_table",):
             d[k] = tuple(tuple(float(x) for x in row) for row in d[k])
         for k in ("table_size", "camera_offset", "home_joints", "tcp_offset", "payload_cog", "controller_version",
-                  "safety_joint_min", "safety_joint_max"):
+                  "safety_joint_min", "safety_joint_max", "dh_delta_a", "dh_delta_d", "dh_delta_alpha",
+                  "dh_delta_theta"):
             if k in d:
                 d[k] = tuple(d[k])
         if d.get("safety_plane") is not None:
@@ -140,7 +165,10 @@ class EmulatorSettings:
 
     @classmethod
     def for_twin(cls, twin_settings, *, force_limit: float, tcp_offset, payload_mass: float, **extra) -> "EmulatorSettings":
-        """From a ``hardware.sim.twin.TwinSettings`` in arm mode (the twin the app would build)."""
+        """From a ``hardware.sim.twin.TwinSettings`` in arm mode (the twin the app would build):
+        its arm's DH table gives the calibration deltas."""
+        from hardware.ur5e.dh import table_deltas
+
         spec = twin_settings.arm_spec
         if spec is None or twin_settings.home_joints is None:
             raise ValueError("the UR controller emulator needs an arm-mode twin (arm_spec and home_joints)")
@@ -154,5 +182,7 @@ class EmulatorSettings:
             force_limit=float(force_limit), tcp_offset=tuple(float(x) for x in tcp_offset),
             payload_mass=float(payload_mass),
         )
+        deltas = table_deltas(spec.dh, UR5E_DH)
+        values.update(dh_delta_a=deltas.a, dh_delta_d=deltas.d, dh_delta_alpha=deltas.alpha, dh_delta_theta=deltas.theta)
         values.update(extra)  # any field may be overridden (ports, unlock delay, a scene ...)
         return cls(**values)
