@@ -105,6 +105,7 @@ class GuardStop:
     force_n: float  # the mean that passed the guard
     guard_n: float  # the guard
     what: str = ""  # the contact, where the driver can tell (the twin: "fingertip and obstacle_3")
+    joints: tuple[float, ...] | None = None  # the measured joints at the cycle the guard tripped (rad)
 
     def describe(self) -> str:
         on = f" between {self.what}" if self.what else ""

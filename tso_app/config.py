@@ -319,6 +319,13 @@ class CalibrationConfig(_Section):
     board_yaw_deg: float = Field(ge=-360, le=360)
     board_thickness_m: float = Field(ge=0, le=0.05)
     poses: int = Field(ge=3, le=100)
+    # --- the table touched with the tool (tso-app calibrate --touch) ---
+    touch_points: int = Field(ge=3, le=12)
+    touch_radius_m: float = Field(ge=0.02, le=0.5)
+    touch_speed_mm_s: float = Field(gt=0, le=10.0)  # the UR5e driver's touch refuses faster
+    touch_force_n: float = Field(ge=1.0, le=30.0)  # below the push force limit, above the sensor's noise
+    touch_search_mm: float = Field(ge=1.0, le=30.0)
+    touch_tolerance_mm: float = Field(gt=0, le=10.0)
 
     @property
     def path(self) -> Path | None:

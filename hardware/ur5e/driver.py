@@ -118,6 +118,8 @@ UNLOCK_POLL_S = 0.25
 # seconds, every segment's end, each joint's extremes (so the joint limits are judged exactly)
 # and the lowest TCP point (so a horizontal plane under the table is).
 SAFETY_CHECK_SPACING_S = 0.5
+# m/s: the fastest a touch() may bring the tool onto a surface (the table touch-off)
+TOUCH_MAX_SPEED = 0.010
 # What the receive interface subscribes to (all the driver reads, nothing more).
 RECEIVE_VARIABLES = (
     "timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force", "robot_mode", "safety_mode",
@@ -196,6 +198,7 @@ class UR5eRobot:
         self.kinematics_report: dict | None = None  # what the last connect found of the arm's kinematics
         self._latched: HardwareFault | None = None  # a stop the driver raised, until unlocked
         self._stop_requested = threading.Event()  # stop() from another thread during execute()
+        self._guard_force: float | None = None  # touch(): this motion's guard instead of push_guard_force
         self._message = ""
         self.polyscope_version = ""
         self.serial_number = ""
@@ -697,6 +700,42 @@ class UR5eRobot:
         finally:
             self._moving = False
 
+    def touch(self, trajectory: JointTrajectory, force_n: float, max_speed: float = TOUCH_MAX_SPEED,
+              T_flange_tip: np.ndarray | None = None) -> GuardStop | None:
+        """A guarded descent onto a surface (the table touch-off): ``trajectory`` is run like
+        any motion (every check of execute), its push segments guarded at ``force_n`` instead
+        of push_guard_force, on each TCP force reading rather than the FORCE_WINDOW_S mean (a
+        stiff surface's force rises within a window), so it ends at the first contact that
+        reaches that force; the arm
+        then backs off the way it came and holds. Returns that stop (its ``joints``: where the
+        arm was when the force passed), or None when nothing was touched. Refused before
+        moving (MotionRefused): a force outside (0, push_force_limit), or a tool point
+        (``T_flange_tip``, the TCP by default) faster than ``max_speed`` (m/s, at most 10 mm/s)
+        anywhere in the trajectory by this driver's own kinematics."""
+        s = self.settings
+        if not (isinstance(force_n, (int, float)) and math.isfinite(force_n) and 0.0 < force_n < s.push_force_limit):
+            raise MotionRefused(f"UR5e: refused the touch before moving: its force must be in (0, "
+                                f"{s.push_force_limit:g}) N (the push force limit), got {force_n!r}")
+        if not (math.isfinite(max_speed) and 0.0 < max_speed <= TOUCH_MAX_SPEED):
+            raise MotionRefused(f"UR5e: refused the touch before moving: its speed limit must be in (0, "
+                                f"{TOUCH_MAX_SPEED * 1000:g}] mm/s, got {max_speed!r} m/s")
+        T_tip = pose_to_matrix(s.tcp_offset) if T_flange_tip is None else np.asarray(T_flange_tip, dtype=float)
+        P, t = np.asarray(trajectory.positions, dtype=float), np.asarray(trajectory.times, dtype=float)
+        if len(t) >= 2 and np.all(np.isfinite(P)) and np.all(np.isfinite(t)):
+            tips = np.array([(fk_dh(q, self.kinematics) @ T_tip)[:3, 3] for q in P])
+            dt = np.diff(t)
+            speeds = np.linalg.norm(np.diff(tips, axis=0), axis=1) / np.where(dt > 0, dt, np.inf)
+            fastest = float(np.max(speeds))
+            if fastest > max_speed * 1.001:
+                raise MotionRefused(f"UR5e: refused the touch before moving: the tool point moves at up to "
+                                    f"{fastest * 1000:.1f} mm/s, more than {max_speed * 1000:.1f} mm/s")
+        self._guard_force = float(force_n)
+        try:
+            self.execute(trajectory)
+        finally:
+            self._guard_force = None
+        return self.last_guard_stop
+
     def _check_safety_limits(self, trajectory: JointTrajectory) -> None:
         """Ask the controller whether its safety limits allow the trajectory's waypoints
         (``safety_check_indices``): isJointsWithinSafetyLimits of the joints and
@@ -805,14 +844,17 @@ class UR5eRobot:
                 kind = "while pushing" if pushing else "outside the contact segments (a collision)"
                 self._force_stop(f"{force:.1f} N at the TCP ({FORCE_WINDOW_S * 1000:.0f} ms mean) {kind} at {where} "
                                  f"(limit {limit:.0f} N)")
-            if s.push_guard_force is not None and self.last_guard_stop is None and k < n and stream.in_push(k) \
-                    and force > s.push_guard_force:
+            guard = self._guard_force if self._guard_force is not None else s.push_guard_force
+            # A touch is judged on each reading: a stiff surface's force rises within a window.
+            pressed = st.force if self._guard_force is not None else force
+            if guard is not None and self.last_guard_stop is None and k < n and stream.in_push(k) and pressed > guard:
                 # A jammed push: the stream ends here, no fault. The arm trails the points sent by
                 # the servo's lookahead, and a stiff jam turns any further travel into force, so
                 # the stream first goes back the way it came, point by point, as far as the arm
                 # trails plus one force window (a path it has just travelled), and holds there,
                 # checked as every cycle until it is still; the caller lifts it off.
-                self.last_guard_stop = GuardStop(k * period + period, force, s.push_guard_force)
+                self.last_guard_stop = GuardStop(k * period + period, pressed, guard,
+                                                 joints=tuple(float(v) for v in st.q))
                 back = stream.q[max(k - lag - len(forces), 0):k][::-1]
                 t_back = stream.times[k] + period * np.arange(1, len(back) + 1)
                 stream = ServoStream(np.concatenate([stream.times[:k + 1], t_back]), np.concatenate([stream.q[:k + 1], back]),

@@ -11,6 +11,12 @@ Modes (one per call):
   it. ``--fake`` (or twin drivers in the config) calibrates the twin, starting from the nominal
   values only, and says how far the result is from the twin's truth.
 - ``--print-board FILE.png``: a printable board at true scale (never overwrites).
+- ``--touch``: the table touched with the tool (``tso_app.touch``) at [calibration]
+  touch_points points and compared with the calibration's table plane; beyond
+  touch_tolerance_mm the calibration is refused (exit 4) unless the touched plane is written
+  into it (``--write-table``, or yes at the prompt; the old file is kept as a backup).
+  ``--fake``: the UR5e driver over ur-rtde against the UR controller emulator's twin, whose
+  table [sim] table_offset_xyz_m may move.
 - ``--target-color``: the target's HSV ranges from a frame with it on the table, written into
   a copy of the config (never the config itself), with a mask picture to check. On the real
   cell it first connects to the arm and refuses (exit 4, one line) unless the arm is at the
@@ -65,6 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="write a printable board at true scale (never overwrites) and stop")
     what.add_argument("--target-color", action="store_true",
                       help="find the target's colour on the table and write its HSV ranges into a config copy")
+    what.add_argument("--touch", action="store_true",
+                      help="touch the bare table with the tool at a few points and compare their plane with the "
+                           "calibration's table (exit 4 beyond [calibration] touch_tolerance_mm)")
     parser.add_argument("--dpi", type=_nonnegative_float, default=300.0, help="--print-board resolution (default 300)")
     parser.add_argument("--fake", action="store_true", help="calibrate the MuJoCo twin instead of the real cell")
     parser.add_argument("--mount", choices=("wrist", "fixed"), default=None,
@@ -87,6 +96,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pixel", type=_pixel, default=None,
                         help="--target-color: a pixel U,V on the target (instead of a click or the automatic pick)")
     parser.add_argument("--yes", action="store_true", help="--target-color: accept the target found without asking")
+    parser.add_argument("--calibration", metavar="FILE", default=None,
+                        help="--touch: the calibration file to compare (default: [calibration] file; the twin "
+                             "without one: the config's nominal [table])")
+    parser.add_argument("--write-table", action="store_true",
+                        help="--touch: write the touched table into the calibration file without asking (the old "
+                             "file is kept as a backup)")
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
@@ -94,6 +109,11 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         return _print_board(args, cfg)
     if args.target_color:
         return _target_color(args, cfg)
+    if args.touch:
+        return _touch(args, cfg)
+    for flag, given in (("--calibration", args.calibration), ("--write-table", args.write_table)):
+        if given:
+            raise BadInput("is for --touch", field=flag)
     return _calibrate(args, cfg)
 
 
@@ -300,6 +320,139 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
             summary["twin_truth_error"] = truth
         print(dumps(summary))
     return code
+
+
+# --------------------------------------------------------------------------- touch-off
+
+
+def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
+    import json
+
+    import numpy as np
+
+    from calibration.file import load_calibration, write_calibration
+    from hardware.factory import make_robot
+    from tso_app import cell
+    from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.touch import SEARCH_MARGIN, TouchFailed, touch_table
+
+    fake = _fake(args, cfg)
+    c = cfg.calibration
+    path = Path(args.calibration) if args.calibration else (cfg.resolve_path(c.path) if c.path is not None else None)
+    if path is None and not fake:
+        raise BadInput("the real cell's table is compared with its calibration file: run tso-app calibrate first, then "
+                       "set it here or pass --calibration FILE", file=cfg.origin("calibration", "file"),
+                       field="[calibration] file")
+    if args.write_table and path is None:
+        raise BadInput("there is no calibration file to write the table into (pass --calibration FILE)",
+                       field="--write-table")
+    if not fake:
+        if cfg.robot.driver != "ur5e":
+            raise BadInput("the touch-off needs the UR5e (its TCP force); set ur5e here, or add --fake",
+                           file=cfg.origin("robot", "driver"), field="[robot] driver")
+        if not sys.stdin.isatty():
+            raise BadInput("the real arm touches the table only after a person confirms, and stdin is not a terminal",
+                           field="calibrate --touch")
+    calibration = cell.calibration_from_file(cfg, path) if path is not None else None
+    T_believed = calibration.T_base_table if calibration is not None else np.asarray(cfg.table.T_base_table, float)
+    believed = f"the calibration's ({path})" if path is not None else "the config's nominal [table]"
+    stream = sys.stderr if args.json else sys.stdout
+
+    def log(text: str) -> None:
+        print(text, file=stream, flush=True)
+
+    closers = []
+    host = None
+    if fake:
+        from hardware.sim.ur_controller import EmulatorPortsBusy, start_emulator
+
+        host = "127.0.0.1"
+        try:
+            emulator = start_emulator(cell.ur_emulator_settings(cfg), host)
+        except EmulatorPortsBusy as e:
+            raise BadInput(str(e), field="calibrate --touch --fake") from None
+        closers.append(emulator.stop)
+    try:
+        robot = make_robot("ur5e", cell.ur5e_settings(cfg, host=host))
+        scale = 1.0 if fake else FIRST_MOTION_SCALE
+        search = c.touch_search_mm / 1000.0
+        T_low = T_believed.copy()
+        T_low[:3, 3] -= T_believed[:3, 2] * (search + SEARCH_MARGIN)
+        log(f"tso-app calibrate --touch: {c.touch_points} points on the {'twin (UR controller emulator)' if fake else 'real cell'}"
+            f", {c.touch_speed_mm_s:g} mm/s down to {c.touch_force_n:g} N, against {believed}")
+        try:
+            robot.connect()
+            log(f"  robot {robot.connect_checks}")
+            planner = cell.make_planner(cfg, T_believed, scale).with_kinematics(robot.kinematics)
+            touch_planner = cell.make_planner(cfg, T_low, scale).with_kinematics(robot.kinematics)
+            home = np.asarray(cfg.robot.home_joints, dtype=float)
+            if not fake:
+                prompt.go(f"the arm goes to the observation pose, then touches the bare table at {c.touch_points} points "
+                          f"at {c.touch_speed_mm_s:g} mm/s (clear the table; keep a hand on the emergency stop). Enter = "
+                          "go, q = stop ", "the prompt before moving", _stdin_ask)
+            if float(np.max(np.abs(robot.joint_positions() - home))) > math.radians(0.05):
+                plan = planner.plan_joint_move(robot.joint_positions(), home)
+                if not plan.ok:
+                    raise TouchFailed(f"the move to the observation pose: {plan.reason}")
+                robot.execute(plan.trajectory)
+            result = touch_table(robot, planner, touch_planner, T_believed, home=home, points=c.touch_points,
+                                 radius=c.touch_radius_m, speed=c.touch_speed_mm_s / 1000.0, force_n=c.touch_force_n,
+                                 search=search, fingertip_radius=cfg.robot.fingertip_radius,
+                                 tolerance_mm=c.touch_tolerance_mm, log=log)
+        except TouchFailed as e:
+            print(f"tso-app calibrate --touch: {e}; nothing written", file=sys.stderr)
+            return EXIT_STOPPED
+        except OperatorStopped as e:
+            print(f"tso-app calibrate --touch: {e}; nothing written", file=sys.stderr)
+            return EXIT_STOPPED
+        finally:
+            with hold_signals(raise_after=True):
+                try:
+                    robot.stop()
+                finally:
+                    robot.disconnect()
+    finally:
+        for close in closers:
+            close()
+
+    verdict = "agrees" if result.agrees else "REFUSED"
+    log(f"tso-app calibrate --touch: the touched table is {result.centre_offset_mm:+.2f} mm from {believed} at its "
+        f"centre, tilted {result.tilt_deg:.3f} deg (points {result.rms_mm:.2f} mm RMS about their plane; worst "
+        f"{result.worst_mm:.2f} mm, tolerance {result.tolerance_mm:g} mm): {verdict}")
+    written = backup = None
+    if path is not None and not result.agrees:
+        write = args.write_table
+        if not write and sys.stdin.isatty():
+            try:
+                answer = prompt.ask(f"write the touched table into {path} (the old file is kept as a backup)? [y/N] ",
+                                    "the prompt to write the table", _stdin_ask)
+            except OperatorStopped:
+                answer = ""
+            write = answer.strip().lower() in ("y", "yes")
+        if write:
+            doc = json.loads(path.read_text())
+            doc["T_base_table"] = [[float(v) for v in row] for row in result.corrected_table(T_believed)]
+            doc["touch"] = {**result.to_dict(), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                            "T_base_table_before": [[float(v) for v in row] for row in T_believed]}
+            backup = write_calibration(path, doc)
+            load_calibration(path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.intrinsics,
+                             mount=cfg.camera.mount)  # the app still accepts it
+            written = path
+            log(f"tso-app calibrate --touch: wrote the touched table into {path}" +
+                (f" (the previous one is kept as {backup})" if backup else ""))
+        else:
+            log(f"tso-app calibrate --touch: {path} left as it is; --write-table writes the touched table into it")
+    if args.json:
+        print(dumps({**result.to_dict(), "compared_with": str(path) if path else "[table]",
+                     "written": str(written) if written else None, "backup": str(backup) if backup else None,
+                     "robot_kinematics": robot.kinematics_report}))
+    return 0 if result.agrees or written else EXIT_STOPPED
+
+
+def _stdin_ask(question: str) -> str:
+    from tso_app import calibration_procedure as proc
+
+    return proc.stdin_ask(question)
 
 
 # --------------------------------------------------------------------------- target colour
