@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -260,3 +261,25 @@ def test_deltas_beyond_a_calibration_are_refused_by_the_config(config_file):
     path = config_file("kinematics_tolerance_mm = 0.5", "kinematics_tolerance_mm = nan")
     with pytest.raises(BadInput, match="kinematics_tolerance_mm"):
         load_config(path)
+
+
+def test_the_connect_line_and_the_record_of_run_fake_rtde_give_the_error_before_and_after_the_fit(tmp_path, capsys):
+    from tso_app.cli import main
+
+    deltas = [f"sim.dh_delta_a_m={list(DELTAS.a)}", f"sim.dh_delta_d_m={list(DELTAS.d)}",
+              f"sim.dh_delta_alpha_deg={[round(math.degrees(v), 6) for v in DELTAS.alpha]}",
+              f"sim.dh_delta_theta_deg={[round(math.degrees(v), 6) for v in DELTAS.theta]}"]
+    argv = ["run", "--fake", "--rtde", "--dry-run", "--episodes", "1", "--set", "episode.max_steps=1",
+            "--out", str(tmp_path / "run")]
+    for d in deltas:
+        argv += ["--set", d]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    line = next(t for t in out.splitlines() if "robot checked at connect" in t)
+    nominal, fitted = (float(v) for v in
+                       re.search(r"kinematics ([0-9.]+) mm / [0-9.]+ deg off the controller's TCP pose "
+                                               r"with the nominal model, ([0-9.]+) mm", line).groups())
+    assert nominal >= 5.0 and fitted <= 0.05, line
+    record = json.loads((tmp_path / "run" / "summary.json").read_text())["robot_kinematics"]
+    assert record["nominal_at_connect_mm"] == pytest.approx(nominal, abs=0.01) and not record["refused"]
+    assert record["fitted_check_mm"] < 0.05

@@ -6,7 +6,8 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 
 1. the camera streams and the depth looks right (images saved);
 2. the robot is connected, in remote control (before the calibration: the wrist camera's pose
-   comes from the arm's joints);
+   comes from the arm's joints); on the UR5e, the app's kinematics fitted to the controller's
+   (the nominal and the fitted model's error printed; a fit that still disagrees fails it);
 3. the calibration is loaded and its overlay is drawn on a camera image;
 4. the safety limits in force equal the config (and the controller's tool settings the rod); on
    the UR5e, the controller's own safety limits probed: isJointsWithinSafetyLimits at each end
@@ -17,7 +18,11 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 6. a dry-run push, planned and drawn on the image (does not move); a camera whose depth is too
    noisy for the features (policies.table_level.TableLevel.noise_problem) fails it;
 7. one slow push in the air, the same push 5 cm above the table (moves);
-8. one real push (moves; only with ``--push``).
+8. one real push (moves; only with ``--push``);
+9. the table touched with the tool (moves; only with ``--touch``; the UR5e): ``tso_app.touch``
+   at [calibration] touch_points points of the bare table, their plane against the
+   calibration's table; beyond touch_tolerance_mm it fails (``calibrate --touch`` can write
+   the touched table into the calibration file).
 
 ``report.json`` says ``"status"``: running, passed, failed, stopped (the end of input or a
 terminal gone at a prompt: exit 4), interrupted (Ctrl-C / SIGTERM / SIGHUP: the robot stopped,
@@ -59,6 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", metavar="DIR", default=None, help="policy bundle for the dry-run push")
     parser.add_argument("--baseline", choices=("random", "heuristic"), default=None, help="a baseline instead")
     parser.add_argument("--push", action="store_true", help="end with one real push (step 8)")
+    parser.add_argument("--touch", action="store_true",
+                        help="then touch the bare table with the tool and compare it with the calibration (step 9)")
     parser.add_argument("--yes", action="store_true",
                         help="answer the prompts (the twin: all; the real arm: only the steps that do not move it)")
     parser.add_argument("--out", metavar="DIR", default=None, help="report folder (default: a new one under [run] data_dir)")
@@ -137,11 +144,21 @@ def _robot(c: Checklist) -> str:
     st = robot.status()
     if not st.connected:
         raise StepFailed(f"not connected: {st.message}")
+    table = getattr(robot, "kinematics", None)
+    if table is not None:
+        c.s.execution.use_kinematics(table)  # as a run's connect does: plan with the arm's own kinematics
     q = robot.joint_positions()
+    kinematics = ""
+    report = getattr(robot, "kinematics_report", None)
+    if report:
+        if report["refused"]:
+            raise StepFailed(f"the app's kinematics disagree with the controller's: {robot.connect_checks}")
+        kinematics = (f"; kinematics {report['nominal_at_connect_mm']:.2f} mm off the controller with the nominal "
+                      f"model, {report['fitted_at_connect_mm']:.2f} mm with the fitted one ({report['source']})")
     who = getattr(robot, "identity", None)
     who = f"{who.model}, serial {who.serial or '-'}, {who.firmware}; " if who is not None else ""
     return f"connected, {st.mode.value}{(' (' + st.message + ')') if st.message else ''}; {who}joints " + \
-        " ".join(f"{np.degrees(v):.1f}" for v in q) + " deg"
+        " ".join(f"{np.degrees(v):.1f}" for v in q) + " deg" + kinematics
 
 
 def _limits(c: Checklist) -> str:
@@ -264,7 +281,8 @@ def _air_push(c: Checklist) -> str:
         raise StepFailed("no planned push (step 6 did not run)")
     push = c.decision.push
     lifted = Push(push.primitive, push.action, tuple(seg + np.array([0.0, 0.0, AIR_HEIGHT]) for seg in push.segments))
-    planner = make_planner(c.cfg, c.s.execution.planner.T_base_table, FIRST_MOTION_SCALE)
+    planner = make_planner(c.cfg, c.s.execution.planner.T_base_table, FIRST_MOTION_SCALE).with_kinematics(
+        tuple(c.s.execution.planner.arm.spec.dh))
     plan = planner.plan_push(lifted, c.s.robot.joint_positions())
     if not plan.ok:
         raise StepFailed(plan.reason)
@@ -280,6 +298,36 @@ def _real_push(c: Checklist) -> str:
         raise StepFailed(plan.reason)
     result = c.s.execution.execute(plan)
     return f"{d.primitive} pushed in {result['duration']:.1f} s; final joint error {result['final_joint_error_deg']:.3f} deg"
+
+
+def _touch(c: Checklist) -> str:
+    from tso_app.cell import make_planner
+    from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.touch import SEARCH_MARGIN, TouchFailed, touch_table
+
+    robot, cal = c.s.robot, c.cfg.calibration
+    if not hasattr(robot, "touch"):
+        raise StepFailed("the touch-off needs the UR5e driver (its TCP force); this robot has none")
+    table = tuple(c.s.execution.planner.arm.spec.dh)
+    T = np.asarray(c.s.execution.planner.T_base_table, dtype=float)
+    search = cal.touch_search_mm / 1000.0
+    T_low = T.copy()
+    T_low[:3, 3] -= T[:3, 2] * (search + SEARCH_MARGIN)
+    planner = make_planner(c.cfg, T, FIRST_MOTION_SCALE).with_kinematics(table)
+    touch_planner = make_planner(c.cfg, T_low, FIRST_MOTION_SCALE).with_kinematics(table)
+    try:
+        result = touch_table(robot, planner, touch_planner, T, home=c.s.execution.home_joints, points=cal.touch_points,
+                             radius=cal.touch_radius_m, speed=cal.touch_speed_mm_s / 1000.0, force_n=cal.touch_force_n,
+                             search=search, fingertip_radius=c.cfg.robot.fingertip_radius,
+                             tolerance_mm=cal.touch_tolerance_mm, log=lambda text: print(text, file=sys.stderr))
+    except TouchFailed as e:
+        raise StepFailed(str(e)) from None
+    line = (f"the touched table is {result.centre_offset_mm:+.2f} mm from the calibration's at its centre, tilted "
+            f"{result.tilt_deg:.3f} deg; worst point {result.worst_mm:.2f} mm (tolerance {result.tolerance_mm:g} mm)")
+    if not result.agrees:
+        raise StepFailed(line + ": calibrate again, or write the touched table into the file with tso-app calibrate "
+                         "--touch --write-table")
+    return line
 
 
 STEPS = (
@@ -298,6 +346,8 @@ STEPS = (
     Step("air_push", "the arm traced the push in the air, clear of the objects, and came back", True, _air_push),
     Step("real_push", "the push moved the objects as planned, and the arm came back to the observation pose",
          True, _real_push),
+    Step("touch", "the fingertip came down slowly onto the bare table at each point and went back up; nothing else "
+         "touched", True, _touch),
 )
 
 
@@ -308,7 +358,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     fake, cfg = robot_choice(args, cfg)
     yes_static, yes_moving = args.yes, args.yes and fake
-    steps = [s for s in STEPS if args.push or s.name != "real_push"]
+    steps = [s for s in STEPS if (args.push or s.name != "real_push") and (args.touch or s.name != "touch")]
     if not sys.stdin.isatty() and not (yes_static and (yes_moving or not any(s.moves for s in steps))):
         raise BadInput("the checklist asks a person at every step, and stdin is not a terminal (on the twin, --yes "
                        "answers for you)", field="check")
