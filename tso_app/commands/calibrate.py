@@ -516,9 +516,11 @@ class NotAtObservationPose(Exception):
 
 
 def arm_at_observation_pose(cfg) -> np.ndarray:
-    """Connect to the arm ([robot] driver), read its joints, disconnect; NotAtObservationPose
-    (one line) unless every joint is within [robot] start_tolerance_deg of home_joints_deg.
-    Hardware faults (no controller, the wrong arm) come through as they are (exit 3)."""
+    """Connect to the arm ([robot] driver), read its joints and its flange pose (the driver's
+    kinematics: the UR5e's fitted to its controller), disconnect; NotAtObservationPose (one
+    line) unless every joint is within [robot] start_tolerance_deg of home_joints_deg. Returns
+    T_base_flange. Hardware faults (no controller, the wrong arm) come through as they are
+    (exit 3)."""
     import numpy as np
 
     from hardware.factory import make_robot
@@ -529,6 +531,7 @@ def arm_at_observation_pose(cfg) -> np.ndarray:
     try:
         robot.connect()
         q = np.asarray(robot.joint_positions(), dtype=float)
+        T_base_flange = np.asarray(robot.flange_pose(), dtype=float)
     finally:
         robot.disconnect()
     off = np.abs(q - cfg.robot.home_joints)
@@ -538,7 +541,7 @@ def arm_at_observation_pose(cfg) -> np.ndarray:
             f"the arm is not at the observation pose: {JOINT_NAMES[j]} is {math.degrees(off[j]):.1f} deg from [robot] "
             f"home_joints_deg (tolerance {cfg.robot.start_tolerance_deg:g} deg), so the camera does not look where the "
             f"view is taken from: move it there (tso-app home), then try again")
-    return q
+    return T_base_flange
 
 
 def _real_target_frame(cfg):
@@ -548,14 +551,13 @@ def _real_target_frame(cfg):
     import numpy as np
 
     from hardware.factory import make_camera
-    from hardware.ur5e.dh import fk_dh
     from hardware.ur5e.model import T_flange_camera
     from tso_app import cell
 
     calibration = cell.calibration_from_file(cfg) if cfg.calibration.path else cell.twin_calibration(cfg)
-    q = arm_at_observation_pose(cfg)
+    T_base_flange = arm_at_observation_pose(cfg)
     if cfg.camera.mount == "wrist":
-        T_base_camera = fk_dh(q) @ (calibration.T_flange_camera if calibration.T_flange_camera
+        T_base_camera = T_base_flange @ (calibration.T_flange_camera if calibration.T_flange_camera
                                     is not None else T_flange_camera(cell.arm_spec(cfg)))
     else:
         T_base_camera = calibration.T_base_camera
