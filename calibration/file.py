@@ -254,7 +254,41 @@ def _read_number(section: dict, key: str, file: str, prefix: str) -> float:
     return float(v)
 
 
-def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, camera_intrinsics: Intrinsics,
+def _intrinsics_problem(file_k: Intrinsics, camera_k: Intrinsics, lim: Limits, file: str) -> "CalibrationError | None":
+    if (file_k.width, file_k.height) != (camera_k.width, camera_k.height):
+        return CalibrationError(f"made at {file_k.width}x{file_k.height}, the camera streams {camera_k.width}x"
+                                f"{camera_k.height}: calibrate at this resolution, or set [camera] width/height to the "
+                                f"file's", file, "camera.width")
+    for k in ("fx", "fy", "cx", "cy"):
+        ref, v = float(getattr(camera_k, k)), float(getattr(file_k, k))
+        rel = abs(v - ref) / max(abs(ref), 1e-9)
+        if rel > lim.max_intrinsics_rel:
+            return CalibrationError(f"{v:.2f} px is {rel:.1%} from the camera's {ref:.2f} px "
+                                    f"(limit {lim.max_intrinsics_rel:.0%}): a calibration of another camera", file,
+                                    f"camera.{k}")
+    return None
+
+
+def _twin_serial(serial: str) -> bool:
+    return serial.startswith("twin")
+
+
+def camera_problem(calibration: LoadedCalibration, intrinsics: Intrinsics, serial: str,
+                   limits: Limits | None = None) -> "CalibrationError | None":
+    """Why the camera streaming now (its colour ``intrinsics`` and ``serial``, as it reports
+    them) is not the one ``calibration`` was made with, or None: another serial (both named;
+    the twin's cameras are one family, "twin..."), another resolution (both named), or
+    intrinsics more than ``max_intrinsics_rel`` from the file's. A serial either side left
+    empty is not compared."""
+    file = str(calibration.path)
+    ours, theirs = str(calibration.serial or ""), str(serial or "")
+    if ours and theirs and ours != theirs and not (_twin_serial(ours) and _twin_serial(theirs)):
+        return CalibrationError(f"made with camera {ours}, but camera {theirs} is connected: calibrate this camera "
+                                f"(tso-app calibrate), or connect the one calibrated", file, "camera.serial")
+    return _intrinsics_problem(calibration.intrinsics, intrinsics, limits or Limits(), file)
+
+
+def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, camera_intrinsics: Intrinsics | None,
                      mount: str, limits: Limits | None = None) -> LoadedCalibration:
     """Read and check a calibration file against the cell it is for.
 
@@ -263,7 +297,8 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
     entries or a non-orthonormal rotation, a wrist camera more than ``max_wrist_distance``
     from the flange, a table more than ``max_table_offset`` / ``max_table_angle_deg`` from
     ``nominal_T_base_table`` (what the safety box is drawn around), intrinsics of another
-    image size or more than ``max_intrinsics_rel`` from ``camera_intrinsics``.
+    image size or more than ``max_intrinsics_rel`` from ``camera_intrinsics`` (None: the camera
+    is not known yet; ``camera_problem`` compares it once it streams).
     """
     lim = limits or Limits()
     path = Path(path)
@@ -304,17 +339,11 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
         raise CalibrationError("must be an array of numbers", file, "camera.distortion")
     if not all(math.isfinite(v) for v in dist):
         raise CalibrationError("must be finite", file, "camera.distortion")
-    ci = camera_intrinsics
-    if (int(values["width"]), int(values["height"])) != (ci.width, ci.height):
-        raise CalibrationError(f"image size {int(values['width'])}x{int(values['height'])} differs from the camera's "
-                               f"{ci.width}x{ci.height}", file, "camera.width")
-    for k in ("fx", "fy", "cx", "cy"):
-        ref = float(getattr(ci, k))
-        rel = abs(values[k] - ref) / max(abs(ref), 1e-9)
-        if rel > lim.max_intrinsics_rel:
-            raise CalibrationError(f"{values[k]:.2f} px is {rel:.1%} from the camera's {ref:.2f} px "
-                                   f"(limit {lim.max_intrinsics_rel:.0%})", file, f"camera.{k}")
     intr = Intrinsics(int(values["width"]), int(values["height"]), values["fx"], values["fy"], values["cx"], values["cy"])
+    if camera_intrinsics is not None:
+        problem = _intrinsics_problem(intr, camera_intrinsics, lim, file)
+        if problem is not None:
+            raise problem
 
     T_flange_camera = T_base_camera = None
     if mount == "wrist":

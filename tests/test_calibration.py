@@ -250,7 +250,7 @@ def test_fake_eye_in_hand_end_to_end_recovers_the_truth(wrist_run, cfg):
         assert mm < BOUND_MM and deg < BOUND_DEG, (mm, deg)
     assert summary["residual_px"] < 0.5
     # The file holds what the JSON says, and the app accepts it.
-    cal = load_calibration(out, nominal_T_base_table=p.table.T_base_table, camera_intrinsics=p.camera.intrinsics,
+    cal = load_calibration(out, nominal_T_base_table=p.table.T_base_table, camera_intrinsics=p.camera.config_intrinsics,
                            mount="wrist")
     assert isinstance(cal, LoadedCalibration) and len(cal.sha256) == 64 and cal.path == out.resolve()
     assert np.allclose(cal.T_flange_camera, summary["T_flange_camera"])
@@ -386,7 +386,7 @@ def _good_doc() -> dict:
 
 
 def _load(path, cfg):
-    return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.intrinsics,
+    return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.config_intrinsics,
                             mount=cfg.camera.mount)
 
 

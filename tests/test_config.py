@@ -55,7 +55,7 @@ def test_radian_and_matrix_properties(cfg):
     assert cfg.motion.ik_orientation_tolerance == pytest.approx(math.radians(1.0))
     lo, hi = cfg.safety.workspace_box
     assert np.all(lo < hi)
-    K = cfg.camera.intrinsics.matrix()
+    K = cfg.camera.config_intrinsics.matrix()
     assert K[0, 0] == cfg.camera.fx and K[1, 2] == cfg.camera.cy
 
     T = cfg.table.T_base_table

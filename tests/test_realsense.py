@@ -42,7 +42,7 @@ K = Intrinsics(W, H, 80.0, 80.0, 47.5, 35.5)
 def _settings(**kw) -> RealSenseSettings:
     base = dict(serial="", width=W, height=H, fps=30, depth_width=W, depth_height=H, depth_min=0.1, depth_max=2.0,
                 timeout_s=1.0, warmup_frames=0, filters=(), fx=K.fx, fy=K.fy, cx=K.cx, cy=K.cy,
-                intrinsics_tolerance=1.0, playback_file="", record_file="")
+                intrinsics_tolerance=1.0, intrinsics_source="config", playback_file="", record_file="")
     base.update(kw)
     return RealSenseSettings(**base)
 

@@ -98,6 +98,7 @@ def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: 
                              depth_height=c.depth_height, depth_min=c.depth_min, depth_max=c.depth_max,
                              timeout_s=c.timeout_s, warmup_frames=c.warmup_frames, filters=tuple(c.filters),
                              fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, intrinsics_tolerance=c.intrinsics_tolerance_px,
+                             intrinsics_source=c.intrinsics,
                              playback_file=playback_file, record_file=record_file)
 
 
@@ -241,11 +242,13 @@ def board_spec(cfg: AppConfig):
     return BoardSpec(sx, sy, c.board_square_m, c.board_marker_m, c.board_dictionary, T, c.board_legacy_pattern)
 
 
-def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
+def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None, device: bool = False):
     """The calibration file ([calibration] file, or ``path``) loaded and checked against this
     config's table, camera and mount: a ``calibration.file.LoadedCalibration`` (transforms,
     sha256, path). A file the app must not use raises BadInput (exit 2) naming the file and
-    the field. ``intrinsics``: the camera's own, when a driver reports them (default: [camera])."""
+    the field. ``intrinsics``: the camera's own, when a driver reports them (default: [camera]);
+    ``device``: the camera's are not known yet (a D415 with [camera] intrinsics = "device"):
+    ``check_camera`` compares them once it streams."""
     from calibration.file import CalibrationError, load_calibration
     from tso_app.errors import BadInput
 
@@ -255,9 +258,32 @@ def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None):
         path = cfg.resolve_path(cfg.calibration.path)
     try:
         return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table,
-                                camera_intrinsics=intrinsics or cfg.camera.intrinsics, mount=cfg.camera.mount)
+                                camera_intrinsics=None if device else (intrinsics or cfg.camera.config_intrinsics),
+                                mount=cfg.camera.mount)
     except CalibrationError as e:
         raise BadInput(e.problem, file=e.file, field=e.field) from None
+
+
+def uses_device_intrinsics(cfg: AppConfig, camera_driver: str) -> bool:
+    """A real D415 (or a recording of one) with [camera] intrinsics = "device": its own
+    intrinsics are used, and the calibration is checked against it once it streams."""
+    return camera_driver == "realsense" and cfg.camera.intrinsics == "device"
+
+
+def check_camera(calibration, camera) -> None:
+    """BadInput (exit 2, one line naming both serials, or both resolutions) when ``camera``,
+    streaming, is not the one the calibration file was made with. Nothing to compare for a
+    calibration that is not a file, or a camera that reports neither."""
+    from calibration.file import LoadedCalibration, camera_problem
+    from tso_app.errors import BadInput
+
+    intrinsics = getattr(camera, "intrinsics", None)
+    if not isinstance(calibration, LoadedCalibration) or intrinsics is None:
+        return
+    device = getattr(camera, "device", None)
+    problem = camera_problem(calibration, intrinsics, getattr(device, "serial", "") or "")
+    if problem is not None:
+        raise BadInput(problem.problem, file=problem.file, field=problem.field)
 
 
 # --randomize: the plain twin, or one of the config's randomisation profiles.

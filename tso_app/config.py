@@ -203,6 +203,9 @@ class CameraConfig(_Section):
     fps: Literal[6, 15, 30, 60, 90]  # the D415's frame rates
     depth_width: int = Field(ge=64, le=4096)
     depth_height: int = Field(ge=48, le=4096)
+    # "device": a real camera's (and a recording's) own intrinsics are used, and a calibration
+    # file is checked against the camera connected; "config": they must agree with fx..cy.
+    intrinsics: Literal["device", "config"]
     fx: float = Field(gt=0, le=100_000)
     fy: float = Field(gt=0, le=100_000)
     cx: float = Field(ge=0)
@@ -260,7 +263,9 @@ class CameraConfig(_Section):
         return v
 
     @property
-    def intrinsics(self) -> Intrinsics:
+    def config_intrinsics(self) -> Intrinsics:
+        """fx, fy, cx, cy at width x height: the twin's camera, and what a D415 must agree with
+        under intrinsics = "config"."""
         return Intrinsics(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
 
 

@@ -102,7 +102,8 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     from tso_app.session import CellSession, _calibration
 
     spec = cell.feature_spec(cfg)
-    cal = _calibration(cfg, real=False, path=calibration)  # no file: the nominal mount
+    device_k = cell.uses_device_intrinsics(cfg, "realsense")
+    cal = _calibration(cfg, real=False, path=calibration, device=device_k)  # no file: the nominal mount
     robot = ParkedRobot(cfg.robot.home_joints)
     camera = make_camera("realsense", cell.camera_settings(cfg, "realsense", playback_file=str(recording)))
     perception = CameraPerception(camera, robot, cal, spec, cfg.camera.mount, cfg.camera.timeout_s,
@@ -111,4 +112,5 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     return CellSession(spec=spec, mode="arm", perception=EveryNth(perception, every, str(recording)),
                        execution=ArmExecution(robot, planner, cfg.robot.home_joints), scenarios=RecordingScenarios(),
                        d_sing=cfg.episode.d_sing, robot=robot, camera=camera, calibration=cal,
-                       description=f"recording {recording}, the arm parked at the observation pose")
+                       description=f"recording {recording}, the arm parked at the observation pose",
+                       check_camera=device_k)

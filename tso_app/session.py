@@ -58,7 +58,8 @@ class CellSession:
     mode has neither: the finger and the top view are parts of the twin)."""
 
     def __init__(self, *, spec, mode: str, perception, execution, scenarios, d_sing: float,
-                 robot=None, camera=None, calibration=None, twin=None, description: str = "", closers=()):
+                 robot=None, camera=None, calibration=None, twin=None, description: str = "", closers=(),
+                 check_camera: bool = False):
         self.spec = spec
         self.mode = mode
         self.perception = perception
@@ -71,12 +72,18 @@ class CellSession:
         self.twin = twin  # the local twin where there is one (tests, the MuJoCo viewer)
         self.description = description
         self.closers = list(closers)  # what else close() ends (the UR controller emulator)
+        # the calibration file was loaded before the camera streamed: compare them at connect
+        self.check_camera = check_camera
 
     def connect(self) -> None:
         # The camera first: its start (warm-up frames, a USB link coming up) can take seconds,
         # and a connected arm's watchdog wants the main loop to check in (hardware.liveness).
         if self.camera is not None:
             self.camera.start()
+            if self.check_camera:
+                from tso_app.cell import check_camera
+
+                check_camera(self.calibration, self.camera)  # the camera the file was made with (exit 2)
         if self.robot is not None:
             self.robot.connect()
             # The arm's own kinematics, as its driver fitted them to the controller: planning,
@@ -166,7 +173,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
                            "use it with arm mode", field="--calibration")
         if cfg.calibration.path is not None:
             # Unused here, but named in the config: a broken file is found now, not on the real cell.
-            cell.calibration_from_file(cfg)
+            cell.calibration_from_file(cfg, device=cfg.camera.intrinsics == "device")
         return _fingertip_session(cfg, spec, env, randomize)
     from hardware.factory import make_camera, make_robot
     from tso_app.execution import ArmExecution
@@ -174,7 +181,8 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     from tso_app.scenarios import OperatorScenarios, TwinScenarios
 
     # A twin camera has the twin's truth to fall back on; a real one needs its calibration.
-    calibration_used = _calibration(cfg, real=camera_driver != "twin", path=calibration)
+    device_k = cell.uses_device_intrinsics(cfg, camera_driver)
+    calibration_used = _calibration(cfg, real=camera_driver != "twin", path=calibration, device=device_k)
     closers = []
     if rtde:
         twin, robot_obj, closers = _emulated_arm(cfg, env, robot_faults)
@@ -214,7 +222,8 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     execution = ArmExecution(robot_obj, planner, cfg.robot.home_joints, first_motion=first)
     return CellSession(spec=spec, mode="arm", perception=perception, execution=execution, scenarios=scenarios,
                        d_sing=cfg.episode.d_sing, robot=robot_obj, camera=camera_obj, calibration=calibration_used,
-                       twin=twin, description=f"robot {robot_driver}, camera {camera_driver}", closers=closers)
+                       twin=twin, description=f"robot {robot_driver}, camera {camera_driver}", closers=closers,
+                       check_camera=device_k)
 
 
 def _emulated_arm(cfg: AppConfig, env: str, faults: dict | None):
@@ -246,16 +255,17 @@ def _emulated_arm(cfg: AppConfig, env: str, faults: dict | None):
     return twin, robot, closers
 
 
-def _calibration(cfg: AppConfig, *, real: bool, path: str | None):
-    """The calibration the session perceives and plans with (see build_session)."""
+def _calibration(cfg: AppConfig, *, real: bool, path: str | None, device: bool = False):
+    """The calibration the session perceives and plans with (see build_session); ``device``:
+    the camera's intrinsics are compared with the file's once it streams (cell.check_camera)."""
     from pathlib import Path
 
     from tso_app import cell
 
     if path:
-        return cell.calibration_from_file(cfg, Path(path))
+        return cell.calibration_from_file(cfg, Path(path), device=device)
     if cfg.calibration.path is not None:
-        return cell.calibration_from_file(cfg)
+        return cell.calibration_from_file(cfg, device=device)
     if real:
         raise BadInput("the real cell needs a calibration file: run tso-app calibrate, then set it here or pass "
                        "--calibration FILE", file=cfg.origin("calibration", "file"), field="[calibration] file")

@@ -59,7 +59,7 @@ def run_check(req: CheckRequest, out: Callable[[str], None] = print, context: An
         serial=device.serial, width=req.width, height=req.height, fps=req.fps, depth_width=req.depth_width,
         depth_height=req.depth_height, depth_min=req.depth_min, depth_max=req.depth_max, timeout_s=req.timeout_s,
         warmup_frames=req.warmup_frames, filters=(), fx=expected.fx, fy=expected.fy, cx=expected.cx,
-        cy=expected.cy, intrinsics_tolerance=1.0, playback_file="", record_file="")
+        cy=expected.cy, intrinsics_tolerance=1.0, intrinsics_source="config", playback_file="", record_file="")
     camera = RealSenseCamera(settings, context=ctx)
     try:
         camera.start()

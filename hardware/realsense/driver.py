@@ -351,7 +351,8 @@ class RealSenseCamera:
             raise PlaybackUnavailable(f"{self.source}: colour is {fmt}; the driver reads rgb8, bgr8, rgba8, bgra8")
         self._intrinsics = intrinsics_from_sdk(color.get_intrinsics())
         self._depth_intrinsics = intrinsics_from_sdk(depth.get_intrinsics())
-        check_intrinsics(self._intrinsics, s.expected_intrinsics, s.intrinsics_tolerance, self.source)
+        if s.intrinsics_source == "config":
+            check_intrinsics(self._intrinsics, s.expected_intrinsics, s.intrinsics_tolerance, self.source)
         self._depth_scale = float(profile.get_device().first_depth_sensor().get_depth_scale())
         extr = depth.get_extrinsics_to(color)
         already_aligned = (self._depth_intrinsics == self._intrinsics and np.allclose(extr.rotation, np.eye(3).ravel())

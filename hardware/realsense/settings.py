@@ -24,6 +24,9 @@ RECORD_SUFFIX = ".db3"
 PLAYBACK_SUFFIXES: tuple[str, ...] = (".db3", ".bag")
 
 
+INTRINSICS_SOURCES = ("device", "config")
+
+
 @dataclass(frozen=True, kw_only=True)
 class RealSenseSettings:
     """The D415 driver's settings; SI units, pixels for images.
@@ -37,7 +40,9 @@ class RealSenseSettings:
     ``warmup_frames``: frames dropped after a live start while auto-exposure settles.
     ``filters``: SDK post-processing of depth, names from ``FILTERS``.
     ``fx``, ``fy``, ``cx``, ``cy``: the colour intrinsics the config expects at width x height;
-    the device's must agree within ``intrinsics_tolerance`` px.
+    with ``intrinsics_source`` "config" the device's must agree within ``intrinsics_tolerance``
+    px; with "device" the device's are used as they are (the calibration file is then what the
+    camera is checked against, by the app).
     ``playback_file``: play this recording (.db3, or a legacy .bag) instead of a camera; ""
     = live. ``record_file``: a live run writes its streams here (.db3, never overwritten);
     "" = no recording.
@@ -59,6 +64,9 @@ class RealSenseSettings:
     cx: float
     cy: float
     intrinsics_tolerance: float
+    # "device": the device's own colour intrinsics are used as they are; "config": they must
+    # agree with fx..cy within intrinsics_tolerance (IntrinsicsMismatch otherwise)
+    intrinsics_source: str
     playback_file: str
     record_file: str
 
@@ -91,6 +99,9 @@ class RealSenseSettings:
             raise ValueError(f"{name}.cx must be inside the image [0, width = {self.width}], got {self.cx}")
         if not 0 <= self.cy <= self.height:
             raise ValueError(f"{name}.cy must be inside the image [0, height = {self.height}], got {self.cy}")
+        if self.intrinsics_source not in INTRINSICS_SOURCES:
+            raise ValueError(f"{name}.intrinsics_source must be one of {', '.join(INTRINSICS_SOURCES)}, got "
+                             f"{self.intrinsics_source!r}")
         if not 0 < self.intrinsics_tolerance <= 100:
             raise ValueError(f"{name}.intrinsics_tolerance must be in (0, 100] px, got {self.intrinsics_tolerance}")
         if not isinstance(self.filters, tuple) or any(not isinstance(f, str) for f in self.filters):

@@ -306,7 +306,10 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
             f"{k} {v['mm']:.3f} mm / {v['deg']:.4f} deg" for k, v in truth.items() if k != "table_board_only"))
     code = 0
     try:  # the file must be one the app accepts for this config
-        load_calibration(out_path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.intrinsics,
+        # against [camera]'s numbers (the twin, or intrinsics = "config"), else the device's own
+        by_config = fake or cfg.camera.intrinsics == "config"
+        load_calibration(out_path, nominal_T_base_table=cfg.table.T_base_table,
+                         camera_intrinsics=cfg.camera.config_intrinsics if by_config else cell.intrinsics,
                          mount=cfg.camera.mount if args.mount is None else mount)
     except CalibrationError as e:
         print(f"tso-app calibrate: the app will refuse this file: {e.line()}", file=sys.stderr)
@@ -353,7 +356,8 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
         if not sys.stdin.isatty():
             raise BadInput("the real arm touches the table only after a person confirms, and stdin is not a terminal",
                            field="calibrate --touch")
-    calibration = cell.calibration_from_file(cfg, path) if path is not None else None
+    calibration = (cell.calibration_from_file(cfg, path, device=not fake and cfg.camera.intrinsics == "device")
+                   if path is not None else None)
     T_believed = calibration.T_base_table if calibration is not None else np.asarray(cfg.table.T_base_table, float)
     believed = f"the calibration's ({path})" if path is not None else "the config's nominal [table]"
     stream = sys.stderr if args.json else sys.stdout
@@ -435,7 +439,7 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
             doc["touch"] = {**result.to_dict(), "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                             "T_base_table_before": [[float(v) for v in row] for row in T_believed]}
             backup = write_calibration(path, doc)
-            load_calibration(path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=cfg.camera.intrinsics,
+            load_calibration(path, nominal_T_base_table=cfg.table.T_base_table, camera_intrinsics=calibration.intrinsics,
                              mount=cfg.camera.mount)  # the app still accepts it
             written = path
             log(f"tso-app calibrate --touch: wrote the touched table into {path}" +
@@ -554,7 +558,8 @@ def _real_target_frame(cfg):
     from hardware.ur5e.model import T_flange_camera
     from tso_app import cell
 
-    calibration = cell.calibration_from_file(cfg) if cfg.calibration.path else cell.twin_calibration(cfg)
+    calibration = (cell.calibration_from_file(cfg, device=cfg.camera.intrinsics == "device") if cfg.calibration.path
+                   else cell.twin_calibration(cfg))
     T_base_flange = arm_at_observation_pose(cfg)
     if cfg.camera.mount == "wrist":
         T_base_camera = T_base_flange @ (calibration.T_flange_camera if calibration.T_flange_camera

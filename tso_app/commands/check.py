@@ -108,6 +108,10 @@ def _camera(c: Checklist) -> str:
     from tso_app.visualize import depth_image
 
     c.s.camera.start()
+    if getattr(c.s, "check_camera", False):
+        from tso_app.cell import check_camera
+
+        check_camera(c.s.calibration, c.s.camera)  # the camera the calibration file was made with (exit 2)
     frame = c.s.camera.capture(c.cfg.camera.timeout_s)
     c.frame = frame
     valid = frame.depth > 0
