@@ -73,6 +73,34 @@ class Limits:
     max_intrinsics_rel: float = 0.02  # fx, fy, cx, cy relative to the camera's
 
 
+@dataclass(frozen=True)
+class PassMark:
+    """How good a calibration must be ([calibration] max_residual_*, max_table_correction_mm):
+    the RMS residuals over the poses used, and how far the depth-plane fit moved the board's
+    table (mm)."""
+
+    px: float
+    mm: float
+    deg: float
+    table_correction_mm: float
+
+    def problems(self, px: float, mm: float, deg: float, correction_mm: float | None) -> list[tuple[str, str]]:
+        """(field, reason) for each value past its limit (a non-finite one is past it)."""
+        out = []
+        for field, v, limit, unit, key in (("residuals.px", px, self.px, "px", "max_residual_px"),
+                                           ("residuals.mm", mm, self.mm, "mm", "max_residual_mm"),
+                                           ("residuals.deg", deg, self.deg, "deg", "max_residual_deg"),
+                                           ("table_plane.correction_mm", correction_mm, self.table_correction_mm, "mm",
+                                            "max_table_correction_mm")):
+            if v is None:
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v <= limit):
+                what = "the depth plane moved the board's table by" if field.startswith("table") else "RMS residual"
+                out.append((field, f"{what} {v:.4g} {unit}, past the pass mark of {limit:g} {unit} ([calibration] "
+                                   f"{key})"))
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class LoadedCalibration:
     """A validated calibration file. Has the attributes the app's perception reads
@@ -289,7 +317,7 @@ def camera_problem(calibration: LoadedCalibration, intrinsics: Intrinsics, seria
 
 
 def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, camera_intrinsics: Intrinsics | None,
-                     mount: str, limits: Limits | None = None) -> LoadedCalibration:
+                     mount: str, limits: Limits | None = None, pass_mark: PassMark | None = None) -> LoadedCalibration:
     """Read and check a calibration file against the cell it is for.
 
     Refused (``CalibrationError``): a missing or unreadable file, invalid JSON, an unknown
@@ -298,7 +326,8 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
     from the flange, a table more than ``max_table_offset`` / ``max_table_angle_deg`` from
     ``nominal_T_base_table`` (what the safety box is drawn around), intrinsics of another
     image size or more than ``max_intrinsics_rel`` from ``camera_intrinsics`` (None: the camera
-    is not known yet; ``camera_problem`` compares it once it streams).
+    is not known yet; ``camera_problem`` compares it once it streams), recorded residuals or
+    a table correction past ``pass_mark`` (when given).
     """
     lim = limits or Limits()
     path = Path(path)
@@ -344,6 +373,22 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
         problem = _intrinsics_problem(intr, camera_intrinsics, lim, file)
         if problem is not None:
             raise problem
+
+    if pass_mark is not None:
+        res = doc.get("residuals")
+        if not isinstance(res, dict):
+            raise CalibrationError("missing or not an object (the calibration's residuals)", file, "residuals")
+        plane = doc.get("table_plane")
+        correction = plane.get("correction_mm") if isinstance(plane, dict) else None
+        values = [res.get(k) for k in ("px", "mm", "deg")]
+        for k, v in zip(("px", "mm", "deg"), values):
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise CalibrationError("missing or not a number", file, f"residuals.{k}")
+        if correction is not None and (not isinstance(correction, (int, float)) or isinstance(correction, bool)):
+            raise CalibrationError("not a number", file, "table_plane.correction_mm")
+        problems = pass_mark.problems(*values, correction)
+        if problems:
+            raise CalibrationError(problems[0][1] + ": calibrate again", file, problems[0][0])
 
     T_flange_camera = T_base_camera = None
     if mount == "wrist":

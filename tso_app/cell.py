@@ -259,7 +259,7 @@ def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None, device:
     try:
         return load_calibration(path, nominal_T_base_table=cfg.table.T_base_table,
                                 camera_intrinsics=None if device else (intrinsics or cfg.camera.config_intrinsics),
-                                mount=cfg.camera.mount)
+                                mount=cfg.camera.mount, pass_mark=cfg.calibration.pass_mark())
     except CalibrationError as e:
         raise BadInput(e.problem, file=e.file, field=e.field) from None
 

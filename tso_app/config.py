@@ -324,6 +324,11 @@ class CalibrationConfig(_Section):
     board_yaw_deg: float = Field(ge=-360, le=360)
     board_thickness_m: float = Field(ge=0, le=0.05)
     poses: int = Field(ge=3, le=100)
+    # --- the pass mark: a calibration past any of these is refused ---
+    max_residual_px: float = Field(gt=0, le=10.0)
+    max_residual_mm: float = Field(gt=0, le=20.0)
+    max_residual_deg: float = Field(gt=0, le=5.0)
+    max_table_correction_mm: float = Field(gt=0, le=50.0)
     # --- the table touched with the tool (tso-app calibrate --touch) ---
     touch_points: int = Field(ge=3, le=12)
     touch_radius_m: float = Field(ge=0.02, le=0.5)
@@ -331,6 +336,13 @@ class CalibrationConfig(_Section):
     touch_force_n: float = Field(ge=1.0, le=30.0)  # below the push force limit, above the sensor's noise
     touch_search_mm: float = Field(ge=1.0, le=30.0)
     touch_tolerance_mm: float = Field(gt=0, le=10.0)
+
+    def pass_mark(self):
+        """The pass mark as ``calibration.file.PassMark``."""
+        from calibration.file import PassMark
+
+        return PassMark(self.max_residual_px, self.max_residual_mm, self.max_residual_deg,
+                        self.max_table_correction_mm)
 
     @property
     def path(self) -> Path | None:

@@ -278,9 +278,14 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
                          "T_base_table_true": cell.truth["T_base_table"].tolist()}
     doc = calibration_document(result, serial=cell.serial, board=spec, source="twin" if fake else "real cell",
                                poses_T_base_flange=[c.T_base_flange for c in captures], extra=extra)
-    backup = write_calibration(out_path, doc)
+    px, mm, deg = result.rms("residual_px"), result.rms("residual_mm"), result.rms("residual_deg")
+    correction_mm = result.plane_correction()[0] * 1000.0 if result.plane is not None else None
+    refused = "; ".join(reason for _, reason in cfg.calibration.pass_mark().problems(px, mm, deg, correction_mm))
+    backup = None if refused else write_calibration(out_path, doc)
     mount_key = "T_flange_camera" if mount == "wrist" else "T_base_camera"
-    header = [f"calibration file: {out_path}", f"created: {doc['created']}  source: {doc['source']}  mount: {mount}",
+    header = ([f"REFUSED: {refused}; no calibration file written"] if refused else []) + [
+              f"calibration file: {out_path}{' (not written)' if refused else ''}",
+              f"created: {doc['created']}  source: {doc['source']}  mount: {mount}",
               f"camera: {cell.serial}, {cell.intrinsics.width}x{cell.intrinsics.height}",
               f"board: {spec.describe()}", f"method: {dumps(result.method)}"]
     footer = []
@@ -295,9 +300,21 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
                                                        for k, v in truth.items()))
     report = write_report(out_path, result, spec, cfg.safety.workspace_box, header, footer)
 
-    px, mm, deg = result.rms("residual_px"), result.rms("residual_mm"), result.rms("residual_deg")
     log(f"tso-app calibrate: {result.poses_used} of {len(captures)} poses used, residual {px:.3f} px / {mm:.3f} mm / "
         f"{deg:.4f} deg (hand-eye {result.hand_eye.method} + refinement)")
+    if refused:
+        kept = f"; {out_path} is left as it is" if out_path.exists() else ""
+        print(f"tso-app calibrate: refused by the pass mark: {refused}; no calibration written{kept} (report in "
+              f"{report})", file=sys.stderr)
+        if truth is not None:
+            log("tso-app calibrate: against the twin's truth: " + "; ".join(
+                f"{k} {v['mm']:.3f} mm / {v['deg']:.4f} deg" for k, v in truth.items() if k != "table_board_only"))
+        if args.json:
+            print(dumps({"file": None, "refused": refused, "residual_px": round(px, 4), "residual_mm": round(mm, 4),
+                         "residual_deg": round(deg, 5), "table_correction_mm": None if correction_mm is None
+                         else round(correction_mm, 4), "report": str(report), "timings": timings,
+                         **({"twin_truth_error": truth} if truth is not None else {})}))
+        return EXIT_STOPPED
     if backup is not None:
         log(f"tso-app calibrate: the previous {out_path.name} is kept as {backup}")
     log(f"tso-app calibrate: wrote {out_path} (report in {report})")
@@ -310,7 +327,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
         by_config = fake or cfg.camera.intrinsics == "config"
         load_calibration(out_path, nominal_T_base_table=cfg.table.T_base_table,
                          camera_intrinsics=cfg.camera.config_intrinsics if by_config else cell.intrinsics,
-                         mount=cfg.camera.mount if args.mount is None else mount)
+                         mount=cfg.camera.mount if args.mount is None else mount, pass_mark=cfg.calibration.pass_mark())
     except CalibrationError as e:
         print(f"tso-app calibrate: the app will refuse this file: {e.line()}", file=sys.stderr)
         code = EXIT_STOPPED
