@@ -374,22 +374,6 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
         if problem is not None:
             raise problem
 
-    if pass_mark is not None:
-        res = doc.get("residuals")
-        if not isinstance(res, dict):
-            raise CalibrationError("missing or not an object (the calibration's residuals)", file, "residuals")
-        plane = doc.get("table_plane")
-        correction = plane.get("correction_mm") if isinstance(plane, dict) else None
-        values = [res.get(k) for k in ("px", "mm", "deg")]
-        for k, v in zip(("px", "mm", "deg"), values):
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                raise CalibrationError("missing or not a number", file, f"residuals.{k}")
-        if correction is not None and (not isinstance(correction, (int, float)) or isinstance(correction, bool)):
-            raise CalibrationError("not a number", file, "table_plane.correction_mm")
-        problems = pass_mark.problems(*values, correction)
-        if problems:
-            raise CalibrationError(problems[0][1] + ": calibrate again", file, problems[0][0])
-
     T_flange_camera = T_base_camera = None
     if mount == "wrist":
         T_flange_camera = _read_matrix(doc, "T_flange_camera", file)
@@ -406,6 +390,22 @@ def load_calibration(path: str | Path, *, nominal_T_base_table: np.ndarray, came
             f"the table is {dp * 100:.1f} cm / {math.degrees(dr):.1f} deg from the config's [table] pose (limits "
             f"{lim.max_table_offset * 100:.0f} cm / {lim.max_table_angle_deg:.0f} deg; the safety box is drawn "
             "around that pose): fix [table] or recalibrate", file, "T_base_table")
+    if pass_mark is not None:
+        res = doc.get("residuals")
+        if not isinstance(res, dict):
+            raise CalibrationError("missing or not an object (the calibration's residuals)", file, "residuals")
+        plane = doc.get("table_plane")
+        correction = plane.get("correction_mm") if isinstance(plane, dict) else None
+        values = [res.get(k) for k in ("px", "mm", "deg")]
+        for k, v in zip(("px", "mm", "deg"), values):
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise CalibrationError("missing or not a number", file, f"residuals.{k}")
+        if correction is not None and (not isinstance(correction, (int, float)) or isinstance(correction, bool)):
+            raise CalibrationError("not a number", file, "table_plane.correction_mm")
+        problems = pass_mark.problems(*values, correction)
+        if problems:
+            raise CalibrationError(problems[0][1] + ": calibrate again", file, problems[0][0])
+
     return LoadedCalibration(path.resolve(), _sha256(raw), mount, T_base_table, T_flange_camera, T_base_camera, intr,
                              np.array(dist, dtype=float), str(cam.get("serial", "")), str(doc.get("created", "")),
                              doc)
