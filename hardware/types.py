@@ -124,9 +124,15 @@ class DeviceIdentity:
     model: str
     serial: str
     firmware: str
+    # what the device runs with, as read back from it (a camera: its preset, exposure, gain,
+    # white balance, laser power, depth units); empty where a driver has nothing to say
+    settings: dict = field(default_factory=dict, compare=False)
 
     def to_dict(self) -> dict:
-        return {"device": self.device, "model": self.model, "serial": self.serial, "firmware": self.firmware}
+        out = {"device": self.device, "model": self.model, "serial": self.serial, "firmware": self.firmware}
+        if self.settings:
+            out["settings"] = dict(self.settings)
+        return out
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -95,3 +95,55 @@ def test_the_calibration_of_the_camera_that_streams_is_accepted(calibration, rec
                          "--out", str(tmp_path / "r"), "--json"])
     assert rc == 0, err
     assert json.loads(out.strip().splitlines()[-1])["planned"] >= 1
+
+
+# --------------------------------------------------------------------------- identity and settings
+
+def test_a_recording_reports_the_settings_it_was_made_with(tmp_path):
+    import numpy as np
+
+    from hardware.realsense.driver import RealSenseCamera
+    from hardware.realsense.settings import RealSenseSettings
+    from hardware.realsense.synthetic import SyntheticCamera, write_recording
+    from hardware.types import Intrinsics
+
+    k = Intrinsics(96, 72, 80.0, 80.0, 47.5, 35.5)
+    options = {"depth": {"visual_preset": 1, "laser_power": 150}, "color": {"enable_auto_exposure": 0, "exposure": 166,
+                                                                         "gain": 64, "white_balance": 4600}}
+    device = SyntheticCamera(color=k, depth=k, depth_scale=0.001, fps=30, serial="821312062833", options=options,
+                             firmware="5.15.0.2", recommended_firmware="5.16.0.1")
+    path = tmp_path / "opt.db3"
+    write_recording(path, [(np.zeros((72, 96, 3), np.uint8), np.full((72, 96), 0.5, np.float32))] * 2, device)
+    settings = RealSenseSettings(serial="", width=96, height=72, fps=30, depth_width=96, depth_height=72, depth_min=0.1,
+                                 depth_max=2.0, timeout_s=1.0, warmup_frames=0, filters=(), fx=1.0, fy=1.0, cx=0.0,
+                                 cy=0.0, intrinsics_tolerance=1.0, intrinsics_source="device",
+                                 playback_file=str(path), record_file="")
+    camera = RealSenseCamera(settings)
+    camera.start()
+    try:
+        who = camera.identity
+    finally:
+        camera.stop()
+    assert (who.device, who.model, who.serial, who.firmware) == ("camera", "Intel RealSense D415", "821312062833",
+                                                                 "firmware 5.15.0.2")
+    s = who.settings
+    assert (s["visual_preset"], s["laser_power"], s["color_auto_exposure"], s["color_exposure"], s["color_gain"],
+            s["color_white_balance"]) == (1.0, 150.0, 0.0, 166.0, 64.0, 4600.0)
+    assert s["depth_units_m"] == pytest.approx(0.001) and s["color_auto_white_balance"] is None
+    assert s["source"].startswith("recording") and "5.16.0.1" in s["warning"]
+
+
+def test_run_and_replay_records_list_the_camera_and_its_settings(recording, tmp_path):
+    rc, _, err = _run(["run", "--fake", "--mode", "arm", "--dry-run", "--episodes", "1", "--set", "episode.max_steps=1",
+                       "--out", str(tmp_path / "run")])
+    assert rc == 0, err
+    devices = json.loads((tmp_path / "run" / "summary.json").read_text())["devices"]
+    camera = next(d for d in devices if d["device"] == "camera")
+    assert camera["serial"] == "twin:wrist_camera" and camera["settings"]["width"] == 1280
+    assert camera["settings"]["source"] == "twin" and "depth_noise_m" in camera["settings"]
+    rc, _, err = _run(["replay", str(recording), "--baseline", "heuristic", "--out", str(tmp_path / "replay")])
+    assert rc == 0, err
+    devices = json.loads((tmp_path / "replay" / "summary.json").read_text())["devices"]
+    camera = next(d for d in devices if d["device"] == "camera")
+    assert camera["serial"] == "twin-d415" and camera["firmware"].startswith("firmware ")
+    assert camera["settings"]["depth_units_m"] == pytest.approx(0.0001) and "recording" in camera["settings"]["source"]

@@ -235,8 +235,11 @@ class App:
     # ---- states ---------------------------------------------------------------------------
     def connect(self) -> Event:
         self.session.connect()
-        for d in self.session.devices():  # which arm (checked by its driver at connect)
+        for d in self.session.devices():  # which arm and camera (each read by its driver at connect)
             self.say(f"  {d['device']}: {d['model']}, serial {d['serial'] or '-'}, {d['firmware']}")
+            warning = d.get("settings", {}).get("warning")
+            if warning:
+                self._warn(f"  warning: {d['device']}: {warning}")
         checks = getattr(getattr(self.session, "robot", None), "connect_checks", "")
         if checks:
             self.say(f"  robot {checks}")

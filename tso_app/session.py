@@ -112,8 +112,12 @@ class CellSession:
     def devices(self) -> list[dict]:
         """The identity of each device (``hardware.types.DeviceIdentity``), as read at connect:
         the robot's (its controller's model, serial, firmware; the twin's own)."""
-        identity = getattr(self.robot, "identity", None) if self.robot is not None else None
-        return [identity.to_dict()] if identity is not None else []
+        out = []
+        for device in (self.robot, self.camera):
+            identity = getattr(device, "identity", None) if device is not None else None
+            if identity is not None:
+                out.append(identity.to_dict())
+        return out
 
     def calibration_record(self) -> dict:
         if self.calibration is None:

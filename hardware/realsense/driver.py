@@ -36,7 +36,7 @@ from hardware.realsense.errors import (
 from hardware.realsense.frames import color_rgb, color_supported, depth_metres, enum_name, intrinsics_from_sdk
 from hardware.realsense.sdk import load_sdk
 from hardware.realsense.settings import RealSenseSettings
-from hardware.types import Intrinsics, RGBDFrame
+from hardware.types import DeviceIdentity, Intrinsics, RGBDFrame
 
 # After a hardware reset a D415 drops off the bus within about a second and is back within a
 # few; wait this long for each step before calling it lost.
@@ -72,6 +72,7 @@ class RealSenseCamera:
         self._intrinsics: Intrinsics | None = None
         self._depth_intrinsics: Intrinsics | None = None
         self.device: DeviceInfo | None = None
+        self._readback: dict = {}  # the settings the device runs with, read back at start
         self.recordings: list[Path] = []  # files this camera has written (a reset starts a new one)
         self.frames_delivered = 0  # captures returned
         self._frames_read = 0  # framesets taken from the pipeline (a temporal burst takes several)
@@ -100,6 +101,15 @@ class RealSenseCamera:
         if self._depth_intrinsics is None:
             raise StreamStopped(f"{self.source}: not started; call start() first")
         return self._depth_intrinsics
+
+    @property
+    def identity(self) -> DeviceIdentity | None:
+        """Which camera this is and what it runs with, read back from the device (or the
+        recording) at start: model, serial, firmware, and its settings (``settings``)."""
+        if self.device is None:
+            return None
+        return DeviceIdentity("camera", self.device.name or "RealSense", self.device.serial,
+                              f"firmware {self.device.firmware or 'unknown'}", dict(self._readback))
 
     @property
     def depth_scale(self) -> float:
@@ -354,6 +364,7 @@ class RealSenseCamera:
         if s.intrinsics_source == "config":
             check_intrinsics(self._intrinsics, s.expected_intrinsics, s.intrinsics_tolerance, self.source)
         self._depth_scale = float(profile.get_device().first_depth_sensor().get_depth_scale())
+        self._readback = read_settings(rs, profile.get_device(), self._depth_scale, live=s.live)
         extr = depth.get_extrinsics_to(color)
         already_aligned = (self._depth_intrinsics == self._intrinsics and np.allclose(extr.rotation, np.eye(3).ravel())
                            and not np.any(extr.translation))
@@ -372,6 +383,54 @@ class RealSenseCamera:
         if "hole_filling" in names:
             chain.append(rs.hole_filling_filter())
         return chain
+
+
+# What a run record says of a D415's settings: (key, sensor kind, option name). A recording
+# holds the options its recorder saw; a software device those it registered.
+READBACK_OPTIONS: tuple[tuple[str, str, str], ...] = (
+    ("visual_preset", "depth", "visual_preset"), ("laser_power", "depth", "laser_power"),
+    ("emitter_enabled", "depth", "emitter_enabled"), ("depth_exposure", "depth", "exposure"),
+    ("color_auto_exposure", "color", "enable_auto_exposure"), ("color_exposure", "color", "exposure"),
+    ("color_gain", "color", "gain"), ("color_auto_white_balance", "color", "enable_auto_white_balance"),
+    ("color_white_balance", "color", "white_balance"),
+)
+
+
+def read_settings(rs: Any, device: Any, depth_scale: float, *, live: bool) -> dict:
+    """The settings the device runs with, as it reports them: READBACK_OPTIONS where a sensor
+    supports them (None where none does; the visual preset by its name), the depth units, and
+    the firmware against the SDK's recommended one (a mismatch is a warning, not a refusal)."""
+    sensors = {}
+    for sensor in device.query_sensors():
+        kind = "depth" if sensor.is_depth_sensor() else ("color" if sensor.is_color_sensor() else None)
+        if kind is None:
+            name = sensor.get_info(rs.camera_info.name) if sensor.supports(rs.camera_info.name) else ""
+            kind = "depth" if "stereo" in name.lower() or "depth" in name.lower() else (
+                "color" if "rgb" in name.lower() or "color" in name.lower() else None)
+        if kind is not None and kind not in sensors:
+            sensors[kind] = sensor
+    out: dict = {"depth_units_m": depth_scale, "source": "live camera" if live else "recording (read back, not set)"}
+    for key, kind, option_name in READBACK_OPTIONS:
+        sensor, option = sensors.get(kind), getattr(rs.option, option_name, None)
+        value = None
+        if sensor is not None and option is not None and sensor.supports(option):
+            try:
+                value = float(sensor.get_option(option))
+                if option_name == "visual_preset":
+                    value = sensor.get_option_value_description(option, value) or value
+            except RuntimeError:
+                value = None
+        out[key] = value
+
+    def info(key: Any) -> str:
+        return device.get_info(key) if device.supports(key) else ""
+
+    firmware, recommended = info(rs.camera_info.firmware_version), info(rs.camera_info.recommended_firmware_version)
+    out["firmware"], out["recommended_firmware"] = firmware or None, recommended or None
+    if firmware and recommended and firmware != recommended:
+        out["warning"] = (f"firmware {firmware} is not the SDK's recommended {recommended}: update it with the "
+                          f"RealSense Viewer")
+    return out
 
 
 def check_intrinsics(device: Intrinsics, expected: Intrinsics, tolerance: float, source: str) -> None:

@@ -38,7 +38,9 @@ class SyntheticCamera:
     ``Intrinsics.distortion_model``, "" = none). ``depth_scale``: metres per depth unit.
     ``T_color_depth``: the depth stream's pose in the colour camera's frame (4x4; the SDK's
     depth-to-colour extrinsics). ``usb_type``: "3.2", or "2.1" for a camera on a USB 2 link.
-    ``color_format``: "rgb8" or "bgr8", as recorded.
+    ``color_format``: "rgb8" or "bgr8", as recorded. ``options``: ``{"depth" | "color": {option
+    name: value}}``, read-only options each sensor registers (the settings a D415 reports:
+    ``visual_preset``, ``laser_power``, ``exposure``, ...), recorded with the streams.
     """
 
     color: Intrinsics
@@ -51,6 +53,8 @@ class SyntheticCamera:
     firmware: str = "5.16.0.1"
     color_format: str = "rgb8"
     T_color_depth: np.ndarray = field(default_factory=lambda: np.eye(4))
+    options: dict = field(default_factory=dict)
+    recommended_firmware: str = ""  # what the SDK would recommend ("" = it says nothing)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.depth_scale) and 0 < self.depth_scale <= 0.01):
@@ -124,16 +128,22 @@ def _write(path: Path, frames, camera: SyntheticCamera, paced: bool, streams: tu
                        (rs.camera_info.firmware_version, camera.firmware),
                        (rs.camera_info.product_id, _D415_PRODUCT_ID), (rs.camera_info.product_line, "D400")):
         device.register_info(key, value)
+    if camera.recommended_firmware:
+        device.register_info(rs.camera_info.recommended_firmware_version, camera.recommended_firmware)
     sensors, profiles = {}, {}
     if "depth" in streams:
         sensors["depth"] = device.add_sensor(_DEPTH_SENSOR)
         profiles["depth"] = sensors["depth"].add_video_stream(
             _video_stream(rs, rs.stream.depth, 0, camera.depth, camera.fps, rs.format.z16, 2))
         sensors["depth"].add_read_only_option(rs.option.depth_units, float(camera.depth_scale))
+        for name, value in camera.options.get("depth", {}).items():
+            sensors["depth"].add_read_only_option(getattr(rs.option, name), float(value))
     if "color" in streams:
         sensors["color"] = device.add_sensor(_COLOR_SENSOR)
         profiles["color"] = sensors["color"].add_video_stream(
             _video_stream(rs, rs.stream.color, 1, camera.color, camera.fps, getattr(rs.format, camera.color_format), 3))
+        for name, value in camera.options.get("color", {}).items():
+            sensors["color"].add_read_only_option(getattr(rs.option, name), float(value))
     if len(profiles) == 2:
         profiles["depth"].register_extrinsics_to(profiles["color"], _extrinsics(rs, camera.T_color_depth))
 

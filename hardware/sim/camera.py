@@ -100,6 +100,17 @@ class TwinCamera:
     def world(self):
         return getattr(self._source, "world", self._source)
 
+    @property
+    def identity(self):
+        """The twin's camera as a device: rendered by MuJoCo, with the settings it renders
+        with (a D415 reports its own; ``hardware.realsense.driver.read_settings``)."""
+        from hardware.types import DeviceIdentity
+
+        s = self.settings
+        return DeviceIdentity("camera", "D415 twin (MuJoCo render)", f"twin:{self.camera}", f"MuJoCo {mujoco.__version__}",
+                              {"width": s.width, "height": s.height, "depth_min_m": s.depth_min, "depth_max_m": s.depth_max,
+                               "depth_noise_m": s.depth_noise, "color_noise": s.color_noise, "source": "twin"})
+
     def start(self) -> None:
         """Opens the renderer once the twin holds a scene (the first capture does otherwise)."""
         if getattr(self._source, "scene", True) is not None:
