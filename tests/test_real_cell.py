@@ -130,6 +130,14 @@ def test_home_on_the_real_arm_needs_a_terminal(tmp_path, capsys, monkeypatch):
 EMULATED_ARM = {"device": "robot", "model": "UR5", "serial": "20235500001", "firmware": "PolyScope 5.15.0.0"}
 
 
+def _arm_and_twin_camera(devices: list[dict]) -> list[dict]:
+    """The devices of a record, the twin camera's render settings left out (its own test)."""
+    camera = {k: v for k, v in devices[-1].items() if k != "settings"}
+    assert camera == {"device": "camera", "model": "D415 twin (MuJoCo render)", "serial": "twin:wrist_camera",
+                      "firmware": devices[-1]["firmware"]} and devices[-1]["settings"]["source"] == "twin"
+    return devices[:-1]
+
+
 # ---- the whole state machine on the real UR5e driver, over ur-rtde, to the emulator -------------
 @pytest.mark.ur_emulator
 def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsys):
@@ -140,7 +148,7 @@ def test_run_fake_rtde_runs_the_state_machine_on_the_real_driver(tmp_path, capsy
     run = json.loads((out / "run.json").read_text())
     assert "ur-rtde" in run["drivers"] and "camera twin" in run["drivers"]
     # Which arm made the record, as its controller (the emulator) reported it at connect.
-    assert json.loads((out / "summary.json").read_text())["devices"] == [EMULATED_ARM]
+    assert _arm_and_twin_camera(json.loads((out / "summary.json").read_text())["devices"]) == [EMULATED_ARM]
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     moved = [s for s in steps if s.get("executed")]
     # The wrist force reading came through ur-rtde into the record, and every push stayed under the
@@ -188,7 +196,7 @@ def test_a_protective_stop_over_rtde_ends_in_exit_3(tmp_path, capsys):
     assert rc == 3 and len(err) == 1 and "protective stop" in err[0]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "fault" and ["FAULT", "ok"] in summary["trace"]
-    assert summary["devices"] == [EMULATED_ARM]
+    assert _arm_and_twin_camera(summary["devices"]) == [EMULATED_ARM]
 
 
 @pytest.mark.ur_emulator
@@ -273,8 +281,8 @@ def test_check_on_the_twin_runs_every_step_and_writes_a_report(tmp_path, capsys)
             in report["steps"][3]["detail"])
     import mujoco
 
-    assert report["devices"] == [{"device": "robot", "model": "UR5e twin", "serial": "",
-                                  "firmware": f"MuJoCo {mujoco.__version__}"}]
+    assert _arm_and_twin_camera(report["devices"]) == [{"device": "robot", "model": "UR5e twin", "serial": "",
+                                                        "firmware": f"MuJoCo {mujoco.__version__}"}]
 
 
 def test_check_refuses_a_camera_too_noisy_for_the_features_before_any_push(tmp_path, capsys, monkeypatch):
@@ -318,7 +326,7 @@ def test_check_through_the_ur_controller_emulator(tmp_path, capsys):
     res = json.loads(captured.out.strip().splitlines()[-1])
     assert res["passed"] == res["steps"] == 7  # without --push
     report = json.loads((out / "report.json").read_text())
-    assert "ur-rtde" in report["drivers"] and report["devices"] == [EMULATED_ARM]
+    assert "ur-rtde" in report["drivers"] and _arm_and_twin_camera(report["devices"]) == [EMULATED_ARM]
     assert "UR5, serial 20235500001, PolyScope 5.15.0.0; joints" in report["steps"][1]["detail"]
     # Step 4 probed the controller's own safety limits and printed what it accepts: every joint
     # end (the emulator's +-360 deg) and every corner of the workspace box (its plane is 5 cm

@@ -237,6 +237,9 @@ class App:
         self.session.connect()
         for d in self.session.devices():  # which arm and camera (each read by its driver at connect)
             self.say(f"  {d['device']}: {d['model']}, serial {d['serial'] or '-'}, {d['firmware']}")
+            note = d.get("settings", {}).get("note")
+            if note:
+                self.say(f"  {d['device']}: {note}")
             warning = d.get("settings", {}).get("warning")
             if warning:
                 self._warn(f"  warning: {d['device']}: {warning}")

@@ -98,7 +98,9 @@ def realsense_settings(cfg: AppConfig, *, playback_file: str = "", record_file: 
                              depth_height=c.depth_height, depth_min=c.depth_min, depth_max=c.depth_max,
                              timeout_s=c.timeout_s, warmup_frames=c.warmup_frames, filters=tuple(c.filters),
                              fx=c.fx, fy=c.fy, cx=c.cx, cy=c.cy, intrinsics_tolerance=c.intrinsics_tolerance_px,
-                             intrinsics_source=c.intrinsics,
+                             intrinsics_source=c.intrinsics, preset=str(cfg.resolve_path(c.preset)) if
+                             c.preset.lower().endswith(".json") else c.preset, laser_power=c.laser_power,
+                             color_exposure=c.color_exposure, color_gain=c.color_gain, white_balance=c.white_balance,
                              playback_file=playback_file, record_file=record_file)
 
 

@@ -217,6 +217,22 @@ class CameraConfig(_Section):
     depth_frames: int = Field(ge=1, le=15)
     filters: tuple[Literal["spatial", "temporal", "hole_filling"], ...]
     intrinsics_tolerance_px: float = Field(gt=0, le=100)
+    preset: str  # a built-in D400 visual preset by name, or a .json preset file
+    laser_power: float = Field(ge=0, le=360)  # mW, a D415's range
+    color_exposure: float = Field(ge=0, le=10000)  # 0: locked at auto-exposure's value after the warm-up
+    color_gain: float = Field(ge=0, le=128)
+    white_balance: float = Field(ge=0, le=6500)  # K
+
+    @field_validator("preset")
+    @classmethod
+    def _preset(cls, v: str) -> str:
+        from hardware.realsense.pinning import preset_kind
+
+        try:
+            preset_kind(v)
+        except ValueError as e:
+            raise _custom(str(e)) from None
+        return v
 
     @field_validator("filters")
     @classmethod

@@ -34,6 +34,7 @@ from hardware.realsense.errors import (
     StreamStopped,
 )
 from hardware.realsense.frames import color_rgb, color_supported, depth_metres, enum_name, intrinsics_from_sdk
+from hardware.realsense.pinning import frame_metadata, lock_color, pin_depth, start_auto
 from hardware.realsense.sdk import load_sdk
 from hardware.realsense.settings import RealSenseSettings
 from hardware.types import DeviceIdentity, Intrinsics, RGBDFrame
@@ -204,7 +205,7 @@ class RealSenseCamera:
         config.enable_stream(rs.stream.depth, s.depth_width, s.depth_height, rs.format.z16, s.fps)
         self._config = config
         self._start_pipeline(record)
-        self._warm_up()
+        self._pin_and_warm_up()
 
     def _start_pipeline(self, record: Path | None) -> None:
         rs, s = self._rs, self.settings
@@ -231,13 +232,37 @@ class RealSenseCamera:
             if sensor.supports(option) and not sensor.is_option_read_only(option):
                 sensor.set_option(option, 1.0)
 
-    def _warm_up(self) -> None:
+    def _warm_up(self) -> Any:
+        """Drop ``warmup_frames`` framesets; the last one (None if none was asked for)."""
         s = self.settings
+        last = None
         for _ in range(s.warmup_frames):
-            ok, _frames = self._pipeline.try_wait_for_frames(_ms(s.timeout_s))
+            ok, frames = self._pipeline.try_wait_for_frames(_ms(s.timeout_s))
             if not ok:
                 raise CameraTimeout(f"{self.source} started but sent no frame within {s.timeout_s:.1f} s; check the "
                                     "USB 3 cable and port")
+            last = frames
+        return last
+
+    def _pin_and_warm_up(self) -> None:
+        """A live camera's settings pinned (``hardware.realsense.pinning``): the depth preset and
+        laser power, auto-exposure through the warm-up, then exposure, gain and white balance
+        locked. A recording loaded as a device cannot take settings: they are read back only."""
+        rs, s = self._rs, self.settings
+        device = self._pipeline.get_active_profile().get_device()
+        if self.device is not None and self.device.playback:
+            self._warm_up()
+            self._readback["note"] = "a recording loaded as a camera: its settings are read back, not set"
+            return
+        depth_sensor = device.first_depth_sensor()
+        color_sensor = next((x for x in device.query_sensors() if x.is_color_sensor()), None)
+        manual = {"color_exposure": s.color_exposure, "color_gain": s.color_gain, "white_balance": s.white_balance}
+        pinned = pin_depth(rs, device, depth_sensor, s.preset, s.laser_power, self.source)
+        start_auto(rs, color_sensor, manual)
+        last = self._warm_up()
+        color = last.get_color_frame() if last is not None else None
+        pinned.update(lock_color(rs, color_sensor, manual, frame_metadata(rs, color) if color else {}, self.source))
+        self._readback = {**read_settings(rs, device, self._depth_scale, live=True), "pinned": pinned}
 
     def _record_path(self, first: bool) -> Path:
         """The file to record to: the configured one (refused if it exists), or after a reset
@@ -281,7 +306,7 @@ class RealSenseCamera:
             raise StreamStopped(f"{self.source} stopped streaming ({waited}) and did not come back within "
                                 f"{RESET_BACK_S:.0f} s of a hardware reset; replug it")
         self._start_pipeline(self._record_path(first=False) if self.settings.record_file else None)
-        self._warm_up()
+        self._pin_and_warm_up()
         raise CameraTimeout(f"{self.source}: {waited}; it was reset and streams again; check the USB 3 cable "
                             "and port if this repeats")
 
@@ -410,6 +435,8 @@ def read_settings(rs: Any, device: Any, depth_scale: float, *, live: bool) -> di
         if kind is not None and kind not in sensors:
             sensors[kind] = sensor
     out: dict = {"depth_units_m": depth_scale, "source": "live camera" if live else "recording (read back, not set)"}
+    if not live:
+        out["note"] = "a recording: its settings are read back as recorded, not set"
     for key, kind, option_name in READBACK_OPTIONS:
         sensor, option = sensors.get(kind), getattr(rs.option, option_name, None)
         value = None

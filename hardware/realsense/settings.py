@@ -25,6 +25,7 @@ PLAYBACK_SUFFIXES: tuple[str, ...] = (".db3", ".bag")
 
 
 INTRINSICS_SOURCES = ("device", "config")
+MAX_LASER_POWER_MW = 360.0  # a D415's laser power range
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,6 +70,14 @@ class RealSenseSettings:
     intrinsics_source: str
     playback_file: str
     record_file: str
+    # Pinned on a live camera (hardware.realsense.pinning): the depth visual preset (a built-in
+    # one by name, or a .json preset file), the laser power (mW), and the colour exposure, gain
+    # and white balance locked after the warm-up (0: at what auto-exposure reached then).
+    preset: str = "Default"
+    laser_power: float = 150.0
+    color_exposure: float = 0.0
+    color_gain: float = 0.0
+    white_balance: float = 0.0
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -99,6 +108,19 @@ class RealSenseSettings:
             raise ValueError(f"{name}.cx must be inside the image [0, width = {self.width}], got {self.cx}")
         if not 0 <= self.cy <= self.height:
             raise ValueError(f"{name}.cy must be inside the image [0, height = {self.height}], got {self.cy}")
+        from hardware.realsense.pinning import preset_kind
+
+        try:
+            preset_kind(self.preset)
+        except ValueError as e:
+            raise ValueError(f"{name}.preset: {e}") from None
+        if not (isinstance(self.laser_power, (int, float)) and math.isfinite(self.laser_power)
+                and 0 <= self.laser_power <= MAX_LASER_POWER_MW):
+            raise ValueError(f"{name}.laser_power must be in [0, {MAX_LASER_POWER_MW:g}] mW, got {self.laser_power!r}")
+        for f in ("color_exposure", "color_gain", "white_balance"):
+            v = getattr(self, f)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}.{f} must be a finite number >= 0 (0: locked after the warm-up), got {v!r}")
         if self.intrinsics_source not in INTRINSICS_SOURCES:
             raise ValueError(f"{name}.intrinsics_source must be one of {', '.join(INTRINSICS_SOURCES)}, got "
                              f"{self.intrinsics_source!r}")
