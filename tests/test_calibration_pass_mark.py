@@ -16,6 +16,7 @@ import contextlib
 import hashlib
 import io
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -95,3 +96,29 @@ def test_a_file_with_its_residuals_missing_is_refused(good_file, tmp_path):
     rc, _, err = _run(["run", "--fake", "--mode", "arm", "--dry-run", "--episodes", "1", "--calibration", str(path),
                        "--out", str(tmp_path / "r")])
     assert rc == 2 and "residuals.mm" in err, err
+
+
+def _check(tmp_path, calibration: Path) -> tuple[int, dict]:
+    out = tmp_path / "check"
+    rc, _, err = _run(["check", "--fake", "--yes", "--calibration", str(calibration), "--out", str(out)])
+    report = json.loads((out / "report.json").read_text())
+    return rc, next(s for s in report["steps"] if s["name"] == "calibration")
+
+
+def test_check_step_3_measures_the_calibration_on_the_board_in_pixels(good_file, tmp_path):
+    import numpy as np
+
+    rc, step = _check(tmp_path / "good", good_file)
+    assert step["passed"], step
+    rms, worst = (float(v) for v in re.search(r"([0-9.]+) px RMS, ([0-9.]+) px at most", step["detail"]).groups())
+    assert worst < 1.0 and rms <= worst
+    # The wrist camera 5 mm off where the file puts it: the corners land far from the prediction.
+    doc = json.loads(good_file.read_text())
+    T = np.array(doc["T_flange_camera"])
+    T[0, 3] += 0.005
+    doc["T_flange_camera"] = T.tolist()
+    moved = tmp_path / "moved.json"
+    moved.write_text(json.dumps(doc))
+    rc, step = _check(tmp_path / "moved", moved)
+    assert rc == 4 and not step["passed"], step
+    assert "calibrate again" in step["detail"] and "check_max_corner_px" in step["detail"]

@@ -345,6 +345,7 @@ class CalibrationConfig(_Section):
     max_residual_mm: float = Field(gt=0, le=20.0)
     max_residual_deg: float = Field(gt=0, le=5.0)
     max_table_correction_mm: float = Field(gt=0, le=50.0)
+    check_max_corner_px: float = Field(gt=0, le=50.0)  # check step 3: corners predicted vs detected
     # --- the table touched with the tool (tso-app calibrate --touch) ---
     touch_points: int = Field(ge=3, le=12)
     touch_radius_m: float = Field(ge=0.02, le=0.5)

@@ -8,7 +8,10 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
 2. the robot is connected, in remote control (before the calibration: the wrist camera's pose
    comes from the arm's joints); on the UR5e, the app's kinematics fitted to the controller's
    (the nominal and the fitted model's error printed; a fit that still disagrees fails it);
-3. the calibration is loaded and its overlay is drawn on a camera image;
+3. the calibration is loaded and measured on the board lying on the table (the twin renders it;
+   on the real cell a person lays it there, and takes it away before step 6): its corners
+   detected against where the calibration puts them from the arm's pose, in px, within
+   [calibration] check_max_corner_px; the overlay is drawn on that image;
 4. the safety limits in force equal the config (and the controller's tool settings the rod); on
    the UR5e, the controller's own safety limits probed: isJointsWithinSafetyLimits at each end
    of every joint's range (the others at the observation pose) and isPoseWithinSafetyLimits at
@@ -124,22 +127,79 @@ def _camera(c: Checklist) -> str:
             f"{valid.mean():.0%}, median {np.median(frame.depth[valid]):.3f} m (images camera_rgb.png, camera_depth.png)")
 
 
+def _board_frame(c: Checklist):
+    """A frame with the board lying on the table where [calibration] says: the twin renders one
+    of its calibration world with the arm where it is; on the real cell a person lays it there."""
+    if c.s.twin is not None:
+        import dataclasses
+
+        from hardware.sim.camera import TwinCamera
+        from tso_app.calibration_procedure import _twin_world
+        from tso_app.cell import board_spec, twin_camera_settings, twin_offsets
+
+        fixed = c.cfg.camera.mount == "fixed"
+        world = _twin_world(c.cfg, board_spec(c.cfg), held=False, fixed_camera=fixed, offsets=twin_offsets(c.cfg))
+        if c.s.robot is not None:
+            world.set_arm_joints(np.asarray(c.s.robot.joint_positions(), dtype=float))
+        settings = dataclasses.replace(twin_camera_settings(c.cfg, "overhead" if fixed else "wrist_camera",
+                                                            size=(c.cfg.camera.width, c.cfg.camera.height)))
+        camera = TwinCamera(world, settings)
+        try:
+            return camera.capture()
+        finally:
+            camera.stop()
+    from tso_app.prompt import ask
+
+    if not c.yes_static:
+        ask("      lay the ChArUco board flat on the table where [calibration] board_center_m / board_yaw_deg say "
+            "(take it away again before step 6), press Enter (q = stop) > ", "the board prompt of step 3", c.ask)
+    return c.s.camera.capture(c.cfg.camera.timeout_s)
+
+
+def corner_errors(observation, K: np.ndarray, dist: np.ndarray, T_camera_board: np.ndarray) -> np.ndarray:
+    """Pixels between each board corner detected and where the calibration puts it."""
+    import cv2
+
+    P = observation.object_points @ T_camera_board[:3, :3].T + T_camera_board[:3, 3]
+    proj, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), K, dist)
+    return np.linalg.norm(proj.reshape(-1, 2) - observation.image_points, axis=1)
+
+
 def _calibration(c: Checklist) -> str:
+    from calibration.detection import BoardDetector, BoardNotFound
     from calibration.report import overlay_image
+    from calibration.transforms import invert
+    from tso_app.cell import board_spec
 
     cal = c.s.calibration
     T_base_camera = cal.T_base_table @ c.s.perception.camera_pose_in_table()
-    frame = c.frame if c.frame is not None else c.s.camera.capture(c.cfg.camera.timeout_s)
-    from tso_app.cell import board_spec
-
+    spec = board_spec(c.cfg)
+    frame = _board_frame(c)
+    K = frame.intrinsics.matrix()
     dist = np.asarray(getattr(frame.intrinsics, "distortion", ()) or np.zeros(5), float)
-    img = overlay_image(frame.color, frame.intrinsics.matrix(), dist, T_base_camera, cal.T_base_table, board_spec(c.cfg),
-                        (np.array(c.cfg.safety.workspace_min), np.array(c.cfg.safety.workspace_max)),
+    try:
+        obs = BoardDetector(spec, K, dist).detect(frame.color)
+    except BoardNotFound as e:
+        obs = None
+        why = f"{e}: is the board on the table where [calibration] says, and the arm at the observation pose?"
+    T_camera_board = invert(T_base_camera) @ cal.T_base_table @ spec.T_table_board
+    img = overlay_image(frame.color, K, dist, T_base_camera, cal.T_base_table, spec,
+                        (np.array(c.cfg.safety.workspace_min), np.array(c.cfg.safety.workspace_max)), obs,
                         lines=[f"calibration: {cal.to_dict().get('source')}"])
     import cv2
 
     cv2.imwrite(str(c.out / "calibration_overlay.png"), img)
-    return f"{cal.to_dict().get('source')}; overlay in calibration_overlay.png (table axes, workspace box, board)"
+    if obs is None:
+        raise StepFailed(f"{why} (overlay in calibration_overlay.png)")
+    err = corner_errors(obs, K, dist, T_camera_board)
+    limit = c.cfg.calibration.check_max_corner_px
+    line = (f"{cal.to_dict().get('source')}; the board's {obs.n} corners are {float(np.sqrt(np.mean(err ** 2))):.2f} px "
+            f"RMS, {float(err.max()):.2f} px at most, from where the calibration puts them (pass mark "
+            f"{limit:g} px, [calibration] check_max_corner_px); overlay in calibration_overlay.png")
+    if float(err.max()) > limit:
+        raise StepFailed(line + ": the camera or the table moved since the calibration, or the board is not where "
+                         "[calibration] says: calibrate again")
+    return line
 
 
 def _robot(c: Checklist) -> str:
@@ -340,7 +400,7 @@ STEPS = (
     Step("robot", "the controller is in Remote Control; the model, serial number and PolyScope version printed are "
          "the pendant's (About), and so are the joints", False, _robot),
     Step("calibration", "the table axes sit on the table centre (x red, y green), the yellow box around the "
-         "workspace, the board's crosses on its corners if it lies there", False, _calibration),
+         "workspace, the red crosses on the board's green circles; then take the board away", False, _calibration),
     Step("limits", "the limits printed are the ones you expect for this cell; on the UR5e, what its controller "
          "accepts matches the pendant's Installation > Safety (joint limits, planes): every joint end and box corner "
          "the cell needs accepted", False, _limits),
