@@ -124,7 +124,21 @@ def _camera(c: Checklist) -> str:
     c.save("camera_depth.png", depth_image(frame.depth))
     k = frame.intrinsics
     return (f"{k.width}x{k.height}, fx {k.fx:.1f} fy {k.fy:.1f} cx {k.cx:.1f} cy {k.cy:.1f}; depth readings "
-            f"{valid.mean():.0%}, median {np.median(frame.depth[valid]):.3f} m (images camera_rgb.png, camera_depth.png)")
+            f"{valid.mean():.0%}, median {np.median(frame.depth[valid]):.3f} m (images camera_rgb.png, camera_depth.png)"
+            + _camera_settings_line(c.s.camera))
+
+
+def _camera_settings_line(camera) -> str:
+    """What the camera runs with (its identity's settings), for a person picking [camera]
+    color_exposure / color_gain / white_balance: the values auto-exposure reached are here."""
+    identity = getattr(camera, "identity", None)
+    settings = dict(getattr(identity, "settings", {}) or {})
+    settings.update(settings.pop("pinned", {}) or {})
+    shown = [f"{key} {settings[key]:g}" if isinstance(settings[key], float) else f"{key} {settings[key]}"
+             for key in ("visual_preset", "laser_power", "color_exposure", "color_gain", "white_balance",
+                         "color_white_balance") if settings.get(key) is not None]
+    note = settings.get("note") or settings.get("warning")
+    return (f"; camera settings: {', '.join(shown)}" if shown else "") + (f"; {note}" if note else "")
 
 
 def _board_frame(c: Checklist):
