@@ -92,3 +92,51 @@ def test_the_config_refuses_an_unknown_preset(config_file):
 
     with pytest.raises(BadInput, match=r"\[camera\] preset.*unknown visual preset"):
         load_config(config_file('preset = "Default"', 'preset = "Sharp"'))
+
+
+def _colour_frame_metadata(metadata: dict) -> dict:
+    """``frame_metadata`` of one frame pushed through a software colour sensor that attaches
+    ``metadata`` (frame_metadata_value name: value) to its frames."""
+    import threading
+
+    import numpy as np
+
+    from hardware.realsense.pinning import frame_metadata
+
+    device = rs.software_device()
+    sensor = device.add_sensor("RGB Camera")
+    vs = rs.video_stream()
+    vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = rs.stream.color, 0, 1, 8, 6, 30, 3, \
+        rs.format.rgb8
+    k = rs.intrinsics()
+    k.width, k.height, k.fx, k.fy, k.ppx, k.ppy = 8, 6, 5.0, 5.0, 4.0, 3.0
+    vs.intrinsics = k
+    profile = sensor.add_video_stream(vs)
+    seen: list[dict] = []
+    arrived = threading.Event()
+
+    def on_frame(frame) -> None:
+        seen.append(frame_metadata(rs, frame))
+        arrived.set()
+
+    sensor.open(profile)
+    sensor.start(on_frame)
+    try:
+        for name, value in metadata.items():
+            sensor.set_metadata(getattr(rs.frame_metadata_value, name), int(value))
+        frame = rs.software_video_frame()
+        frame.pixels, frame.bpp, frame.stride, frame.timestamp = np.zeros((6, 8, 3), np.uint8), 3, 24, 0.0
+        frame.domain, frame.frame_number, frame.profile = rs.timestamp_domain.hardware_clock, 1, \
+            profile.as_video_stream_profile()
+        sensor.on_video_frame(frame)
+        assert arrived.wait(5.0)
+    finally:
+        sensor.stop()
+        sensor.close()
+    return seen[0]
+
+
+def test_frame_metadata_reads_what_a_frame_carries():
+    assert _colour_frame_metadata({"actual_exposure": 333, "gain_level": 72, "white_balance": 5100}) == \
+        {"actual_exposure": 333.0, "gain_level": 72.0, "white_balance": 5100.0}
+    assert _colour_frame_metadata({"actual_exposure": 333}) == {"actual_exposure": 333.0}
