@@ -134,3 +134,35 @@ def test_the_driver_refuses_a_touch_faster_than_10_mm_s_or_harder_than_its_limit
             assert np.allclose(emu.side.state()["joints"], q0, atol=1e-5)  # nothing moved
         finally:
             robot.disconnect()
+
+
+def test_a_table_lower_than_the_search_reach_is_no_contact_and_the_arm_comes_back_up():
+    """The twin's table 8 mm below the nominal one, the search 5 mm deep: no contact at the first
+    point, TouchFailed naming it (exit 4 on the command line), and the arm lifted back above the
+    table, not left at the bottom of the descent."""
+    from hardware.sim.ur_controller import start_emulator
+    from hardware.ur5e.driver import UR5eRobot
+    from tso_app import cell
+    from tso_app.config import apply_overrides, load_config
+    from tso_app.touch import APPROACH_HEIGHT, SEARCH_MARGIN, TouchFailed, touch_table
+
+    cfg = apply_overrides(load_config(None), [("sim.table_offset_xyz_m", [0.0, 0.0, -0.008])])
+    c, r = cfg.calibration, cfg.robot.fingertip_radius
+    T = np.asarray(cfg.table.T_base_table, dtype=float)  # believed: the nominal table, 8 mm too high
+    T_low = T.copy()
+    T_low[2, 3] -= c.touch_search_mm / 1000.0 + SEARCH_MARGIN
+    with start_emulator(cell.ur_emulator_settings(cfg)) as emu:
+        robot = UR5eRobot(cell.ur5e_settings(cfg, host="127.0.0.1"))
+        robot.connect()
+        try:
+            planner = cell.make_planner(cfg, T).with_kinematics(robot.kinematics)
+            touch_planner = cell.make_planner(cfg, T_low).with_kinematics(robot.kinematics)
+            with pytest.raises(TouchFailed, match=r"touch point 1 .* no contact down to 5 mm below"):
+                touch_table(robot, planner, touch_planner, T, home=cfg.robot.home_joints, points=3, radius=0.12,
+                            speed=c.touch_speed_mm_s / 1000.0, force_n=c.touch_force_n,
+                            search=c.touch_search_mm / 1000.0, fingertip_radius=r, tolerance_mm=2.0)
+            F = np.asarray(emu.side.state()["T_base_flange"], dtype=float)
+            tip = F[:3, 3] + cfg.robot.tool_rod_length * F[:3, 2]
+            assert tip[2] - T[2, 3] - r > APPROACH_HEIGHT - 0.002  # back up where the descent began
+        finally:
+            robot.disconnect()

@@ -163,6 +163,9 @@ def touch_table(robot, planner, touch_planner, T_base_table: np.ndarray, *, home
             raise TouchFailed(f"the descent at touch point {k + 1}: {'; '.join(reasons)}")
         stop = robot.touch(traj, force_n, max_speed=max(FAST_SPEED, speed), T_flange_tip=T_ft)
         if stop is None or stop.joints is None:
+            # Nothing touched: back up to where the descent began before saying so.
+            run(touch_planner.plan_joint_move(robot.joint_positions(), q_above, Segment.LIFT),
+                f"the lift at point {k + 1}")
             raise TouchFailed(f"touch point {k + 1} at table ({xy[0]:+.3f}, {xy[1]:+.3f}) m: no contact down to "
                               f"{search * 1000:.0f} mm below where the calibration puts the table: the table is "
                               f"lower than that, or the point is off it")
