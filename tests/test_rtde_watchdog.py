@@ -205,6 +205,39 @@ def test_the_kicker_feeds_the_watchdog_only_while_the_main_loop_checks_in(emulat
         robot.disconnect()
 
 
+def test_a_safety_question_after_a_watchdog_stop_between_motions_restarts_the_script(emulator):
+    """A main loop busy for longer than the kicker's window between motions (a long render, say)
+    lets the watchdog stop the script; asking the controller's safety limits then restarts it,
+    as a motion would, instead of failing as a stopped script (check step 4 after step 3)."""
+    import dataclasses
+
+    from hardware import liveness
+    from hardware.ur5e.driver import UR5eRobot
+    from tso_app.cell import ur5e_settings
+    from tso_app.config import load_config
+
+    side = emulator.side
+    robot = UR5eRobot(dataclasses.replace(ur5e_settings(load_config(None)), host=HOST))
+    liveness.check_in()
+    robot.connect()
+    try:
+        started = side.state()["programs_started"]
+        deadline = time.monotonic() + 20.0
+        while side.state()["program_running"]:  # no check-ins: the kicks stop, then the script
+            assert time.monotonic() < deadline, "the control script kept playing without check-ins"
+            time.sleep(0.01)
+        liveness.check_in()
+        q = robot.joint_positions()
+        assert robot.joints_within_safety_limits(q) is True
+        assert robot.last_watchdog_stop is not None and "restarted" in robot.last_watchdog_stop.message
+        st = side.state()
+        assert st["program_running"] and st["programs_started"] == started + 1
+        assert robot.pose_within_safety_limits([0.4, 0.0, 0.3, 3.14159, 0.0, 0.0]) is True
+        assert side.state()["programs_started"] == started + 1  # running now: asked as it is
+    finally:
+        robot.disconnect()
+
+
 # ---- the driver's book: was it the watchdog? ---------------------------------------------------
 class _Clock:
     def __init__(self):

@@ -764,18 +764,22 @@ class UR5eRobot:
 
     def joints_within_safety_limits(self, q) -> bool:
         """The controller's isJointsWithinSafetyLimits(q) (its joint limits, and its planes for
-        the TCP there); needs ur-rtde's control script running."""
-        return self._ask_safety(self._ctrl.isJointsWithinSafetyLimits if self._ctrl else None, q,
-                                "isJointsWithinSafetyLimits")
+        the TCP there); needs ur-rtde's control script running (one the RTDE watchdog stopped
+        between motions is started again first, as before a motion)."""
+        return self._ask_safety("isJointsWithinSafetyLimits", q)
 
     def pose_within_safety_limits(self, pose) -> bool:
         """The controller's isPoseWithinSafetyLimits(pose): a TCP pose [x, y, z, rx, ry, rz] in the
         base frame against its safety planes (and its reach)."""
-        return self._ask_safety(self._ctrl.isPoseWithinSafetyLimits if self._ctrl else None, pose,
-                                "isPoseWithinSafetyLimits")
+        return self._ask_safety("isPoseWithinSafetyLimits", pose)
 
-    def _ask_safety(self, fn, values, what: str) -> bool:
+    def _ask_safety(self, what: str, values) -> bool:
         self._require_connected()
+        if self._ctrl is not None:
+            st = self._state()
+            if self._watchdog_stopped(st):  # stopped between motions: not a fault, restart it
+                self._restart_after_watchdog(st)
+        fn = getattr(self._ctrl, what) if self._ctrl is not None else None
         if fn is None:
             raise RobotDisconnected(f"UR5e at {self.host}: cannot ask {what}: ur-rtde's control script is not running; "
                                     f"connect again")

@@ -94,6 +94,7 @@ class Checklist:
         self.s, self.cfg, self.agent, self.out = session, cfg, agent, out
         self.ask, self.yes_static, self.yes_moving = ask, yes_static, yes_moving
         self.frame = None
+        self.board_view = None  # the twin's calibration world and camera for step 3 (_board_view)
         self.observed = None
         self.decision = None
         self.plan = None
@@ -111,6 +112,7 @@ def _camera(c: Checklist) -> str:
     from tso_app.visualize import depth_image
 
     c.s.camera.start()
+    _board_view(c)  # the twin: step 3's board world, built while no arm is connected yet
     if getattr(c.s, "check_camera", False):
         from tso_app.cell import check_camera
 
@@ -141,27 +143,36 @@ def _camera_settings_line(camera) -> str:
     return (f"; camera settings: {', '.join(shown)}" if shown else "") + (f"; {note}" if note else "")
 
 
-def _board_frame(c: Checklist):
-    """A frame with the board lying on the table where [calibration] says: the twin renders one
-    of its calibration world with the arm where it is; on the real cell a person lays it there."""
-    if c.s.twin is not None:
-        import dataclasses
-
+def _board_view(c: Checklist):
+    """The twin's calibration world (the board lying on the table where [calibration] says) and
+    a camera on it, built once, in step 1: before the arm connects, since building and the first
+    render take seconds the main loop would not check in (hardware.liveness: the RTDE watchdog
+    then stops the control script)."""
+    if c.board_view is None and c.s.twin is not None:
         from hardware.sim.camera import TwinCamera
         from tso_app.calibration_procedure import _twin_world
         from tso_app.cell import board_spec, twin_camera_settings, twin_offsets
 
         fixed = c.cfg.camera.mount == "fixed"
         world = _twin_world(c.cfg, board_spec(c.cfg), held=False, fixed_camera=fixed, offsets=twin_offsets(c.cfg))
+        camera = TwinCamera(world, twin_camera_settings(c.cfg, "overhead" if fixed else "wrist_camera",
+                                                        size=(c.cfg.camera.width, c.cfg.camera.height)))
+        camera.capture()  # the renderer's context now, not in step 3
+        c.board_view = (world, camera)
+    return c.board_view
+
+
+def _board_frame(c: Checklist):
+    """A frame with the board lying on the table where [calibration] says: the twin renders its
+    calibration world with the arm where it is; on the real cell a person lays it there."""
+    if c.s.twin is not None:
+        world, camera = _board_view(c)
+        check_in()
         if c.s.robot is not None:
             world.set_arm_joints(np.asarray(c.s.robot.joint_positions(), dtype=float))
-        settings = dataclasses.replace(twin_camera_settings(c.cfg, "overhead" if fixed else "wrist_camera",
-                                                            size=(c.cfg.camera.width, c.cfg.camera.height)))
-        camera = TwinCamera(world, settings)
-        try:
-            return camera.capture()
-        finally:
-            camera.stop()
+        frame = camera.capture()
+        check_in()
+        return frame
     from tso_app.prompt import ask
 
     if not c.yes_static:
@@ -450,6 +461,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                             rtde=args.rtde, confirm_first_motion=lambda what: None)
     results: list[dict] = []
     code, status, note, desc, where = 0, "running", "", None, "the start"
+    checklist = None
     try:
         agent, desc = make_agent(cfg, session.spec, args.policy, args.baseline)
         session.begin_episode(cfg.episode.env, 0, 0, 1)  # the twin: a scene; the real cell: a person sets one
@@ -485,7 +497,12 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                     if desc is not None:
                         _write_report(out, results, session, desc, status, note)
                 finally:
-                    session.close()
+                    try:
+                        session.close()
+                    finally:
+                        view = getattr(checklist, "board_view", None) if checklist is not None else None
+                        if view is not None:
+                            view[1].stop()
     passed = sum(e["passed"] for e in results)
     print(f"tso-app check: {passed}/{len(steps)} steps passed; report in {out}", file=sys.stderr if args.json else sys.stdout)
     if status == "stopped":
