@@ -44,8 +44,8 @@ def test_touch_recovers_a_3_mm_table_offset_set_in_the_twin():
     """Done-when of 3/8: within 0.5 mm. Against the config's nominal table (no calibration
     file), which is 3 mm off the twin's: refused, exit 4."""
     rc, out, err = _run(["calibrate", "--touch", "--fake", "--json", *OFFSET, *FEW])
+    assert rc == 4, err  # first: a run that printed no JSON says why
     result = json.loads(out.strip().splitlines()[-1])
-    assert rc == 4, err
     assert abs(result["centre_offset_mm"] - 3.0) <= 0.5, result
     assert all(abs(p["offset_mm"] - 3.0) <= 0.5 for p in result["points"]) and len(result["points"]) == 3
     assert result["tilt_deg"] < 0.1 and not result["agrees"] and result["compared_with"] == "[table]"

@@ -354,7 +354,7 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
     from hardware.factory import make_robot
     from tso_app import cell
     from tso_app.session import FIRST_MOTION_SCALE
-    from tso_app.touch import SEARCH_MARGIN, TouchFailed, touch_table
+    from tso_app.touch import TouchFailed, touch_planners, touch_table
 
     fake = _fake(args, cfg)
     c = cfg.calibration
@@ -397,15 +397,12 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
         robot = make_robot("ur5e", cell.ur5e_settings(cfg, host=host))
         scale = 1.0 if fake else FIRST_MOTION_SCALE
         search = c.touch_search_mm / 1000.0
-        T_low = T_believed.copy()
-        T_low[:3, 3] -= T_believed[:3, 2] * (search + SEARCH_MARGIN)
         log(f"tso-app calibrate --touch: {c.touch_points} points on the {'twin (UR controller emulator)' if fake else 'real cell'}"
             f", {c.touch_speed_mm_s:g} mm/s down to {c.touch_force_n:g} N, against {believed}")
         try:
             robot.connect()
             log(f"  robot {robot.connect_checks}")
-            planner = cell.make_planner(cfg, T_believed, scale).with_kinematics(robot.kinematics)
-            touch_planner = cell.make_planner(cfg, T_low, scale).with_kinematics(robot.kinematics)
+            planner, touch_planner = touch_planners(cfg, T_believed, scale, robot.kinematics)
             home = np.asarray(cfg.robot.home_joints, dtype=float)
             if not fake:
                 prompt.go(f"the arm goes to the observation pose, then touches the bare table at {c.touch_points} points "

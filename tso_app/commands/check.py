@@ -390,9 +390,8 @@ def _real_push(c: Checklist) -> str:
 
 
 def _touch(c: Checklist) -> str:
-    from tso_app.cell import make_planner
     from tso_app.session import FIRST_MOTION_SCALE
-    from tso_app.touch import SEARCH_MARGIN, TouchFailed, touch_table
+    from tso_app.touch import TouchFailed, touch_planners, touch_table
 
     robot, cal = c.s.robot, c.cfg.calibration
     if not hasattr(robot, "touch"):
@@ -400,10 +399,7 @@ def _touch(c: Checklist) -> str:
     table = tuple(c.s.execution.planner.arm.spec.dh)
     T = np.asarray(c.s.execution.planner.T_base_table, dtype=float)
     search = cal.touch_search_mm / 1000.0
-    T_low = T.copy()
-    T_low[:3, 3] -= T[:3, 2] * (search + SEARCH_MARGIN)
-    planner = make_planner(c.cfg, T, FIRST_MOTION_SCALE).with_kinematics(table)
-    touch_planner = make_planner(c.cfg, T_low, FIRST_MOTION_SCALE).with_kinematics(table)
+    planner, touch_planner = touch_planners(c.cfg, T, FIRST_MOTION_SCALE, table)
     try:
         result = touch_table(robot, planner, touch_planner, T, home=c.s.execution.home_joints, points=cal.touch_points,
                              radius=cal.touch_radius_m, speed=cal.touch_speed_mm_s / 1000.0, force_n=cal.touch_force_n,
