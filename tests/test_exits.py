@@ -131,6 +131,61 @@ def test_a_second_ctrl_c_during_the_safe_stop_does_not_cut_it_short(fingertip_se
     assert json.loads((tmp_path / "summary.json").read_text())["status"] == "interrupted"
 
 
+def _swallowing(sig):
+    """What numpy does when a signal arrives inside one of its comparison callbacks: the
+    signal's exception is dropped, and a TypeError of its own is raised in its place."""
+    try:
+        os.kill(os.getpid(), sig)
+        time.sleep(0.5)  # the handler runs here
+    except KeyboardInterrupt:
+        pass
+    raise TypeError("Cannot compare structured arrays unless they have a common dtype")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_a_library_turned_into_another_error_still_stops_with_its_exit_code(fingertip_session, tmp_path, sig):
+    """Issue 31 (loaded run I): SIGINT inside np.unique ended in exit 1, "internal error"."""
+    from tso_app.app import App, RunOptions
+    from tso_app.record import RunRecord
+    from tso_app.stopping import stop_signals
+
+    class Swallowing:
+        name = "swallowing"
+
+        def decide(self, obs):
+            _swallowing(sig)
+
+    with stop_signals():
+        res = App(fingertip_session, Swallowing(), RunOptions(episodes=2, verbose=False), RunRecord(tmp_path)).run()
+    assert res.exit_code == 128 + sig and res.status == "interrupted" and fingertip_session.stops >= 1
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["exit_code"] == 128 + sig
+    assert [json.loads(line)["outcome"] for line in (tmp_path / "episodes.jsonl").read_text().splitlines()] == ["stopped"]
+
+
+def test_a_signal_a_library_turned_into_another_error_is_the_commands_stop(monkeypatch, capsys):
+    """Outside the App too (a command's own code): the CLI exits 143, no traceback; a bug with
+    no signal before it stays exit 1, and the record of the signal does not outlive the command."""
+    import importlib
+
+    from tso_app import cli
+
+    calls = []
+
+    def run(args, cfg):
+        calls.append(1)
+        if len(calls) == 1:
+            _swallowing(signal.SIGTERM)
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(importlib.import_module(cli.COMMANDS["bench"][0]), "run", run)
+    assert cli.main(["bench"]) == 143
+    err = capsys.readouterr().err
+    assert "stopped by SIGTERM" in err and "Traceback" not in err
+    assert cli.main(["bench"]) == 1
+    assert "internal error" in capsys.readouterr().err
+
+
 def test_ctrl_d_at_the_confirm_prompt_means_quit(fingertip_session):
     from tso_app.app import App, RunOptions
 

@@ -35,7 +35,7 @@ from hardware.errors import DriverUnavailable, HardwareFault, OutsideSafetyLimit
 from hardware.liveness import check_in
 from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.prompt import ask
-from tso_app.stopping import hold_signals
+from tso_app.stopping import hold_signals, signal_received
 from tso_app.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
@@ -187,24 +187,34 @@ class App:
         except KeyboardInterrupt as e:  # between two states: the same safe stop
             e = Interrupted.of(e)
             self.status, self.exit_code, self.fault_message = "interrupted", e.exit_code, f"stopped by {e.name}"
-        except BaseException as e:  # a bug (exit 1), or a setting found wrong only while running
-            # (BadInput, exit 2): still stop safely, then let the CLI report it
-            if isinstance(e, BadInput):
-                self.status, self.exit_code, self.fault_message = "bad input", e.exit_code, str(e)
-            elif isinstance(e, DriverUnavailable):  # the CLI's exit 2 too: a driver's input (a file
-                # it cannot play) or a library that cannot load; the record says the same
-                self.status, self.exit_code = "bad input", EXIT_BAD_INPUT
-                self.fault_message = " ".join(str(e).split())
-            else:
-                self.status = "error"
-                self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
-            self.safe_stop()
-            if self.record is not None:
-                e.run_dir = str(self.record.path)  # type: ignore[attr-defined]
+        except Exception as e:
+            stop = signal_received()  # after a stop signal, whatever a library made of it
+            if stop is None or isinstance(e, BadInput):
+                self._stop_after(e)
+                raise
+            self.status, self.exit_code, self.fault_message = "interrupted", stop.exit_code, f"stopped by {stop.name}"
+        except BaseException as e:
+            self._stop_after(e)
             raise
         self.safe_stop()
         return RunResult(self.finished, self.exit_code, self.fault_message,
                          str(self.record.path) if self.record else None, self.status == "interrupted", self.status)
+
+    def _stop_after(self, e: BaseException) -> None:
+        """A bug (exit 1), or a setting found wrong only while running (BadInput, exit 2): still
+        stop safely, and let the CLI report it, with the record's folder."""
+        if isinstance(e, BadInput):
+            self.status, self.exit_code, self.fault_message = "bad input", e.exit_code, str(e)
+        elif isinstance(e, DriverUnavailable):  # the CLI's exit 2 too: a driver's input (a file
+            # it cannot play) or a library that cannot load; the record says the same
+            self.status, self.exit_code = "bad input", EXIT_BAD_INPUT
+            self.fault_message = " ".join(str(e).split())
+        else:
+            self.status = "error"
+            self.fault_message = f"internal error: {type(e).__name__}: {' '.join(str(e).split())}"
+        self.safe_stop()
+        if self.record is not None:
+            e.run_dir = str(self.record.path)  # type: ignore[attr-defined]
 
     def _step(self) -> Event:
         handler = getattr(self, self.state.value.lower())
@@ -220,13 +230,22 @@ class App:
             self.fault_message = " ".join(str(e).split())
             return Event.FAULT
         except KeyboardInterrupt as e:  # Ctrl-C, SIGTERM, SIGHUP (tso_app.errors.Interrupted)
-            e = Interrupted.of(e)
-            self.status = "interrupted"
-            self.exit_code = e.exit_code
-            self.fault_message = f"stopped by {e.name}"
-            if self.episode is not None and self.episode.outcome is None:
-                self._end_episode("stopped", e.name)
-            return Event.QUIT
+            return self._interrupted(Interrupted.of(e))
+        except Exception as e:  # after a stop signal: the signal's stop, whatever a library
+            # turned its exception into (numpy raises TypeError from an interrupted comparison)
+            stop = signal_received()
+            if stop is None or isinstance(e, BadInput):
+                raise
+            return self._interrupted(stop)
+
+    def _interrupted(self, e: Interrupted) -> Event:
+        """A stop signal inside a state: the episode under way ends "stopped", then the safe stop."""
+        self.status = "interrupted"
+        self.exit_code = e.exit_code
+        self.fault_message = f"stopped by {e.name}"
+        if self.episode is not None and self.episode.outcome is None:
+            self._end_episode("stopped", e.name)
+        return Event.QUIT
 
     def say(self, text: str) -> None:
         if self.opt.verbose:

@@ -11,6 +11,12 @@ processes ended): Ctrl-C, SIGTERM and SIGHUP then only say "please wait", and th
 is remembered (``.received``) so the caller can still report it (``raise_after``: raised as
 Interrupted once the stop is done).
 
+A library can turn the exception a signal raised into one of its own: numpy, interrupted in
+one of its comparison callbacks, raises ``TypeError`` in the Interrupted's place. So the
+handler also records the signal (``signal_received()``): the App, and ``stop_signals`` around
+the command, treat any other exception that comes after a stop signal as that signal's stop,
+not as a bug (a bad input and a hardware fault keep their own exits).
+
 A hang-up (SIGHUP, or EIO read from the terminal at a prompt: ``tso_app.prompt``) leaves a
 terminal that answers every read and write with EIO. ``detach_hung_up_terminal()`` points the
 standard streams that were on it at /dev/null, so the stop path and the last lines never fail
@@ -24,11 +30,11 @@ import signal
 import sys
 import threading
 
-from tso_app.errors import Interrupted
+from hardware.errors import HardwareFault
+from tso_app.errors import BadInput, Interrupted
 
 STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None),
                                  getattr(signal, "SIGHUP", None)) if s is not None)
-_RAISED = tuple(s for s in STOP_SIGNALS if s != signal.SIGINT)  # Python raises KeyboardInterrupt itself
 _SIGHUP = getattr(signal, "SIGHUP", None)
 
 _TTY_FDS: set[int] = set()  # the standard streams that were on a terminal when the command started
@@ -71,29 +77,52 @@ def detach_hung_up_terminal() -> bool:
     return True
 
 
+_RECEIVED: list[int] = []  # the first stop signal of the command under stop_signals, if any
+
+
+def signal_received() -> Interrupted | None:
+    """The Interrupted for the first stop signal this command received (stop_signals), or None.
+    Whatever exception follows it is that stop, whatever a library turned it into."""
+    return Interrupted(_RECEIVED[0]) if _RECEIVED else None
+
+
 def _raise(signum, frame) -> None:
+    if not _RECEIVED:
+        _RECEIVED.append(int(signum))
     if signum == _SIGHUP:
         detach_hung_up_terminal()
     raise Interrupted(signum)
 
 
 class stop_signals:
-    """SIGTERM and SIGHUP stop the command as Ctrl-C does (Interrupted); the previous handlers
-    come back afterwards. Main thread only (Python's rule); elsewhere it does nothing."""
+    """SIGTERM and SIGHUP stop the command as Ctrl-C does (Interrupted), and every stop signal
+    is recorded (``signal_received``); the previous handlers come back afterwards. Ctrl-C keeps
+    a handler someone else installed. Main thread only (Python's rule); elsewhere it does
+    nothing."""
 
     def __enter__(self):
         self.saved: dict = {}
         if not _main_thread():
             return self
+        _RECEIVED.clear()
         note_terminal()
-        for s in _RAISED:
-            if signal.getsignal(s) is not signal.SIG_IGN:
-                self.saved[s] = signal.signal(s, _raise)
+        for s in STOP_SIGNALS:
+            h = signal.getsignal(s)
+            if h is signal.SIG_IGN or (s == signal.SIGINT and h is not signal.default_int_handler):
+                continue
+            self.saved[s] = signal.signal(s, _raise)
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, kind, value, tb) -> None:
         for s, h in self.saved.items():
             signal.signal(s, h)
+        if not self.saved:
+            return
+        stop = signal_received()
+        _RECEIVED.clear()
+        if stop is not None and kind is not None and issubclass(kind, Exception) \
+                and not issubclass(kind, (BadInput, HardwareFault)):
+            raise stop from value  # the signal's stop, whatever a library made of its exception
 
 
 def _say_stderr(text: str) -> None:
