@@ -58,8 +58,9 @@ def test_touch_refuses_a_calibration_3_mm_off_and_leaves_it_as_it_is(calibration
     before = hashlib.sha256(calibration_3mm_off.read_bytes()).hexdigest()
     rc, out, err = _run(["calibrate", "--touch", "--fake", "--json", "--calibration", str(calibration_3mm_off),
                          *OFFSET, *FEW])
+    assert rc == 4, err
     result = json.loads(out.strip().splitlines()[-1])
-    assert rc == 4 and not result["agrees"] and result["written"] is None, err
+    assert not result["agrees"] and result["written"] is None, err
     assert abs(result["centre_offset_mm"] - 3.0) <= 0.5
     assert "left as it is" in err
     assert hashlib.sha256(calibration_3mm_off.read_bytes()).hexdigest() == before
@@ -74,8 +75,8 @@ def test_touch_writes_the_touched_table_into_the_calibration_keeping_a_backup(ca
     path.write_bytes(calibration_3mm_off.read_bytes())
     rc, out, err = _run(["calibrate", "--touch", "--fake", "--json", "--calibration", str(path), "--write-table",
                          *OFFSET, *FEW])
-    result = json.loads(out.strip().splitlines()[-1])
     assert rc == 0, err
+    result = json.loads(out.strip().splitlines()[-1])
     assert result["written"] == str(path) and result["backup"] and Path(result["backup"]).read_bytes() == \
         calibration_3mm_off.read_bytes()
     cfg = apply_overrides(load_config(None), [("sim.table_offset_xyz_m", [0.0, 0.0, 0.003])])

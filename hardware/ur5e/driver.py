@@ -120,6 +120,15 @@ UNLOCK_POLL_S = 0.25
 SAFETY_CHECK_SPACING_S = 0.5
 # m/s: the fastest a touch() may bring the tool onto a surface (the table touch-off)
 TOUCH_MAX_SPEED = 0.010
+# A touch's guarded part waits for the arm: a point more than TOUCH_MAX_LEAD (the tool point)
+# ahead of the arm's last measured position is sent again instead of the next one, for up to
+# TOUCH_WAIT_S of controller time per point. The twin's table is stiff (about 0.5 N per um the
+# target goes past the surface), so each cycle the host reads the force late (a busy host, its
+# receive thread starved) used to be another 2 N at 1.5 mm/s: up to 12 N at the guard's
+# reading, a protective stop. Waiting lets a late reading catch up before the target moves
+# on; the wait is bounded, so a steady tracking offset only slows the descent, never stops it.
+TOUCH_MAX_LEAD = 8e-6  # m
+TOUCH_WAIT_S = 0.02
 # What the receive interface subscribes to (all the driver reads, nothing more).
 RECEIVE_VARIABLES = (
     "timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force", "robot_mode", "safety_mode",
@@ -199,6 +208,7 @@ class UR5eRobot:
         self._latched: HardwareFault | None = None  # a stop the driver raised, until unlocked
         self._stop_requested = threading.Event()  # stop() from another thread during execute()
         self._guard_force: float | None = None  # touch(): this motion's guard instead of push_guard_force
+        self._touch_tip: np.ndarray | None = None  # touch(): the tool point whose lead is bounded
         self._message = ""
         self.polyscope_version = ""
         self.serial_number = ""
@@ -730,10 +740,11 @@ class UR5eRobot:
                 raise MotionRefused(f"UR5e: refused the touch before moving: the tool point moves at up to "
                                     f"{fastest * 1000:.1f} mm/s, more than {max_speed * 1000:.1f} mm/s")
         self._guard_force = float(force_n)
+        self._touch_tip = T_tip
         try:
             self.execute(trajectory)
         finally:
-            self._guard_force = None
+            self._guard_force = self._touch_tip = None
         return self.last_guard_stop
 
     def _check_safety_limits(self, trajectory: JointTrajectory) -> None:
@@ -817,6 +828,7 @@ class UR5eRobot:
         t_cycle = t_start
         st = None
         forces: collections.deque = collections.deque(maxlen=max(1, round(FORCE_WINDOW_S / period)))
+        held_since = None  # a touch: since when (controller time) the stream waits at this point
         while True:
             liveness.check_in()  # every servo cycle: the main loop is alive (hardware.liveness)
             streaming = k < n
@@ -877,6 +889,14 @@ class UR5eRobot:
                     f"{where}: it is blocked, or the speed slider on the teach pendant is below 100 %; stopped")
             if self._stop_requested.is_set():
                 raise HardwareFault(f"UR5e: the motion was stopped on request (stop()) at {where}")
+            if self._touch_tip is not None and k < n and stream.in_push(k) and self.last_guard_stop is None:
+                tip = self._touch_tip
+                lead = float(np.linalg.norm((fk_dh(stream.q[k], self.kinematics) @ tip)[:3, 3]
+                                            - (fk_dh(st.q, self.kinematics) @ tip)[:3, 3]))
+                held_since = st.timestamp if held_since is None else held_since
+                if lead > TOUCH_MAX_LEAD and st.timestamp - held_since < TOUCH_WAIT_S:
+                    continue  # the same point again: the arm (or its reading) catches up first
+                held_since = None
             k += 1
             if k <= n:
                 continue
