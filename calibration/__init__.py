@@ -7,5 +7,5 @@ poses), ``plane`` (the table plane in depth images), ``poses`` (where to look fr
 ``report`` (residual table and overlay picture), ``target_color`` (the target's HSV ranges).
 
 Imports only ``hardware`` (plain types), numpy and OpenCV; moving the robot belongs to the
-app (``tso_app.calibration_procedure``), which plans and gates every motion.
+app (``tso_app.cell.calibration_procedure``), which plans and gates every motion.
 """

@@ -32,8 +32,8 @@ def main() -> int:
     from policies.features import observe_rgbd
     from policies.mask import TargetNotVisible
     from tso_app.config import load_config
-    from tso_app.session import build_session
-    from tso_app.visualize import depth_image, heightmap_image
+    from tso_app.cell.session import build_session
+    from tso_app.runtime.visualize import depth_image, heightmap_image
 
     cfg = load_config(None)
     session = build_session(cfg, fake=True, mode=args.mode, env=args.env, randomize=args.randomize)

@@ -33,7 +33,7 @@ def _session(co: Checkout, env: str, step: float | None):
             # The fingertip twin's step: [sim] fingertip_timestep where the checkout has it.
             key = "fingertip_timestep" if "fingertip_timestep" in type(cfg.sim).model_fields else "timestep"
             cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={key: step})})
-        return co["tso_app.session"].build_session(cfg, fake=True, mode="fingertip", env=env), cfg
+        return co["tso_app.cell.session"].build_session(cfg, fake=True, mode="fingertip", env=env), cfg
 
 
 def main(argv=None) -> int:
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     with checkouts["baseline"]:
         from importlib import import_module
 
-        agent, _ = import_module("tso_app.agent_setup").make_agent(cfg, ref.spec, None, args.agent, 0)
+        agent, _ = import_module("tso_app.cell.agents").make_agent(cfg, ref.spec, None, args.agent, 0)
     variants = {}
     for v in args.variants:
         name, _, step = v.partition("@")

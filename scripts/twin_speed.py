@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 TOPS = ("hardware", "policies", "tso_app", "calibration")
-MODULES = ("tso_app.config", "tso_app.cell", "tso_app.session", "policies.agents", "hardware.sim.scenes")
+MODULES = ("tso_app.config", "tso_app.cell", "tso_app.cell.session", "policies.agents", "hardware.sim.scenes")
 
 
 def _ours(name: str) -> bool:
@@ -165,7 +165,7 @@ def pushes(checkouts: dict, n_pushes: int, max_per_episode: int = 4) -> dict:
     for name, co in checkouts.items():
         with co:
             cfg = co["tso_app.config"].load_config(None)
-            sessions[name] = co["tso_app.session"].build_session(cfg, fake=True, mode="fingertip", env="env1")
+            sessions[name] = co["tso_app.cell.session"].build_session(cfg, fake=True, mode="fingertip", env="env1")
     with checkouts[main]:
         agent = checkouts[main]["policies.agents"].HeuristicAgent(sessions[main].spec)
     res = {name: {"wall": [], "cpu": [], "sim": [], "bare": [], "physics": 0.0} for name in names}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tso_app.cli import main
-from tso_app.states import TRANSITIONS, Event, State
+from tso_app.runtime.states import TRANSITIONS, Event, State
 
 WORKING = (State.CONNECT, State.HOME, State.OBSERVE, State.DECIDE, State.PLAN, State.CONFIRM, State.EXECUTE, State.CHECK)
 
@@ -106,7 +106,7 @@ def test_eval_is_reproducible_and_writes_episode_lines(tmp_path, capsys):
 # ---- the App directly: dry run, confirm, Ctrl-C --------------------------------------------
 @pytest.fixture
 def fingertip_session(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     return build_session(cfg, fake=True, mode="fingertip", env="env1")
 
@@ -118,7 +118,7 @@ def _heuristic(session):
 
 
 def test_dry_run_never_moves(fingertip_session):
-    from tso_app.app import App, RunOptions
+    from tso_app.runtime.app import App, RunOptions
 
     s = fingertip_session
     app = App(s, _heuristic(s), RunOptions(episodes=1, seed=1, dry_run=True, verbose=False))
@@ -131,7 +131,7 @@ def test_dry_run_never_moves(fingertip_session):
 
 
 def test_confirm_skip_then_quit(fingertip_session):
-    from tso_app.app import App, RunOptions
+    from tso_app.runtime.app import App, RunOptions
 
     s = fingertip_session
     answers = iter(["s", "q"])
@@ -143,8 +143,8 @@ def test_confirm_skip_then_quit(fingertip_session):
 
 
 def test_ctrl_c_stops_and_flushes_the_record(fingertip_session, tmp_path):
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
 
     class Interrupting:
         name = "interrupting"

@@ -243,7 +243,7 @@ def test_the_twin_driver_refuses_an_arm_calibration(config_file):
     """The twin driver has no controller to fit: deltas need the emulator (--rtde)."""
     from tso_app.config import load_config
     from tso_app.errors import BadInput
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     path = config_file("dh_delta_d_m = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]", "dh_delta_d_m = [0.002, 0.0, 0.0, 0.0, 0.0, 0.0]")
     with pytest.raises(BadInput, match=r"dh_delta_\*.*--rtde"):

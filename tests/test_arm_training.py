@@ -1,4 +1,4 @@
-"""Training episodes in arm mode (tso_app.arm_training): the UR5e twin's arm pushes through the
+"""Training episodes in arm mode (tso_app.cell.training): the UR5e twin's arm pushes through the
 planner and the gate, the wrist camera looks, and a fault or a refused plan ends the episode
 the way the training rewards say."""
 
@@ -13,7 +13,7 @@ import torch
 from policies.push import Push
 from policies.training.env import R_FAIL, R_SPARSER, SingulationEnv
 from tso_app import cell
-from tso_app.arm_training import ArmExecutor, PerceptionSensor, arm_env, arm_session
+from tso_app.cell.training import ArmExecutor, PerceptionSensor, arm_env, arm_session
 from tso_app.cli import main
 
 
@@ -52,7 +52,7 @@ def test_an_arm_episode_pushes_with_the_arm_and_looks_through_the_wrist_camera(c
 
 
 def test_a_protective_stop_ends_the_episode_as_a_fault_and_the_next_one_starts_home(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     spec = cell.feature_spec(cfg)
     session = build_session(cfg, fake=True, mode="arm", env="env1", robot_faults={"protective_stop_after": 0})
@@ -89,7 +89,7 @@ def test_a_plan_the_planner_refuses_ends_the_episode_as_refused_with_nothing_mov
 
 
 def test_a_depth_fault_after_a_push_ends_the_episode_as_a_fault(cfg):
-    from tso_app.perception import DepthFault
+    from tso_app.runtime.perception import DepthFault
 
     class FailingSecondLook:
         def __init__(self, sensor):

@@ -13,7 +13,7 @@ from policies.push import Push
 
 
 def _session(cfg, env="env1"):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     s = build_session(cfg, fake=True, mode="arm", env=env)  # env3: a walled cell
     s.connect()
@@ -177,7 +177,7 @@ def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
     holds where it stopped, for a person to look), never a motion past the gate."""
     from hardware.errors import HardwareFault
     from hardware.types import GuardStop, JointTrajectory
-    from tso_app.execution import ArmExecution
+    from tso_app.runtime.execution import ArmExecution
     from tso_app.motion.plan import PlanResult
 
     home = np.zeros(6)
@@ -226,7 +226,7 @@ def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
 
 
 def test_the_console_line_of_a_guarded_push_says_it_ended_early():
-    from tso_app.app import step_status
+    from tso_app.runtime.app import step_status
 
     guarded = {"executed": True, "execution": {"guard_stop": {"force_n": 41.3, "guard_n": 35.0}}}
     assert step_status(guarded, False) == "moved; ended early at 41 N (push guard 35 N), lifted off"
@@ -238,7 +238,7 @@ def test_the_console_line_of_a_guarded_push_says_it_ended_early():
 def test_an_episode_counts_its_guarded_pushes():
     from types import SimpleNamespace
 
-    from tso_app.app import App, Episode, RunOptions
+    from tso_app.runtime.app import App, Episode, RunOptions
 
     results = iter([{"duration": 3.0}, {"duration": 2.0, "guard_stop": {"force_n": 40.0, "guard_n": 35.0}},
                     {"duration": 2.5, "guard_stop": {"force_n": 38.0, "guard_n": 35.0}}])
@@ -257,7 +257,7 @@ def test_a_guarded_step_records_the_lift_off_it_ran_beside_its_plan():
     from types import SimpleNamespace
 
     from hardware.types import JointTrajectory
-    from tso_app.app import App, Episode
+    from tso_app.runtime.app import App, Episode
 
     home = np.zeros(6)
     push = JointTrajectory([0.0, 1.0, 2.0], [home, home + 0.1, home], ["approach", "push", "return"])

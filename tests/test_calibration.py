@@ -327,7 +327,7 @@ def test_fixed_camera_with_a_held_board_recovers_the_truth(tmp_path, cfg, capsys
     assert code == 0, captured.err
     summary = json.loads(captured.out.strip().splitlines()[-1])
     p = _perturbed_cfg(cfg)
-    from tso_app.calibration_procedure import nominal_fixed_camera
+    from tso_app.cell.calibration_procedure import nominal_fixed_camera
     from tso_app.cell import true_T_base_table, twin_offsets
 
     # The truth, from the config: the fixed camera rides on the true table, moved by the mount offset.
@@ -478,7 +478,7 @@ def test_target_color_writes_a_config_copy_whose_mask_finds_the_target(tmp_path,
     assert summary["pixels"] > 200 and (out.parent / "copy_mask.png").is_file()
     # The same frame: the new ranges find what the packaged (red) ranges find, the old ones nothing.
     from calibration.target_color import HsvRanges, mask_of
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     session = build_session(new, fake=True, mode="arm", env="env1")
     session.connect()

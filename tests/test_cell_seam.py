@@ -90,14 +90,14 @@ def test_a_twin_camera_can_stand_beside_a_robot_that_is_not_the_twin(cfg, monkey
     moves the arm (there, the UR5e driver over ur-rtde to the controller emulator)."""
     from hardware import factory
     from hardware.sim.camera import TwinCamera
-    from tso_app import cell
-    from tso_app.session import build_session
+    from tso_app.cell import drivers
+    from tso_app.cell.session import build_session
 
+    # Adding a driver: one DriverEntry in hardware.factory, one settings function registered
+    # under its name in tso_app.cell.drivers (and its config keys); nothing else.
     monkeypatch.setitem(factory.ROBOTS, "remote", factory.DriverEntry(
         "remote", f"{__name__}:FakeRemoteSettings", f"{__name__}:FakeRemoteRobot", False, "test"))
-    real_robot_settings = cell.robot_settings
-    monkeypatch.setattr(cell, "robot_settings", lambda c, d: FakeRemoteSettings(c.robot.home_joints) if d == "remote"
-                        else real_robot_settings(c, d))
+    monkeypatch.setitem(drivers.ROBOT_SETTINGS, "remote", lambda c: FakeRemoteSettings(c.robot.home_joints))
     session = build_session(cfg, fake=False, mode="arm", env="env1", robot="remote", camera="twin",
                             ask=lambda prompt: "")
     assert isinstance(session.robot, FakeRemoteRobot) and isinstance(session.camera, TwinCamera)
@@ -106,7 +106,7 @@ def test_a_twin_camera_can_stand_beside_a_robot_that_is_not_the_twin(cfg, monkey
 
 def test_the_calibration_of_a_real_cell_is_required(cfg, monkeypatch):
     from tso_app.errors import BadInput
-    from tso_app.session import _calibration
+    from tso_app.cell.session import _calibration
 
     with pytest.raises(BadInput, match=r"\[calibration\] file: the real cell needs a calibration file"):
         _calibration(cfg, real=True, path=None)
@@ -116,7 +116,7 @@ def test_the_calibration_of_a_real_cell_is_required(cfg, monkeypatch):
 # ---- a driver checks its own preconditions --------------------------------------------------------
 @pytest.fixture
 def twin_robot(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     s = build_session(cfg, fake=True, mode="arm", env="env1")
     s.connect()
@@ -190,8 +190,8 @@ def test_a_new_primitive_is_one_entry_that_agents_and_records_pick_up(monkeypatc
 
 def test_an_env1_bundle_runs_in_a_walled_cell_without_offering_slide(cfg):
     """TSO-walls-2 of 8/9: the Env-1 bundle (two primitives) in Env-3's walled cell."""
-    from tso_app.agent_setup import make_agent
-    from tso_app.session import build_session
+    from tso_app.cell.agents import make_agent
+    from tso_app.cell.session import build_session
 
     session = build_session(cfg, fake=True, mode="fingertip", env="env3")
     agent, _ = make_agent(cfg, session.spec, None, None)
@@ -210,7 +210,7 @@ def test_an_env1_bundle_runs_in_a_walled_cell_without_offering_slide(cfg):
 
 def test_walls_are_the_cells_geometry(cfg):
     from tso_app.config import apply_overrides
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     plain = build_session(cfg, fake=True, mode="fingertip", env="env1")
     plain.begin_episode("env1", 0, 0, 1)
@@ -226,7 +226,7 @@ def test_eval_and_train_evaluate_agree_episode_by_episode(cfg):
     from policies.agents import HeuristicAgent
     from policies.training.evaluate import evaluate as train_evaluate
     from tso_app.cell import episode_settings, feature_spec, make_twin
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
     from policies.training.env import SingulationEnv
 
     job = EvalJob(cfg, "env1", 0, "fingertip", None, "heuristic", cfg.episode.max_steps)
@@ -258,8 +258,8 @@ def test_an_invalid_primitive_is_a_step_that_moves_nothing(cfg):
     """The paper's rule, in the app and in training alike: the step counts, nothing moves."""
     from policies.agents.base import Decision
     from policies.push import Invalid
-    from tso_app.app import App, RunOptions
-    from tso_app.session import build_session
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.cell.session import build_session
 
     class AlwaysInvalid:
         name = "invalid"

@@ -17,9 +17,9 @@ from tso_app.config import (
     default_config_path,
     load_config,
     parse_override,
-    tomllib,
     validate_config,
 )
+from tso_app.config.load import tomllib
 from tso_app.errors import BadInput
 
 from conftest import DEFAULT_CONFIG, REPO_ROOT

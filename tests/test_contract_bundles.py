@@ -204,7 +204,7 @@ def test_a_network_in_the_wrong_role_is_refused(bundles, spec, tmp_path):
 def test_bundle_errors_are_exit_2_one_line(bundles, spec, tmp_path, capsys):
     d = _copy(bundles["tso"], tmp_path / "b")
     _rewrite_weights(d, "actor", lambda s: s["net.0.bias"].fill_(math.nan))
-    from tso_app.agent_setup import make_agent
+    from tso_app.cell.agents import make_agent
     from tso_app.config import load_config
     from tso_app.errors import BadInput
 
@@ -323,7 +323,7 @@ def test_train_evaluate_counts_a_nan_decision_as_refused_as_eval_does(spec, tmp_
 
 # ---- JSON writers -----------------------------------------------------------------------------
 def test_a_number_that_is_not_finite_never_reaches_a_record_as_a_bare_nan(tmp_path):
-    from tso_app.record import NotFiniteError, RunRecord, dumps
+    from tso_app.runtime.record import NotFiniteError, RunRecord, dumps
 
     assert dumps({"a": np.float32(0.5), "b": np.arange(2)}) == '{"a": 0.5, "b": [0, 1]}'
     with pytest.raises(NotFiniteError, match=r"record: decision\.scores\.push_target = nan is not a finite number"):
@@ -339,7 +339,7 @@ def test_a_number_that_is_not_finite_never_reaches_a_record_as_a_bare_nan(tmp_pa
 
 
 def test_no_obstacle_left_is_written_as_null_not_infinity():
-    from tso_app.app import Episode
+    from tso_app.runtime.app import Episode
 
     e = Episode(0, 0, gt_nearest=math.inf).to_dict()
     assert e["ground_truth_nearest_obstacle"] is None

@@ -13,7 +13,7 @@ import pytest
 from policies.agents.heuristic import HeuristicAgent
 from policies.push import Invalid
 from tso_app.cli import main
-from tso_app.execution import ArmExecution
+from tso_app.runtime.execution import ArmExecution
 
 
 def _spoiled(decision, how: str):

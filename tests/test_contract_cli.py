@@ -160,7 +160,7 @@ def test_a_second_eval_into_the_same_folder_is_refused_while_the_first_runs(tmp_
 
 def test_claiming_a_folder_is_exclusive(tmp_path):
     from tso_app.errors import BadInput
-    from tso_app.record import claim_out_dir
+    from tso_app.runtime.record import claim_out_dir
 
     out = tmp_path / "o"
     out.mkdir()

@@ -37,10 +37,10 @@ def _eof(prompt=""):
     raise EOFError
 
 
-# ---- the one place that asks (tso_app.prompt) ---------------------------------------------------
+# ---- the one place that asks (tso_app.runtime.prompt) ---------------------------------------------------
 @pytest.mark.parametrize("read", [_eof, _eio], ids=["EOF", "EIO"])
 def test_the_end_of_input_and_a_terminal_gone_are_the_persons_stop(read):
-    from tso_app.prompt import ask, go, yes
+    from tso_app.runtime.prompt import ask, go, yes
 
     for call in (lambda: ask("q? ", "the test prompt", read), lambda: go("go? ", "the test prompt", read),
                  lambda: yes("ok? ", "the test prompt", read)):
@@ -49,7 +49,7 @@ def test_the_end_of_input_and_a_terminal_gone_are_the_persons_stop(read):
 
 
 def test_q_stops_and_other_answers_come_back():
-    from tso_app.prompt import ask, go, yes
+    from tso_app.runtime.prompt import ask, go, yes
 
     with pytest.raises(OperatorStopped):
         ask("? ", "here", lambda p: " Q \n")
@@ -62,7 +62,7 @@ def test_q_stops_and_other_answers_come_back():
 
 @pytest.mark.parametrize("exc", [KeyboardInterrupt(), Interrupted(signal.SIGHUP), OSError(errno.EBADF, "bad fd")])
 def test_signals_and_other_errors_pass_through_a_prompt(exc):
-    from tso_app.prompt import ask
+    from tso_app.runtime.prompt import ask
 
     def read(prompt):
         raise exc
@@ -75,7 +75,7 @@ def test_signals_and_other_errors_pass_through_a_prompt(exc):
 def test_stdin_ask_raises_eof_at_the_end_of_input(monkeypatch, capsys):
     import io
 
-    from tso_app.calibration_procedure import stdin_ask
+    from tso_app.cell.calibration_procedure import stdin_ask
 
     monkeypatch.setattr(sys, "stdin", io.StringIO("answer\n"))
     assert stdin_ask("first? ") == "answer\n"
@@ -87,7 +87,7 @@ def test_stdin_ask_raises_eof_at_the_end_of_input(monkeypatch, capsys):
 # ---- every prompt of the app goes through it: EIO there is the person's stop ----------------------
 @pytest.fixture
 def fingertip_session(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     return build_session(cfg, fake=True, mode="fingertip", env="env1")
 
@@ -99,8 +99,8 @@ def _heuristic(session):
 
 
 def test_eio_at_the_confirm_prompt_stops_the_run_cleanly(fingertip_session, tmp_path):
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
 
     res = App(fingertip_session, _heuristic(fingertip_session), RunOptions(episodes=2, confirm=True, verbose=False),
               RunRecord(tmp_path), confirm_input=_eio).run()
@@ -111,8 +111,8 @@ def test_eio_at_the_confirm_prompt_stops_the_run_cleanly(fingertip_session, tmp_
 
 
 def test_eio_at_the_table_reset_prompt_stops_the_run_cleanly(fingertip_session):
-    from tso_app.app import App, RunOptions
-    from tso_app.scenarios import OperatorScenarios
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.scenarios import OperatorScenarios
 
     fingertip_session.scenarios = OperatorScenarios(_eio)
     res = App(fingertip_session, _heuristic(fingertip_session), RunOptions(episodes=3, verbose=False)).run()
@@ -123,7 +123,7 @@ def test_eio_at_the_table_reset_prompt_stops_the_run_cleanly(fingertip_session):
 def test_eio_at_the_first_motion_prompt_stops(monkeypatch):
     from tso_app.commands import run
 
-    monkeypatch.setattr("tso_app.prompt.stdin_input", _eio)  # the default reader
+    monkeypatch.setattr("tso_app.runtime.prompt.stdin_input", _eio)  # the default reader
     with pytest.raises(OperatorStopped, match="the first motion .the terminal is gone"):
         run._confirm_first_motion("a move")
 
@@ -141,21 +141,21 @@ def test_eio_at_a_check_prompt_stops_the_check(monkeypatch):
 def test_eio_at_the_home_prompt_stops(monkeypatch):
     from tso_app.commands import home
 
-    monkeypatch.setattr("tso_app.prompt.stdin_input", _eio)  # the default reader
+    monkeypatch.setattr("tso_app.runtime.prompt.stdin_input", _eio)  # the default reader
     with pytest.raises(OperatorStopped, match="the home prompt"):
         home._ask("go?", False)
     assert home._ask("go?", True) is True  # --yes asks nothing
 
 
 def test_eio_at_a_manual_calibration_pose_stops(monkeypatch):
-    from tso_app import calibration_procedure as proc
+    from tso_app.cell import calibration_procedure as proc
 
     with pytest.raises(OperatorStopped, match="pose 1/4 .the terminal is gone"):
         proc.visit_manual(None, 4, _eio, log=lambda s: None)
     assert proc.visit_manual(None, 4, lambda p: "q\n", log=lambda s: None) == []  # q: done, nothing captured
 
 
-# ---- one signal handling for every command (tso_app.stopping, installed by the CLI) ----------------
+# ---- one signal handling for every command (tso_app.runtime.stopping, installed by the CLI) ----------------
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_every_command_gets_the_same_stop_path(sig, monkeypatch, capsys):
     """cli.main installs it around whichever command runs: the command's finally runs, the
@@ -196,7 +196,7 @@ def test_every_command_gets_the_same_stop_path(sig, monkeypatch, capsys):
 
 def test_a_signal_the_caller_ignores_stays_ignored():
     """nohup: SIGHUP ignored before the CLI starts stays ignored (no exit 129 under nohup)."""
-    from tso_app.stopping import hold_signals, stop_signals
+    from tso_app.runtime.stopping import hold_signals, stop_signals
 
     saved = signal.signal(signal.SIGHUP, signal.SIG_IGN)
     try:
@@ -210,7 +210,7 @@ def test_a_signal_the_caller_ignores_stays_ignored():
 
 
 def test_a_signal_during_a_cleanup_waits_for_it_then_counts():
-    from tso_app.stopping import hold_signals
+    from tso_app.runtime.stopping import hold_signals
 
     said = []
     with pytest.raises(Interrupted) as e:
@@ -388,7 +388,7 @@ def test_an_evaluation_in_this_process_ends_on_ctrl_c_instead_of_going_on(cfg, m
     """The App stops an episode safely on Ctrl-C and returns; the evaluation must end there
     (before: the episode counted as "stopped" and the next one began)."""
     from policies.agents.heuristic import HeuristicAgent
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     decide = HeuristicAgent.decide
     calls = {"n": 0}
@@ -411,8 +411,8 @@ def test_an_evaluation_in_this_process_ends_on_ctrl_c_instead_of_going_on(cfg, m
 def test_a_hang_up_during_the_safe_stop_after_q_still_ends_with_129(fingertip_session, tmp_path):
     """The terminal closes: the prompt reads the end of input (the person's stop), and SIGHUP
     comes while the robot is being stopped. The stop finishes; the run ends as hung up."""
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
 
     stops = []
     stop = fingertip_session.stop_robot

@@ -41,7 +41,7 @@ class StopCountingSession:
 
 @pytest.fixture
 def fingertip_session(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     return StopCountingSession(build_session(cfg, fake=True, mode="fingertip", env="env1"))
 
@@ -64,8 +64,8 @@ def test_an_internal_error_still_stops_the_robot_and_writes_the_summary(tmp_path
 
 
 def test_the_app_stops_the_robot_on_an_internal_error(fingertip_session, tmp_path):
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
 
     class Broken:
         name = "broken"
@@ -107,8 +107,8 @@ def test_a_signal_stops_safely_with_its_exit_code(sig, code, tmp_path):
 
 
 def test_a_second_ctrl_c_during_the_safe_stop_does_not_cut_it_short(fingertip_session, tmp_path):
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
 
     class SlowStop(StopCountingSession):
         finished = False
@@ -145,9 +145,9 @@ def _swallowing(sig):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_a_library_turned_into_another_error_still_stops_with_its_exit_code(fingertip_session, tmp_path, sig):
     """Issue 31 (loaded run I): SIGINT inside np.unique ended in exit 1, "internal error"."""
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
-    from tso_app.stopping import stop_signals
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
+    from tso_app.runtime.stopping import stop_signals
 
     class Swallowing:
         name = "swallowing"
@@ -187,7 +187,7 @@ def test_a_signal_a_library_turned_into_another_error_is_the_commands_stop(monke
 
 
 def test_ctrl_d_at_the_confirm_prompt_means_quit(fingertip_session):
-    from tso_app.app import App, RunOptions
+    from tso_app.runtime.app import App, RunOptions
 
     def eof(prompt):
         raise EOFError
@@ -206,8 +206,8 @@ def _heuristic(session):
 
 @pytest.mark.parametrize("answer", ["q", EOFError])
 def test_the_operator_can_stop_at_the_table_reset_prompt(fingertip_session, answer):
-    from tso_app.app import App, RunOptions
-    from tso_app.scenarios import OperatorScenarios
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.scenarios import OperatorScenarios
 
     prompts = []
 
@@ -224,7 +224,7 @@ def test_the_operator_can_stop_at_the_table_reset_prompt(fingertip_session, answ
 
 
 def test_a_full_disk_leaves_valid_json_and_exits_3(tmp_path, capsys, monkeypatch):
-    from tso_app import record
+    from tso_app.runtime import record
 
     real = record._write_file
     calls = {"n": 0}

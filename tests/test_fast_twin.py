@@ -279,7 +279,7 @@ def test_fingertip_twin_has_its_own_step_and_scenes_do_not_depend_on_the_mode(cf
 
 
 def test_bench_json_has_the_headline_figures_at_the_top(monkeypatch, capsys):
-    from tso_app import bench
+    from tso_app.evaluation import bench
     from tso_app.cli import main
 
     monkeypatch.setitem(bench.SUITES, "scenes", lambda cfg: {"env1": {"median_ms": 12.5}, "env2": {"median_ms": 9.0}})
@@ -291,7 +291,7 @@ def test_bench_json_has_the_headline_figures_at_the_top(monkeypatch, capsys):
 
 
 def test_bench_decision_suite_times_every_stage_and_the_parts_add_up(cfg):
-    from tso_app import bench
+    from tso_app.evaluation import bench
 
     res = bench.decision(cfg, scenes=2, repeats=2)
     for stage in bench.DECISION_STAGES + ("capture",):

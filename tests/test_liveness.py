@@ -89,7 +89,7 @@ def terminal(request, monkeypatch):
 
 
 def test_a_prompt_waiting_for_its_answer_keeps_the_main_loop_fresh(terminal, capsys):
-    from tso_app.prompt import ask
+    from tso_app.runtime.prompt import ask
 
     t0 = time.monotonic()
     typed = _later(1.5, os.write, terminal, b"s\n")
@@ -106,7 +106,7 @@ def test_a_prompt_waiting_for_its_answer_keeps_the_main_loop_fresh(terminal, cap
 def test_lines_typed_ahead_are_answers_to_the_next_prompts(terminal):
     """Read past Python's buffer: a second line that came in the same write is the next
     prompt's answer at once (a select() on the descriptor alone would wait for more input)."""
-    from tso_app.prompt import ask
+    from tso_app.runtime.prompt import ask
 
     os.write(terminal, "first\nsëcond\n".encode())
     guard = threading.Timer(5.0, os.write, (terminal, b"\n"))  # a hang guard: one more line after 5 s
@@ -121,7 +121,7 @@ def test_lines_typed_ahead_are_answers_to_the_next_prompts(terminal):
 
 def test_the_end_of_input_and_a_terminal_gone_still_stop_at_a_prompt(monkeypatch):
     from tso_app.errors import OperatorStopped
-    from tso_app.prompt import ask, stderr_input
+    from tso_app.runtime.prompt import ask, stderr_input
 
     read_fd, write_fd = os.pipe()
     monkeypatch.setattr(sys, "stdin", open(read_fd, "r"))
@@ -135,13 +135,13 @@ def test_the_end_of_input_and_a_terminal_gone_still_stop_at_a_prompt(monkeypatch
     def hung_up(fd, n):  # what reading a terminal that hung up answers
         raise OSError(errno.EIO, os.strerror(errno.EIO))
 
-    monkeypatch.setattr("tso_app.prompt.os.read", hung_up)
+    monkeypatch.setattr("tso_app.runtime.prompt.os.read", hung_up)
     with pytest.raises(OperatorStopped, match=r"^stopped at here \(the terminal is gone: "):
         ask("? ", "here")
 
 
 def test_a_stream_without_a_descriptor_is_read_as_before(monkeypatch, capsys):
-    from tso_app.prompt import ask, stderr_input
+    from tso_app.runtime.prompt import ask, stderr_input
 
     monkeypatch.setattr(sys, "stdin", io.StringIO("Y\n"))
     assert ask("? ", "here", stderr_input) == "y"
@@ -152,9 +152,9 @@ def test_a_run_on_the_twin_checks_in_well_within_fresh_s(cfg, tmp_path):
     """One arm-mode episode on the twin, with its record (images, trajectories: every file
     fsync'd): observe, decide, plan, the servo loop, the record, the move home."""
     from policies.agents import HeuristicAgent
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord
-    from tso_app.session import build_session
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord
+    from tso_app.cell.session import build_session
 
     session = build_session(cfg, fake=True, mode="arm", env="env1")
     app = App(session, HeuristicAgent(session.spec), RunOptions(episodes=1, seed=3, max_steps=2, verbose=False),

@@ -170,9 +170,9 @@ def test_rerun_viewer_without_a_display_is_bad_input(monkeypatch, tmp_path, caps
 
 def test_a_failing_view_stops_itself_not_the_run(cfg, capsys):
     from policies.agents import HeuristicAgent
-    from tso_app.app import App, RunOptions
+    from tso_app.runtime.app import App, RunOptions
     from tso_app.liveview.view import LiveView
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     class BrokenDisk:
         calls = 0

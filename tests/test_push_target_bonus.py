@@ -73,7 +73,7 @@ def test_push_obstacle_must_beat_push_target_by_more_than_the_bonus(tmp_path, bo
 
 
 def test_the_shipped_bundle_asks_for_the_bonus_and_the_config_sets_another():
-    from tso_app.agent_setup import make_agent
+    from tso_app.cell.agents import make_agent
     from tso_app.config import apply_overrides, load_config, parse_override
 
     cfg = load_config()

@@ -70,7 +70,7 @@ def test_randomize_none_gives_the_plain_scenes_models_and_rows_bit_for_bit(cfg, 
         twin = _twin(cfg, "none", mode=mode)
         twin.new_scene("env1", 0)
         assert _sha(twin.world.xml) == sha, mode
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     # The rows: "none" runs draw nothing, and give the episodes pinned below (actions, outcome,
     # ground-truth nearest obstacle in m, episode by episode; measured once with this code, on
@@ -372,7 +372,7 @@ def test_the_finger_runs_off_the_commanded_path_by_the_draw(cfg):
 
 
 def test_the_target_rule_survives_the_eval_lighting_and_hues(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     for light, hue in ((0.7, -4.0), (1.3, 4.0), (0.7, 4.0)):
         r = neutral().with_values(light_scale=light, target_hue_offset=hue, color_gain=1.07)
@@ -456,7 +456,7 @@ def test_table_runs_the_real_proxy_rows_alone_and_reports_their_gap(capsys):
 
 
 def test_sweep_writes_every_point_with_wilson_intervals_and_a_plot(tmp_path, capsys):
-    from tso_app.sweep import factor
+    from tso_app.evaluation.sweep import factor
 
     out = tmp_path / "s"
     assert main(["sweep", "--factors", "push_offset", "--episodes", "1", "--seed", "0", "--out", str(out)]) == 0
@@ -479,13 +479,13 @@ def test_sweep_in_arm_mode_runs_every_point_on_the_arm_twin(tmp_path, monkeypatc
     """--mode arm runs every evaluation (the plain reference too) on the UR5e twin: each
     episode's session is in arm mode and its twin arm executes the push; the record says so.
     Kept small: push_speed's grid cut to one point, 1 episode of 1 step per evaluation."""
-    import tso_app.evaluate
+    import tso_app.evaluation.evaluate
     from hardware.sim.robot import TwinRobot
-    from tso_app import sweep
+    from tso_app.evaluation import sweep
 
     monkeypatch.setattr(sweep, "FACTORS", tuple(f._replace(values=(1.2,)) if f.name == "push_speed" else f
                                                 for f in sweep.FACTORS))
-    real, ran = tso_app.evaluate.run_episode, []
+    real, ran = tso_app.evaluation.evaluate.run_episode, []
 
     def watched(session, agent, job, k):
         before = session.robot.executions
@@ -493,7 +493,7 @@ def test_sweep_in_arm_mode_runs_every_point_on_the_arm_twin(tmp_path, monkeypatc
         ran.append((job.mode, session.mode, isinstance(session.robot, TwinRobot), session.robot.executions - before))
         return entry
 
-    monkeypatch.setattr(tso_app.evaluate, "run_episode", watched)
+    monkeypatch.setattr(tso_app.evaluation.evaluate, "run_episode", watched)
     out = tmp_path / "s"
     assert main(["sweep", "--mode", "arm", "--factors", "push_speed", "--episodes", "1", "--out", str(out),
                  "--set", "episode.max_steps=1"]) == 0
@@ -543,7 +543,7 @@ def test_depth_median_of_still_frames_removes_noise_and_flying_pixels_and_keeps_
 
 
 def test_depth_frames_leave_the_plain_arm_twin_observation_bit_identical(cfg):
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     obs = []
     for n in (1, 5):
@@ -588,10 +588,10 @@ def test_leave_one_out_puts_one_group_back_at_the_plain_twin_and_draws_the_rest(
     """--leave-one-out: each run is [randomize_eval] with one group of factors at the plain twin's
     values and every other factor as the Real-proxy row draws it; plain and all are the two
     references; every run has the same seeds and mode; the picture has a bar a run."""
-    import tso_app.evaluate
+    import tso_app.evaluation.evaluate
     from hardware.sim.randomize import neutral
     from tso_app.cell import randomization
-    from tso_app.sweep import GROUPS, LEAVE_OUT_RUNS
+    from tso_app.evaluation.sweep import GROUPS, LEAVE_OUT_RUNS
 
     full, plain = randomization(cfg, "eval"), neutral()
     groups_seen: dict = {}
@@ -605,7 +605,7 @@ def test_leave_one_out_puts_one_group_back_at_the_plain_twin_and_draws_the_rest(
                    for k in range(episodes)]
         return entries, "policy:fake (test)", 0.0
 
-    monkeypatch.setattr(tso_app.evaluate, "evaluate", fake_evaluate)
+    monkeypatch.setattr(tso_app.evaluation.evaluate, "evaluate", fake_evaluate)
     out = tmp_path / "loo"
     assert main(["sweep", "--leave-one-out", "--mode", "arm", "--episodes", "2", "--seed", "7", "--out", str(out)]) == 0
     result = json.loads((out / "sweep.json").read_text())

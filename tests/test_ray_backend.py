@@ -1,4 +1,4 @@
-"""Scale-out on Ray (tso_app.ray_backend) on a local Ray of 2 CPUs: the same per-episode
+"""Scale-out on Ray (tso_app.evaluation.ray_backend) on a local Ray of 2 CPUs: the same per-episode
 results as the local process pool, the same data shards byte for byte, and one line (exit 2)
 without ray."""
 
@@ -56,9 +56,9 @@ def test_eval_in_this_process_has_the_workers_episodes(tmp_path, capsys):
 
 def test_run_episodes_serves_several_jobs_in_one_pool(local_ray, cfg):
     """The reusable entry (a results table will call it): two jobs, entries back per job."""
-    from tso_app.evaluate import EvalJob, run_episode
-    from tso_app.ray_backend import run_episodes
-    from tso_app.session import build_session
+    from tso_app.evaluation.evaluate import EvalJob, run_episode
+    from tso_app.evaluation.ray_episodes import run_episodes
+    from tso_app.cell.session import build_session
     from policies.agents import BASELINES
 
     jobs = [EvalJob(cfg, "env1", 3, "fingertip", None, "heuristic", 2),
@@ -82,7 +82,7 @@ def test_data_shards_on_ray_are_the_same_bytes(local_ray, cfg, tmp_path):
     from policies.training.data import collect, load_shards
     from policies.training.env import SingulationEnv
     from tso_app.cell import episode_settings, feature_spec, make_twin
-    from tso_app.ray_backend import map_tasks
+    from tso_app.evaluation.ray_backend import map_tasks
 
     spec = feature_spec(cfg)
     env = SingulationEnv(make_twin(cfg, "fingertip", "env1"), spec, replace(episode_settings(cfg, "env1"), max_steps=2))
@@ -102,7 +102,7 @@ def test_data_shards_on_ray_are_the_same_bytes(local_ray, cfg, tmp_path):
 
 
 def test_workers_are_capped_at_the_clusters_cpus_with_a_line():
-    from tso_app.ray_backend import plan_workers
+    from tso_app.evaluation.ray_backend import plan_workers
 
     said = []
     assert plan_workers(8, 2, 100, said.append) == 2 and "capped at the Ray cluster's 2 CPUs" in said[0]

@@ -150,7 +150,7 @@ def test_the_config_turns_an_agent_option_off_over_the_bundles_own(tmp_path, cap
     """[policy] agent_options (--set policy.agent_options={...}) runs the shipped bundle with
     an option changed: the same decision as a bundle whose manifest says so, named in the
     description."""
-    from tso_app.agent_setup import make_agent
+    from tso_app.cell.agents import make_agent
     from tso_app.cli import main
     from tso_app.config import apply_overrides, load_config, parse_override
 

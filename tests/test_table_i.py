@@ -17,8 +17,8 @@ from policies.push import Push
 from tests.conftest import REPO_ROOT, tso_env1_with_options
 from tests.synthetic import Box, default_spec, rasterize
 from tso_app.cli import main
-from tso_app.paper import TABLE_I
-from tso_app.table import wilson
+from tso_app.evaluation.paper import TABLE_I
+from tso_app.evaluation.table import wilson
 
 SPEC = default_spec()
 
@@ -102,7 +102,7 @@ def test_the_chain_rule_is_on_in_the_shipped_tso_bundles_and_can_be_turned_off(t
     A lone target 3 cm from the +x edge: without the rule tso-env1 turns theta to a push that
     leaves its centre inside the margin band, with it to one that leaves it outside the band no more."""
     from policies.bundle import load_agent
-    from tso_app.agent_setup import make_agent
+    from tso_app.cell.agents import make_agent
     from tso_app.config import apply_overrides, load_config, parse_override
 
     for name in ("tso-env1", "tso-env2", "tso-walls-3"):
@@ -147,7 +147,7 @@ def test_every_table_bundle_is_committed_and_loads():
     from policies.bundle import load_agent
     from tso_app.cell import feature_spec
     from tso_app.config import load_config
-    from tso_app.table import ROWS
+    from tso_app.evaluation.table import ROWS
 
     spec = feature_spec(load_config(None))
     bundles = {r.bundle for r in ROWS if r.bundle}

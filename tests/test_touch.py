@@ -99,7 +99,7 @@ def test_touch_inputs_that_cannot_work_are_exit_2_naming_the_field(argv, field):
 
 
 def test_a_touched_plane_moves_the_believed_table_onto_it():
-    from tso_app.touch import TouchResult
+    from tso_app.runtime.touch import TouchResult
 
     T = np.eye(4)
     T[:3, 3] = (0.5, 0.0, 0.01)
@@ -145,7 +145,7 @@ def test_a_table_lower_than_the_search_reach_is_no_contact_and_the_arm_comes_bac
     from hardware.ur5e.driver import UR5eRobot
     from tso_app import cell
     from tso_app.config import apply_overrides, load_config
-    from tso_app.touch import APPROACH_HEIGHT, SEARCH_MARGIN, TouchFailed, touch_table
+    from tso_app.runtime.touch import APPROACH_HEIGHT, SEARCH_MARGIN, TouchFailed, touch_table
 
     cfg = apply_overrides(load_config(None), [("sim.table_offset_xyz_m", [0.0, 0.0, -0.008])])
     c, r = cfg.calibration, cfg.robot.fingertip_radius

@@ -25,7 +25,7 @@ from tso_app import __version__
 from tso_app.config import apply_overrides, load_config, parse_override
 from tso_app.errors import EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_INTERNAL, BadInput, Interrupted
 from tso_app.glsetup import choose_gl_backend
-from tso_app.stopping import stop_signals
+from tso_app.runtime.stopping import stop_signals
 
 # Bad-input errors of the layers below, which cannot import tso_app (DESIGN.md: arrows point
 # one way): shown like BadInput, one line, exit 2.
@@ -117,7 +117,7 @@ def _scene_input(e: Exception, cfg):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from tso_app.console import ClosedPipeSafe
+    from tso_app.runtime.console import ClosedPipeSafe
 
     stdout = sys.stdout
     sys.stdout = ClosedPipeSafe(stdout)  # `tso-app run | head -1`: no BrokenPipe traceback
@@ -151,7 +151,7 @@ def _main(argv: Sequence[str] | None) -> int:
         cfg = apply_overrides(cfg, [parse_override(text) for text in args.overrides])
         # Before any command can import mujoco: it reads MUJOCO_GL once, on import.
         choose_gl_backend(cfg.sim.gl_backend)
-        # SIGTERM / SIGHUP stop every command as Ctrl-C does (tso_app.stopping): its stop path runs
+        # SIGTERM / SIGHUP stop every command as Ctrl-C does (tso_app.runtime.stopping): its stop path runs
         with stop_signals():
             return int(_module(args.command).run(args, cfg) or 0)
     except BadInput as e:

@@ -30,7 +30,7 @@ class RunStopped(Exception):
 
 class OperatorStopped(RunStopped):
     """The person at the table (or at a prompt) chose to stop: q, Ctrl-D (end of input), or a
-    terminal gone (EIO) at a prompt (tso_app.prompt)."""
+    terminal gone (EIO) at a prompt (tso_app.runtime.prompt)."""
 
 
 class Interrupted(KeyboardInterrupt):

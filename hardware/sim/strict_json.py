@@ -2,7 +2,7 @@
 
 JSON has no NaN or infinity (Python's json would write the bare words NaN / Infinity, which
 other readers refuse), so a number that is not finite is an error naming where it is, before
-anything is written. hardware/ keeps its own writer: it never imports the app (tso_app.record
+anything is written. hardware/ keeps its own writer: it never imports the app (tso_app.runtime.record
 has the app's)."""
 
 from __future__ import annotations

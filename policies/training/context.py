@@ -44,7 +44,7 @@ class Context:
     # here, one after another). The RL stages learn online, so they always run here.
     map_shards: object | None = None
     # Where the RL stages' episodes run, when not the floating finger on ``twin`` (a callable
-    # giving a SingulationEnv: tso_app.arm_training's, the UR5e twin's arm and wrist camera).
+    # giving a SingulationEnv: tso_app.cell.training's, the UR5e twin's arm and wrist camera).
     make_env_with: object | None = None
     mode: str = "fingertip"  # what the stages record of it ("fingertip" or "arm")
 

@@ -164,7 +164,7 @@ class ShardJob:
 
 
 # How shards may run elsewhere: map_shards(job, shard_indices) yields (s, Shard) in any order
-# (tso_app.ray_backend.map_tasks is one).
+# (tso_app.evaluation.ray_backend.map_tasks is one).
 ShardMap = Callable[[ShardJob, Iterable[int]], Iterator[tuple[int, Shard]]]
 
 

@@ -10,7 +10,7 @@ on a failure, or after ``max_steps`` (a time limit: not terminal for bootstrappi
 
 The push goes to an *executor* and the look comes from a *sensor*, both given by the caller
 where the default (the floating finger; the exact top view or the episode's camera) is not
-wanted: tso_app.arm_training gives the UR5e twin's arm and wrist camera, as the app's arm mode
+wanted: tso_app.cell.training gives the UR5e twin's arm and wrist camera, as the app's arm mode
 runs them. A hardware fault there (a protective stop, a depth fault) ends the episode as a
 failure ("fault", -1), as it ends an app episode.
 """

@@ -6,7 +6,7 @@ fingertip tracking error), singulation (visual vs ground-truth agreement), decis
 stage of one decision, median and 95th percentile, from a frame in memory to a gated
 trajectory), arm (arm-mode twin pushes per second), eval (episodes per hour with 1 and 2
 workers). ``--json`` ends stdout with one object: the suites by name, and the headline
-figures at its top level (tso_app.bench.HEADLINE, and peak_rss_mb). The numbers depend on
+figures at its top level (tso_app.evaluation.bench.HEADLINE, and peak_rss_mb). The numbers depend on
 the machine; run on an idle machine to compare.
 """
 
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.errors import BadInput
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app import bench
+    from tso_app.evaluation import bench
 
     unknown = [s for s in args.suites if s not in SUITE_NAMES]
     if unknown:

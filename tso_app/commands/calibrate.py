@@ -11,7 +11,7 @@ Modes (one per call):
   it. ``--fake`` (or twin drivers in the config) calibrates the twin, starting from the nominal
   values only, and says how far the result is from the twin's truth.
 - ``--print-board FILE.png``: a printable board at true scale (never overwrites).
-- ``--touch``: the table touched with the tool (``tso_app.touch``) at [calibration]
+- ``--touch``: the table touched with the tool (``tso_app.runtime.touch``) at [calibration]
   touch_points points and compared with the calibration's table plane; beyond
   touch_tolerance_mm the calibration is refused (exit 4) unless the touched plane is written
   into it (``--write-table``, or yes at the prompt; the old file is kept as a backup).
@@ -34,12 +34,12 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from tso_app import prompt
+from tso_app.runtime import prompt
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput, OperatorStopped
-from tso_app.outputs import NAME_ROOM, check_output
-from tso_app.record import dumps
-from tso_app.stopping import hold_signals
+from tso_app.runtime.outputs import NAME_ROOM, check_output
+from tso_app.runtime.record import dumps
+from tso_app.runtime.stopping import hold_signals
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -175,7 +175,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     from calibration.file import CalibrationError, calibration_document, load_calibration, write_calibration
     from calibration.report import write_report
     from calibration.solve import CalibrationFailed, SolveOptions, calibrate
-    from tso_app import calibration_procedure as proc
+    from tso_app.cell import calibration_procedure as proc
     from tso_app.cell import board_spec
     from tso_app.cell import make_planner
 
@@ -210,7 +210,7 @@ def _calibrate(args: argparse.Namespace, cfg: AppConfig) -> int:
     noise = TWIN_DEPTH_NOISE if args.depth_noise is None else args.depth_noise
     cell = proc.twin_cell(cfg, mount, spec, depth_noise=noise, color_noise=args.image_noise,
                                                       seed=args.seed) if fake else proc.real_cell(cfg, mount)
-    from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.cell.session import FIRST_MOTION_SCALE
 
     # Nominal table: the safety box the gate checks is drawn around it. The real arm goes slowly.
     planner = make_planner(cfg, speed_scale=1.0 if fake else FIRST_MOTION_SCALE)
@@ -353,8 +353,8 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
     from calibration.file import load_calibration, write_calibration
     from hardware.factory import make_robot
     from tso_app import cell
-    from tso_app.session import FIRST_MOTION_SCALE
-    from tso_app.touch import TouchFailed, touch_planners, touch_table
+    from tso_app.cell.session import FIRST_MOTION_SCALE
+    from tso_app.runtime.touch import TouchFailed, touch_planners, touch_table
 
     fake = _fake(args, cfg)
     c = cfg.calibration
@@ -468,7 +468,7 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
 
 
 def _stdin_ask(question: str) -> str:
-    from tso_app import calibration_procedure as proc
+    from tso_app.cell import calibration_procedure as proc
 
     return proc.stdin_ask(question)
 
@@ -618,7 +618,7 @@ def _target_color(args: argparse.Namespace, cfg: AppConfig) -> int:
     check_output(out.with_name(f"{out.stem}_mask.png"), "--config-out", keep_old=True)
     fake = _fake(args, cfg)
     if fake:
-        from tso_app.session import build_session
+        from tso_app.cell.session import build_session
 
         session = build_session(cfg, fake=True, mode="arm", env=cfg.episode.env)
         try:

@@ -22,7 +22,7 @@ with the report written. The steps, in order (HIL.md is the same list for a pers
    noisy for the features (policies.table_level.TableLevel.noise_problem) fails it;
 7. one slow push in the air, the same push 5 cm above the table (moves);
 8. one real push (moves; only with ``--push``);
-9. the table touched with the tool (moves; only with ``--touch``; the UR5e): ``tso_app.touch``
+9. the table touched with the tool (moves; only with ``--touch``; the UR5e): ``tso_app.runtime.touch``
    at [calibration] touch_points points of the bare table, their plane against the
    calibration's table; beyond touch_tolerance_mm it fails (``calibrate --touch`` can write
    the touched table into the calibration file).
@@ -48,8 +48,8 @@ import numpy as np
 from hardware.liveness import check_in
 from tso_app.commands import robot_choice
 from tso_app.errors import EXIT_ATTENTION, BadInput, Interrupted, OperatorStopped
-from tso_app.record import dumps
-from tso_app.stopping import hold_signals
+from tso_app.runtime.record import dumps
+from tso_app.runtime.stopping import hold_signals
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -58,9 +58,11 @@ AIR_HEIGHT = 0.05  # m: the in-air push runs this far above the planned one
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tso_app.cell.drivers import real_robot_drivers
+
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--fake", action="store_true", help="check the twin")
-    where.add_argument("--robot", choices=("ur5e",), default=None, help="check the real cell (default: the config's drivers)")
+    where.add_argument("--robot", choices=real_robot_drivers(), default=None, help="check the real cell (default: the config's drivers)")
     parser.add_argument("--rtde", action="store_true", help="with --fake: the twin's arm through the UR controller emulator")
     parser.add_argument("--host", default=None, metavar="IP", help="the UR5e controller's address")
     parser.add_argument("--calibration", metavar="FILE", default=None, help="calibration file (default: [calibration] file)")
@@ -109,7 +111,7 @@ class Checklist:
 
 # ---- the steps -------------------------------------------------------------------------------------
 def _camera(c: Checklist) -> str:
-    from tso_app.visualize import depth_image
+    from tso_app.runtime.visualize import depth_image
 
     c.s.camera.start()
     _board_view(c)  # the twin: step 3's board world, built while no arm is connected yet
@@ -149,14 +151,13 @@ def _board_view(c: Checklist):
     render take seconds the main loop would not check in (hardware.liveness: the RTDE watchdog
     then stops the control script)."""
     if c.board_view is None and c.s.twin is not None:
-        from hardware.sim.camera import TwinCamera
-        from tso_app.calibration_procedure import _twin_world
-        from tso_app.cell import board_spec, twin_camera_settings, twin_offsets
+        from tso_app.cell import board_spec, twin_camera, twin_offsets
+        from tso_app.cell.calibration_procedure import _twin_world
 
         fixed = c.cfg.camera.mount == "fixed"
         world = _twin_world(c.cfg, board_spec(c.cfg), held=False, fixed_camera=fixed, offsets=twin_offsets(c.cfg))
-        camera = TwinCamera(world, twin_camera_settings(c.cfg, "overhead" if fixed else "wrist_camera",
-                                                        size=(c.cfg.camera.width, c.cfg.camera.height)))
+        camera = twin_camera(c.cfg, world, "overhead" if fixed else "wrist_camera",
+                             size=(c.cfg.camera.width, c.cfg.camera.height))
         camera.capture()  # the renderer's context now, not in step 3
         c.board_view = (world, camera)
     return c.board_view
@@ -173,7 +174,7 @@ def _board_frame(c: Checklist):
         frame = camera.capture()
         check_in()
         return frame
-    from tso_app.prompt import ask
+    from tso_app.runtime.prompt import ask
 
     if not c.yes_static:
         ask("      lay the ChArUco board flat on the table where [calibration] board_center_m / board_yaw_deg say "
@@ -313,7 +314,7 @@ def _probe_controller_limits(c: Checklist, joints, T_base_table: np.ndarray, box
 
 
 def _home(c: Checklist) -> str:
-    from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.cell.session import FIRST_MOTION_SCALE
 
     ex = c.s.execution
     q = c.s.robot.joint_positions()
@@ -340,7 +341,7 @@ def _pushable(d):
 
 
 def _dry_push(c: Checklist) -> str:
-    from tso_app.visualize import push_image
+    from tso_app.runtime.visualize import push_image
 
     c.observed = c.s.perception.observe()
     noise = ""
@@ -364,7 +365,7 @@ def _dry_push(c: Checklist) -> str:
 def _air_push(c: Checklist) -> str:
     from policies.push import Push
     from tso_app.cell import make_planner
-    from tso_app.session import FIRST_MOTION_SCALE
+    from tso_app.cell.session import FIRST_MOTION_SCALE
 
     if c.decision is None:
         raise StepFailed("no planned push (step 6 did not run)")
@@ -390,8 +391,8 @@ def _real_push(c: Checklist) -> str:
 
 
 def _touch(c: Checklist) -> str:
-    from tso_app.session import FIRST_MOTION_SCALE
-    from tso_app.touch import TouchFailed, touch_planners, touch_table
+    from tso_app.cell.session import FIRST_MOTION_SCALE
+    from tso_app.runtime.touch import TouchFailed, touch_planners, touch_table
 
     robot, cal = c.s.robot, c.cfg.calibration
     if not hasattr(robot, "touch"):
@@ -437,9 +438,9 @@ STEPS = (
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.agent_setup import make_agent
-    from tso_app.record import claim_out_dir, new_run_dir
-    from tso_app.session import build_session
+    from tso_app.cell.agents import make_agent
+    from tso_app.runtime.record import claim_out_dir, new_run_dir
+    from tso_app.cell.session import build_session
 
     fake, cfg = robot_choice(args, cfg)
     yes_static, yes_moving = args.yes, args.yes and fake
@@ -524,7 +525,7 @@ class _ShownChecklist:
         self.episode = SimpleNamespace(index=0, steps=0, observed=None, decision=None, plan=None)
 
     def after(self, name: str, passed: bool) -> None:
-        from tso_app.states import Event, State
+        from tso_app.runtime.states import Event, State
 
         if self.on_state is None:
             return
@@ -562,7 +563,7 @@ def _do(c: Checklist, i: int, n: int, step: Step) -> dict:
 
 def _ask(c: Checklist, question: str, moving: bool, where: str) -> bool:
     """y: True; anything else False; the end of input or a terminal gone: OperatorStopped."""
-    from tso_app.prompt import yes
+    from tso_app.runtime.prompt import yes
 
     return (c.yes_moving if moving else c.yes_static) or yes(f"      {question} [y/N] > ", where, c.ask)
 
@@ -571,7 +572,7 @@ def _write_report(out: Path, results: list[dict], session, agent: str, status: s
     """report.json: ``status`` running (steps still to come), passed, failed, stopped (the person's
     stop: the end of input or a terminal gone at a prompt), interrupted (Ctrl-C, SIGTERM,
     SIGHUP) or error; ``passed`` is true only when every step ran and passed."""
-    from tso_app.record import atomic_write
+    from tso_app.runtime.record import atomic_write
 
     doc = {"drivers": session.description, "devices": session.devices(), "agent": agent,
            "calibration": session.calibration_record(),

@@ -25,7 +25,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from hardware.sim.ur_controller import EmulatorPortsBusy, start_emulator
     from tso_app.cell import ur_emulator_settings
     from tso_app.errors import BadInput
-    from tso_app.stopping import hold_signals
+    from tso_app.runtime.stopping import hold_signals
 
     settings = ur_emulator_settings(cfg)
     try:

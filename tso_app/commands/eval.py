@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from tso_app.commands import positive
 from tso_app.commands.run import add_common
 from tso_app.errors import BadInput
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -37,15 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.agent_setup import agent_options_set
-    from tso_app.console import Progress, table
-    from tso_app.evaluate import EvalJob, evaluate, row
-    from tso_app.record import claim_out_dir, dumps
+    from tso_app.cell.agents import agent_options_set
+    from tso_app.runtime.console import Progress, table
+    from tso_app.evaluation.evaluate import EvalJob, evaluate, row
+    from tso_app.runtime.record import claim_out_dir, dumps
 
     env = args.env or cfg.episode.env
     episodes = args.episodes or 100
     if args.backend == "ray":
-        from tso_app.ray_backend import require_ray
+        from tso_app.evaluation.ray_backend import require_ray
 
         require_ray()  # one line, exit 2, before anything is written
         workers = min(args.workers, episodes) if args.workers else None

@@ -23,9 +23,11 @@ if TYPE_CHECKING:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tso_app.cell.drivers import real_robot_drivers
+
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--fake", action="store_true", help="the twin's arm")
-    where.add_argument("--robot", choices=("ur5e",), default=None, help="the real arm (default: [robot] driver)")
+    where.add_argument("--robot", choices=real_robot_drivers(), default=None, help="the real arm (default: [robot] driver)")
     parser.add_argument("--rtde", action="store_true", help="with --fake: through the UR controller emulator")
     parser.add_argument("--host", default=None, metavar="IP", help="the UR5e controller's address")
     parser.add_argument("--unlock", action="store_true", help="real arm: unlock a protective stop first (asks)")
@@ -35,8 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app import cell
     from tso_app.errors import OperatorStopped
-    from tso_app.session import FIRST_MOTION_SCALE
-    from tso_app.stopping import hold_signals
+    from tso_app.cell.session import FIRST_MOTION_SCALE
+    from tso_app.runtime.stopping import hold_signals
 
     fake, cfg = robot_choice(args, cfg)
     real = not fake
@@ -84,7 +86,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
 
 def _ask(question: str, yes: bool) -> bool:
-    from tso_app.prompt import yes as ask_yes
+    from tso_app.runtime.prompt import yes as ask_yes
 
     return yes or ask_yes(f"  {question} [y/N] > ", "the home prompt")
 
@@ -95,7 +97,7 @@ def _robot(cfg, fake: bool, rtde: bool):
     from tso_app import cell
 
     if fake and rtde:
-        from tso_app.session import _emulated_arm
+        from tso_app.cell.session import _emulated_arm
 
         twin, robot, closers = _emulated_arm(cfg, cfg.episode.env, None)
         return robot, closers, twin
@@ -103,5 +105,5 @@ def _robot(cfg, fake: bool, rtde: bool):
         twin = cell.make_twin(cfg, "arm")
         twin.new_scene(cfg.episode.env, 0)
         return make_robot("twin", cell.twin_robot_settings(cfg), twin=twin), [], twin
-    return make_robot(cfg.robot.driver if cfg.robot.driver != "twin" else "ur5e",
-                      cell.robot_settings(cfg, "ur5e")), [], None
+    driver = cell.real_robot_driver(cfg)
+    return make_robot(driver, cell.robot_settings(cfg, driver)), [], None

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive
 from tso_app.errors import BadInput
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -37,10 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.agent_setup import make_agent
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord, claim_out_dir, new_run_dir
-    from tso_app.replay import replay_session
+    from tso_app.cell.agents import make_agent
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord, claim_out_dir, new_run_dir
+    from tso_app.cell.replay import replay_session
 
     from tso_app import liveview
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -43,9 +43,11 @@ def add_randomize(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from tso_app.cell.drivers import real_robot_drivers
+
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--fake", action="store_true", help="use the MuJoCo twin instead of the real cell")
-    where.add_argument("--robot", choices=("ur5e",), default=None, help="use the real robot (drivers from the config)")
+    where.add_argument("--robot", choices=real_robot_drivers(), default=None, help="use the real robot (drivers from the config)")
     add_common(parser)
     parser.add_argument("--host", default=None, metavar="IP", help="the UR5e controller's address (default: [robot] host)")
     parser.add_argument("--rtde", action="store_true",
@@ -100,11 +102,11 @@ FAULT_DRILLS = {
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app import liveview
-    from tso_app.agent_setup import make_agent
-    from tso_app.app import App, RunOptions
-    from tso_app.record import RunRecord, claim_out_dir, new_run_dir
-    from tso_app.session import build_session
-    from tso_app.stopping import hold_signals
+    from tso_app.cell.agents import make_agent
+    from tso_app.runtime.app import App, RunOptions
+    from tso_app.runtime.record import RunRecord, claim_out_dir, new_run_dir
+    from tso_app.cell.session import build_session
+    from tso_app.runtime.stopping import hold_signals
 
     if args.viewer and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise BadInput("needs a display (DISPLAY is not set); run without --viewer or under a desktop", field="--viewer")
@@ -175,7 +177,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
                           dry_run=args.dry_run, confirm=args.confirm, success="visual")
         app = App(session, agent, opts, record, out=out)
         if episodes > 1:
-            from tso_app.console import Progress
+            from tso_app.runtime.console import Progress
 
             progress = Progress(episodes)
             app.on_episode_end = lambda e: progress.update(e["outcome"] == "singulated")
@@ -183,17 +185,17 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             _attach_viewer(app, session)
         # After the MuJoCo viewer's and the progress bar's hooks, which it keeps.
         with liveview.attached(args, cfg, app, session, name=path.name):
-            result = app.run()  # SIGTERM / SIGHUP: Interrupted (tso_app.stopping, installed by the CLI)
+            result = app.run()  # SIGTERM / SIGHUP: Interrupted (tso_app.runtime.stopping, installed by the CLI)
     finally:
         with hold_signals(raise_after=True):
             session.close()
     s = result.summary()
-    from tso_app.console import table
+    from tso_app.runtime.console import table
 
     row = {"policy": agent_desc.split(" (")[0], "env": "real" if not fake else env, **s}
     table([row], stream=out)
     if not fake:
-        from tso_app.paper import paper_row
+        from tso_app.evaluation.paper import paper_row
 
         print(f"paper (Table I, TSO on the real robot): {paper_row('TSO', 'real')}", file=out)
     if result.fault:
@@ -212,7 +214,7 @@ def _with(cfg, key: str, value):
 
 
 def _check_new_file(name: str, field: str) -> None:
-    from tso_app.outputs import check_output
+    from tso_app.runtime.outputs import check_output
 
     p = check_output(name, field)  # a recording is never overwritten
     if not p.parent.is_dir():
@@ -223,8 +225,8 @@ def _check_new_file(name: str, field: str) -> None:
 
 def _confirm_first_motion(what: str) -> None:
     """Ask before the real arm's first motion of a run; raises OperatorStopped for anything but
-    a plain Enter (or y), the end of input and a terminal gone (tso_app.prompt)."""
-    from tso_app.prompt import go
+    a plain Enter (or y), the end of input and a terminal gone (tso_app.runtime.prompt)."""
+    from tso_app.runtime.prompt import go
 
     go(f"  first motion of this run: {what}. The arm moves now: Enter = go, q = stop > ", "the first motion")
 

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
 
     from hardware.sim.export import export_scene
     from tso_app.cell import make_twin, twin_camera_settings
-    from tso_app.record import claim_out_dir
+    from tso_app.runtime.record import claim_out_dir
 
     env = args.env or cfg.episode.env
     out = claim_out_dir(out_dir_for(args, env))

@@ -1,4 +1,4 @@
-"""``tso-app sweep``: where the agent breaks, one randomised factor at a time (tso_app.sweep).
+"""``tso-app sweep``: where the agent breaks, one randomised factor at a time (tso_app.evaluation.sweep).
 
 Every point of each factor's grid is N episodes on the same seeds (fingertip mode, or the UR5e
 twin with --mode arm), on the neutral profile with that factor alone fixed; ``--out DIR`` (new
@@ -22,14 +22,14 @@ from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
 from tso_app.errors import BadInput
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from tso_app.sweep import FACTOR_NAMES, LEAVE_OUT_RUNS
+    from tso_app.evaluation.sweep import FACTOR_NAMES, LEAVE_OUT_RUNS
 
     parser.add_argument("--out", metavar="DIR", required=True, help="sweep.json and sweep.png go here (new or empty)")
     parser.add_argument("--factors", default=None, metavar="A,B",
@@ -55,8 +55,8 @@ def _given(names: str | None, default) -> str:
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
     from tso_app.commands.eval import available_cores, episode_line
-    from tso_app.record import atomic_write, claim_out_dir, dumps
-    from tso_app.sweep import (FACTOR_NAMES, LEAVE_OUT_RUNS, plot_leave_one_out, plot_sweep, run_leave_one_out,
+    from tso_app.runtime.record import atomic_write, claim_out_dir, dumps
+    from tso_app.evaluation.sweep import (FACTOR_NAMES, LEAVE_OUT_RUNS, plot_leave_one_out, plot_sweep, run_leave_one_out,
                                run_sweep)
 
     if args.leave_one_out:

@@ -1,5 +1,5 @@
 """``tso-app table``: every row of Table I the twin can reach, on the same seeds, with the
-paper's figures beside each row and the gap (tso_app.table.ROWS; fingertip mode, success by
+paper's figures beside each row and the gap (tso_app.evaluation.table.ROWS; fingertip mode, success by
 ground truth within [episode] max_steps, as the paper's simulations), and the Real-proxy rows
 beside the paper's real-robot row: arm mode under ``--randomize eval`` ("TSO/real-proxy", slow:
 ``--rows TSO/real-proxy`` runs it alone) and the same seeds in fingertip mode
@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from tso_app.commands import positive, seed
-from tso_app.record import dumps
+from tso_app.runtime.record import dumps
 
 if TYPE_CHECKING:
     from tso_app.config import AppConfig
@@ -41,12 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace, cfg: AppConfig) -> int:
-    from tso_app.agent_setup import agent_options_set
+    from tso_app.cell.agents import agent_options_set
     from tso_app.commands.eval import available_cores
-    from tso_app.console import Progress
+    from tso_app.runtime.console import Progress
     from tso_app.errors import BadInput
-    from tso_app.evaluate import EvalJob, evaluate, row
-    from tso_app.table import ROWS, print_table, with_paper
+    from tso_app.evaluation.evaluate import EvalJob, evaluate, row
+    from tso_app.evaluation.table import ROWS, print_table, with_paper
 
     rows = list(ROWS)
     if args.rows is not None:
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
             raise BadInput(f"unknown row {unknown[0]!r}; rows: {', '.join(sorted(known))}", field="--rows")
         rows = [r for r in ROWS if f"{r.policy}/{r.env}" in wanted]
     if args.backend == "ray":
-        from tso_app.ray_backend import require_ray
+        from tso_app.evaluation.ray_backend import require_ray
 
         require_ray()
         workers = min(args.workers, args.episodes) if args.workers else None
@@ -91,7 +91,7 @@ def run(args: argparse.Namespace, cfg: AppConfig) -> int:
         results.append(with_paper(r, res))
     print_table(results, missing, out)
     if args.json:
-        from tso_app.table import proxy_gap
+        from tso_app.evaluation.table import proxy_gap
 
         print(dumps({"rows": results, "missing": missing, "seed": args.seed, "episodes": args.episodes,
                           "real_proxy_gap": proxy_gap(results)}))

@@ -37,7 +37,7 @@ epochs; push-obstacle: training epochs). A line is printed every --log-every epi
 curves go to CSV and PNG in the stage's folder. The learning code lives in policies.training;
 this command only builds the FeatureSpec and the twin from the config.
 
-``--backend ray`` runs the data stage's shards as Ray tasks (tso_app.ray_backend), each on a
+``--backend ray`` runs the data stage's shards as Ray tasks (tso_app.evaluation.ray_backend), each on a
 twin of its own; every shard is seeded by itself, so the files are the same bytes as a local
 collection's. The RL stages (DDPG, SplitDQN) learn online, one episode after another, and run
 here whatever the backend.
@@ -155,7 +155,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     torch.set_num_threads(args.threads)
     map_shards = _shard_map(args)
     env = args.env or cfg.episode.env
-    from tso_app.outputs import check_output
+    from tso_app.runtime.outputs import check_output
 
     work = check_output(args.out, "--out", folder=True)  # an existing work folder is resumed from
     if args.bundle is not None and args.stage in ("export", "all"):
@@ -190,7 +190,7 @@ def run(args: argparse.Namespace, cfg: "AppConfig") -> int:
     episode = episode_settings(cfg, env, args.randomize)
     session = make_env_with = None
     if args.mode == "arm":
-        from tso_app.arm_training import arm_env, arm_session
+        from tso_app.cell.training import arm_env, arm_session
 
         session = arm_session(cfg, env, args.randomize)
         twin = session.twin
@@ -282,7 +282,7 @@ def _shard_map(args: argparse.Namespace):
         return None
     import functools
 
-    from tso_app.ray_backend import map_tasks, require_ray, warn_stderr
+    from tso_app.evaluation.ray_backend import map_tasks, require_ray, warn_stderr
 
     require_ray()
     return functools.partial(map_tasks, workers=args.workers, warn=warn_stderr)

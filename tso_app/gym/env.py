@@ -131,7 +131,7 @@ class SingulationGymEnv(gymnasium.Env):
     def render(self):
         if self.render_mode != "rgb_array" or self._obs is None:
             return None
-        from tso_app.visualize import push_image
+        from tso_app.runtime.visualize import push_image
 
         return push_image(self._obs, self._push, f"scene {self.scene_seed} step {self.core.steps}")
 

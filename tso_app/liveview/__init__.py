@@ -116,7 +116,7 @@ def _check_path(path: Path) -> None:
     field = f"--rerun-save {path}"
     if path.suffix != ".rrd":
         raise BadInput("must end in .rrd", field=field)
-    from tso_app.outputs import output_problem
+    from tso_app.runtime.outputs import output_problem
 
     problem = output_problem(path)  # a new file, in a folder that can be written: a recording is never overwritten
     if problem:

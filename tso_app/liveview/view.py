@@ -198,7 +198,7 @@ class LiveView:
     def _observation(self, observed) -> None:
         import rerun as rr
 
-        from tso_app.visualize import heightmap_image
+        from tso_app.runtime.visualize import heightmap_image
 
         rec, obs = self.rec, observed.obs
         frame = observed.frame

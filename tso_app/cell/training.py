@@ -3,7 +3,7 @@
 --mode arm``).
 
 The training package's episode (policies.training.env.SingulationEnv) keeps its rewards and
-its end rule; only the push and the look come from an arm-mode session (tso_app.session): the
+its end rule; only the push and the look come from an arm-mode session (tso_app.cell.session): the
 push through the planner (mink IK, the safety gate) to the twin robot, the push guard and the
 protective stops included, and the look through the perception, with the wrist camera where
 the robot's joints and the calibration put it. A plan the planner refuses ends the episode as
@@ -55,7 +55,7 @@ class PerceptionSensor:
 
 def arm_session(cfg, env: str, randomize):
     """The connected arm-mode twin session that training episodes run in (close it after)."""
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     session = build_session(cfg, fake=True, mode="arm", env=env, randomize=randomize)
     session.connect()

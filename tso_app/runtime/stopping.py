@@ -17,7 +17,7 @@ handler also records the signal (``signal_received()``): the App, and ``stop_sig
 the command, treat any other exception that comes after a stop signal as that signal's stop,
 not as a bug (a bad input and a hardware fault keep their own exits).
 
-A hang-up (SIGHUP, or EIO read from the terminal at a prompt: ``tso_app.prompt``) leaves a
+A hang-up (SIGHUP, or EIO read from the terminal at a prompt: ``tso_app.runtime.prompt``) leaves a
 terminal that answers every read and write with EIO. ``detach_hung_up_terminal()`` points the
 standard streams that were on it at /dev/null, so the stop path and the last lines never fail
 on a terminal nobody reads any more.

@@ -3,7 +3,7 @@
 The person's stop is ``OperatorStopped`` (tso_app.errors; a clean safe stop), whichever way
 it comes: a stop answer (``q``), Ctrl-D or a closed stdin (EOFError), or a terminal gone (an
 OSError EIO: the terminal hung up, an ssh connection dropped, a pty's other end closed). The
-last two also point a hung-up terminal's streams at /dev/null (tso_app.stopping), so the stop
+last two also point a hung-up terminal's streams at /dev/null (tso_app.runtime.stopping), so the stop
 path can still print. Ctrl-C, SIGTERM and SIGHUP (KeyboardInterrupt, tso_app.errors.Interrupted)
 pass through unchanged: they end with their own exit codes (130 / 143 / 129).
 
@@ -83,7 +83,7 @@ def ask(question: str, where: str, read: Reader | None = None, *, stop: tuple[st
     """The person's answer to ``question`` (stripped, lower case), read by ``read`` (default
     stdin_input). Raises OperatorStopped naming ``where`` for an answer in ``stop``, the end of input
     or a terminal gone."""
-    from tso_app.stopping import detach_hung_up_terminal
+    from tso_app.runtime.stopping import detach_hung_up_terminal
 
     read = stdin_input if read is None else read
     try:

@@ -10,9 +10,8 @@ Every unit is seeded by itself (episode k of seed S is scene S + k, the agent re
 shard s draws from ``default_rng([seed, s])``), so which worker runs it, and in which order,
 changes nothing in its result: Ray gives the same per-episode results as the local process pool.
 
-- ``run_episodes`` is the reusable entry (``tso-app eval --backend ray`` now, a results table
-  later): any number of ``EvalJob``s, each with its episode indices, on a pool of actors that
-  each build a job's session and agent once (as the local pool's workers do) and reuse them.
+- ``tso_app.evaluation.ray_episodes.run_episodes`` (``eval --backend ray``, ``table``) runs
+  evaluation episodes on actors over this plumbing.
 - ``map_tasks`` runs a picklable ``fn(item)`` per item as Ray tasks (the data stage's shards).
 
 Retries: a twin episode or shard is deterministic, so a unit lost with its worker is run again
@@ -25,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from tso_app.errors import BadInput
@@ -84,63 +83,6 @@ def plan_workers(requested: int | None, cpus: int, units: int, warn: Callable[[s
     if n > cpus and warn is not None:
         warn(f"--workers {n} capped at the Ray cluster's {cpus} CPUs")
     return max(1, min(n, cpus, units))
-
-
-class EpisodeRunner:
-    """A Ray actor: runs episodes of the jobs it was given, building each job's session and
-    agent on its first episode and keeping them (one torch thread, as the local pool's
-    workers)."""
-
-    def __init__(self, jobs: Sequence) -> None:
-        import torch
-
-        torch.set_num_threads(1)
-        self.jobs = list(jobs)
-        self.built: dict[int, tuple] = {}
-
-    def run(self, j: int, k: int) -> tuple[int, dict]:
-        from tso_app.evaluate import _setup, run_episode
-
-        if j not in self.built:
-            session, agent, _ = _setup(self.jobs[j])
-            self.built[j] = (session, agent)
-        session, agent = self.built[j]
-        return j, run_episode(session, agent, self.jobs[j], k)
-
-
-def run_episodes(jobs: Sequence, indices: Sequence[Iterable[int]], *, workers: int | None = None,
-                 on_episode: Callable[[int, dict], None] | None = None,
-                 warn: Callable[[str], None] | None = None) -> list[list[dict]]:
-    """Episodes ``indices[j]`` of each ``tso_app.evaluate.EvalJob`` ``jobs[j]`` on Ray.
-
-    Returns, per job, its entries sorted by episode; ``on_episode(j, entry)`` is called as each
-    episode finishes (in completion order). ``workers``: actors (default: the cluster's CPUs).
-    Inside ``ray_session`` when the caller has none."""
-    units = [(j, int(k)) for j, ks in enumerate(indices) for k in ks]
-    out: list[list[dict]] = [[] for _ in jobs]
-    if not units:
-        return out
-    with ray_session(workers) as cpus:
-        ray = require_ray()
-        from ray.util import ActorPool
-
-        n = plan_workers(workers, cpus, len(units), warn)
-        # The jobs go by value (a config each, a few kB): an actor restarted after its
-        # worker died needs its constructor arguments, which a ref might no longer hold.
-        actor = ray.remote(num_cpus=1, max_restarts=RETRIES, max_task_retries=RETRIES)(EpisodeRunner)
-        actors = [actor.remote(list(jobs)) for _ in range(n)]
-        try:
-            pool = ActorPool(actors)
-            for j, entry in pool.map_unordered(lambda a, u: a.run.remote(*u), units):
-                out[j].append(entry)
-                if on_episode is not None:
-                    on_episode(j, entry)
-        finally:
-            for a in actors:
-                ray.kill(a)
-    for entries in out:
-        entries.sort(key=lambda e: e["episode"])
-    return out
 
 
 def map_tasks(fn: Callable[[Any], Any], items: Sequence, *, workers: int | None = None,

@@ -31,7 +31,7 @@ class Session(Protocol):
 
     spec: object  # policies.features.FeatureSpec
     mode: str  # "arm" or "fingertip"
-    perception: object  # observe() -> tso_app.perception.Observed
+    perception: object  # observe() -> tso_app.runtime.perception.Observed
     execution: object  # plan(push) -> PlanResult; execute(plan) -> dict
 
     def connect(self) -> None: ...
@@ -155,7 +155,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     by the real UR5e driver over ur-rtde; the twin camera and the ground truth look at a local
     mirror of its world. ``confirm_first_motion(what)``: the real cell's first motion of the
     run goes at FIRST_MOTION_SCALE of the configured speeds, once this returns (it raises
-    tso_app.scenarios.OperatorStopped to stop). ``record_camera``: record the camera's frames to
+    tso_app.runtime.scenarios.OperatorStopped to stop). ``record_camera``: record the camera's frames to
     this .db3 (the D415 through its driver; the twin camera through the SDK's recorder).
     ``randomize``: the twin's randomisation profile ("none": the plain twin; "train", "eval":
     tso_app.cell.randomization), for the local twin only."""
@@ -180,9 +180,9 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
             cell.calibration_from_file(cfg, device=cfg.camera.intrinsics == "device")
         return _fingertip_session(cfg, spec, env, randomize)
     from hardware.factory import make_camera, make_robot
-    from tso_app.execution import ArmExecution
-    from tso_app.perception import CameraPerception
-    from tso_app.scenarios import OperatorScenarios, TwinScenarios
+    from tso_app.runtime.execution import ArmExecution
+    from tso_app.runtime.perception import CameraPerception
+    from tso_app.runtime.scenarios import OperatorScenarios, TwinScenarios
 
     # A twin camera has the twin's truth to fall back on; a real one needs its calibration.
     device_k = cell.uses_device_intrinsics(cfg, camera_driver)
@@ -198,7 +198,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
         camera_obj = make_camera(camera_driver, cell.camera_settings(cfg, camera_driver, record_file=record_camera),
                                  twin=twin, faults=camera_faults)
         if record_camera and camera_driver == "twin":
-            from tso_app.camera_recording import RecordingCamera
+            from tso_app.runtime.camera_recording import RecordingCamera
 
             camera_obj = RecordingCamera(camera_obj, record_camera, cfg.camera.fps)
     except BaseException:
@@ -220,7 +220,7 @@ def build_session(cfg: AppConfig, *, fake: bool, mode: str | None = None, env: s
     scenarios = TwinScenarios(twin, partial(cell.scene_generation_input, cfg)) if twin is not None else OperatorScenarios(ask)
     first = None
     if confirm_first_motion is not None:
-        from tso_app.execution import FirstMotion
+        from tso_app.runtime.execution import FirstMotion
 
         first = FirstMotion(cell.make_planner(cfg, T_plan, FIRST_MOTION_SCALE), confirm_first_motion, FIRST_MOTION_SCALE)
     execution = ArmExecution(robot_obj, planner, cfg.robot.home_joints, first_motion=first)
@@ -251,7 +251,7 @@ def _emulated_arm(cfg: AppConfig, env: str, faults: dict | None):
         raise
     closers = [emulator.stop]
     if faults:
-        from tso_app.drills import EmulatorDrill
+        from tso_app.runtime.drills import EmulatorDrill
 
         drill = EmulatorDrill(emulator, faults)
         robot = drill.wrap(robot)
@@ -283,9 +283,9 @@ def _fingertip_session(cfg: AppConfig, spec, env: str, randomize="none") -> Cell
     from hardware.sim.camera import TwinCamera
     from hardware.sim.fingertip import FingertipPusher
     from tso_app import cell
-    from tso_app.execution import FingertipExecution
-    from tso_app.perception import CameraPerception, TopViewPerception
-    from tso_app.scenarios import TwinScenarios
+    from tso_app.runtime.execution import FingertipExecution
+    from tso_app.runtime.perception import CameraPerception, TopViewPerception
+    from tso_app.runtime.scenarios import TwinScenarios
 
     twin = cell.make_twin(cfg, "fingertip", env, randomize)
     camera = calibration = None

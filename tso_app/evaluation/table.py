@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from tso_app.paper import paper_row
+from tso_app.evaluation.paper import paper_row
 
 
 class Row(NamedTuple):

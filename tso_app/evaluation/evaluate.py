@@ -3,7 +3,7 @@
 Episode k of seed S is always scene seed S + k (and the agent is reseeded with it), so rows of
 different policies compare like for like and a split over workers gives the same episodes.
 Backends: "local" (this process, or a pool of spawned processes) and "ray"
-(``tso_app.ray_backend``: a Ray cluster or a local Ray), which give the same episodes.
+(``tso_app.evaluation.ray_episodes``: a Ray cluster or a local Ray), which give the same episodes.
 Ctrl-C, SIGTERM and SIGHUP end an evaluation (``Interrupted``): the episode under way stops
 safely, the local pool's workers are ended, and the CLI exits 130 / 143 / 129.
 """
@@ -12,67 +12,12 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
-from dataclasses import dataclass
 
-from tso_app.app import App, RunOptions, summarize
-from tso_app.errors import Interrupted
-from tso_app.stopping import hold_signals, ignore_stop_signals_in_children
+from tso_app.evaluation.episodes import EvalJob, _init_worker, _work, run_episode, setup_episode
+from tso_app.runtime.app import summarize
+from tso_app.runtime.stopping import hold_signals, ignore_stop_signals_in_children
 
-_WORKER: dict = {}
-
-
-@dataclass(frozen=True)
-class EvalJob:
-    cfg: object
-    env: str
-    seed: int
-    mode: str
-    policy: str | None
-    baseline: str | None
-    max_steps: int
-    calibration: str | None = None  # arm mode: the calibration file to perceive and plan with
-    protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
-    randomize: object = "none"  # the twin's randomisation: a profile's name or ranges (tso_app.cell.randomization)
-
-
-def _setup(job: EvalJob):
-    from tso_app.agent_setup import make_agent
-    from tso_app.session import build_session
-
-    session = build_session(job.cfg, fake=True, mode=job.mode, env=job.env, calibration=job.calibration,
-                            randomize=job.randomize)
-    agent, desc = make_agent(job.cfg, session.spec, job.policy, job.baseline, job.seed, job.protocol)
-    return session, agent, desc
-
-
-def _options(job: EvalJob, k: int) -> RunOptions:
-    return RunOptions(episodes=1, seed=job.seed, env=job.env, max_steps=job.max_steps, success="ground_truth",
-                      attention_outcomes=(), verbose=False, indices=(k,), protocol=job.protocol)
-
-
-def run_episode(session, agent, job: EvalJob, k: int) -> dict:
-    app = App(session, agent, _options(job, k))
-    result = app.run()
-    if result.interrupted:  # Ctrl-C, SIGTERM, SIGHUP: the App stopped safely; the evaluation ends
-        raise Interrupted(result.exit_code - 128)
-    entry = dict(result.episodes[0]) if result.episodes else {"episode": k, "seed": job.seed + k, "actions": 0,
-                                                               "outcome": "fault", "reason": result.fault}
-    if result.fault and entry.get("outcome") == "fault":
-        entry["reason"] = result.fault
-    return entry
-
-
-def _init_worker(job: EvalJob) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    _WORKER["job"] = job
-    _WORKER["session"], _WORKER["agent"], _ = _setup(job)
-
-
-def _work(k: int) -> dict:
-    return run_episode(_WORKER["session"], _WORKER["agent"], _WORKER["job"], k)
-
+__all__ = ["BACKENDS", "EvalJob", "evaluate", "row", "run_episode"]
 
 BACKENDS = ("local", "ray")
 
@@ -87,7 +32,8 @@ def evaluate(job: EvalJob, episodes: int, workers: int | None = 1, on_episode=No
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if backend == "ray":
-        from tso_app.ray_backend import require_ray, run_episodes
+        from tso_app.evaluation.ray_backend import require_ray
+        from tso_app.evaluation.ray_episodes import run_episodes
 
         require_ray()
         desc = _agent_description(job)  # bad input fails here, before Ray starts
@@ -103,7 +49,7 @@ def evaluate(job: EvalJob, episodes: int, workers: int | None = 1, on_episode=No
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            session, agent, desc = _setup(job)
+            session, agent, desc = setup_episode(job)
             for k in range(episodes):
                 e = run_episode(session, agent, job, k)
                 entries.append(e)
@@ -144,7 +90,7 @@ def _portable(job: EvalJob) -> EvalJob:
 
 def _agent_description(job: EvalJob) -> str:
     """Builds the agent once in this process: checks the choice and names it."""
-    from tso_app.agent_setup import make_agent
+    from tso_app.cell.agents import make_agent
     from tso_app.cell import feature_spec
 
     return make_agent(job.cfg, feature_spec(job.cfg), job.policy, job.baseline, job.seed, job.protocol)[1]

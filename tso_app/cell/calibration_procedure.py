@@ -151,7 +151,7 @@ def real_cell(cfg: AppConfig, mount: str) -> CalibrationCell:
     from hardware.ur5e.model import T_flange_camera
     from tso_app import cell
 
-    driver = cfg.robot.driver if cfg.robot.driver != "twin" else "ur5e"
+    driver = cell.real_robot_driver(cfg)
     cell.check_real_arm_camera(cfg, driver, cfg.camera.driver)
     robot = make_robot(driver, cell.robot_settings(cfg, driver))
     camera = make_camera(cfg.camera.driver, cell.camera_settings(cfg, cfg.camera.driver))
@@ -243,7 +243,7 @@ def visit_manual(cell: CalibrationCell, want: int, ask: Callable[[str], str], lo
     """A person moves the arm (freedrive / teach mode) and presses Enter at each pose; 'q'
     ends early. On the twin, ``simulated`` joint vectors stand in for the person's moves. The end
     of input or a terminal gone stops the calibration (tso_app.errors.OperatorStopped)."""
-    from tso_app.prompt import ask as ask_operator
+    from tso_app.runtime.prompt import ask as ask_operator
 
     captures: list[Capture] = []
     for k in range(want):
@@ -280,7 +280,7 @@ def simulated_manual_joints(planner, targets: list[np.ndarray], want: int, q_hom
 
 
 def stdin_ask(prompt: str) -> str:
-    """A prompt on stderr, the answer from stdin; EOFError at the end of input (tso_app.prompt)."""
-    from tso_app.prompt import stderr_input
+    """A prompt on stderr, the answer from stdin; EOFError at the end of input (tso_app.runtime.prompt)."""
+    from tso_app.runtime.prompt import stderr_input
 
     return stderr_input(prompt)

@@ -17,10 +17,8 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
-import stat
 from pathlib import Path
-from typing import Annotated, Any, Literal, Sequence
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -29,41 +27,21 @@ from pydantic import (
     ConfigDict,
     Field,
     PrivateAttr,
-    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
 from pydantic_core import PydanticCustomError
 
+from hardware.factory import CAMERAS, ROBOTS
 from hardware.types import Intrinsics
-from tso_app.errors import BadInput
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
-__all__ = [
-    "AppConfig",
-    "RobotConfig",
-    "CameraConfig",
-    "TableConfig",
-    "CalibrationConfig",
-    "FeaturesConfig",
-    "PolicyConfig",
-    "EpisodeConfig",
-    "SafetyConfig",
-    "MotionConfig",
-    "SimConfig",
-    "RandomizeConfig",
-    "RunConfig",
-    "default_config_path",
-    "load_config",
-    "apply_overrides",
-    "parse_override",
-    "validation_error_to_bad_input",
-]
+
+# The drivers' names: hardware.factory's registry is the one list (tso_app.cell.drivers checks
+# at import that each has its settings function).
+RobotDriver = Literal[tuple(ROBOTS)]  # type: ignore[valid-type]
+CameraDriver = Literal[tuple(CAMERAS)]  # type: ignore[valid-type]
 
 
 # --------------------------------------------------------------------------- value types
@@ -108,6 +86,19 @@ def _rz(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def toml_value(v: Any) -> str:
+    """A value as TOML text (the run record's config, the error messages)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):  # an inline table; a key set to None is left out (TOML has no null)
+        return "{" + ", ".join(f"{k} = {toml_value(x)}" for k, x in v.items() if x is not None) + "}"
+    return repr(v)
+
+
 class _Section(BaseModel):
     # Every float finite: a NaN or an infinity would switch off the comparison it enters.
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
@@ -126,7 +117,7 @@ class _Section(BaseModel):
 
 
 class RobotConfig(_Section):
-    driver: Literal["twin", "ur5e"]
+    driver: RobotDriver
     host: str
     connect_timeout_s: float = Field(ge=0.1, le=120)
     rtde_frequency_hz: float = Field(ge=10, le=500)  # UR e-Series RTDE runs at up to 500 Hz
@@ -195,7 +186,7 @@ class RobotConfig(_Section):
 
 
 class CameraConfig(_Section):
-    driver: Literal["twin", "realsense"]
+    driver: CameraDriver
     mount: Literal["wrist", "fixed"]
     serial: str
     width: int = Field(ge=64, le=4096)
@@ -758,279 +749,9 @@ class AppConfig(BaseModel):
         for section in type(self).model_fields:
             lines.append(f"\n[{section}]")
             for key, value in getattr(self, section).model_dump().items():
-                lines.append(f"{key} = {_toml_value(value)}")
+                lines.append(f"{key} = {toml_value(value)}")
         return "\n".join(lines) + "\n"
 
 
 SECTIONS: tuple[str, ...] = tuple(AppConfig.model_fields)
 MAX_CONFIG_BYTES = 1 << 20
-
-
-# --------------------------------------------------------------------------- loading
-
-
-def default_config_path() -> Path:
-    """The packaged default config.
-
-    One source of truth: the top-level ``config.toml`` (the commented file users copy).
-    ``tso_app/default_config.toml`` is a symlink to it in the source tree, and a real copy
-    inside a built wheel (package data), so both an editable and a normal install find it.
-    """
-    here = Path(__file__).resolve().parent
-    packaged = here / "default_config.toml"
-    if packaged.is_file():
-        return packaged
-    top = here.parent / "config.toml"
-    if top.is_file() and (here.parent / "pyproject.toml").is_file():
-        return top
-    raise BadInput(
-        "the packaged default config is missing from this install; pass --config PATH",
-        file=packaged,
-    )
-
-
-def load_config(path: str | Path | None = None) -> AppConfig:
-    """Read and validate a config file (None: the packaged default).
-
-    Raises BadInput (one line naming the file and the key) for a missing or unreadable
-    file, a TOML syntax error, an unknown key, a wrong type or a value out of range.
-    """
-    p = default_config_path() if path is None else Path(path)
-    label = str(p if path is None else path)
-    try:
-        st = p.stat()
-        if stat.S_ISDIR(st.st_mode):
-            raise BadInput("is a folder; expected a TOML config file", file=label)
-        if not stat.S_ISREG(st.st_mode):  # a FIFO would block forever, /dev/zero never end
-            raise BadInput("is not a regular file (a pipe or a device?); expected a TOML config file", file=label)
-        if st.st_size > MAX_CONFIG_BYTES:
-            raise BadInput(f"is {st.st_size} bytes; a config file is at most {MAX_CONFIG_BYTES}", file=label)
-        with open(p, "rb") as f:
-            raw = f.read(MAX_CONFIG_BYTES + 1)
-    except FileNotFoundError:
-        raise BadInput("config file not found", file=label) from None
-    except OSError as e:
-        raise BadInput(f"cannot read the config file: {e.strerror or e}", file=label) from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise BadInput(f"not UTF-8 text (bad byte at offset {e.start})", file=label) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise _toml_syntax_error(e, label) from None
-    except RecursionError:
-        raise BadInput("TOML nested too deeply to be a config", file=label) from None
-    cfg = validate_config(data, label)
-    cfg._source = p.resolve()
-    return cfg
-
-
-def validate_config(data: dict[str, Any], label: str) -> AppConfig:
-    """Validate an already parsed config; ``label`` names its origin in error messages."""
-    try:
-        return AppConfig.model_validate(data)
-    except ValidationError as e:
-        missing = _missing_keys(e)
-        if missing:
-            raise _missing_keys_error(missing, label) from None
-        raise validation_error_to_bad_input(e, label) from None
-    except RecursionError:
-        raise BadInput("nested too deeply to be a config", file=label) from None
-
-
-def _missing_keys(e: ValidationError) -> list[tuple[str, ...]]:
-    """The keys (or sections) a config lacks, when that is all that is wrong with it."""
-    errors = e.errors(include_url=False)
-    if not errors or any(err["type"] != "missing" for err in errors):
-        return []
-    return [tuple(str(x) for x in err["loc"]) for err in errors]
-
-
-def _missing_keys_error(missing: list[tuple[str, ...]], label: str) -> BadInput:
-    """One line: the keys an older config lacks, with the packaged config's values."""
-    try:
-        packaged = tomllib.loads(default_config_path().read_text())
-    except (BadInput, OSError, tomllib.TOMLDecodeError):
-        packaged = {}
-    parts = []
-    for loc in missing:
-        if len(loc) == 1:
-            parts.append(f"[{loc[0]}] (the whole section)")
-            continue
-        value = packaged.get(loc[0], {}).get(loc[1])
-        shown = "" if value is None else f" = {_toml_value(value)}"
-        parts.append(f"[{loc[0]}] {loc[1]}{shown}")
-    n = len(parts)
-    return BadInput(f"missing {n} key{'s' if n > 1 else ''} that this version needs (the packaged config.toml has "
-                    f"them): {'; '.join(parts)}", file=label)
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"section.key=VALUE"`` -> (dotted key, value). VALUE is read as a TOML value
-    (``5``, ``0.1``, ``true``, ``[0, 1]``, ``"x"``); anything else is taken as a bare string."""
-    key, sep, value = text.partition("=")
-    key = key.strip()
-    if not sep or not re.fullmatch(r"[A-Za-z_][\w]*\.[A-Za-z_][\w]*", key):
-        raise BadInput("expected SECTION.KEY=VALUE, e.g. episode.max_steps=5", field=f"--set {text}")
-    value = value.strip()
-    try:
-        return key, tomllib.loads(f"v = {value}")["v"]
-    except tomllib.TOMLDecodeError:
-        return key, value
-
-
-def apply_overrides(cfg: AppConfig, overrides: "list[tuple[str, Any]] | tuple[str, Any]",
-                    value: Any = None) -> AppConfig:
-    """A new, validated config with every ``(section.key, value)`` of ``overrides`` set (cfg is
-    unchanged). All are applied first and the result validated once, so coupled keys
-    (``workspace_min`` and ``workspace_max``) are judged together, whatever their order. The
-    old form ``apply_overrides(cfg, "section.key", value)`` sets one."""
-    if isinstance(overrides, str):
-        overrides = [(overrides, value)]
-    data = cfg.model_dump()
-    keys = []
-    for dotted_key, v in overrides:
-        section, _, key = dotted_key.partition(".")
-        if not key or section not in data:
-            allowed = ", ".join(SECTIONS)
-            raise BadInput(f"unknown section {section!r}; allowed: {allowed}", field=f"--set {dotted_key}")
-        data[section][key] = list(v) if isinstance(v, tuple) else v
-        keys.append(dotted_key)
-    if not keys:
-        return cfg
-    try:
-        new = validate_config(data, "--set " + ", --set ".join(dict.fromkeys(keys)))
-    except BadInput as e:
-        raise _blame_the_override(e, keys) from None
-    new._source = cfg.source
-    new._overridden = cfg._overridden | frozenset(keys)
-    return new
-
-
-def _blame_the_override(e: BadInput, keys: list[str]) -> BadInput:
-    """The refusal of several --set values, naming the one whose key the error is about when
-    there is one (``[safety] workspace_max`` -> ``--set safety.workspace_max``)."""
-    m = re.match(r"\[(\w+)\] (\w+)", e.field or "")
-    if len(keys) > 1 and m and f"{m.group(1)}.{m.group(2)}" in keys:
-        return BadInput(e.problem, file=f"--set {m.group(1)}.{m.group(2)}", field=e.field, value=e.value)
-    return e
-
-
-# --------------------------------------------------------------------------- messages
-
-
-def _toml_syntax_error(e: Exception, label: str) -> BadInput:
-    msg = str(e)
-    line = getattr(e, "lineno", None)
-    col = getattr(e, "colno", None)
-    m = re.search(r"\s*\(at line (\d+), column (\d+)\)\s*$", msg)
-    if m:
-        line, col = line or int(m.group(1)), col or int(m.group(2))
-        msg = msg[: m.start()]
-    msg = re.sub(r"\s*\(at end of document\)\s*$", " (at end of file)", msg)
-    where = f"{label}:{line}:{col}" if line else label
-    return BadInput(f"TOML syntax error: {msg}", file=where)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):  # an inline table; a key set to None is left out (TOML has no null)
-        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None) + "}"
-    return repr(v)
-
-
-def _number(x: Any) -> str:
-    """0.0 -> '0', 0.25 -> '0.25' (limits read as the user would write them)."""
-    if isinstance(x, float) and x.is_integer():
-        return str(int(x))
-    return str(x)
-
-
-def _model_at(loc: Sequence[Any]) -> type[BaseModel] | None:
-    """The model whose fields the error at ``loc`` belongs to (for listing allowed keys)."""
-    model: type[BaseModel] = AppConfig
-    for part in loc[:-1]:
-        field = model.model_fields.get(part) if isinstance(part, str) else None
-        ann = getattr(field, "annotation", None)
-        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
-            return None
-        model = ann
-    return model
-
-
-_TYPE_WORDS = {
-    "float_type": "must be a number",
-    "int_type": "must be a whole number",
-    "int_from_float": "must be a whole number",
-    "bool_type": "must be true or false",
-    "string_type": 'must be a string in quotes, e.g. "..."',
-    "tuple_type": "must be an array, e.g. [1, 2, 3]",
-    "list_type": "must be an array, e.g. [1, 2, 3]",
-    "finite_number": "must be a finite number (not nan or inf)",
-}
-
-
-def _field_name(loc: Sequence[Any]) -> str:
-    """('safety', 'workspace_min', 2) -> '[safety] workspace_min[2]'"""
-    if not loc:
-        return ""
-    head = f"[{loc[0]}]"
-    rest = ""
-    for part in loc[1:]:
-        rest += f"[{part}]" if isinstance(part, int) else (f" {part}" if not rest else f".{part}")
-    return head + rest
-
-
-def _describe(err: dict[str, Any]) -> tuple[str, str | None, str]:
-    """(field, value shown or None, problem) for one pydantic error."""
-    kind, loc, ctx = err["type"], tuple(err["loc"]), err.get("ctx") or {}
-    value: str | None = None if isinstance(err["input"], dict) else _toml_value(err["input"])
-    if kind == "extra_forbidden":
-        model = _model_at(loc)
-        allowed = ", ".join(model.model_fields) if model else "?"
-        if len(loc) == 1:
-            if isinstance(err["input"], dict):
-                return f"[{loc[0]}]", None, f"unknown section; allowed: {allowed}"
-            return str(loc[0]), None, f"unknown key outside any section; sections: {allowed}"
-        return _field_name(loc), None, f"unknown key; allowed: {allowed}"
-    if kind == "missing":
-        what = "section" if len(loc) == 1 else "key"
-        return _field_name(loc), None, f"missing {what} (every key of the default config.toml is required)"
-    if kind in ("model_type", "model_attributes_type", "dict_type"):
-        return _field_name(loc), value, f"must be a table, i.e. a [{loc[0]}] section"
-    if kind in _TYPE_WORDS:
-        problem = _TYPE_WORDS[kind]
-        if kind in ("float_type", "int_type", "bool_type") and isinstance(err["input"], str):
-            problem += ", not a string (no quotes)"
-        elif kind == "int_type" and isinstance(err["input"], float):
-            problem += " (no decimal point)"
-        return _field_name(loc), value, problem
-    bounds = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}
-    if kind in bounds:
-        return _field_name(loc), value, f"must be {bounds[kind]} {_number(next(iter(ctx.values())))}"
-    if kind == "literal_error":
-        expected = str(ctx.get("expected", "?")).replace(" or ", ", ").replace("'", '"')
-        return _field_name(loc), value, f"must be one of {expected}"
-    msg = str(err["msg"])
-    msg = msg.removeprefix("Value error, ")
-    if not loc:
-        return "", None, msg
-    return _field_name(loc), value, msg[:1].lower() + msg[1:]
-
-
-def validation_error_to_bad_input(e: ValidationError, label: str) -> BadInput:
-    """The first error as a one-line BadInput, with a count of the others."""
-    # An unknown key first: a typo shows up as both "unknown widht" and "missing width", and
-    # the unknown one points at the line to fix.
-    errors = sorted(e.errors(include_url=False), key=lambda err: err["type"] != "extra_forbidden")
-    field, value, problem = _describe(errors[0])
-    if len(errors) > 1:
-        n = len(errors) - 1
-        problem += f" (and {n} more problem{'s' if n > 1 else ''})"
-    return BadInput(problem, file=label, field=field or None, value=value)

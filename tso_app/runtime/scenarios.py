@@ -9,7 +9,7 @@ import sys
 from typing import Callable, Protocol
 
 from tso_app.errors import OperatorStopped
-from tso_app.prompt import ask as ask_operator
+from tso_app.runtime.prompt import ask as ask_operator
 
 __all__ = ["OperatorStopped", "OperatorScenarios", "ScenarioSource", "TwinScenarios"]
 
@@ -57,7 +57,7 @@ class TwinScenarios:
 
 class OperatorScenarios:
     """The real cell: a person resets the table (the target among the clutter) and presses
-    Enter. ``q``, Ctrl-D (end of input) or a terminal gone (tso_app.prompt) stops the run
+    Enter. ``q``, Ctrl-D (end of input) or a terminal gone (tso_app.runtime.prompt) stops the run
     before the next episode."""
 
     def __init__(self, ask: Callable[[str], str] | None = None, out=None) -> None:

@@ -6,7 +6,7 @@ where the app believes it) with that one factor fixed at the point's value. Fing
 paper's floating finger, seen through the rendered overhead camera) by default; arm mode is
 the UR5e twin, its rod, its rendered wrist D415, the planner and the gate (the real cell's
 physics: a lying roller rolls on from the rod). The plain twin of the same mode on the same
-seeds is the reference line. Success rates carry 95 % Wilson intervals (tso_app.table.wilson).
+seeds is the reference line. Success rates carry 95 % Wilson intervals (tso_app.evaluation.table.wilson).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from tso_app.table import wilson
+from tso_app.evaluation.table import wilson
 
 
 class Factor(NamedTuple):
@@ -72,7 +72,7 @@ def point_ranges(f: Factor, value):
 
 
 def point_result(value, entries: list[dict]) -> dict:
-    from tso_app.app import summarize
+    from tso_app.runtime.app import summarize
 
     s = summarize(entries)
     wins = s["outcomes"].get("singulated", 0)
@@ -97,7 +97,7 @@ def run_sweep(cfg, *, policy: str | None, env: str, episodes: int, seed: int, wo
     """Every point of every factor (a name list), N episodes each on seeds seed..seed+N-1, in
     ``mode`` (fingertip or arm). ``on_point(result)`` after every point; ``on_run(name, entries)``
     with each evaluation's episode entries ("plain", then "factor=value")."""
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     def job(randomize):
         return EvalJob(cfg, env, seed, mode, policy, None, cfg.episode.max_steps, None, "tso", randomize)
@@ -165,7 +165,7 @@ def run_leave_one_out(cfg, *, policy: str | None, env: str, episodes: int, seed:
                       mode: str = "fingertip", log=print, on_point=None, on_run=None) -> dict:
     """Each of ``runs`` (names from LEAVE_OUT_RUNS) over the same N seeds in ``mode``;
     ``on_point`` and ``on_run`` as run_sweep's."""
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     if mode not in ("fingertip", "arm"):
         raise ValueError(f"mode must be fingertip or arm, not {mode!r}")

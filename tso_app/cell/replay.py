@@ -97,9 +97,9 @@ def replay_session(cfg, recording: str, every: int, calibration: str | None):
     """The session that plays ``recording`` (a .db3 / .bag of the D415 driver's playback)."""
     from hardware.factory import make_camera
     from tso_app import cell
-    from tso_app.execution import ArmExecution
-    from tso_app.perception import CameraPerception
-    from tso_app.session import CellSession, _calibration
+    from tso_app.runtime.execution import ArmExecution
+    from tso_app.runtime.perception import CameraPerception
+    from tso_app.cell.session import CellSession, _calibration
 
     spec = cell.feature_spec(cfg)
     device_k = cell.uses_device_intrinsics(cfg, "realsense")

@@ -90,19 +90,6 @@ class TouchResult:
                 "tolerance_mm": self.tolerance_mm, "agrees": self.agrees}
 
 
-def touch_planners(cfg, T_base_table: np.ndarray, speed_scale: float, table) -> tuple:
-    """(planner, touch planner) for a touch-off on the believed table ``T_base_table``: the
-    first gated on it, the second on it lowered by [calibration] touch_search_mm (+
-    SEARCH_MARGIN), both at ``speed_scale`` with the arm's DH ``table`` (the driver's fit)."""
-    from tso_app.cell import make_planner
-
-    T = np.asarray(T_base_table, dtype=float)
-    T_low = T.copy()
-    T_low[:3, 3] -= T[:3, 2] * (cfg.calibration.touch_search_mm / 1000.0 + SEARCH_MARGIN)
-    return (make_planner(cfg, T, speed_scale).with_kinematics(table),
-            make_planner(cfg, T_low, speed_scale).with_kinematics(table))
-
-
 def touch_targets(n: int, radius: float) -> list[tuple[float, float]]:
     """``n`` points on a circle of ``radius`` about the table's centre (table frame, m)."""
     return [(radius * math.cos(math.pi / 4 + 2 * math.pi * k / n), radius * math.sin(math.pi / 4 + 2 * math.pi * k / n))

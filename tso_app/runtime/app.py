@@ -1,7 +1,7 @@
 """The application: the state machine of docs/design.md around observe -> decide -> plan -> move.
 
 One method per state; each returns an Event and the next state comes from
-tso_app.states.TRANSITIONS. Every way out reaches SAFE_STOP, which stops the robot and writes
+tso_app.runtime.states.TRANSITIONS. Every way out reaches SAFE_STOP, which stops the robot and writes
 the record's summary once, whatever led there:
 
 - a hardware fault raised inside a state becomes the FAULT event (exit 3);
@@ -9,10 +9,10 @@ the record's summary once, whatever led there:
   ends the run after its episode (exit 4); a plan the robot controller's own safety limits
   refuse before it moves (``hardware.errors.OutsideSafetyLimits``) is a refused plan too;
 - Ctrl-C, SIGTERM and SIGHUP (``Interrupted``; the CLI turns the two signals into it,
-  tso_app.stopping) end the run after the safe stop (exit 130 / 143 / 129); a signal during the
+  tso_app.runtime.stopping) end the run after the safe stop (exit 130 / 143 / 129); a signal during the
   safe stop does not cut it short (the first one, after a run that ended well or by the
   person's stop, still ends it with its exit code);
-- the person's "q", Ctrl-D or a terminal gone (EIO) at a prompt (tso_app.prompt) ends it
+- the person's "q", Ctrl-D or a terminal gone (EIO) at a prompt (tso_app.runtime.prompt) ends it
   normally;
 - a BadInput raised while running (a setting that refuses every twin scene) goes through the
   safe stop, with the summary's status "bad input" and exit code 2, and is raised again;
@@ -34,9 +34,9 @@ import numpy as np
 from hardware.errors import DriverUnavailable, HardwareFault, OutsideSafetyLimits
 from hardware.liveness import check_in
 from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
-from tso_app.prompt import ask
-from tso_app.stopping import hold_signals, signal_received
-from tso_app.states import TERMINAL, Event, State, next_state
+from tso_app.runtime.prompt import ask
+from tso_app.runtime.stopping import hold_signals, signal_received
+from tso_app.runtime.states import TERMINAL, Event, State, next_state
 
 # Every outcome an episode can have: the outcome rule's, plus the app's own.
 OUTCOMES = ("singulated", "fell", "lost", "timeout", "refused", "collision", "empty", "fault", "stopped", "dry_run")
@@ -541,7 +541,7 @@ class App:
         that lost the target, so that a person sees what the camera saw."""
         if not self.record or frame is None:
             return
-        from tso_app.visualize import depth_image
+        from tso_app.runtime.visualize import depth_image
 
         r, s = self.record, self.episode.steps
         r.image(r.step_file(s, "rgb.png"), frame.color)
@@ -550,7 +550,7 @@ class App:
     def _save_observation(self, observed) -> None:
         if not self.record:
             return
-        from tso_app.visualize import heightmap_image, state_image
+        from tso_app.runtime.visualize import heightmap_image, state_image
 
         r, s = self.record, self.episode.steps
         self._save_frame(observed.frame)
@@ -560,7 +560,7 @@ class App:
 
     def _save_push_picture(self) -> None:
         from policies.primitives import REGISTRY
-        from tso_app.visualize import push_image
+        from tso_app.runtime.visualize import push_image
 
         ep = self.episode
         if ep.observed is None:

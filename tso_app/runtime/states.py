@@ -1,6 +1,6 @@
 """The app's states and the one table of transitions between them (DESIGN.md).
 
-Each state's handler (tso_app.app.App.<state>) does its work and returns an Event; the next
+Each state's handler (tso_app.runtime.app.App.<state>) does its work and returns an Event; the next
 state is TRANSITIONS[(state, event)]. There are no other hidden paths: a (state, event) pair
 missing from the table is a bug and raises.
 """

@@ -62,19 +62,18 @@ def physics(cfg, seconds: float = 2.0) -> dict:
 
 
 def rendering(cfg, repeats: int = 5) -> dict:
-    from hardware.sim.camera import TwinCamera
-    from tso_app.cell import make_twin, twin_camera_settings
+    from tso_app.cell import make_twin, twin_camera
 
     out = {}
     tw = make_twin(cfg, "arm")
     tw.new_scene("env1", 0)
-    cam = TwinCamera(tw, twin_camera_settings(cfg))
+    cam = twin_camera(cfg, tw)
     cam.capture()
     out[f"wrist_{cfg.camera.width}x{cfg.camera.height}_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
     cam.stop()
     tf = make_twin(cfg, "fingertip")
     tf.new_scene("env1", 0)
-    cam = TwinCamera(tf, twin_camera_settings(cfg, "overhead"))
+    cam = twin_camera(cfg, tf, "overhead")
     cam.capture()
     out["overhead_640x480_rgb_depth_ms"] = _ms(cam.capture, repeats)[0]
     cam.stop()
@@ -91,7 +90,7 @@ def fingertip_push(cfg, pushes: int = 200) -> dict:
     import mujoco
 
     from policies.agents import HeuristicAgent
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     s = build_session(cfg, fake=True, mode="fingertip", env="env1")
     agent = HeuristicAgent(s.spec)
@@ -136,10 +135,9 @@ def fingertip_push(cfg, pushes: int = 200) -> dict:
 
 def features(cfg, repeats: int = 5) -> dict:
     """Heightmap + mask + V from a rendered 1280x720 wrist frame, and from 640x480."""
-    from hardware.sim.camera import TwinCamera
     from policies.features import observe_rgbd
     from policies.heightmap import heightmap_from_rgbd
-    from tso_app.cell import feature_spec, make_twin, twin_camera_settings
+    from tso_app.cell import feature_spec, make_twin, twin_camera
 
     spec = feature_spec(cfg)
     grid = spec.grid()
@@ -147,7 +145,7 @@ def features(cfg, repeats: int = 5) -> dict:
     tw.new_scene("env1", 0)
     out = {}
     for w, h in ((cfg.camera.width, cfg.camera.height), (640, 360)):
-        cam = TwinCamera(tw, twin_camera_settings(cfg, size=(w, h)))
+        cam = twin_camera(cfg, tw, size=(w, h))
         f = cam.capture()
         cam.stop()
         T = tw.world.T_table_base @ f.T_base_camera
@@ -159,7 +157,7 @@ def features(cfg, repeats: int = 5) -> dict:
 def planning(cfg, pushes: int = 10) -> dict:
     """IK/plan time per push and the arm-mode fingertip tracking error along the pushes."""
     from policies.agents import HeuristicAgent
-    from tso_app.session import build_session
+    from tso_app.cell.session import build_session
 
     s = build_session(cfg, fake=True, mode="arm", env="env1")
     s.connect()
@@ -198,21 +196,19 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
     """Visual singulation check (wrist camera, 1280x720, at the observation pose) against the
     twin's ground truth, on scenes pushed 0-4 times by the heuristic so both answers occur.
     Also compares the camera's features with the top view used in fingertip mode."""
-    from hardware.sim.camera import TwinCamera
     from hardware.sim.scene import ObjectSpec, SceneSpec
-    from hardware.sim.twin import Twin
     from policies.agents import HeuristicAgent
     from policies.features import observe_rgbd
     from policies.mask import TargetNotVisible
     from policies.singulation import visual_singulated
-    from tso_app.cell import feature_spec, twin_camera_settings, twin_settings
-    from tso_app.session import build_session
+    from tso_app.cell import feature_spec, make_twin, twin_camera
+    from tso_app.cell.session import build_session
 
     spec = feature_spec(cfg)
     grid = spec.grid()
     s = build_session(cfg, fake=True, mode="fingertip", env="env1")
     agent = HeuristicAgent(spec)
-    arm = Twin(twin_settings(cfg, "arm"))
+    arm = make_twin(cfg, "arm")
     rng = np.random.default_rng(seed0)
     tp = fp = tn = fn = lost = 0
     v_diff, xy_diff = [], []
@@ -238,7 +234,7 @@ def singulation_agreement(cfg, scenes: int = 200, seed0: int = 1000) -> dict:
                 for o in s.twin.scene.objects if w.object_pose(o.name)[2, 3] > -0.01]
         arm.load(SceneSpec("env1", seed0 + i, objs))
         if cam is None:
-            cam = TwinCamera(arm, twin_camera_settings(cfg))
+            cam = twin_camera(cfg, arm)
         f = cam.capture()
         try:
             obs = observe_rgbd(f, arm.world.T_table_base @ f.T_base_camera, grid, spec, walls=False)
@@ -280,7 +276,7 @@ def _rss_mb() -> float:
 def soak(cfg, episodes: int = 500, warmup: int = 50) -> dict:
     """``episodes`` fingertip-mode episodes of the shipped policy in this one process (what a
     long eval does): no crash, and resident memory after ``warmup`` episodes against the end."""
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     job = EvalJob(cfg, cfg.episode.env, 0, "fingertip", None, None, cfg.episode.max_steps)
     marks: dict[int, float] = {}
@@ -343,8 +339,8 @@ def decision(cfg, scenes: int = 12, repeats: int = 8) -> dict:
     invalid, or whose plan is refused, are counted and left out)."""
     from policies.features import observe_rgbd
     from policies.mask import TargetNotVisible
-    from tso_app.agent_setup import make_agent
-    from tso_app.session import build_session
+    from tso_app.cell.agents import make_agent
+    from tso_app.cell.session import build_session
 
     env = cfg.episode.env
     s = build_session(cfg, fake=True, mode="arm", env=env)
@@ -413,8 +409,8 @@ def arm_pushes(cfg, pushes: int = 12) -> dict:
     planned and executed (the motion from the observation pose and back, with its physics),
     only the execution timed."""
     from policies.mask import TargetNotVisible
-    from tso_app.agent_setup import make_agent
-    from tso_app.session import build_session
+    from tso_app.cell.agents import make_agent
+    from tso_app.cell.session import build_session
 
     env = cfg.episode.env
     s = build_session(cfg, fake=True, mode="arm", env=env)
@@ -453,7 +449,7 @@ def eval_throughput(cfg, episodes: int = 12) -> dict:
     """Episodes per hour of ``tso-app eval`` (fingertip mode, the configured policy, the
     configured env), with 1 and with 2 worker processes (start-up included), and the peak
     resident memory of a worker."""
-    from tso_app.evaluate import EvalJob, evaluate
+    from tso_app.evaluation.evaluate import EvalJob, evaluate
 
     job = EvalJob(cfg, cfg.episode.env, 0, "fingertip", None, None, cfg.episode.max_steps)
     out: dict = {"episodes": episodes}

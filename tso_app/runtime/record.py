@@ -95,7 +95,7 @@ def _not_finite_at(obj, path: str):
 
 def _out_dir_problem(path: Path) -> str:
     """Why ``path`` cannot be a new record / output folder ("" if it can)."""
-    from tso_app.outputs import output_problem
+    from tso_app.runtime.outputs import output_problem
 
     return output_problem(path, folder=True)
 

@@ -45,7 +45,7 @@ class FingertipExecution:
 @dataclass(frozen=True)
 class FirstMotion:
     """The real cell's first motion of a run: planned with ``planner`` (slower limits) and
-    only after ``confirm(what)`` returns (it raises tso_app.scenarios.OperatorStopped to stop)."""
+    only after ``confirm(what)`` returns (it raises tso_app.runtime.scenarios.OperatorStopped to stop)."""
 
     planner: object  # tso_app.motion.Planner
     confirm: Callable[[str], None]
