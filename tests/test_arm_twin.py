@@ -226,7 +226,7 @@ def test_a_guard_stop_the_arm_cannot_lift_off_from_is_a_fault():
 
 
 def test_the_console_line_of_a_guarded_push_says_it_ended_early():
-    from tso_app.runtime.app import step_status
+    from tso_app.runtime.report import step_status
 
     guarded = {"executed": True, "execution": {"guard_stop": {"force_n": 41.3, "guard_n": 35.0}}}
     assert step_status(guarded, False) == "moved; ended early at 41 N (push guard 35 N), lifted off"
@@ -257,7 +257,8 @@ def test_a_guarded_step_records_the_lift_off_it_ran_beside_its_plan():
     from types import SimpleNamespace
 
     from hardware.types import JointTrajectory
-    from tso_app.runtime.app import App, Episode
+    from tso_app.runtime.report import StepReport
+    from tso_app.runtime.run_types import Episode
 
     home = np.zeros(6)
     push = JointTrajectory([0.0, 1.0, 2.0], [home, home + 0.1, home], ["approach", "push", "return"])
@@ -271,16 +272,14 @@ def test_a_guarded_step_records_the_lift_off_it_ran_beside_its_plan():
         def arrays(self, rel, **arrays):
             saved[rel] = arrays
 
-    app = App.__new__(App)  # only what _save_trajectories reads
-    app.record = Record()
-    app.session = SimpleNamespace(execution=SimpleNamespace(last_retreat=lift))
-    app.episode = Episode(index=0, seed=7)
-    app.episode.plan = SimpleNamespace(trajectory=push)
-    app._save_trajectories({"step": 3, "plan": {}, "execution": {"guard_stop": {"force_n": 40.0}}})
+    report = StepReport(SimpleNamespace(execution=SimpleNamespace(last_retreat=lift)), Record(), print, False)
+    episode = Episode(index=0, seed=7)
+    episode.plan = SimpleNamespace(trajectory=push)
+    report._trajectories(episode, {"step": 3, "plan": {}, "execution": {"guard_stop": {"force_n": 40.0}}})
     assert sorted(saved) == ["episode_000/step_03_retreat.npz", "episode_000/step_03_trajectory.npz"]
     r = saved["episode_000/step_03_retreat.npz"]
     assert np.array_equal(r["times"], lift.times) and list(r["segments"]) == ["lift", "return"]
     assert np.array_equal(saved["episode_000/step_03_trajectory.npz"]["positions"], push.positions)
     saved.clear()  # a push the guard did not end has no retreat file, whatever the execution last ran
-    app._save_trajectories({"step": 4, "plan": {}, "execution": {"duration": 2.0}})
+    report._trajectories(episode, {"step": 4, "plan": {}, "execution": {"duration": 2.0}})
     assert sorted(saved) == ["episode_000/step_04_trajectory.npz"]

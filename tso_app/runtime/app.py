@@ -27,19 +27,16 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
-
-import numpy as np
 
 from hardware.errors import DriverUnavailable, HardwareFault, OutsideSafetyLimits
 from hardware.liveness import check_in
 from tso_app.errors import EXIT_ATTENTION, EXIT_BAD_INPUT, EXIT_HARDWARE, EXIT_OK, BadInput, Interrupted, RunStopped
 from tso_app.runtime.prompt import ask
+from tso_app.runtime.report import StepReport
+from tso_app.runtime.run_types import Episode, RunOptions, RunResult, _distance, summarize
 from tso_app.runtime.stopping import hold_signals, signal_received
 from tso_app.runtime.states import TERMINAL, Event, State, next_state
 
-# Every outcome an episode can have: the outcome rule's, plus the app's own.
-OUTCOMES = ("singulated", "fell", "lost", "timeout", "refused", "collision", "empty", "fault", "stopped", "dry_run")
 _OUTCOME_EVENTS = {
     "singulated": Event.SINGULATED, "fell": Event.FELL, "lost": Event.LOST, "timeout": Event.TIMEOUT,
     "refused": Event.REFUSED, "collision": Event.COLLISION, "empty": Event.REFUSED, "dry_run": Event.REFUSED,
@@ -48,116 +45,12 @@ _OUTCOME_EVENTS = {
 }
 
 
-@dataclass
-class RunOptions:
-    episodes: int = 1
-    seed: int = 0
-    env: str = "env1"
-    max_steps: int = 15
-    dry_run: bool = False
-    confirm: bool = False
-    # "visual" (the real robot's check) or "ground_truth" (the twin's, as in the paper's sims)
-    success: str = "visual"
-    # Episode outcomes after which the run stops for a person to look (exit 4): at a real
-    # robot a person wants to see why a plan was refused or the target is gone; evaluation
-    # just counts them.
-    attention_outcomes: tuple[str, ...] = ("lost", "refused")
-    verbose: bool = True
-    indices: tuple[int, ...] | None = None  # which episodes (default: 0 .. episodes-1)
-    protocol: str = "tso"  # the evaluation rules (policies.outcome.PROTOCOLS)
-
-
-@dataclass
-class Episode:
-    index: int
-    seed: int
-    steps: int = 0  # actions attempted (an invalid or refused one counts)
-    outcome: str | None = None
-    reason: str = ""
-    observed: object = None
-    decision: object = None
-    plan: object = None
-    step_log: dict = field(default_factory=dict)
-    started: float = field(default_factory=time.perf_counter)
-    visual_singulated: bool | None = None
-    gt_singulated: bool | None = None
-    gt_nearest: float | None = None
-    last_refused: str = ""  # from the last step, for the outcome rule
-    last_collision: bool = False
-    last_truth: object = None  # the ground truth at the last observation (for "empty push")
-    randomization: dict | None = None  # a randomised twin's draws for this episode
-    guard_stops: int = 0  # pushes the arm driver's push guard ended early
-    noise_warned: bool = False  # the person was told this episode's depth is too noisy
-
-    def to_dict(self) -> dict:
-        out = {
-            "episode": self.index,
-            "seed": self.seed,
-            "actions": self.steps,
-            "outcome": self.outcome,
-            "reason": self.reason,
-            "visual_singulated": self.visual_singulated,
-            "ground_truth_singulated": self.gt_singulated,
-            "ground_truth_nearest_obstacle": _distance(self.gt_nearest),
-            "wall_s": round(time.perf_counter() - self.started, 3),
-        }
-        if self.guard_stops:
-            out["guard_stops"] = self.guard_stops
-        if self.randomization is not None:
-            out["randomization"] = self.randomization
-        return out
-
-
-def _distance(d: float | None) -> float | None:
-    """A distance to the nearest obstacle for the record: None when there is none (the rules
-    say infinity, which JSON cannot hold)."""
-    return None if d is None or not np.isfinite(d) else float(d)
-
-
-@dataclass
-class RunResult:
-    episodes: list[dict]
-    exit_code: int
-    fault: str = ""
-    run_dir: str | None = None
-    interrupted: bool = False
-    status: str = "done"
-
-    def summary(self) -> dict:
-        return summarize(self.episodes) | {"run_dir": self.run_dir, "fault": self.fault, "status": self.status}
-
-
-def summarize(episodes: list[dict]) -> dict:
-    n = len(episodes)
-    outcomes = {k: 0 for k in OUTCOMES}
-    for e in episodes:
-        outcomes[e["outcome"]] = outcomes.get(e["outcome"], 0) + 1
-    wins = [e["actions"] for e in episodes if e["outcome"] == "singulated"]
-    return {
-        "episodes": n,
-        "success_rate": (len(wins) / n) if n else 0.0,
-        "mean_actions": float(np.mean(wins)) if wins else None,
-        "std_actions": float(np.std(wins)) if wins else None,
-        "outcomes": outcomes,
-    }
-
-
-def step_status(log: dict, dry_run: bool) -> str:
-    """What became of a step, for its console line: refused / invalid (why), skipped, planned
-    only, moved, or moved and ended early by the arm driver's push guard."""
-    status = (log.get("refused") or log.get("invalid") or ("skipped" if log.get("skipped") else
-              ("planned only" if dry_run else "moved")))
-    guard = (log.get("execution") or {}).get("guard_stop")
-    if guard:
-        status = f"moved; ended early at {guard['force_n']:.0f} N (push guard {guard['guard_n']:.0f} N), lifted off"
-    return status
-
-
 class App:
     def __init__(self, session, agent, options: RunOptions, record=None, out=None, confirm_input=None):
         self.session = session
         self.agent = agent
         self.opt = options
+        self.report = StepReport(session, record, self.say, options.dry_run)
         self.record = record
         self.out = out or sys.stdout
         self.confirm_input = confirm_input
@@ -173,6 +66,16 @@ class App:
         self._stopped = False
         self.on_episode_end = None  # optional callback(entry) (progress bars)
         self.on_state = None  # optional callback(state, event) after every state (viewers)
+
+    @property
+    def record(self):
+        """The run record (None: no record); the step report writes into the same one."""
+        return self._record
+
+    @record.setter
+    def record(self, record) -> None:
+        self._record = record
+        self.report.record = record
 
     # ---- the loop -------------------------------------------------------------------------
     def run(self) -> RunResult:
@@ -485,9 +388,16 @@ class App:
         return out
 
     def _describe(self, d) -> str:
-        from policies.agents.base import describe_action
+        return self.report.describe(d)
 
-        return describe_action(d.primitive, d.action, self.session.spec) if d is not None else ""
+    def _log_step(self) -> None:
+        self.report.log_step(self.episode)
+
+    def _save_frame(self, frame) -> None:
+        self.report.frame(self.episode, frame)
+
+    def _save_observation(self, observed) -> None:
+        self.report.observation(self.episode, observed)
 
     def _end_episode(self, outcome: str, reason: str) -> Event:
         ep = self.episode
@@ -506,77 +416,3 @@ class App:
         if self.on_episode_end is not None:
             self.on_episode_end(entry)
         return _OUTCOME_EVENTS[outcome]
-
-    def _log_step(self) -> None:
-        ep = self.episode
-        log = ep.step_log
-        if log.get("_logged"):
-            return
-        log["_logged"] = True
-        entry = {k: v for k, v in log.items() if k != "_logged"}
-        if self.record:
-            self.record.log_step(entry)
-            self._save_push_picture()
-            self._save_trajectories(log)
-        d = ep.decision
-        t = log.get("timings_ms", {})
-        what = f"{d.primitive} {self._describe(d)}" if d is not None else "-"
-        ms = " ".join(f"{k} {v:.0f}" for k, v in t.items())
-        self.say(f"  ep {ep.index + 1} step {log['step'] + 1:2d}  {what:<34s} {step_status(log, self.opt.dry_run)}  [{ms} ms]")
-
-    def _save_trajectories(self, log: dict) -> None:
-        """The step's planned trajectory, and the lift off a push guard made it run instead of
-        the rest of it (``retreat.npz``), each as times, joint positions and segment names."""
-        ep = self.episode
-        runs = [("trajectory.npz", getattr(ep.plan, "trajectory", None) if "plan" in log else None)]
-        if "guard_stop" in (log.get("execution") or {}):
-            runs.append(("retreat.npz", getattr(self.session.execution, "last_retreat", None)))
-        for name, traj in runs:
-            if traj is not None:
-                self.record.arrays(self.record.step_file(log["step"], name), times=traj.times,
-                                   positions=traj.positions, segments=np.array(traj.segments))
-
-    def _save_frame(self, frame) -> None:
-        """The camera's look (colour and depth) into the record: every observation's, and the one
-        that lost the target, so that a person sees what the camera saw."""
-        if not self.record or frame is None:
-            return
-        from tso_app.runtime.visualize import depth_image
-
-        r, s = self.record, self.episode.steps
-        r.image(r.step_file(s, "rgb.png"), frame.color)
-        r.image(r.step_file(s, "depth.png"), depth_image(frame.depth))
-
-    def _save_observation(self, observed) -> None:
-        if not self.record:
-            return
-        from tso_app.runtime.visualize import heightmap_image, state_image
-
-        r, s = self.record, self.episode.steps
-        self._save_frame(observed.frame)
-        r.image(r.step_file(s, "heightmap.png"), heightmap_image(observed.obs.H))
-        r.image(r.step_file(s, "V_push_target.png"), state_image(observed.obs.V_push_target))
-        r.image(r.step_file(s, "V_push_obstacle.png"), state_image(observed.obs.V_push_obstacle))
-
-    def _save_push_picture(self) -> None:
-        from policies.primitives import REGISTRY
-        from tso_app.runtime.visualize import push_image
-
-        ep = self.episode
-        if ep.observed is None:
-            return
-        d = ep.decision
-        title = f"ep {ep.index + 1} step {ep.step_log['step'] + 1}: {d.primitive} {self._describe(d)}"
-        q = {k: v for k, v in d.scores.items() if k in REGISTRY}
-        if q:  # the learned agent's Q-values, one per primitive
-            title += "\nQ: " + "  ".join(f"{k.replace('_', '-')} {v:.2f}" for k, v in q.items())
-        obs, frame = ep.observed.obs, ep.observed.frame
-        base = None
-        if frame is not None and ep.observed.T_table_camera is not None:
-            # the whole table's colour (the observation has it only above the table level)
-            from policies.heightmap import heightmap_from_rgbd
-
-            base = heightmap_from_rgbd(frame, ep.observed.T_table_camera, obs.grid, obs.spec)[1]
-        img = push_image(obs, d.push, title, base=base)
-        self.record.image(self.record.step_file(ep.step_log["step"], "push.png"), img)
-        self.record.add_frame(img)
