@@ -24,7 +24,7 @@ square of the speed); along the axis it slides and stops with the finger.
 ``tso-env1`` turns it on (agent option ``roll_guard_per_radius`` = 25): the arm, as the real
 cell has it, pushes with a fingertip on a rod, and rollers roll on from it. On the Real-proxy
 row's seeds it cut the arm's falls and cost a little in fingertip mode, where the floating
-finger lets a roller pass over it (the README's Sim-to-real section has the figures).
+finger lets a roller pass over it (docs/sim-to-real.md has the figures).
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ def _wall_push(cfg, finger_friction=0.5):
     s.twin.load(_scene((0.21, 0.0)))
     # The finger at the objects' friction: the force then ramps through the guard's band. With the
     # twin's rubber tip (1.5) this rigid jam passes 35 and 50 N between two checks, which is a
-    # protective stop (the jam the guard cannot catch, README).
+    # protective stop (the jam the guard cannot catch, docs/sim-to-real.md).
     s.twin.world.model.geom_friction[s.twin.world.fingertip_geom, 0] = finger_friction
     # A push that drives the box into the +x wall: the finger gets blocked and the contact
     # force rises.

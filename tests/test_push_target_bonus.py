@@ -77,13 +77,13 @@ def test_the_shipped_bundle_asks_for_the_bonus_and_the_config_sets_another():
     from tso_app.config import apply_overrides, load_config, parse_override
 
     cfg = load_config()
-    assert load_agent(BUNDLE, SPEC).push_target_bonus == 0.1  # tso-env1's manifest (README, Fewer actions)
+    assert load_agent(BUNDLE, SPEC).push_target_bonus == 0.1  # tso-env1's manifest (docs/results.md, Fewer actions)
     assert make_agent(cfg, SPEC, None, None)[0].push_target_bonus == 0.1
     off = apply_overrides(cfg, *parse_override("policy.agent_options={push_target_q_bonus=0.0}"))
     agent, desc = make_agent(off, SPEC, None, None)
     assert agent.push_target_bonus == 0.0 and agent.fall_guard == 0.04  # the bundle's own guard kept
     assert desc.endswith("tso-env1, push_target_q_bonus=0.0)")
-    # tso-walls-3 asks for it too (README, Walls and slide); the other bundles do not.
+    # tso-walls-3 asks for it too (docs/results.md, Walls and slide); the other bundles do not.
     walls3 = json.loads((REPO_ROOT / "policies/exported/tso-walls-3/manifest.json").read_text())
     assert walls3["agent_options"]["push_target_q_bonus"] == 0.1
     for name in ("tso-env2", "tso-env1-robust"):
@@ -117,7 +117,7 @@ def test_train_export_gives_the_bundle_the_bonus_it_is_told(tmp_path, capsys):
     assert export_agent_options(parser.parse_args(["export", "--push-target-q-bonus", "0.1"])) == {
         "mask_unchanged_push_obstacle": True, "push_target_q_bonus": 0.1}
     assert "push_target_q_bonus" not in export_agent_options(parser.parse_args(["export"]))  # 0: off, left out
-    # The chain's tso-env1 export (README, Learned policy): the options the shipped manifest has, besides the margin.
+    # The chain's tso-env1 export (docs/results.md, Learned policy): the options the shipped manifest has, besides the margin.
     shipped = json.loads((BUNDLE / "manifest.json").read_text())["agent_options"]
     chain = export_agent_options(parser.parse_args(["all", "--push-target-q-bonus", "0.1", "--roll-guard", "25",
                                                     "--fall-guard-chain"]))

@@ -23,7 +23,7 @@ GRID = SPEC.grid()
 
 
 def find_roller(obs):
-    """roll_axis with the 25 radii of roll the README's runs used."""
+    """roll_axis with the 25 radii of roll docs/sim-to-real.md's runs used."""
     return roll_axis(obs, 25.0)
 
 

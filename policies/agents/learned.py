@@ -35,7 +35,7 @@ prediction also counts the obstacles in the finger's path before the target, whi
 shoves into it (a push-target started behind an obstacle moves the target that much further
 than the finger), and it refuses a push that leaves the predicted centre inside the margin band
 along an axis that shortening cannot fix (a target already near one edge pushed along it). On in
-tso-env1, tso-env2 and tso-walls-3; the README (Sim-to-real) has what it measured.
+tso-env1, tso-env2 and tso-walls-3; docs/sim-to-real.md has what it measured.
 
 Option ``roll_per_radius`` (a bundle's agent option ``roll_guard_per_radius``, 0 = off): when
 the target looks like a cylinder or capsule lying on its side (policies.rolling.roll_axis), a
@@ -63,7 +63,7 @@ Option ``push_target_bonus`` (a bundle's agent option ``push_target_q_bonus``, 0
 high level picks another primitive over push-target only when its Q-value beats push-target's
 by more than this (Q units; the Decision keeps the networks' own values, and the note says when
 the bonus decided). tso-env1 and tso-walls-3 run with 0.1: fewer actions for a little success
-(README, Fewer actions).
+(docs/results.md, Fewer actions).
 """
 
 from __future__ import annotations

@@ -113,7 +113,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--roll-guard", type=number(0.0, 100.0), default=0.0, metavar="K",
                         help="export / all: the agent's roll guard (policies.rolling): a target that looks like a lying "
                         "cylinder is taken to roll on K radii across its axis after a push-target, and the fall guard "
-                        "checks where it stops (default 0 = off; tso-env1 ships with 25, see the README)")
+                        "checks where it stops (default 0 = off; tso-env1 ships with 25, see docs/results.md)")
     parser.add_argument("--push-target-q-bonus", type=number(0.0, 1.0), default=0.0, metavar="B",
                         help="export / all: the agent's push-target Q bonus (agent option push_target_q_bonus): the "
                         "high level takes another primitive only when its Q-value beats push-target's by more than B "
@@ -121,7 +121,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fall-guard-chain", action="store_true",
                         help="export / all: the fall guard's chain rule (agent option fall_guard_chain): it counts the "
                         "obstacles the finger shoves into the target, and refuses a push it cannot make safe by "
-                        "shortening (default off; tso-env1, tso-env2 and tso-walls-3 ship with it, see the README)")
+                        "shortening (default off; tso-env1, tso-env2 and tso-walls-3 ship with it, see docs/results.md)")
     parser.add_argument("--threads", type=positive, default=1, help="torch CPU threads")
     from tso_app.commands.run import add_randomize
 
