@@ -354,7 +354,8 @@ def _touch(args: argparse.Namespace, cfg: AppConfig) -> int:
     from hardware.factory import make_robot
     from tso_app import cell
     from tso_app.cell.session import FIRST_MOTION_SCALE
-    from tso_app.runtime.touch import TouchFailed, touch_planners, touch_table
+    from tso_app.cell.calibration import touch_planners
+    from tso_app.runtime.touch import TouchFailed, touch_table
 
     fake = _fake(args, cfg)
     c = cfg.calibration

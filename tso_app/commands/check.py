@@ -392,7 +392,8 @@ def _real_push(c: Checklist) -> str:
 
 def _touch(c: Checklist) -> str:
     from tso_app.cell.session import FIRST_MOTION_SCALE
-    from tso_app.runtime.touch import TouchFailed, touch_planners, touch_table
+    from tso_app.cell.calibration import touch_planners
+    from tso_app.runtime.touch import TouchFailed, touch_table
 
     robot, cal = c.s.robot, c.cfg.calibration
     if not hasattr(robot, "touch"):
