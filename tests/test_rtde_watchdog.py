@@ -276,3 +276,23 @@ def test_a_script_stopped_without_a_lapse_is_not_the_watchdogs(book):
         feeder.fed()
         feeder.seen(running)
     assert not feeder.fired
+
+
+def test_a_stale_running_reading_after_a_lapse_does_not_hide_the_watchdogs_stop(book):
+    """Issue 32's open bug: under load the data package read just after a lapse still said
+    "running" (the controller had stopped the script, its package saying so not yet read), the
+    book forgot the lapse, the next reading "stopped" looked like the pendant's Stop, and the
+    next motion was refused instead of restarting the script."""
+    feeder, clock = book
+    clock.t += 0.05
+    feeder.fed()
+    feeder.seen(True)
+    clock.t += 0.4  # nothing sent for 0.4 s: the 10 Hz watchdog stops the script
+    feeder.fed()
+    clock.t += 0.01
+    feeder.seen(True)  # stale
+    clock.t += 0.02
+    feeder.fed()
+    feeder.seen(False)
+    assert feeder.fired and feeder.fired_gap_s == pytest.approx(0.4)
+

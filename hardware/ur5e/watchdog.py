@@ -21,6 +21,13 @@ from typing import Callable, NamedTuple
 from hardware import liveness
 
 
+# A reading of the script "running" this soon after a lapse in the feeding ended may be stale:
+# the controller stopped the script during the lapse, and the data package that says so had
+# not come yet (a busy host's receive thread). Only a "running" read later than this forgives
+# the lapse.
+STALE_READING_S = 0.5
+
+
 class WatchdogStop(NamedTuple):
     """The RTDE watchdog stopped the control script between motions (the driver restarted it)."""
 
@@ -43,6 +50,8 @@ class WatchdogFeeder:
         self._fed_at = time.monotonic()
         self._gap = 0.0  # the longest the driver sent nothing since it last read the script running
         self._run_seen = False
+        self._lapse = 0.0  # the last lapse longer than a period, kept until a late "running" read
+        self._lapse_end = 0.0  # when the feeding resumed after it
         self.fired_gap_s: float | None = None  # the gap after which the script was read stopped
         self.kicks = 0
         self._stop: threading.Event | None = None
@@ -59,6 +68,7 @@ class WatchdogFeeder:
             self._armed = True
             self._fed_at = time.monotonic()
             self._gap = 0.0
+            self._lapse = 0.0
             self._run_seen = True
             self.fired_gap_s: float | None = None
 
@@ -70,7 +80,10 @@ class WatchdogFeeder:
         """Something went to the controller now (a servo package, a kick)."""
         now = time.monotonic()
         with self._lock:
-            self._gap = max(self._gap, now - self._fed_at)
+            silent = now - self._fed_at
+            self._gap = max(self._gap, silent)
+            if silent > self.period_s:
+                self._lapse, self._lapse_end = max(self._lapse, silent), now
             self._fed_at = now
 
     def seen(self, running: bool) -> None:
@@ -81,8 +94,10 @@ class WatchdogFeeder:
                 return
             if running:
                 self._gap = 0.0
+                if self._lapse and now - self._lapse_end > STALE_READING_S:
+                    self._lapse = 0.0  # read running well after the lapse: the watchdog forgave it
             elif self._run_seen and self.fired_gap_s is None:
-                gap = max(self._gap, now - self._fed_at)
+                gap = max(self._gap, now - self._fed_at, self._lapse)
                 if gap > self.period_s:
                     self.fired_gap_s = gap
             self._run_seen = running
