@@ -6,14 +6,11 @@ driver name). ``basics`` holds the shared pieces (joint limits, the arm spec, th
 
 The config stops here: what the cell builds (``tso_app.runtime``, ``tso_app.motion``,
 ``hardware``, ``policies``) never sees the schema. ``from tso_app import cell`` gives the
-settings builders by name (``cell.make_twin``, ``cell.robot_settings``); the assemblers are
-imported from their own files.
+settings builders of those four files by name (``cell.make_twin``, ``cell.robot_settings``);
+the assemblers are imported from their own files.
 """
 
 from tso_app.cell.basics import *  # noqa: F401,F403
-from tso_app.cell.basics import TrueCalibration, TwinOffsets  # noqa: F401
 from tso_app.cell.calibration import *  # noqa: F401,F403
 from tso_app.cell.drivers import *  # noqa: F401,F403
-from tso_app.cell.drivers import CAMERA_SETTINGS, ROBOT_SETTINGS  # noqa: F401
 from tso_app.cell.twin import *  # noqa: F401,F403
-from tso_app.cell.twin import GENERATOR_KEYS, RANDOMIZE  # noqa: F401

@@ -13,6 +13,13 @@ import numpy as np
 
 from tso_app.config import AppConfig
 
+__all__ = [
+    "feature_spec", "cell_walls", "joint_limits", "twin_camera_settings", "planning_settings",
+    "make_planner", "arm_spec", "cell_spec", "TwinOffsets", "twin_offsets", "true_arm_spec",
+    "true_T_base_table", "true_cell_spec", "board_spec", "TrueCalibration", "twin_calibration",
+    "overhead_calibration"
+]
+
 
 def feature_spec(cfg: AppConfig):
     """[features], with the table size, the episode's distances and the fingertip."""

@@ -10,6 +10,10 @@ from tso_app.cell.basics import make_planner
 from tso_app.config import AppConfig
 from tso_app.runtime.touch import SEARCH_MARGIN
 
+__all__ = [
+    "calibration_from_file", "uses_device_intrinsics", "check_camera", "touch_planners"
+]
+
 
 def calibration_from_file(cfg: AppConfig, path=None, *, intrinsics=None, device: bool = False):
     """The calibration file ([calibration] file, or ``path``) loaded and checked against this

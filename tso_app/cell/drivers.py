@@ -20,6 +20,13 @@ from tso_app.cell.basics import joint_limits, twin_camera_settings
 from tso_app.cell.twin import twin_settings
 from tso_app.config import AppConfig
 
+__all__ = [
+    "ROBOT_SETTINGS", "CAMERA_SETTINGS", "robot_settings_for", "camera_settings_for",
+    "real_robot_drivers", "real_robot_driver", "robot_settings", "check_real_arm_camera",
+    "camera_settings", "twin_camera", "realsense_settings", "twin_robot_settings", "ur5e_settings",
+    "ur_emulator_settings"
+]
+
 ROBOT_SETTINGS: dict[str, Callable[..., Any]] = {}  # driver name -> f(cfg) -> its settings object
 CAMERA_SETTINGS: dict[str, Callable[..., Any]] = {}  # driver name -> f(cfg, playback_file=, record_file=)
 

@@ -10,6 +10,11 @@ from tso_app.config import AppConfig
 from tso_app.errors import BadInput
 from tso_app.cell.basics import overhead_calibration, true_arm_spec, true_cell_spec, twin_camera_settings
 
+__all__ = [
+    "RANDOMIZE", "randomization", "twin_settings", "GENERATOR_KEYS", "scene_generation_input",
+    "episode_settings", "make_twin"
+]
+
 
 # --randomize: the plain twin, or one of the config's randomisation profiles.
 RANDOMIZE = ("none", "train", "eval")
