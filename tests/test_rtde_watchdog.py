@@ -296,3 +296,41 @@ def test_a_stale_running_reading_after_a_lapse_does_not_hide_the_watchdogs_stop(
     feeder.seen(False)
     assert feeder.fired and feeder.fired_gap_s == pytest.approx(0.4)
 
+
+
+def test_after_a_lapse_a_running_reading_is_trusted_only_once_it_is_late_enough(book):
+    feeder, clock = book
+    clock.t += 0.05
+    feeder.fed()
+    feeder.seen(True)
+    assert not feeder.lapse_pending
+    clock.t += 0.3  # silent now: pending before the next feed, too
+    assert feeder.lapse_pending
+    feeder.fed()
+    clock.t += 0.05
+    feeder.seen(True)  # maybe stale
+    assert feeder.lapse_pending
+    for _ in range(12):  # fed and read running for 0.6 s after it: the watchdog forgave it
+        clock.t += 0.05
+        feeder.fed()
+        feeder.seen(True)
+    assert not feeder.lapse_pending and not feeder.fired
+
+
+def test_a_motion_or_a_question_after_a_lapse_reads_the_controller_again_until_it_says_stopped(monkeypatch):
+    """Loaded run K: the package read just after the watchdog stopped the script still said
+    "running", the safety question went to a stopped script, and that was a fault. The driver
+    now reads again while the book says the feeding lapsed, and restarts the script it then
+    reads stopped."""
+    from types import SimpleNamespace
+
+    from hardware.ur5e import driver
+
+    monkeypatch.setattr(driver.time, "sleep", lambda s: None)
+    readings = iter([True, True, True, False, False])
+    fake = SimpleNamespace(_state=lambda: SimpleNamespace(program_running=next(readings)),
+                           _watchdog=SimpleNamespace(lapse_pending=True))
+    assert driver.UR5eRobot._state_after_lapse(fake).program_running is False
+    readings = iter([True, False])
+    fake._watchdog.lapse_pending = False  # no lapse: the first reading is trusted
+    assert driver.UR5eRobot._state_after_lapse(fake).program_running is True

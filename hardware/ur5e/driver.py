@@ -77,7 +77,7 @@ from hardware.ur5e.pose import matrix_to_pose, pose_to_matrix, rotation_angle_be
 from hardware.ur5e.probe import ProbeFailed, probe_dashboard, probe_rtde
 from hardware.ur5e.servo import ServoStream, servo_stream
 from hardware.ur5e.settings import UR5eSettings
-from hardware.ur5e.watchdog import WatchdogFeeder, WatchdogStop
+from hardware.ur5e.watchdog import STALE_READING_S, WatchdogFeeder, WatchdogStop
 
 # servoJ: how far ahead the controller smooths (s) and its position gain; the common choice
 # for 500 Hz streaming (ur-rtde allows 0.03-0.2 s and 100-2000). speed/acceleration are unused.
@@ -587,6 +587,19 @@ class UR5eRobot:
         return (f"the RTDE watchdog stopped the control script (this process sent the controller nothing for "
                 f"{self._watchdog.fired_gap_s or 0.0:.2f} s; the watchdog allows {self._watchdog.period_s:.2f} s)")
 
+    def _state_after_lapse(self) -> ControllerState:
+        """The controller's state, read again for up to the watchdog book's STALE_READING_S while
+        the feeding lapsed lately and the script still reads running: under load the package
+        saying the watchdog stopped it can come that late, and a motion or a safety question
+        sent to a stopped script is a fault, where a stopped script read as such is restarted."""
+        st = self._state()
+        deadline = time.monotonic() + STALE_READING_S + 0.1
+        while st.program_running and self._watchdog.lapse_pending and time.monotonic() < deadline:
+            liveness.check_in()  # this is the main loop, waiting: the kicker may feed meanwhile
+            time.sleep(0.01)
+            st = self._state()
+        return st
+
     def _restart_after_watchdog(self, st: ControllerState) -> ControllerState:
         """Before a motion: a script the watchdog stopped is uploaded again (and the watchdog
         re-armed); ``last_watchdog_stop`` records it."""
@@ -670,7 +683,7 @@ class UR5eRobot:
         liveness.check_in()
         if self._ctrl is not None and self._link is not None and self._kick_watchdog() is True:
             self._watchdog.fed()
-        st = self._restart_after_watchdog(self._state())
+        st = self._restart_after_watchdog(self._state_after_lapse())
         self._refuse_unless_ready(st)
         problems = trajectory_problems(trajectory, self.settings.limits, st.q, self.settings.start_tolerance)
         if problems:
@@ -787,7 +800,7 @@ class UR5eRobot:
     def _ask_safety(self, what: str, values) -> bool:
         self._require_connected()
         if self._ctrl is not None:
-            st = self._state()
+            st = self._state_after_lapse()
             if self._watchdog_stopped(st):  # stopped between motions: not a fault, restart it
                 self._restart_after_watchdog(st)
         fn = getattr(self._ctrl, what) if self._ctrl is not None else None

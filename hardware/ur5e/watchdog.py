@@ -109,6 +109,15 @@ class WatchdogFeeder:
             return max(self._gap, time.monotonic() - self._fed_at)
 
     @property
+    def lapse_pending(self) -> bool:
+        """The feeding lapses now, or lapsed for longer than a period and no "running" read since
+        has been late enough to forgive it: a "running" read now may be stale (the script
+        stopped meanwhile)."""
+        with self._lock:
+            silent = time.monotonic() - self._fed_at > self.period_s
+            return self._armed and self.fired_gap_s is None and (self._lapse > 0.0 or silent)
+
+    @property
     def fired(self) -> bool:
         """The watchdog stopped the script since it was armed."""
         return self.fired_gap_s is not None
