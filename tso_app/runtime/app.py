@@ -197,7 +197,7 @@ class App:
             observed = self.session.perception.observe()
         except TargetNotVisible as e:
             lost = f"target not visible: {e}"
-            self._save_frame(e.frame)
+            self.report.frame(self.episode, e.frame)
         gt = self.session.ground_truth()
         vis = None
         if observed is not None:
@@ -211,7 +211,7 @@ class App:
             if obs.table_level is not None:
                 ep.step_log["visual"]["table_level"] = obs.table_level.to_dict()
                 self._check_depth_noise(obs.table_level)
-            self._save_observation(observed)
+            self.report.observation(self.episode, observed)
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
             ep.step_log["ground_truth"] = {"singulated": gt.singulated, "fell": gt.target_fell,
@@ -281,7 +281,7 @@ class App:
             return Event.OK
         d = self.episode.decision
         # q, Ctrl-D, a terminal gone: OperatorStopped, the person's stop (_step ends the run)
-        answer = ask(f"  {d.primitive} {self._describe(d)}: Enter = go, s = skip, q = stop > ",
+        answer = ask(f"  {d.primitive} {self.report.describe(d)}: Enter = go, s = skip, q = stop > ",
                      "the confirmation prompt", self.confirm_input)
         if answer == "s":
             self.episode.step_log["skipped"] = True
@@ -309,7 +309,7 @@ class App:
         return Event.OK
 
     def check(self) -> Event:
-        self._log_step()
+        self.report.log_step(self.episode)
         status = self.session.robot_status()
         if status is not None and not status.ok:
             raise HardwareFault(f"robot not ready after the motion: {status.mode.value} {status.message}".strip())
@@ -387,23 +387,11 @@ class App:
         out["trace"] = self.trace[-200:]
         return out
 
-    def _describe(self, d) -> str:
-        return self.report.describe(d)
-
-    def _log_step(self) -> None:
-        self.report.log_step(self.episode)
-
-    def _save_frame(self, frame) -> None:
-        self.report.frame(self.episode, frame)
-
-    def _save_observation(self, observed) -> None:
-        self.report.observation(self.episode, observed)
-
     def _end_episode(self, outcome: str, reason: str) -> Event:
         ep = self.episode
         ep.outcome, ep.reason = outcome, reason
         if ep.step_log and "decision" in ep.step_log and not ep.step_log.get("_logged"):
-            self._log_step()
+            self.report.log_step(self.episode)
         gt = self.session.ground_truth()
         if gt is not None:
             ep.gt_singulated, ep.gt_nearest = gt.singulated, gt.nearest_obstacle_distance
